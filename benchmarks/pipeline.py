@@ -1,0 +1,161 @@
+"""`deltabench run`: the main job on the built-in D3S-800 defaults.
+
+Stages run in order; each returns a report section and its results, a failing stage is
+marked failed and the others still run. Stages whose capability has not landed yet are
+listed as pending with the issue that brings them, never filled with placeholder numbers.
+"""
+
+from __future__ import annotations
+
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+from deltabench.engines.model import checks, kinematics
+from deltabench.engines.model.description import RobotDescription
+from deltabench.engines.model.geometry import KINDS
+from deltabench.engines.model.scenario import free_swing, paper_pd_scenario, paper_scenario
+from deltabench.engines.registry import create
+from deltabench.reports import plots
+from deltabench.reports.report import Section, Table, write_report
+
+from .harness import compare
+from .progress import Progress
+
+PENDING = [
+    ("CAD mass properties (CadQuery, STEP)", 3),
+    ("Exudyn and pybullet engines, cross-validation", 4),
+    ("Virtual experiments and parameter estimation (Table 3)", 5),
+    ("Discrepancy workflow: hidden effect found and fixed", 6),
+    ("Campaigns and performance figures", 7),
+]
+
+
+def _stage_model(desc, ctx):
+    th0 = kinematics.home_angles(desc.geometry)
+    rng = np.random.default_rng(ctx["seed"])
+    P = np.array(desc.geometry.home) + rng.uniform([-0.3, -0.3, -0.25], [0.3, 0.3, 0.25], (2000, 3))
+    th = kinematics.inverse(P, desc.geometry)
+    err = float(np.abs(kinematics.forward(th, desc.geometry) - P).max())
+    rows = []
+    for k in KINDS:
+        b = desc.bodies[k]
+        I = b.inertia_matrix
+        rows.append([k, b.mass, *b.com, I[0, 0], I[1, 1], I[2, 2], b.source[:60]])
+    res = {"home_angle_deg": float(np.rad2deg(th0[0])), "ik_fk_roundtrip_max_m": err,
+           "roundtrip_samples": len(P), "seed": ctx["seed"], "description": desc.to_dict()}
+    sec = Section("Robot description and kinematics", [
+        f"Inertial parameters: {desc.name} ({desc.source}).",
+        f"Home motor angle {res['home_angle_deg']:.6f} deg (spec check value -1.528476 deg). "
+        f"IK -> FK round trip over {len(P)} random workspace points (seed {ctx['seed']}): "
+        f"max error {err:.2e} m."],
+        [Table(["body", "mass kg", "cx m", "cy m", "cz m", "Ixx", "Iyy", "Izz (kg m^2, about COM)",
+                "source"], rows, "per body kind, body frames of engines/model/kernels.py")])
+    return sec, res
+
+
+def _stage_statics(desc, ctx):
+    from deltabench.engines.model.scenario import Hold, Kinematic, Scenario
+
+    hold = Scenario("hold", 0.002, Kinematic(Hold()), output_rate_hz=1000)
+    vw = checks.virtual_work_torque(desc)
+    rows, res = [], {"virtual_work_Nm": vw.tolist()}
+    for name in ctx["engines"]:
+        tau = ctx["engine"][name].run(hold).tau[0]
+        res[name] = tau.tolist()
+        rows.append([name, *tau, float(np.abs(tau - vw).max())])
+    rows.append(["virtual work dV/dtheta", *vw, 0.0])
+    return Section("Static holding torque at home", [
+        "Torque each motor needs to hold the robot at home, against the virtual-work value "
+        "(4th-order central difference of the potential energy). Spec check value with Table 2 "
+        "masses: -19.851 N m."],
+        [Table(["source", "tau1 N m", "tau2 N m", "tau3 N m", "max diff to virtual work"], rows)]), res
+
+
+def _run_all(scenario, ctx, label):
+    trajs = []
+    for name in ctx["engines"]:
+        with ctx["progress"].task(f"{label}: {name}") as cb:
+            trajs.append(ctx["engine"][name].run(scenario, progress=cb))
+    return trajs
+
+
+def _scenario_stage(title, scenario, ctx, text):
+    out = ctx["out"] / scenario.name
+    trajs = _run_all(scenario, ctx, scenario.name)
+    ref = trajs[0]
+    res = {"scenario": scenario.describe(), "engines": {}}
+    rows = []
+    for tr in trajs:
+        eb = checks.energy_balance(tr)
+        tr.save(out)
+        entry = {"energy_balance": eb, "wall_time_s": tr.diagnostics.get("wall_time_s"),
+                 "diagnostics": tr.diagnostics, "final_platform_m": tr.platform[-1].tolist()}
+        if tr is not ref:
+            entry["vs_" + ref.engine] = compare(ref, tr)
+        res["engines"][tr.engine] = entry
+        c = entry.get("vs_" + ref.engine, {})
+        rows.append([tr.engine, tr.diagnostics.get("wall_time_s", float("nan")),
+                     scenario.duration / max(tr.diagnostics.get("wall_time_s", 1e-9), 1e-9),
+                     eb["work_J"], eb["energy_change_J"], eb["error_J"],
+                     tr.diagnostics.get("constraint_residual_max", float("nan")),
+                     c.get("platform_position_m", {}).get("max", 0.0),
+                     c.get("motor_torque_Nm", {}).get("max", 0.0),
+                     c.get("motor_force_N", {}).get("max", 0.0)])
+    figs = plots.trajectory_figures(trajs, out)
+    sec = Section(title, text + [
+        f"P(end) = {np.array2string(ref.platform[-1], precision=5)} m ({ref.engine})."],
+        [Table(["engine", "wall s", "real-time factor", "drive work J", "energy change J",
+                "work - energy J", "constraint residual", f"max |P - P_{ref.engine}| m",
+                "max torque diff N m", "max motor force diff N"], rows)], figs)
+    return sec, res
+
+
+def run_pipeline(out, quick: bool = False, seed: int = 0, engines=("reference", "fastpath")) -> int:
+    out = Path(out)
+    t_start = time.perf_counter()
+    desc = RobotDescription.default()
+    prog = Progress()
+    ctx = {"out": out, "seed": seed, "engines": list(engines), "progress": prog, "quick": quick}
+    with prog.task("building engines") as cb:
+        ctx["engine"] = {n: create(n, desc) for n in engines}
+        cb(1.0)
+    dur = 0.5 if quick else 3.0
+    pd_dur = 0.3 if quick else 1.0
+    stages = [
+        ("model", lambda: _stage_model(desc, ctx)),
+        ("statics", lambda: _stage_statics(desc, ctx)),
+        ("paper", lambda: _scenario_stage(
+            f"Paper scenario, kinematically driven ({dur:g} s)", paper_scenario(dur), ctx,
+            ["Platform along (1,1,-1)/sqrt(3) at 100 mm/s after a 0.1 s quintic ramp (spec). "
+             "The reference is the redundant-coordinate Lagrange DAE; the fast path is the "
+             "exact 3-DOF reduction."])),
+        ("paper_pd", lambda: _scenario_stage(
+            f"Paper path under the sampled PD drive ({pd_dur:g} s)", paper_pd_scenario(pd_dur), ctx,
+            ["kp 4000 N m/rad, kd 60 N m s/rad, 1 kHz zero-order hold, 150 Hz velocity low-pass "
+             "(measurement-format.md example)."])),
+        ("free_swing", lambda: _scenario_stage(
+            "Zero-torque free swing from home (0.3 s)", free_swing(0.3), ctx,
+            ["No drive torque: total mechanical energy must stay constant."])),
+    ]
+    sections, results, failed = [], {"quick": quick, "seed": seed}, []
+    for key, fn in stages:
+        prog.note(f"stage {key}")
+        try:
+            sec, res = fn()
+        except Exception as exc:  # a failed stage keeps the others' results
+            failed.append(key)
+            sec = Section(key, [f"{type(exc).__name__}: {exc}", traceback.format_exc(limit=3)],
+                          status="failed")
+            res = {"error": f"{type(exc).__name__}: {exc}"}
+        sections.append(sec)
+        results[key] = res
+    for title, issue in PENDING:
+        sections.append(Section(title, [f"Arrives with issue #{issue}."], status="pending"))
+    results["wall_time_s"] = time.perf_counter() - t_start
+    results["failed_stages"] = failed
+    paths = write_report(out, "deltabench: D3S-800 main job", sections, results)
+    prog.note(f"report: {paths['index']}  ({results['wall_time_s']:.1f} s)")
+    return 1 if failed else 0

@@ -1,0 +1,3 @@
+from deltabench.benchmarks.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,196 @@
+"""The fast exact path: the same physics as the reference DAE in the three motor angles.
+
+Every body pose is a closed-form function of the motor angles (kernels.jet), so the
+closed-chain dynamics reduce exactly to M(q) qdd + h(q, qd) = tau with no constraint
+drift. Inverse dynamics and the regression matrix run vectorised over whole
+trajectories; forward dynamics integrates the sampled PD drive in compiled code.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .model import kernels, kinematics, mechanics
+from .model.description import RobotDescription
+from .model.effects import joint_torque
+from .model.engine import EngineError, require_same_geometry
+from .model.kinematics import KinematicsError
+from .model.scenario import PD, Kinematic, Scenario, TorqueTable, ZeroTorque
+from .model.trajectory import Trajectory
+
+# RK4 substeps per drive sample for forward dynamics. With 1 kHz samples, 4 substeps
+# (h = 0.25 ms) keep the platform error below 1e-9 m over 1 s against a DOP853 solution at
+# rtol 1e-12 (tests/test_fastpath.py::test_rk4_converges_fourth_order measures the order).
+DEFAULT_SUBSTEPS = 4
+
+
+class FastPath:
+    name = "fastpath"
+
+    def __init__(self, description: RobotDescription | None = None, substeps: int = DEFAULT_SUBSTEPS,
+                 integrator: str = "rk4", rtol: float = 1e-12, atol: float = 1e-12):
+        if integrator not in ("rk4", "DOP853", "RK45", "Radau", "LSODA"):
+            raise ValueError(f"fastpath: unknown integrator {integrator!r}")
+        if int(substeps) < 1:
+            raise ValueError("fastpath: substeps must be >= 1")
+        self.substeps, self.integrator, self.rtol, self.atol = int(substeps), integrator, rtol, atol
+        self.description = description or RobotDescription.default()
+        geo = self.description.geometry
+        self._geo, self._E, self._U = geo.kernel_array(), np.ascontiguousarray(geo.e), np.ascontiguousarray(geo.u)
+        self.set_description(self.description)
+
+    def set_description(self, description: RobotDescription) -> None:
+        require_same_geometry(self.name, self.description, description)
+        self.description = description
+        self._pi = description.standard_parameters()
+        self._g = description.gravity_vector()
+        self._joint = description.joint_effects()
+
+    # -- inverse dynamics ------------------------------------------------------------------
+    def _check(self, status, q, t, what):
+        bad = np.flatnonzero(status)
+        if bad.size:
+            n = int(bad[0])
+            when = "" if t is None else f" t = {np.atleast_1d(t)[n]:.6g} s,"
+            raise KinematicsError(f"fastpath {what}: {kinematics.STATUS_TEXT.get(int(status[n]), 'failed')}"
+                                  f" at sample {n},{when} motor angles {q[n]}")
+
+    def _motion(self, q, qd, qdd, t):
+        q = kinematics.as_samples(q, "motor angles", t)[0]
+        qd = kinematics.as_samples(qd, "motor velocities", t)[0]
+        qdd = kinematics.as_samples(qdd, "motor accelerations", t)[0]
+        if not (q.shape == qd.shape == qdd.shape):
+            raise ValueError(f"fastpath: q, qd, qdd shapes differ: {q.shape} {qd.shape} {qdd.shape}")
+        return q, qd, qdd
+
+    def generalized_forces(self, q, qd, qdd, t=None, reactions: bool = True) -> np.ndarray:
+        """(T, 12): motor torques (3), then base -> arm forces at the motor joints (3 x 3),
+        rigid bodies only (no joint effects)."""
+        q, qd, qdd = self._motion(q, qd, qdd, t)
+        nv = kernels.N_VIRTUAL if reactions else 3
+        out, st = kernels.inverse_dynamics_traj(q, qd, qdd, self._geo, self._E, self._U, self._g, self._pi, nv)
+        self._check(st, q, t, "inverse dynamics")
+        return out
+
+    def inverse_dynamics(self, q, qd, qdd, t=None) -> np.ndarray:
+        """Drive torques (T, 3) that produce the motion, joint effects included."""
+        tau = self.generalized_forces(q, qd, qdd, t, reactions=False)
+        return tau + joint_torque(self.description.effects, np.atleast_2d(qd), np.atleast_2d(qdd))
+
+    def regressor(self, q, qd, qdd, t=None, reactions: bool = False) -> np.ndarray:
+        """Y (T, 3 [+9], 40) with generalised forces = Y @ standard_parameters()."""
+        q, qd, qdd = self._motion(q, qd, qdd, t)
+        nv = kernels.N_VIRTUAL if reactions else 3
+        Y, st = kernels.regressor_traj(q, qd, qdd, self._geo, self._E, self._U, self._g, nv)
+        self._check(st, q, t, "regressor")
+        return Y
+
+    def mass_matrix(self, q) -> np.ndarray:
+        M, _, st = kernels.mass_bias(np.asarray(q, float), np.zeros(3), self._geo, self._E, self._U,
+                                     self._g, self._pi)
+        if st:
+            raise KinematicsError(f"fastpath mass matrix: {kinematics.STATUS_TEXT[st]} at {q}")
+        return M + np.diag(self._joint[0:3])
+
+    def forward_acceleration(self, q, qd, tau) -> np.ndarray:
+        a, st = kernels._fd_rhs(np.asarray(q, float), np.asarray(qd, float), np.asarray(tau, float),
+                                self._geo, self._E, self._U, self._g, self._pi, self._joint)
+        if st:
+            raise KinematicsError(f"fastpath forward dynamics: {kinematics.STATUS_TEXT[st]} at {q}")
+        return a
+
+    # -- runs --------------------------------------------------------------------------------
+    def run(self, scenario: Scenario, progress=None) -> Trajectory:
+        scenario.validate()
+        t0 = time.perf_counter()
+        t = scenario.times()
+        drive = scenario.drive
+        diag = {"integrator": None}
+        if isinstance(drive, Kinematic):
+            q, qd, qdd = scenario.reference(t)
+            diag["integrator"] = "none (closed-form kinematics)"
+            status, n_done = 0, len(t)
+        else:
+            q0, qd0 = scenario.initial_state()
+            N = len(t)
+            Ts = 1.0 / scenario.sample_rate_hz
+            zeros = np.zeros((N, 3))
+            if isinstance(drive, PD):
+                qref, qdref, _ = scenario.reference(t)
+                ff = zeros if drive.feedforward is None else np.asarray(drive.feedforward(t), float)
+                gains = (drive.kp, drive.kd, drive.filter_alpha, int(drive.counts_per_rev))
+                ext = zeros
+            elif isinstance(drive, (ZeroTorque, TorqueTable)):
+                qref = qdref = ff = zeros
+                gains = (0.0, 0.0, 1.0, 0)
+                ext = zeros if isinstance(drive, ZeroTorque) else np.ascontiguousarray(drive.tau[:N], float)
+            else:
+                raise TypeError(f"fastpath: unsupported drive {type(drive).__name__}")
+            if self.integrator == "rk4":
+                q, qd, qdd, tau_drv, status, n_done = kernels.pd_forward(
+                    q0, qd0, np.ascontiguousarray(qref), np.ascontiguousarray(qdref),
+                    np.ascontiguousarray(ff), Ts, self.substeps, *gains,
+                    self._geo, self._E, self._U, self._g, self._pi, self._joint, ext)
+                diag["integrator"] = f"rk4, {self.substeps} substeps per sample"
+            else:
+                q, qd, qdd, tau_drv, status, n_done = self._scipy_forward(
+                    q0, qd0, qref, qdref, ff + ext, Ts, gains)
+                diag["integrator"] = f"{self.integrator} rtol {self.rtol} atol {self.atol} per sample"
+        diag["wall_time_s"] = time.perf_counter() - t0
+        if progress is not None:
+            progress(1.0)
+        keep = slice(0, max(int(n_done), 1)) if status else slice(None)
+        traj = self._trajectory(scenario, t[keep], q[keep], qd[keep], qdd[keep], diag)
+        if status:
+            raise EngineError(self.name, float(t[min(int(n_done), len(t) - 1)]),
+                              kinematics.STATUS_TEXT.get(int(status), "failed"), partial=traj)
+        return traj
+
+    def _scipy_forward(self, q0, qd0, qref, qdref, ff, Ts, gains):
+        kp, kd, alpha, counts = gains
+        N = len(qref)
+        Q, QD, QDD, TAU = (np.zeros((N, 3)) for _ in range(4))
+        y = np.concatenate([q0, qd0])
+        qprev, vf = kernels.quantise(np.asarray(q0, float), counts), np.zeros(3)
+
+        for n in range(N):
+            tau, qprev, vf = kernels.pd_update(y[:3].copy(), qprev, vf, qref[n], qdref[n], ff[n],
+                                               kp, kd, alpha, counts, Ts)
+            Q[n], QD[n], TAU[n] = y[:3], y[3:], tau
+            try:
+                QDD[n] = self.forward_acceleration(y[:3], y[3:], tau)
+            except KinematicsError:
+                return Q, QD, QDD, TAU, 2, n
+            if n == N - 1:
+                break
+
+            def rhs(_, x, tau=tau):
+                return np.concatenate([x[3:], self.forward_acceleration(x[:3], x[3:], tau)])
+
+            try:
+                sol = solve_ivp(rhs, (0.0, Ts), y, method=self.integrator, rtol=self.rtol, atol=self.atol)
+            except KinematicsError:
+                return Q, QD, QDD, TAU, 2, n
+            if not sol.success:
+                return Q, QD, QDD, TAU, 2, n
+            y = sol.y[:, -1]
+        TAU_out = TAU
+        return Q, QD, QDD, TAU_out, 0, N
+
+    def _trajectory(self, scenario, t, q, qd, qdd, diag) -> Trajectory:
+        gf = self.generalized_forces(q, qd, qdd, t)
+        tau = gf[:, :3] + joint_torque(self.description.effects, qd, qdd)
+        bs = kinematics.body_states(q, qd, qdd, self.description.geometry, t)
+        kin, pot = mechanics.energy(bs, self.description)
+        diag["constraint_residual_max"] = 0.0  # closed-form kinematics: closure holds exactly
+        return Trajectory(
+            engine=self.name, scenario=scenario.describe(), t=t, q=q, qd=qd, qdd=qdd, tau=tau,
+            platform=bs.position[:, 15], platform_velocity=bs.velocity[:, 15],
+            body_position=bs.position, body_rotation=bs.rotation, body_velocity=bs.velocity,
+            body_angular_velocity=bs.angular_velocity,
+            motor_force=gf[:, 3:].reshape(-1, 3, 3),
+            base_wrench=mechanics.base_wrench(bs, self.description),
+            energy=kin + pot, diagnostics=diag)

@@ -1,0 +1,1 @@
+"""Ground floor: robot description, kinematics, scenarios, trajectories, effects."""

@@ -1,0 +1,61 @@
+"""Physics checks that hold for any engine's result, independent of how it was computed."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.integrate import simpson
+
+from . import kinematics, mechanics
+from .description import RobotDescription
+
+
+def potential_energy(theta, desc: RobotDescription) -> float:
+    bs = kinematics.body_states(np.atleast_2d(theta), geometry=desc.geometry)
+    return float(mechanics.energy(bs, desc)[1][0])
+
+
+def virtual_work_torque(desc: RobotDescription, theta=None, h: float = 1e-5) -> np.ndarray:
+    """Static holding torque tau_i = dV/dtheta_i (virtual work: tau . dtheta = dV), by a
+    4th-order central difference of the potential energy; truncation error ~h^4 V''''."""
+    th = kinematics.home_angles(desc.geometry) if theta is None else np.asarray(theta, float)
+    tau = np.zeros(3)
+    for i in range(3):
+        d = np.zeros(3)
+        d[i] = h
+        tau[i] = (-potential_energy(th + 2 * d, desc) + 8 * potential_energy(th + d, desc)
+                  - 8 * potential_energy(th - d, desc) + potential_energy(th - 2 * d, desc)) / (12 * h)
+    return tau
+
+
+def drive_work(traj) -> float:
+    """integral of sum_i tau_i thetadot_i dt (Simpson on the samples)."""
+    return float(simpson(np.sum(traj.tau * traj.qd, axis=1), x=traj.t))
+
+
+def energy_balance(traj, desc: RobotDescription | None = None) -> dict:
+    """Work of the drives against the change of total mechanical energy; the difference is
+    what friction dissipated (zero without joint effects) plus integration error."""
+    W = drive_work(traj)
+    dE = float(traj.energy[-1] - traj.energy[0])
+    return {"work_J": W, "energy_change_J": dE, "error_J": W - dE}
+
+
+def momentum_balance(traj, desc: RobotDescription) -> dict:
+    """Force of the base on the moving bodies (minus the reported base wrench) against
+    d/dt(total linear momentum) - m g, momentum from the body velocities, differentiated
+    with 4th-order central differences at interior samples."""
+    m, c, _ = mechanics.body_inertias(desc)
+    R = traj.body_rotation
+    rc = np.einsum("tbij,bj->tbi", R, c)
+    vc = traj.body_velocity + np.cross(traj.body_angular_velocity, rc)
+    p = np.einsum("b,tbi->ti", m, vc)
+    dt = np.diff(traj.t)
+    if not np.allclose(dt, dt[0], rtol=1e-9):
+        raise ValueError("momentum_balance needs uniformly sampled trajectories")
+    h = dt[0]
+    pdot = (-p[4:] + 8 * p[3:-1] - 8 * p[1:-3] + p[:-4]) / (12 * h)
+    expected = pdot - m.sum() * desc.gravity_vector()
+    reported = -traj.base_wrench[2:-2, :3]
+    err = np.abs(expected - reported)
+    return {"max_error_N": float(err.max()), "scale_N": float(np.abs(expected).max()),
+            "expected": expected, "reported": reported}

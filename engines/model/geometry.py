@@ -1,0 +1,95 @@
+"""D3S-800 geometry of spec/d3s800.md: the one place where its dimensions are written."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+GRAVITY = np.array([0.0, 0.0, -9.81])
+N_CHAINS = 3
+
+# Body indexing shared by every engine: 3 arms, 6 forearms (chain i, side j), 6 rods
+# (chain i, upper/lower), 1 platform.
+N_BODIES = 16
+KINDS = ("arm", "forearm", "rod", "platform")
+
+
+def arm_index(i: int) -> int:
+    return i
+
+
+def forearm_index(i: int, j: int) -> int:
+    return 3 + 2 * i + j
+
+
+def rod_index(i: int, lower: int) -> int:
+    return 9 + 2 * i + lower
+
+
+PLATFORM = 15
+BODY_KIND = np.array([0] * 3 + [1] * 6 + [2] * 6 + [3], dtype=np.int64)
+BODY_NAMES = tuple(
+    [f"arm{i + 1}" for i in range(3)]
+    + [f"forearm{i + 1}{'ab'[j]}" for i in range(3) for j in range(2)]
+    + [f"rod{i + 1}_{'upper' if k == 0 else 'lower'}" for i in range(3) for k in range(2)]
+    + ["platform"]
+)
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Dimensions in metres; see spec/d3s800.md for what each one measures."""
+
+    R: float = 0.125  # base radius, motor joints (paper)
+    L_arm: float = 0.370  # motor axis to elbow centre (paper)
+    L_forearm: float = 0.960  # ball centre to ball centre (paper)
+    w: float = 0.095  # spacing of the two forearms of a chain = rod length (paper)
+    r: float = 0.062  # platform radius (paper)
+    s: float = 0.050  # rod joint distance from the ball centres along the forearm (assumed)
+    home: tuple[float, float, float] = (0.0, 0.0, -0.847)  # platform centre at home (paper)
+    azimuth_deg: tuple[float, float, float] = field(default=(0.0, 120.0, 240.0))
+
+    def __post_init__(self) -> None:
+        for name in ("R", "L_arm", "L_forearm", "w", "r", "s"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v <= 0:
+                raise ValueError(f"Geometry.{name} must be a positive finite length, got {v!r}")
+        if not 2 * self.s < self.L_forearm:
+            raise ValueError(
+                f"Geometry.s = {self.s} m: the two rods would cross on a {self.L_forearm} m forearm"
+            )
+
+    @property
+    def phi(self) -> np.ndarray:
+        return np.deg2rad(np.asarray(self.azimuth_deg, dtype=float))
+
+    @property
+    def e(self) -> np.ndarray:
+        """Radial unit vectors e_i, one row per chain."""
+        p = self.phi
+        return np.stack([np.cos(p), np.sin(p), np.zeros(3)], axis=1)
+
+    @property
+    def u(self) -> np.ndarray:
+        """Motor axes u_i, one row per chain."""
+        p = self.phi
+        return np.stack([-np.sin(p), np.cos(p), np.zeros(3)], axis=1)
+
+    @property
+    def motor_joints(self) -> np.ndarray:
+        return self.R * self.e
+
+    def kernel_array(self) -> np.ndarray:
+        """Packed scalars for the compiled kernels: [R, L_arm, L_forearm, w, r, s]."""
+        return np.array([self.R, self.L_arm, self.L_forearm, self.w, self.r, self.s])
+
+    def to_dict(self) -> dict:
+        return {
+            "R": self.R, "L_arm": self.L_arm, "L_forearm": self.L_forearm, "w": self.w,
+            "r": self.r, "s": self.s, "home": list(self.home),
+            "azimuth_deg": list(self.azimuth_deg),
+        }
+
+
+D3S800 = Geometry()

@@ -1,0 +1,143 @@
+"""Closed-form kinematics of the D3S-800 (elbow-out branch), vectorised over time.
+
+Every function accepts one sample (shape (3,)) or a trajectory (shape (T, 3)), refuses
+non-finite input, and raises :class:`KinematicsError` naming the sample, its time and the
+point when a target is out of reach or singular, instead of returning NaN.
+The compiled kernels are imported on first use so that importing the ground floor stays light.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry import BODY_NAMES, D3S800, Geometry
+
+STATUS_TEXT = {1: "out of reach (no real solution)", 2: "singular closure Jacobian",
+               3: "forearm parallel to the motor axis"}
+
+
+class KinematicsError(ValueError):
+    """A configuration outside the workspace or at a singularity."""
+
+
+def _kernels():
+    from . import kernels
+    return kernels
+
+
+def as_samples(x, name: str, t=None) -> tuple[np.ndarray, bool]:
+    a = np.asarray(x, dtype=float)
+    single = a.ndim == 1
+    a = np.atleast_2d(a)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"{name}: expected shape (3,) or (T, 3), got {np.shape(x)}")
+    bad = ~np.isfinite(a).all(axis=1)
+    if bad.any():
+        n = int(np.argmax(bad))
+        raise ValueError(f"{name}: non-finite value at sample {n}{_when(t, n)}: {a[n].tolist()}")
+    return np.ascontiguousarray(a), single
+
+
+def _when(t, n) -> str:
+    if t is None:
+        return ""
+    return f" (t = {np.atleast_1d(t)[n]:.6g} s)"
+
+
+def _raise_status(status, what: str, values: np.ndarray, t=None) -> None:
+    bad = np.flatnonzero(status)
+    if bad.size:
+        n = int(bad[0])
+        raise KinematicsError(
+            f"{what}: {STATUS_TEXT.get(int(status[n]), 'failed')} at sample {n}{_when(t, n)}, "
+            f"point {np.array2string(values[n], precision=6)}"
+            + (f" ({bad.size} samples affected)" if bad.size > 1 else ""))
+
+
+def inverse(P, geometry: Geometry = D3S800, t=None) -> np.ndarray:
+    """Motor angles (rad) placing the platform centre at P (m)."""
+    P2, single = as_samples(P, "platform position", t)
+    th, st = _kernels().ik_traj(P2, geometry.kernel_array(), geometry.e)
+    _raise_status(st, "inverse kinematics", P2, t)
+    return th[0] if single else th
+
+
+def forward(theta, geometry: Geometry = D3S800, t=None) -> np.ndarray:
+    """Platform centre (m) for motor angles theta (rad)."""
+    th, single = as_samples(theta, "motor angles", t)
+    P, st = _kernels().fk_traj(th, geometry.kernel_array(), geometry.e)
+    _raise_status(st, "forward kinematics", th, t)
+    return P[0] if single else P
+
+
+def home_angles(geometry: Geometry = D3S800) -> np.ndarray:
+    return inverse(np.array(geometry.home), geometry)
+
+
+def motor_rates(P, Pd, Pdd, geometry: Geometry = D3S800, t=None):
+    """Motor angles, velocities and accelerations for a platform path and its derivatives."""
+    P2, _ = as_samples(P, "platform position", t)
+    Pd2, _ = as_samples(Pd, "platform velocity", t)
+    Pdd2, _ = as_samples(Pdd, "platform acceleration", t)
+    th = np.atleast_2d(inverse(P2, geometry, t))
+    thd, thdd, st = _kernels().motor_rates_traj(P2, Pd2, Pdd2, th, geometry.kernel_array(), geometry.e)
+    _raise_status(st, "motor rates", P2, t)
+    return th, thd, thdd
+
+
+@dataclass(frozen=True)
+class BodyStates:
+    """World-frame pose and twist of every body origin, shape (T, 16, ...)."""
+
+    position: np.ndarray
+    rotation: np.ndarray
+    velocity: np.ndarray
+    angular_velocity: np.ndarray
+    acceleration: np.ndarray
+    angular_acceleration: np.ndarray
+    names: tuple[str, ...] = BODY_NAMES
+
+
+def body_states(theta, thd=None, thdd=None, geometry: Geometry = D3S800, t=None) -> BodyStates:
+    th, _ = as_samples(theta, "motor angles", t)
+    thd = np.zeros_like(th) if thd is None else as_samples(thd, "motor velocities", t)[0]
+    thdd = np.zeros_like(th) if thdd is None else as_samples(thdd, "motor accelerations", t)[0]
+    out = _kernels().bodies_traj(th, thd, thdd, geometry.kernel_array(), geometry.e, geometry.u)
+    _raise_status(out[-1], "body kinematics", th, t)
+    return BodyStates(*out[:-1])
+
+
+def jacobian(theta, geometry: Geometry = D3S800, t=None) -> np.ndarray:
+    """J (T, 3, 3) with platform velocity = J @ motor velocity."""
+    th, single = as_samples(theta, "motor angles", t)
+    J = np.empty((th.shape[0], 3, 3))
+    for k in range(3):
+        unit = np.zeros_like(th)
+        unit[:, k] = 1.0
+        J[:, :, k] = body_states(th, unit, None, geometry, t).velocity[:, 15]
+    return J[0] if single else J
+
+
+def condition(theta, geometry: Geometry = D3S800, t=None) -> np.ndarray:
+    """2-norm condition number of the Jacobian: grows without bound at a singularity."""
+    return np.linalg.cond(np.atleast_3d(jacobian(np.atleast_2d(theta), geometry, t)))
+
+
+# Beyond this conditioning the torques needed for ordinary platform accelerations grow by
+# orders of magnitude; a scenario that goes there is refused rather than simulated.
+MAX_CONDITION = 1e3
+
+
+def check_workspace(theta, geometry: Geometry = D3S800, t=None, max_condition: float = MAX_CONDITION):
+    th, _ = as_samples(theta, "motor angles", t)
+    forward(th, geometry, t)  # reachability
+    c = condition(th, geometry, t)
+    bad = np.flatnonzero(~(c <= max_condition))
+    if bad.size:
+        n = int(bad[0])
+        raise KinematicsError(
+            f"near-singular configuration at sample {n}{_when(t, n)}: Jacobian condition "
+            f"{c[n]:.3g} > {max_condition:.3g}, motor angles {np.array2string(th[n], precision=6)} rad")
+    return c

@@ -1,0 +1,276 @@
+"""What to run: reference motions, drives and scenarios (engine independent).
+
+A *motion* gives motor angles and their first two derivatives at any time, exactly.
+A *drive* says how the motors move the robot: prescribed motion (kinematic), the sampled
+PD law of measurement-format.md, a torque table held between samples, or zero torque.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import kinematics
+from .geometry import D3S800, Geometry
+
+# Paper scenario (spec/d3s800.md): 100 mm/s along (1, 1, -1)/sqrt(3) for 3 s, quintic ramp 0.1 s.
+PAPER_SPEED = 0.100
+PAPER_DURATION = 3.0
+PAPER_RAMP = 0.1
+PAPER_DIRECTION = (1.0, 1.0, -1.0)
+
+# Drive of the measurement-format example sidecar.
+DEFAULT_KP = 4000.0  # N m/rad
+DEFAULT_KD = 60.0  # N m s/rad
+DEFAULT_DRIVE_RATE = 1000.0  # Hz
+DEFAULT_VELOCITY_CUTOFF = 150.0  # Hz
+
+
+def quintic_ramp(tau):
+    """w, dw/dtau, d2w/dtau2 of the C2 ramp 10 tau^3 - 15 tau^4 + 6 tau^5 (clipped to [0, 1])."""
+    x = np.clip(tau, 0.0, 1.0)
+    inside = (tau > 0) & (tau < 1)
+    w = 10 * x**3 - 15 * x**4 + 6 * x**5
+    dw = np.where(inside, 30 * x**2 - 60 * x**3 + 30 * x**4, 0.0)
+    ddw = np.where(inside, 60 * x - 180 * x**2 + 120 * x**3, 0.0)
+    return w, dw, ddw
+
+
+@dataclass(frozen=True)
+class PlatformLine:
+    """Straight platform path from ``start`` along ``direction`` at ``speed``; the speed rises
+    from 0 with a quintic (C2) ramp over ``ramp`` seconds (the paper's scenario)."""
+
+    start: tuple[float, float, float] = D3S800.home
+    direction: tuple[float, float, float] = PAPER_DIRECTION
+    speed: float = PAPER_SPEED
+    ramp: float = PAPER_RAMP
+    geometry: Geometry = D3S800
+
+    def platform(self, t):
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        d = np.asarray(self.direction, float)
+        d = d / np.linalg.norm(d)
+        V, Tr = self.speed, self.ramp
+        tau = t / Tr
+        x = np.clip(tau, 0, 1)
+        ramp_s = V * Tr * (2.5 * x**4 - 3 * x**5 + x**6)
+        s = np.where(t < Tr, ramp_s, 0.5 * V * Tr + V * (t - Tr))
+        w, dw, _ = quintic_ramp(tau)
+        sd = V * w
+        sdd = V * dw / Tr
+        P0 = np.asarray(self.start, float)
+        return P0 + s[:, None] * d, sd[:, None] * d, sdd[:, None] * d
+
+    def evaluate(self, t):
+        P, Pd, Pdd = self.platform(t)
+        return kinematics.motor_rates(P, Pd, Pdd, self.geometry, t=t)
+
+    def describe(self) -> dict:
+        return {"type": "platform_line", "start": list(self.start), "direction": list(self.direction),
+                "speed": self.speed, "ramp": self.ramp}
+
+
+@dataclass(frozen=True)
+class FourierMotion:
+    """Motor angles home + w(t) sum_k [a_ik sin(k w0 t) + b_ik (1 - cos(k w0 t))], with w(t) a
+    quintic fade-in over ``fade`` seconds so the robot starts at rest (C2)."""
+
+    a: tuple = ((0.10, 0.04, 0.02), (-0.06, 0.08, 0.03), (0.05, -0.05, 0.04))
+    b: tuple = ((0.04, -0.02, 0.01), (0.03, 0.02, -0.02), (-0.05, 0.03, 0.02))
+    base_frequency: float = 0.8  # Hz
+    fade: float = 0.2
+    center: tuple | None = None  # default: home angles
+    geometry: Geometry = D3S800
+
+    @classmethod
+    def random(cls, seed: int, amplitude: float = 0.08, harmonics: int = 3,
+               base_frequency: float = 0.8, **kw) -> "FourierMotion":
+        rng = np.random.default_rng(seed)
+        scale = amplitude / np.arange(1, harmonics + 1)
+        a = rng.uniform(-1, 1, (3, harmonics)) * scale
+        b = rng.uniform(-1, 1, (3, harmonics)) * scale
+        return cls(tuple(map(tuple, a)), tuple(map(tuple, b)), base_frequency, **kw)
+
+    def evaluate(self, t):
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        a = np.asarray(self.a, float)
+        b = np.asarray(self.b, float)
+        k = np.arange(1, a.shape[1] + 1) * 2 * np.pi * self.base_frequency
+        ph = t[:, None] * k[None, :]
+        s, c = np.sin(ph), np.cos(ph)
+        f = s @ a.T + (1 - c) @ b.T
+        fd = (c * k) @ a.T + (s * k) @ b.T
+        fdd = (-s * k**2) @ a.T + (c * k**2) @ b.T
+        w, dw, ddw = quintic_ramp(t / self.fade)
+        w, dw, ddw = w[:, None], dw[:, None] / self.fade, ddw[:, None] / self.fade**2
+        center = np.asarray(self.center if self.center is not None
+                            else kinematics.home_angles(self.geometry), float)
+        return center + w * f, dw * f + w * fd, ddw * f + 2 * dw * fd + w * fdd
+
+    def describe(self) -> dict:
+        return {"type": "fourier", "a": [list(r) for r in self.a], "b": [list(r) for r in self.b],
+                "base_frequency": self.base_frequency, "fade": self.fade}
+
+
+@dataclass(frozen=True)
+class Hold:
+    """Constant motor angles (default: home)."""
+
+    angles: tuple | None = None
+    geometry: Geometry = D3S800
+
+    def evaluate(self, t):
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        q = np.asarray(self.angles if self.angles is not None
+                       else kinematics.home_angles(self.geometry), float)
+        z = np.zeros((t.size, 3))
+        return q + z, z, z.copy()
+
+    def describe(self) -> dict:
+        return {"type": "hold", "angles": None if self.angles is None else list(self.angles)}
+
+
+@dataclass(frozen=True)
+class Kinematic:
+    """Prescribed motor angles; engines return the torques that produce them."""
+
+    motion: object
+
+    def describe(self) -> dict:
+        return {"type": "kinematic", "motion": self.motion.describe()}
+
+
+@dataclass(frozen=True)
+class PD:
+    """Sampled PD drive (measurement-format.md): tau = kp (qref - q) + kd (qdref - qd) + ff,
+    computed at each sample from the encoder reading, zero-order hold between samples;
+    qd is the backward difference of q through a first-order low-pass (``cutoff_hz``)."""
+
+    motion: object
+    kp: float = DEFAULT_KP
+    kd: float = DEFAULT_KD
+    rate_hz: float = DEFAULT_DRIVE_RATE
+    cutoff_hz: float | None = DEFAULT_VELOCITY_CUTOFF
+    counts_per_rev: int = 0  # 0: the drive reads the exact angle
+    feedforward: object = None  # None, or callable t -> (T, 3) torque added to the PD law
+
+    @property
+    def filter_alpha(self) -> float:
+        if self.cutoff_hz is None:
+            return 1.0
+        return float(1.0 - np.exp(-2 * np.pi * self.cutoff_hz / self.rate_hz))
+
+    def describe(self) -> dict:
+        return {"type": "pd", "kp": self.kp, "kd": self.kd, "rate_hz": self.rate_hz,
+                "velocity_filter": None if self.cutoff_hz is None else
+                {"type": "lowpass1", "cutoff_hz": self.cutoff_hz},
+                "counts_per_rev": self.counts_per_rev, "motion": self.motion.describe(),
+                "feedforward": None if self.feedforward is None else repr(self.feedforward)}
+
+
+@dataclass(frozen=True)
+class TorqueTable:
+    """Motor torques given at a fixed rate, held between samples (open-loop replay)."""
+
+    tau: np.ndarray = field(repr=False)
+    rate_hz: float = DEFAULT_DRIVE_RATE
+
+    def describe(self) -> dict:
+        return {"type": "torque_table", "rate_hz": self.rate_hz, "samples": int(len(self.tau))}
+
+
+@dataclass(frozen=True)
+class ZeroTorque:
+    def describe(self) -> dict:
+        return {"type": "zero_torque"}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A run: drive, duration, output rate and initial state (default: home at rest, or the
+    start of the motion for a kinematic drive)."""
+
+    name: str
+    duration: float
+    drive: object
+    output_rate_hz: float = 1000.0
+    initial_angles: tuple | None = None
+    initial_velocities: tuple | None = None
+    geometry: Geometry = D3S800
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(f"scenario {self.name}: duration must be positive, got {self.duration!r}")
+        if not (np.isfinite(self.output_rate_hz) and self.output_rate_hz > 0):
+            raise ValueError(f"scenario {self.name}: output_rate_hz must be positive")
+
+    @property
+    def sample_rate_hz(self) -> float:
+        """Rate of the returned samples: the drive rate for sampled drives."""
+        if isinstance(self.drive, (PD, TorqueTable)):
+            return float(self.drive.rate_hz)
+        return float(self.output_rate_hz)
+
+    def times(self) -> np.ndarray:
+        n = int(round(self.duration * self.sample_rate_hz))
+        return np.arange(n + 1) / self.sample_rate_hz
+
+    def initial_state(self):
+        if self.initial_angles is not None:
+            q0 = np.asarray(self.initial_angles, float)
+            qd0 = np.zeros(3) if self.initial_velocities is None else np.asarray(self.initial_velocities, float)
+        elif isinstance(self.drive, (Kinematic, PD)):
+            q, qd, _ = self.drive.motion.evaluate(np.array([0.0]))
+            q0, qd0 = q[0], qd[0]
+        else:
+            q0, qd0 = kinematics.home_angles(self.geometry), np.zeros(3)
+        kinematics.check_workspace(q0, self.geometry, t=np.array([0.0]))
+        return q0, qd0
+
+    def reference(self, t=None):
+        """(q, qd, qdd) of the drive's motion at the sample times (kinematic and PD drives)."""
+        t = self.times() if t is None else t
+        return self.drive.motion.evaluate(t)
+
+    def validate(self) -> None:
+        """Refuse a scenario whose reference leaves the workspace or nears a singularity."""
+        self.initial_state()
+        if isinstance(self.drive, (Kinematic, PD)):
+            t = self.times()
+            q, _, _ = self.reference(t)
+            kinematics.check_workspace(q, self.geometry, t=t)
+        if isinstance(self.drive, TorqueTable):
+            tau = np.asarray(self.drive.tau, float)
+            need = len(self.times())
+            if tau.ndim != 2 or tau.shape[1] != 3 or len(tau) < need:
+                raise ValueError(f"scenario {self.name}: torque table needs shape (>= {need}, 3), "
+                                 f"got {tau.shape}")
+            if not np.isfinite(tau).all():
+                raise ValueError(f"scenario {self.name}: torque table has non-finite values")
+
+    def describe(self) -> dict:
+        return {"name": self.name, "duration": self.duration, "sample_rate_hz": self.sample_rate_hz,
+                "drive": self.drive.describe(),
+                "initial_angles": None if self.initial_angles is None else list(self.initial_angles)}
+
+
+def paper_scenario(duration: float = PAPER_DURATION, rate_hz: float = 1000.0) -> Scenario:
+    return Scenario("paper", duration, Kinematic(PlatformLine()), output_rate_hz=rate_hz)
+
+
+def paper_pd_scenario(duration: float = PAPER_DURATION, **pd) -> Scenario:
+    return Scenario("paper_pd", duration, PD(PlatformLine(), **pd))
+
+
+def free_swing(duration: float = 0.3, rate_hz: float = 1000.0) -> Scenario:
+    return Scenario("free_swing", duration, ZeroTorque(), output_rate_hz=rate_hz)
+
+
+def exciting_scenario(duration: float = 3.0, rate_hz: float = 1000.0, motion=None) -> Scenario:
+    return Scenario("exciting", duration, Kinematic(motion or FourierMotion()), output_rate_hz=rate_hz)
+
+
+SCENARIOS = {"paper": paper_scenario, "paper_pd": paper_pd_scenario, "free_swing": free_swing,
+             "exciting": exciting_scenario}

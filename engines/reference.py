@@ -1,0 +1,651 @@
+"""Reference engine: the paper's Lagrange multibody DAE in redundant body coordinates.
+
+Each of the 16 moving bodies has 7 coordinates, its centre of mass r and the Euler
+parameters p of its frame (the paper's ZZZ Euler angles are singular at the home
+orientation). The joints of the paper's Table 1 (3 motor revolutes, 12 spherical joints,
+12 rod revolutes; the base is ground) and the 16 Euler-parameter normalisations form
+Phi(q) = 0; the augmented system (paper Eq. 4)
+
+    [ M(q)   Phi_q^T ] [ qdd    ]   [ Q(q, qd) + Q_v(q, qd) ]
+    [ Phi_q  0       ] [ lambda ] = [ gamma(q, qd, t)      ]
+
+with the quadratic-velocity vector Q_v = [0, 8 G(pd)^T J' G(pd) p] (Eq. 5) gives the
+accelerations and multipliers; reactions follow from the multipliers (Eq. 6).
+
+Redundancy. Table 1 holds 18 redundant constraint equations (111 joint equations remove
+only 93 freedoms). Their multipliers are not unique: we keep a maximal independent subset
+of rows, chosen once at assembly by a greedy rank test in a fixed priority order
+(normalisation, motor revolutes, spherical joints, then rod revolutes), and give the 18
+dropped rows zero multipliers: one of the equally valid multiplier sets. Accelerations,
+and every determinate reaction (motor torques, motor-revolute forces, total base wrench),
+do not depend on that choice; the motor-revolute moments about axes normal to the motor
+axis do (spec/d3s800.md). ``multipliers="minimum_norm"`` solves the full system by least
+squares instead, the other natural choice; tests compare the two.
+
+Integration: the index-3 DAE is integrated as an ODE in (q, qd) with an error-controlled
+Runge-Kutta method (DOP853 by default; ``method`` accepts any scipy solve_ivp method,
+LSODA gives an Adams method like the paper's ode113) between output/drive samples; at
+each sample the state is projected onto the position and velocity constraint manifolds
+(post-stabilisation), so the residual the run reports is that after projection.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.linalg as sla
+from scipy.integrate import solve_ivp
+from threadpoolctl import threadpool_limits
+
+from .model import kernels, kinematics
+from .model.description import RobotDescription
+from .model.effects import joint_array
+from .model.engine import EngineError, require_same_geometry
+from .model.geometry import N_BODIES, PLATFORM, arm_index, forearm_index, rod_index
+from .model.mechanics import body_inertias
+from .model.scenario import PD, Kinematic, Scenario, TorqueTable, ZeroTorque
+from .model.trajectory import Trajectory
+
+NQ = 7 * N_BODIES
+GROUND = -1
+ZHAT = np.array([0.0, 0.0, 1.0])
+
+
+# --- Euler parameters --------------------------------------------------------------------
+def rot(p):
+    """A_h(p) (..., 3, 3): the rotation matrix as a homogeneous quadratic in p (equal to the
+    usual one on |p| = 1), so that d2/dt2 (A s) = A_s(p) pdd + 2 A_h(pd) s exactly."""
+    e0, e1, e2, e3 = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
+    A = np.empty(p.shape[:-1] + (3, 3))
+    A[..., 0, 0] = e0 * e0 + e1 * e1 - e2 * e2 - e3 * e3
+    A[..., 1, 1] = e0 * e0 - e1 * e1 + e2 * e2 - e3 * e3
+    A[..., 2, 2] = e0 * e0 - e1 * e1 - e2 * e2 + e3 * e3
+    A[..., 0, 1] = 2 * (e1 * e2 - e0 * e3)
+    A[..., 1, 0] = 2 * (e1 * e2 + e0 * e3)
+    A[..., 0, 2] = 2 * (e1 * e3 + e0 * e2)
+    A[..., 2, 0] = 2 * (e1 * e3 - e0 * e2)
+    A[..., 1, 2] = 2 * (e2 * e3 - e0 * e1)
+    A[..., 2, 1] = 2 * (e2 * e3 + e0 * e1)
+    return A
+
+
+def rot_jac(p, s):
+    """d(A_h(p) s)/dp (..., 3, 4)."""
+    e0 = p[..., 0:1]
+    e = p[..., 1:4]
+    es = np.sum(e * s, axis=-1)[..., None, None]
+    J = np.empty(p.shape[:-1] + (3, 4))
+    J[..., :, 0] = 2 * e0 * s + 2 * np.cross(e, s)
+    eye = np.eye(3)
+    J[..., :, 1:] = (-2 * s[..., :, None] * e[..., None, :] + 2 * es * eye
+                     + 2 * e[..., :, None] * s[..., None, :] + 2 * e0[..., None] * _skew(s))
+    return J
+
+
+def _skew(v):
+    """-[v]x, so that S @ e = e x v (the derivative of e x v with respect to e)."""
+    S = np.zeros(v.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2] = v[..., 2], -v[..., 1]
+    S[..., 1, 0], S[..., 1, 2] = -v[..., 2], v[..., 0]
+    S[..., 2, 0], S[..., 2, 1] = v[..., 1], -v[..., 0]
+    return S
+
+
+def gmat(p):
+    """G(p) (..., 3, 4): body angular velocity omega' = 2 G(p) pd."""
+    e0, e1, e2, e3 = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
+    G = np.empty(p.shape[:-1] + (3, 4))
+    G[..., 0, :] = np.stack([-e1, e0, e3, -e2], axis=-1)
+    G[..., 1, :] = np.stack([-e2, -e3, e0, e1], axis=-1)
+    G[..., 2, :] = np.stack([-e3, e2, -e1, e0], axis=-1)
+    return G
+
+
+def quat_from_matrix(R):
+    from scipy.spatial.transform import Rotation
+
+    x = Rotation.from_matrix(R).as_quat()  # scalar last
+    p = np.concatenate([x[..., 3:], x[..., :3]], axis=-1)
+    return p * np.sign(p[..., :1] + (p[..., :1] == 0))
+
+
+# --- joints ------------------------------------------------------------------------------
+class JointSet:
+    """Table 1 of the paper as arrays of point (3-row) and perpendicularity (1-row)
+    constraints, each tagged with the joint it belongs to, in the priority order used to
+    pick independent rows."""
+
+    def __init__(self, geometry):
+        th0 = kinematics.home_angles(geometry)
+        bs = kinematics.body_states(th0, geometry=geometry)
+        pos, R = bs.position[0], bs.rotation[0]
+        g = geometry
+        E, U = g.e, g.u
+
+        def local(b, x):
+            return R[b].T @ (x - pos[b])
+
+        def ldir(b, d):
+            return R[b].T @ d
+
+        self.points = []  # (joint, bi, s_i (origin frame), bj, s_j or world point)
+        self.dots = []  # (joint, bi, h_i local, bj, f_j local or world vector)
+        self.joints = []  # (name, kind)
+        b_ = kernels.elbows(th0, g.kernel_array(), E)
+        P = pos[PLATFORM]
+        for i in range(3):
+            a = g.R * E[i]
+            j = self._joint(f"motor{i + 1}", "revolute")
+            self.points.append((j, arm_index(i), local(arm_index(i), a), GROUND, a))
+            h = ldir(arm_index(i), U[i])
+            self.dots.append((j, arm_index(i), h, GROUND, E[i].copy()))
+            self.dots.append((j, arm_index(i), h, GROUND, ZHAT.copy()))
+        self.n_motor_joints = 3
+        for i in range(3):
+            for side, sg in enumerate((-0.5, 0.5)):
+                f = forearm_index(i, side)
+                up = b_[i] + sg * g.w * U[i]
+                lo = P + g.r * E[i] + sg * g.w * U[i]
+                j = self._joint(f"ball_upper{i + 1}{'ab'[side]}", "spherical")
+                self.points.append((j, arm_index(i), local(arm_index(i), up), f, local(f, up)))
+                j = self._joint(f"ball_lower{i + 1}{'ab'[side]}", "spherical")
+                self.points.append((j, f, local(f, lo), PLATFORM, local(PLATFORM, lo)))
+        for i in range(3):
+            v = (P + g.r * E[i] - b_[i]) / g.L_forearm
+            n = np.cross(v, U[i])
+            n /= np.linalg.norm(n)
+            perp1 = U[i] - (U[i] @ n) * n
+            perp1 /= np.linalg.norm(perp1)
+            perp2 = np.cross(n, perp1)
+            for lower in (0, 1):
+                rod = rod_index(i, lower)
+                for side, sg in enumerate((-0.5, 0.5)):
+                    f = forearm_index(i, side)
+                    ball = b_[i] + sg * g.w * U[i]
+                    x = ball + (g.L_forearm - g.s if lower else g.s) * v
+                    j = self._joint(f"rod{i + 1}{'ul'[lower]}{'ab'[side]}", "revolute")
+                    self.points.append((j, rod, local(rod, x), f, local(f, x)))
+                    hr = ldir(rod, n)
+                    self.dots.append((j, rod, hr, f, ldir(f, perp1)))
+                    self.dots.append((j, rod, hr, f, ldir(f, perp2)))
+        self.home_pos, self.home_R, self.home_angles = pos, R, th0
+
+    def _joint(self, name, kind):
+        self.joints.append((name, kind))
+        return len(self.joints) - 1
+
+
+class ReferenceDAE:
+    name = "reference"
+
+    def __init__(self, description: RobotDescription | None = None, method: str = "DOP853",
+                 rtol: float = 1e-10, atol: float = 1e-12, projection_tol: float = 1e-13,
+                 multipliers: str = "independent_rows", max_step: float = np.inf,
+                 residual_limit: float = 1e-6):
+        if multipliers not in ("independent_rows", "minimum_norm"):
+            raise ValueError("reference: multipliers must be 'independent_rows' or 'minimum_norm'")
+        self.method, self.rtol, self.atol = method, rtol, atol
+        self.projection_tol, self.multipliers, self.max_step = projection_tol, multipliers, max_step
+        self.residual_limit = residual_limit
+        self.description = description or RobotDescription.default()
+        self.joints = JointSet(self.description.geometry)
+        self._setup_tables()
+        self.set_description(self.description)
+        self._select_rows()
+
+    # -- assembly ---------------------------------------------------------------------------
+    def _setup_tables(self):
+        J = self.joints
+        pts, dts = J.points, J.dots
+        self._pj = np.array([p[0] for p in pts])
+        self._pi_ = np.array([p[1] for p in pts])
+        self._pbj = np.array([p[3] for p in pts])
+        self._ps_i0 = np.array([p[2] for p in pts])  # body-origin frame
+        self._ps_j0 = np.array([p[4] for p in pts])  # body-origin frame, or world if ground
+        self._dj = np.array([d[0] for d in dts])
+        self._di = np.array([d[1] for d in dts])
+        self._dbj = np.array([d[3] for d in dts])
+        self._dh = np.array([d[2] for d in dts])
+        self._df = np.array([d[4] for d in dts])
+        self.n_point, self.n_dot = len(pts), len(dts)
+        # row layout: normalisation (16), then per joint in order its point rows and dot rows
+        order = []
+        for jid in range(len(J.joints)):
+            for k in np.flatnonzero(self._pj == jid):
+                order += [("p", k, c) for c in range(3)]
+            for k in np.flatnonzero(self._dj == jid):
+                order.append(("d", k, 0))
+        self._row_order = order
+        self.n_rows_full = N_BODIES + len(order)
+
+    def _full_rows_index(self):
+        """Map from (point rows 3k+c | dot rows) stacked as in _assemble to the row order."""
+        idx = []
+        for kind, k, c in self._row_order:
+            idx.append(N_BODIES + (3 * k + c if kind == "p" else 3 * self.n_point + k))
+        return np.array(idx)
+
+    def _select_rows(self):
+        q0, _ = self._home_state(self.description)
+        _, Jfull, _ = self._assemble(q0, np.zeros(NQ), None, full=True)
+        order = np.concatenate([np.arange(N_BODIES), self._full_rows_index()])
+        basis = np.zeros((0, NQ))
+        keep = []
+        for r in order:
+            row = Jfull[r]
+            res = row - basis.T @ (basis @ row)
+            res = res - basis.T @ (basis @ res)
+            nr = np.linalg.norm(res)
+            if nr > 1e-9 * max(np.linalg.norm(row), 1.0):
+                basis = np.vstack([basis, res / nr])
+                keep.append(r)
+        self._keep = np.array(sorted(keep))
+        self.n_redundant = len(order) - len(keep)
+        self.dof = NQ - len(keep)
+        dropped = sorted(set(order) - set(keep))
+        self.dropped_rows = [self._describe_row(r) for r in dropped]
+
+    def _describe_row(self, r):
+        if r < N_BODIES:
+            return f"normalisation of body {r}"
+        r -= N_BODIES
+        if r < 3 * self.n_point:
+            k, c = divmod(r, 3)
+            return f"{self.joints.joints[self._pj[k]][0]} point {'xyz'[c]}"
+        k = r - 3 * self.n_point
+        return f"{self.joints.joints[self._dj[k]][0]} axis"
+
+    def set_description(self, description: RobotDescription) -> None:
+        require_same_geometry(self.name, self.description, description)
+        self.description = description
+        m, c, I = body_inertias(description)
+        self._m, self._c, self._J = m, c, I
+        self._g = description.gravity_vector()
+        self._joint_fx = joint_array(description.effects)
+        # joint vectors from the centre of mass, body axes
+        self._ps_i = self._ps_i0 - c[self._pi_]
+        sj = self._ps_j0.copy()
+        mask = self._pbj != GROUND
+        sj[mask] -= c[self._pbj[mask]]
+        self._ps_j = sj
+        self._Mr = np.repeat(m, 3)
+
+    def _home_state(self, desc, theta=None, thd=None):
+        m, c, _ = body_inertias(desc)
+        geo = desc.geometry
+        th = kinematics.home_angles(geo) if theta is None else np.asarray(theta, float)
+        thd = np.zeros(3) if thd is None else np.asarray(thd, float)
+        bs = kinematics.body_states(th, thd, geometry=geo)
+        R, pos, vel, w = bs.rotation[0], bs.position[0], bs.velocity[0], bs.angular_velocity[0]
+        p = quat_from_matrix(R)
+        rc = np.einsum("bij,bj->bi", R, c)
+        r = pos + rc
+        rd = vel + np.cross(w, rc)
+        wb = np.einsum("bji,bj->bi", R, w)  # body frame
+        pd = 0.5 * np.einsum("bji,bj->bi", gmat(p), wb)  # pd = 1/2 G^T omega'
+        q = np.concatenate([r, p], axis=1).ravel()
+        qd = np.concatenate([rd, pd], axis=1).ravel()
+        return q, qd
+
+    def _assemble(self, q, qd, drive, full=False):
+        """Phi, Phi_q, gamma (and Phi_t) for the kept rows (or all rows with full=True),
+        followed by the three driving rows when ``drive`` = (theta_r, thd_r, thdd_r)."""
+        Q = q.reshape(N_BODIES, 7)
+        QD = qd.reshape(N_BODIES, 7)
+        r, p = Q[:, :3], Q[:, 3:]
+        rd, pd = QD[:, :3], QD[:, 3:]
+        A = rot(p)
+        Ad = rot(pd)
+        nrow = N_BODIES + 3 * self.n_point + self.n_dot
+        Jm = np.zeros((nrow, NQ))
+        gam = np.zeros(nrow)
+        phi = np.zeros(nrow)
+        bidx = np.arange(N_BODIES)
+        phi[:N_BODIES] = np.sum(p * p, axis=1) - 1.0
+        for c in range(4):
+            Jm[bidx, 7 * bidx + 3 + c] = 2 * p[:, c]
+        gam[:N_BODIES] = -2 * np.sum(pd * pd, axis=1)
+        # point constraints
+        bi, bj = self._pi_, self._pbj
+        si, sj = self._ps_i, self._ps_j
+        gj = bj == GROUND
+        bjc = np.where(gj, 0, bj)
+        xi = r[bi] + np.einsum("kab,kb->ka", A[bi], si)
+        xj = np.where(gj[:, None], sj, r[bjc] + np.einsum("kab,kb->ka", A[bjc], sj))
+        Ji = rot_jac(p[bi], si)
+        Jj = rot_jac(p[bjc], sj)
+        qi = 2 * np.einsum("kab,kb->ka", Ad[bi], si)
+        qj = np.where(gj[:, None], 0.0, 2 * np.einsum("kab,kb->ka", Ad[bjc], sj))
+        base = N_BODIES
+        for c in range(3):
+            rows = base + 3 * np.arange(self.n_point) + c
+            phi[rows] = xi[:, c] - xj[:, c]
+            gam[rows] = -(qi[:, c] - qj[:, c])
+            Jm[rows, 7 * bi + c] = 1.0
+            for k in range(4):
+                Jm[rows, 7 * bi + 3 + k] += Ji[:, c, k]
+            ng = ~gj
+            Jm[rows[ng], 7 * bj[ng] + c] -= 1.0
+            for k in range(4):
+                Jm[rows[ng], 7 * bj[ng] + 3 + k] -= Jj[ng, c, k]
+        # perpendicularity constraints
+        di, dj = self._di, self._dbj
+        dg = dj == GROUND
+        djc = np.where(dg, 0, dj)
+        a = np.einsum("kab,kb->ka", A[di], self._dh)
+        b = np.where(dg[:, None], self._df, np.einsum("kab,kb->ka", A[djc], self._df))
+        Ja = rot_jac(p[di], self._dh)
+        Jb = rot_jac(p[djc], self._df)
+        ad = np.einsum("kab,kb->ka", Ja, pd[di])
+        bd = np.where(dg[:, None], 0.0, np.einsum("kab,kb->ka", Jb, pd[djc]))
+        add = 2 * np.einsum("kab,kb->ka", Ad[di], self._dh)
+        bdd = np.where(dg[:, None], 0.0, 2 * np.einsum("kab,kb->ka", Ad[djc], self._df))
+        rows = base + 3 * self.n_point + np.arange(self.n_dot)
+        phi[rows] = np.sum(a * b, axis=1)
+        gam[rows] = -(np.sum(add * b, axis=1) + 2 * np.sum(ad * bd, axis=1) + np.sum(a * bdd, axis=1))
+        gi = np.einsum("ka,kab->kb", b, Ja)
+        gjv = np.einsum("ka,kab->kb", a, Jb)
+        for k in range(4):
+            Jm[rows, 7 * di + 3 + k] += gi[:, k]
+            ng = ~dg
+            Jm[rows[ng], 7 * dj[ng] + 3 + k] += gjv[ng, k]
+        if not full:
+            phi, Jm, gam = phi[self._keep], Jm[self._keep], gam[self._keep]
+        phit = np.zeros(len(phi))
+        if drive is not None:
+            thr, thdr, thddr = drive
+            E = self.description.geometry.e
+            rows_phi, rows_J, rows_g, rows_t = [], [], [], []
+            x1 = np.array([1.0, 0.0, 0.0])
+            for i in range(3):
+                b_ = arm_index(i)
+                s, c = np.sin(thr[i]), np.cos(thr[i])
+                n = -s * E[i] - c * ZHAT
+                dn = -c * E[i] + s * ZHAT
+                nd = thdr[i] * dn
+                ndd = thddr[i] * dn + thdr[i] ** 2 * (s * E[i] + c * ZHAT)
+                ax = A[b_] @ x1
+                Jx = rot_jac(p[b_], x1)
+                axd = Jx @ pd[b_]
+                row = np.zeros(NQ)
+                row[7 * b_ + 3: 7 * b_ + 7] = n @ Jx
+                rows_J.append(row)
+                rows_phi.append(ax @ n)
+                rows_t.append(ax @ nd)
+                rows_g.append(-(2 * (Ad[b_] @ x1) @ n + 2 * axd @ nd + ax @ ndd))
+            phi = np.concatenate([phi, rows_phi])
+            Jm = np.vstack([Jm, rows_J])
+            gam = np.concatenate([gam, rows_g])
+            phit = np.concatenate([phit, rows_t])
+        return phi, Jm, gam if drive is None else (gam, phit)
+
+    def _mass_and_forces(self, q, qd, tau_motor):
+        Q = q.reshape(N_BODIES, 7)
+        QD = qd.reshape(N_BODIES, 7)
+        p, pd = Q[:, 3:], QD[:, 3:]
+        G = gmat(p)
+        Gd = gmat(pd)
+        M = np.zeros((NQ, NQ))
+        Mp = 4 * np.einsum("bki,bkl,blj->bij", G, self._J, G)
+        F = np.zeros((N_BODIES, 7))
+        F[:, :3] = self._m[:, None] * self._g
+        Fp = 8 * np.einsum("bki,bkl,blj,bj->bi", Gd, self._J, Gd, p)
+        if tau_motor is not None:
+            A = rot(p[:3])
+            U = self.description.geometry.u
+            nb = np.einsum("bji,bj->bi", A, tau_motor[:, None] * U)  # body-frame torque
+            Fp[:3] += 2 * np.einsum("bji,bj->bi", G[:3], nb)
+        F[:, 3:] = Fp
+        for b in range(N_BODIES):
+            o = 7 * b
+            M[o:o + 3, o:o + 3] = self._m[b] * np.eye(3)
+            M[o + 3:o + 7, o + 3:o + 7] = Mp[b]
+        return M, F.ravel()
+
+    def _arm_rates(self, q, qd):
+        """Motor angles and velocities read from the arms' coordinates."""
+        Q = q.reshape(N_BODIES, 7)
+        QD = qd.reshape(N_BODIES, 7)
+        E, U = self.description.geometry.e, self.description.geometry.u
+        A = rot(Q[:3, 3:])
+        xa = A[:, :, 0]
+        th = np.arctan2(-xa[:, 2], np.sum(xa * E, axis=1))
+        wb = 2 * np.einsum("bij,bj->bi", gmat(Q[:3, 3:]), QD[:3, 3:])
+        w = np.einsum("bij,bj->bi", A, wb)
+        return th, np.sum(w * U, axis=1)
+
+    def _friction(self, thd):
+        fx = self._joint_fx
+        return fx[3:6] * thd + fx[6:9] * np.tanh(thd / fx[9])
+
+    def _solve(self, q, qd, t, mode, tau):
+        """Accelerations and multipliers. mode 'kinematic' uses the driving rows with the
+        reference at t; otherwise tau (3,) is the drive torque (friction taken off here)."""
+        if mode == "kinematic":
+            phi, Jm, (gam, _) = self._assemble(q, qd, self._ref(t))
+            M, F = self._mass_and_forces(q, qd, None)
+        else:
+            phi, Jm, gam = self._assemble(q, qd, None)
+            _, thd = self._arm_rates(q, qd)
+            M, F = self._mass_and_forces(q, qd, tau - self._friction(thd))
+        m = Jm.shape[0]
+        K = np.zeros((NQ + m, NQ + m))
+        K[:NQ, :NQ] = M
+        K[:NQ, NQ:] = Jm.T
+        K[NQ:, :NQ] = Jm
+        rhs = np.concatenate([F, gam])
+        if self.multipliers == "independent_rows":
+            # LU with partial pivoting: ~3x faster here than solve(), which also estimates
+            # the condition number on every call
+            x = sla.lu_solve(sla.lu_factor(K, check_finite=False), rhs, check_finite=False)
+        else:
+            x = self._min_norm(q, qd, t, mode, tau, M, F)
+            return x[:NQ], x[NQ:], Jm
+        return x[:NQ], x[NQ:], Jm
+
+    def _min_norm(self, q, qd, t, mode, tau, M, F):
+        """Least-squares multipliers over the full, rank-deficient row set."""
+        if mode == "kinematic":
+            phi, Jm, (gam, _) = self._assemble(q, qd, self._ref(t), full=True)
+        else:
+            phi, Jm, gam = self._assemble(q, qd, None, full=True)
+        m = Jm.shape[0]
+        K = np.zeros((NQ + m, NQ + m))
+        K[:NQ, :NQ] = M
+        K[:NQ, NQ:] = Jm.T
+        K[NQ:, :NQ] = Jm
+        x = sla.lstsq(K, np.concatenate([F, gam]), cond=1e-12)[0]
+        self._last_full_J = Jm
+        return x
+
+    # -- post-stabilisation ---------------------------------------------------------------
+    def _project(self, q, qd, t, mode):
+        drive = self._ref(t) if mode == "kinematic" else None
+        for it in range(20):
+            phi, Jm, _ = self._assemble(q, qd, drive)
+            res = np.abs(phi).max()
+            if res < self.projection_tol:
+                break
+            q = q - Jm.T @ sla.cho_solve(sla.cho_factor(Jm @ Jm.T), phi)
+        phi, Jm, g = self._assemble(q, qd, drive)
+        phit = g[1] if drive is not None else 0.0
+        qd = qd - Jm.T @ sla.cho_solve(sla.cho_factor(Jm @ Jm.T), Jm @ qd + phit)
+        phi_full, Jfull, _ = self._assemble(q, qd, drive, full=True)
+        vres = Jfull @ qd + (np.concatenate([np.zeros(len(phi_full) - 3), phit[-3:]]) if drive is not None else 0.0)
+        return q, qd, float(np.abs(phi_full).max()), float(np.abs(vres).max())
+
+    # -- runs -------------------------------------------------------------------------------
+    def _ref(self, t):
+        q, qd, qdd = self._motion.evaluate(np.array([t]))
+        return q[0], qd[0], qdd[0]
+
+    def run(self, scenario: Scenario, progress=None) -> Trajectory:
+        # The 221 x 221 solves are too small for threaded BLAS: one thread is ~3x faster
+        # here than two, whose workers sleep and wake between calls.
+        with threadpool_limits(1, user_api="blas"):
+            return self._run(scenario, progress)
+
+    def _run(self, scenario: Scenario, progress) -> Trajectory:
+        scenario.validate()
+        wall0 = time.perf_counter()
+        drive = scenario.drive
+        t = scenario.times()
+        N = len(t)
+        mode = "kinematic" if isinstance(drive, Kinematic) else "torque"
+        self._motion = getattr(drive, "motion", None)
+        q0a, qd0a = scenario.initial_state()
+        q, qd = self._home_state(self.description, q0a, qd0a)
+        out = {k: np.zeros((N, 3)) for k in ("q", "qd", "qdd", "tau", "P", "Pd")}
+        out["state"] = np.zeros((N, NQ))
+        out["stated"] = np.zeros((N, NQ))
+        out["force"] = np.zeros((N, 3, 3))
+        out["moment"] = np.zeros((N, 3, 3))
+        out["energy"] = np.zeros(N)
+        res_pos, res_vel = np.zeros(N), np.zeros(N)
+        nfev = 0
+        if isinstance(drive, PD):
+            qref, qdref, _ = scenario.reference(t)
+            ff = np.zeros((N, 3)) if drive.feedforward is None else np.asarray(drive.feedforward(t))
+            qprev, vf = None, np.zeros(3)
+        err = None
+        n_done = 0
+        for n in range(N):
+            q, qd, res_pos[n], res_vel[n] = self._project(q, qd, t[n], mode)
+            th, thd = self._arm_rates(q, qd)
+            if isinstance(drive, PD):
+                if qprev is None:
+                    qprev = kernels.quantise(th, int(drive.counts_per_rev))
+                tau, qprev, vf = kernels.pd_update(th, qprev, vf, qref[n], qdref[n], ff[n], drive.kp,
+                                                   drive.kd, drive.filter_alpha, int(drive.counts_per_rev),
+                                                   1.0 / drive.rate_hz)
+            elif isinstance(drive, TorqueTable):
+                tau = np.asarray(drive.tau[n], float)
+            elif isinstance(drive, ZeroTorque):
+                tau = np.zeros(3)
+            elif mode == "kinematic":
+                tau = None
+            else:
+                raise TypeError(f"reference: unsupported drive {type(drive).__name__}")
+            qdd, lam, Jm = self._solve(q, qd, t[n], mode, tau)
+            tau_out, F, Mom = self._reactions(q, qd, lam, Jm, mode, tau, thd)
+            self._record(out, n, q, qd, qdd, th, thd, tau_out, F, Mom)
+            n_done = n + 1
+            if progress is not None:
+                progress(n_done / N)
+            if res_pos[n] > self.residual_limit:
+                err = EngineError(self.name, t[n], "constraint drift past the bound", res_pos[n])
+                break
+            if n == N - 1:
+                break
+
+            def rhs(tt, y, tau=tau):
+                a, _, _ = self._solve(y[:NQ], y[NQ:], tt, mode, tau)
+                return np.concatenate([y[NQ:], a])
+
+            try:
+                sol = solve_ivp(rhs, (t[n], t[n + 1]), np.concatenate([q, qd]), method=self.method,
+                                rtol=self.rtol, atol=self.atol, max_step=self.max_step)
+            except (np.linalg.LinAlgError, sla.LinAlgError) as exc:
+                err = EngineError(self.name, t[n], f"singular augmented matrix ({exc})")
+                break
+            nfev += sol.nfev
+            if not sol.success:
+                err = EngineError(self.name, t[n], f"integrator: {sol.message}")
+                break
+            q, qd = sol.y[:NQ, -1], sol.y[NQ:, -1]
+        keep = slice(0, n_done)
+        diag = {"method": self.method, "rtol": self.rtol, "atol": self.atol,
+                "multipliers": self.multipliers, "redundant_constraints": self.n_redundant,
+                "dof": self.dof, "nfev": int(nfev),
+                "constraint_residual_max": float(res_pos[keep].max()),
+                "velocity_residual_max": float(res_vel[keep].max()),
+                "wall_time_s": time.perf_counter() - wall0}
+        traj = self._trajectory(scenario, t[keep], {k: v[keep] for k, v in out.items()}, diag)
+        if err is not None:
+            err.partial = traj
+            raise err
+        return traj
+
+    def _reactions(self, q, qd, lam, Jm, mode, tau, thd):
+        """Motor torque, base -> arm force and moment (about the motor joint) per chain."""
+        Q = q.reshape(N_BODIES, 7)
+        if self.multipliers == "minimum_norm":
+            Jm = self._last_full_J
+            rowsets = self._motor_rows_full()
+        else:
+            rowsets = self._motor_rows_kept()
+        geo = self.description.geometry
+        F = np.zeros((3, 3))
+        Mom = np.zeros((3, 3))
+        taus = np.zeros(3)
+        for i in range(3):
+            rows = list(rowsets[i])
+            if mode == "kinematic":
+                rows.append(Jm.shape[0] - 3 + i)
+            b = arm_index(i)
+            gen = -(Jm[rows, 7 * b:7 * b + 7].T @ lam[rows])
+            p = Q[b, 3:]
+            A = rot(p)
+            n_com = A @ (0.5 * gmat(p) @ gen[3:])
+            F[i] = gen[:3]
+            s = A @ (-self._c[b])  # COM -> motor joint (body origin)
+            Mom[i] = n_com - np.cross(s, F[i])
+            if mode == "kinematic":
+                taus[i] = Mom[i] @ geo.u[i] + self._friction(thd)[i]
+            else:
+                taus[i] = tau[i]
+                Mom[i] += (tau[i] - self._friction(thd)[i]) * geo.u[i]
+        return taus, F, Mom
+
+    def _motor_rows_kept(self):
+        if not hasattr(self, "_mrk"):
+            full = self._motor_rows_full()
+            pos = {r: k for k, r in enumerate(self._keep)}
+            self._mrk = [[pos[r] for r in rows if r in pos] for rows in full]
+        return self._mrk
+
+    def _motor_rows_full(self):
+        rows = []
+        for i in range(3):
+            rr = [N_BODIES + 3 * k + c for k in np.flatnonzero(self._pj == i) for c in range(3)]
+            rr += [N_BODIES + 3 * self.n_point + k for k in np.flatnonzero(self._dj == i)]
+            rows.append(rr)
+        return rows
+
+    def _record(self, out, n, q, qd, qdd, th, thd, tau, F, Mom):
+        Q = q.reshape(N_BODIES, 7)
+        QD = qd.reshape(N_BODIES, 7)
+        QDD = qdd.reshape(N_BODIES, 7)
+        out["state"][n], out["stated"][n] = q, qd
+        out["q"][n], out["qd"][n], out["tau"][n] = th, thd, tau
+        # motor acceleration from the arm's angular acceleration: omega' = 2 G pd
+        A = rot(Q[:3, 3:])
+        wdb = 2 * np.einsum("bij,bj->bi", gmat(Q[:3, 3:]), QDD[:3, 3:])
+        out["qdd"][n] = np.sum(np.einsum("bij,bj->bi", A, wdb) * self.description.geometry.u, axis=1)
+        rp = Q[PLATFORM, :3] - rot(Q[PLATFORM, 3:]) @ self._c[PLATFORM]
+        out["P"][n] = rp
+        out["Pd"][n] = QD[PLATFORM, :3]
+        out["force"][n], out["moment"][n] = F, Mom
+        wb = 2 * np.einsum("bij,bj->bi", gmat(Q[:, 3:]), QD[:, 3:])
+        kin = 0.5 * np.sum(self._m * np.sum(QD[:, :3] ** 2, axis=1)) + 0.5 * np.einsum("bi,bij,bj->", wb, self._J, wb)
+        out["energy"][n] = kin - np.sum(self._m * (Q[:, :3] @ self._g))
+
+    def _trajectory(self, scenario, t, o, diag):
+        geo = self.description.geometry
+        Q = o["state"].reshape(len(t), N_BODIES, 7)
+        QD = o["stated"].reshape(len(t), N_BODIES, 7)
+        R = rot(Q[..., 3:])
+        origin = Q[..., :3] - np.einsum("tbij,bj->tbi", R, self._c)
+        wb = 2 * np.einsum("tbij,tbj->tbi", gmat(Q[..., 3:]), QD[..., 3:])
+        w = np.einsum("tbij,tbj->tbi", R, wb)
+        vel = QD[..., :3] - np.cross(w, np.einsum("tbij,bj->tbi", R, self._c))
+        F, Mom = o["force"], o["moment"]
+        a = geo.R * geo.e
+        base = -np.concatenate([F.sum(axis=1), (np.cross(a[None], F) + Mom).sum(axis=1)], axis=1)
+        normal = np.stack([np.einsum("tij,ij->ti", Mom, geo.e), Mom[..., 2]], axis=-1)
+        return Trajectory(
+            engine=self.name, scenario=scenario.describe(), t=t, q=o["q"], qd=o["qd"], qdd=o["qdd"],
+            tau=o["tau"], platform=o["P"], platform_velocity=o["Pd"], body_position=origin,
+            body_rotation=R, body_velocity=vel, body_angular_velocity=w, motor_force=F,
+            base_wrench=base, motor_moment_normal=normal, energy=o["energy"], diagnostics=diag)

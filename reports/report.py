@@ -1,0 +1,129 @@
+"""Reports: one structured content, rendered as self-contained HTML, Markdown and JSON.
+
+A report holds only numbers from the results it is given (computed in that run) and says
+which machine and which package versions produced them.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import os
+import platform
+import time
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+
+from deltabench.engines.model.files import atomic_write_json, atomic_write_text
+
+PACKAGES = ("deltabench", "numpy", "scipy", "numba", "matplotlib", "exudyn", "pybullet",
+            "cadquery", "trimesh", "dask", "distributed")
+
+
+def provenance() -> dict:
+    versions = {}
+    for p in PACKAGES:
+        try:
+            versions[p] = metadata.version(p)
+        except metadata.PackageNotFoundError:
+            versions[p] = None
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"date": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "python": platform.python_version(),
+            "platform": platform.platform(), "cpu": cpu, "cores": os.cpu_count(), "versions": versions}
+
+
+@dataclass
+class Table:
+    headers: list
+    rows: list
+    caption: str = ""
+
+
+@dataclass
+class Section:
+    title: str
+    text: list = field(default_factory=list)  # paragraphs (plain text)
+    tables: list = field(default_factory=list)
+    figures: list = field(default_factory=list)  # paths
+    status: str = "ok"  # ok | failed | pending
+
+
+def _fmt(x) -> str:
+    if isinstance(x, float):
+        if x == 0:
+            return "0"
+        a = abs(x)
+        return f"{x:.3e}" if (a < 1e-3 or a >= 1e5) else f"{x:.6g}"
+    return str(x)
+
+
+def to_markdown(title: str, sections: list[Section], prov: dict, base: Path) -> str:
+    out = [f"# {title}", "", f"Produced {prov['date']} on {prov['cpu']} ({prov['cores']} cores), "
+           f"Python {prov['python']}; " + ", ".join(f"{k} {v}" for k, v in prov["versions"].items() if v), ""]
+    for s in sections:
+        mark = {"ok": "", "failed": " (FAILED)", "pending": " (not yet available)"}[s.status]
+        out += [f"## {s.title}{mark}", ""]
+        for p in s.text:
+            out += [p, ""]
+        for t in s.tables:
+            if t.caption:
+                out += [f"*{t.caption}*", ""]
+            out.append("| " + " | ".join(map(str, t.headers)) + " |")
+            out.append("|" + "---|" * len(t.headers))
+            for r in t.rows:
+                out.append("| " + " | ".join(_fmt(x) for x in r) + " |")
+            out.append("")
+        for f in s.figures:
+            rel = os.path.relpath(f, base)
+            out += [f"![{Path(f).stem}]({rel})", ""]
+    return "\n".join(out)
+
+
+def to_html(title: str, sections: list[Section], prov: dict) -> str:
+    e = html.escape
+    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{e(title)}</title>",
+             "<style>body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}"
+             "table{border-collapse:collapse;margin:0.5em 0 1em}td,th{border:1px solid #bbb;padding:3px 8px;"
+             "font-size:13px;text-align:right}th{background:#eee}td:first-child{text-align:left}"
+             "img{max-width:100%;border:1px solid #ddd;margin:0.3em 0}.failed{color:#b00}.pending{color:#888}"
+             "caption{caption-side:top;font-style:italic;text-align:left}</style></head><body>",
+             f"<h1>{e(title)}</h1>",
+             f"<p>Produced {e(prov['date'])} on {e(str(prov['cpu']))} ({prov['cores']} cores), Python "
+             f"{e(prov['python'])}; " + e(", ".join(f"{k} {v}" for k, v in prov["versions"].items() if v)) + "</p>"]
+    for s in sections:
+        mark = {"ok": "", "failed": " (FAILED)", "pending": " (not yet available)"}[s.status]
+        parts.append(f"<h2 class='{s.status}'>{e(s.title)}{mark}</h2>")
+        for p in s.text:
+            parts.append(f"<p>{e(p)}</p>")
+        for t in s.tables:
+            parts.append("<table>" + (f"<caption>{e(t.caption)}</caption>" if t.caption else ""))
+            parts.append("<tr>" + "".join(f"<th>{e(str(h))}</th>" for h in t.headers) + "</tr>")
+            for r in t.rows:
+                parts.append("<tr>" + "".join(f"<td>{e(_fmt(x))}</td>" for x in r) + "</tr>")
+            parts.append("</table>")
+        for f in s.figures:
+            data = base64.b64encode(Path(f).read_bytes()).decode()
+            parts.append(f"<figure><img alt='{e(Path(f).stem)}' src='data:image/png;base64,{data}'/>"
+                         f"<figcaption>{e(Path(f).stem)}</figcaption></figure>")
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
+def write_report(out, title: str, sections: list[Section], results: dict) -> dict:
+    out = Path(out)
+    prov = provenance()
+    results = {**results, "provenance": prov,
+               "stages": {s.title: s.status for s in sections}}
+    return {
+        "results": atomic_write_json(out / "results.json", results),
+        "summary": atomic_write_text(out / "summary.md", to_markdown(title, sections, prov, out)),
+        "index": atomic_write_text(out / "index.html", to_html(title, sections, prov)),
+    }
