@@ -89,7 +89,7 @@ def _scenario_stage(title, scenario, ctx, text):
     res = {"scenario": scenario.describe(), "engines": {}}
     rows = []
     for tr in trajs:
-        eb = checks.energy_balance(tr)
+        eb = checks.energy_balance(tr, ctx['engine'][tr.engine].description)
         tr.save(out)
         entry = {"energy_balance": eb, "wall_time_s": tr.diagnostics.get("wall_time_s"),
                  "diagnostics": tr.diagnostics, "final_platform_m": tr.platform[-1].tolist()}

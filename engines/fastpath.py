@@ -21,22 +21,23 @@ from .model.kinematics import KinematicsError
 from .model.scenario import PD, Kinematic, Scenario, TorqueTable, ZeroTorque
 from .model.trajectory import Trajectory
 
-# RK4 substeps per drive sample for forward dynamics. With 1 kHz samples, 4 substeps
-# (h = 0.25 ms) keep the platform error below 1e-9 m over 1 s against a DOP853 solution at
-# rtol 1e-12 (tests/test_fastpath.py::test_rk4_converges_fourth_order measures the order).
-DEFAULT_SUBSTEPS = 4
+# Largest RK4 step. Within a zero-order-hold interval the torque is constant, so the ODE
+# between samples carries no controller stiffness: one 1 ms step per 1 kHz sample puts the
+# platform within 3e-15 m of DOP853 at rtol 1e-13 over 1 s of the PD scenario, and a free
+# swing within 2e-11 m (error falls 16x per halving: tests/test_fastpath.py measures it).
+DEFAULT_MAX_STEP = 1e-3
 
 
 class FastPath:
     name = "fastpath"
 
-    def __init__(self, description: RobotDescription | None = None, substeps: int = DEFAULT_SUBSTEPS,
+    def __init__(self, description: RobotDescription | None = None, max_step: float = DEFAULT_MAX_STEP,
                  integrator: str = "rk4", rtol: float = 1e-12, atol: float = 1e-12):
         if integrator not in ("rk4", "DOP853", "RK45", "Radau", "LSODA"):
             raise ValueError(f"fastpath: unknown integrator {integrator!r}")
-        if int(substeps) < 1:
-            raise ValueError("fastpath: substeps must be >= 1")
-        self.substeps, self.integrator, self.rtol, self.atol = int(substeps), integrator, rtol, atol
+        if not max_step > 0:
+            raise ValueError("fastpath: max_step must be positive")
+        self.max_step, self.integrator, self.rtol, self.atol = float(max_step), integrator, rtol, atol
         self.description = description or RobotDescription.default()
         geo = self.description.geometry
         self._geo, self._E, self._U = geo.kernel_array(), np.ascontiguousarray(geo.e), np.ascontiguousarray(geo.u)
@@ -130,11 +131,12 @@ class FastPath:
             else:
                 raise TypeError(f"fastpath: unsupported drive {type(drive).__name__}")
             if self.integrator == "rk4":
+                nsub = max(1, int(np.ceil(Ts / self.max_step - 1e-9)))
                 q, qd, qdd, tau_drv, status, n_done = kernels.pd_forward(
                     q0, qd0, np.ascontiguousarray(qref), np.ascontiguousarray(qdref),
-                    np.ascontiguousarray(ff), Ts, self.substeps, *gains,
+                    np.ascontiguousarray(ff), Ts, nsub, *gains,
                     self._geo, self._E, self._U, self._g, self._pi, self._joint, ext)
-                diag["integrator"] = f"rk4, {self.substeps} substeps per sample"
+                diag["integrator"] = f"rk4, {nsub} steps of {Ts / nsub:.3g} s per sample"
             else:
                 q, qd, qdd, tau_drv, status, n_done = self._scipy_forward(
                     q0, qd0, qref, qdref, ff + ext, Ts, gains)
@@ -142,6 +144,13 @@ class FastPath:
         diag["wall_time_s"] = time.perf_counter() - t0
         if progress is not None:
             progress(1.0)
+        if not status and not isinstance(drive, Kinematic):
+            # the closed-form reduction takes the lower forward-kinematics solution, which
+            # jumps at a platform singularity: stop there instead of returning a jump
+            _, pl = kinematics.singularity_measures(q, self.description.geometry, t)
+            bad = np.flatnonzero(pl < kinematics.MIN_PLATFORM_MEASURE)
+            if bad.size:
+                status, n_done = 4, int(bad[0])
         keep = slice(0, max(int(n_done), 1)) if status else slice(None)
         traj = self._trajectory(scenario, t[keep], q[keep], qd[keep], qdd[keep], diag)
         if status:

@@ -52,6 +52,11 @@ GROUND = -1
 ZHAT = np.array([0.0, 0.0, 1.0])
 
 
+class _Stalled(Exception):
+    def __init__(self, t):
+        self.t = t
+
+
 # --- Euler parameters --------------------------------------------------------------------
 def rot(p):
     """A_h(p) (..., 3, 3): the rotation matrix as a homogeneous quadratic in p (equal to the
@@ -182,12 +187,15 @@ class ReferenceDAE:
     def __init__(self, description: RobotDescription | None = None, method: str = "DOP853",
                  rtol: float = 1e-10, atol: float = 1e-12, projection_tol: float = 1e-13,
                  multipliers: str = "independent_rows", max_step: float = np.inf,
-                 residual_limit: float = 1e-6):
+                 residual_limit: float = 1e-6, max_nfev_per_segment: int = 3000):
         if multipliers not in ("independent_rows", "minimum_norm"):
             raise ValueError("reference: multipliers must be 'independent_rows' or 'minimum_norm'")
         self.method, self.rtol, self.atol = method, rtol, atol
         self.projection_tol, self.multipliers, self.max_step = projection_tol, multipliers, max_step
         self.residual_limit = residual_limit
+        # Near the stretched-chain boundary the integrator's steps collapse; a bounded
+        # number of evaluations per output/drive segment turns that into an EngineError.
+        self.max_nfev_per_segment = int(max_nfev_per_segment)
         self.description = description or RobotDescription.default()
         self.joints = JointSet(self.description.geometry)
         self._setup_tables()
@@ -539,7 +547,12 @@ class ReferenceDAE:
             if n == N - 1:
                 break
 
+            count = [0]
+
             def rhs(tt, y, tau=tau):
+                count[0] += 1
+                if count[0] > self.max_nfev_per_segment:
+                    raise _Stalled(tt)
                 a, _, _ = self._solve(y[:NQ], y[NQ:], tt, mode, tau)
                 return np.concatenate([y[NQ:], a])
 
@@ -548,6 +561,12 @@ class ReferenceDAE:
                                 rtol=self.rtol, atol=self.atol, max_step=self.max_step)
             except (np.linalg.LinAlgError, sla.LinAlgError) as exc:
                 err = EngineError(self.name, t[n], f"singular augmented matrix ({exc})")
+                break
+            except _Stalled as exc:
+                err = EngineError(self.name, exc.t, f"integrator stalled: more than "
+                                  f"{self.max_nfev_per_segment} evaluations between samples "
+                                  f"{t[n]:.6g} and {t[n + 1]:.6g} s (near a singular configuration?)",
+                                  res_pos[n])
                 break
             nfev += sol.nfev
             if not sol.success:

@@ -27,17 +27,45 @@ def virtual_work_torque(desc: RobotDescription, theta=None, h: float = 1e-5) -> 
     return tau
 
 
+SAMPLED_DRIVES = ("pd", "torque_table")
+
+
 def drive_work(traj) -> float:
-    """integral of sum_i tau_i thetadot_i dt (Simpson on the samples)."""
+    """integral of sum_i tau_i thetadot_i dt. A sampled drive holds tau_n over
+    [t_n, t_n+1), so its work is exactly sum_n tau_n . (q_n+1 - q_n); a smooth torque is
+    integrated with Simpson's rule on the samples."""
+    if traj.scenario.get("drive", {}).get("type") in SAMPLED_DRIVES:
+        return float(np.sum(traj.tau[:-1] * np.diff(traj.q, axis=0)))
     return float(simpson(np.sum(traj.tau * traj.qd, axis=1), x=traj.t))
 
 
 def energy_balance(traj, desc: RobotDescription | None = None) -> dict:
     """Work of the drives against the change of total mechanical energy; the difference is
-    what friction dissipated (zero without joint effects) plus integration error."""
+    what friction dissipated (zero without joint effects) plus integration error.
+    ``relative_error`` is relative to the largest kinetic energy reached."""
     W = drive_work(traj)
     dE = float(traj.energy[-1] - traj.energy[0])
-    return {"work_J": W, "energy_change_J": dE, "error_J": W - dE}
+    scale = None
+    if desc is not None and traj.body_velocity is not None:
+        from .kinematics import BodyStates
+
+        z = np.zeros_like(traj.body_velocity)
+        bs = BodyStates(traj.body_position, traj.body_rotation, traj.body_velocity,
+                        traj.body_angular_velocity, z, z)
+        scale = float(mechanics.energy(bs, desc)[0].max())
+    return {"work_J": W, "energy_change_J": dE, "error_J": W - dE,
+            "max_kinetic_J": scale,
+            "relative_error": None if not scale else abs(W - dE) / scale,
+            "energy_drift_J": float(np.abs(traj.energy - traj.energy[0]
+                                           - _cumulative_work(traj)).max())}
+
+
+def _cumulative_work(traj) -> np.ndarray:
+    if traj.scenario.get("drive", {}).get("type") in SAMPLED_DRIVES:
+        return np.concatenate([[0.0], np.cumsum(np.sum(traj.tau[:-1] * np.diff(traj.q, axis=0), axis=1))])
+    from scipy.integrate import cumulative_simpson
+
+    return cumulative_simpson(np.sum(traj.tau * traj.qd, axis=1), x=traj.t, initial=0.0)
 
 
 def momentum_balance(traj, desc: RobotDescription) -> dict:

@@ -22,7 +22,7 @@ Singular or out-of-reach configurations return a non-zero status instead of NaN:
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 PARAMS_PER_KIND = 10
 N_KIND = 4
@@ -52,6 +52,14 @@ def _tmul(R, v):
     for k in range(3):
         out[k] = R[0, k] * v[0] + R[1, k] * v[1] + R[2, k] * v[2]
     return out
+
+
+@njit(cache=True, inline="always")
+def _tmul3(R, v):
+    """R^T v, v a tuple."""
+    return (R[0, 0] * v[0] + R[1, 0] * v[1] + R[2, 0] * v[2],
+            R[0, 1] * v[0] + R[1, 1] * v[1] + R[2, 1] * v[2],
+            R[0, 2] * v[0] + R[1, 2] * v[1] + R[2, 2] * v[2])
 
 
 @njit(cache=True)
@@ -142,190 +150,296 @@ def fk_sample(theta, geo, E):
     return P2, 0
 
 
-@njit(cache=True)
-def _unit_jet(m, md, mdd):
-    """n = m/|m| with its first and second time derivatives."""
-    s = np.sqrt(_dot(m, m))
-    n = m / s
-    sd = _dot(n, md)
-    nd = (md - n * sd) / s
-    sdd = _dot(nd, md) + _dot(n, mdd)
-    ndd = (mdd - 2.0 * nd * sd - n * sdd) / s
-    return n, nd, ndd, s
+# Small vectors are tuples (stack values in compiled code): the kinematics below would
+# otherwise spend most of its time allocating 3-element arrays.
+@njit(cache=True, inline="always")
+def _v(a):
+    return (a[0], a[1], a[2])
 
 
-@njit(cache=True)
-def _rates(R, Rd, Rdd):
-    """Angular velocity and acceleration (world) from a frame and its derivatives:
-    omega = 1/2 sum_k r_k × r_k', alpha = 1/2 sum_k r_k × r_k'' (columns r_k)."""
-    w = np.zeros(3)
-    a = np.zeros(3)
-    for k in range(3):
-        w += 0.5 * _cross(R[:, k], Rd[:, k])
-        a += 0.5 * _cross(R[:, k], Rdd[:, k])
+@njit(cache=True, inline="always")
+def _add(a, b):
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+
+
+@njit(cache=True, inline="always")
+def _sub(a, b):
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+@njit(cache=True, inline="always")
+def _mul(s, a):
+    return (s * a[0], s * a[1], s * a[2])
+
+
+@njit(cache=True, inline="always")
+def _axpy(s, a, b):
+    """s a + b"""
+    return (s * a[0] + b[0], s * a[1] + b[1], s * a[2] + b[2])
+
+
+@njit(cache=True, inline="always")
+def _tcross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+@njit(cache=True, inline="always")
+def _put(out, k, a):
+    out[k, 0] = a[0]
+    out[k, 1] = a[1]
+    out[k, 2] = a[2]
+
+
+@njit(cache=True, inline="always")
+def _put_frame(Rm, k, c0, c1, c2):
+    for r in range(3):
+        Rm[k, r, 0] = c0[r]
+        Rm[k, r, 1] = c1[r]
+        Rm[k, r, 2] = c2[r]
+
+
+@njit(cache=True, inline="always")
+def _rates(c0, c1, c2, d0, d1, d2, dd0, dd1, dd2):
+    """Angular velocity and acceleration (world) of the frame with columns c_k:
+    omega = 1/2 sum_k c_k x c_k', alpha = 1/2 sum_k c_k x c_k''."""
+    w = _mul(0.5, _add(_add(_tcross(c0, d0), _tcross(c1, d1)), _tcross(c2, d2)))
+    a = _mul(0.5, _add(_add(_tcross(c0, dd0), _tcross(c1, dd1)), _tcross(c2, dd2)))
     return w, a
 
 
 @njit(cache=True)
-def jet(theta, thd, thdd, apd, apdd, P, geo, E, U):
-    """Pose, velocity and acceleration of the origin and frame of all 16 bodies.
+def _inv3(A):
+    """Inverse by the adjugate; returns (inverse, determinant)."""
+    c00 = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
+    c01 = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
+    c02 = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
+    det = A[0, 0] * c00 + A[0, 1] * c01 + A[0, 2] * c02
+    inv = np.zeros((3, 3))
+    if det == 0.0:
+        return inv, det
+    inv[0, 0] = c00 / det
+    inv[1, 0] = c01 / det
+    inv[2, 0] = c02 / det
+    inv[0, 1] = (A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]) / det
+    inv[1, 1] = (A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]) / det
+    inv[2, 1] = (A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]) / det
+    inv[0, 2] = (A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]) / det
+    inv[1, 2] = (A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]) / det
+    inv[2, 2] = (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]) / det
+    return inv, det
 
-    theta, thd, thdd: motor angle and its derivatives (3,); apd, apdd: velocity and
-    acceleration of the three motor pivots (3, 3), zero for the real robot and unit
-    vectors when a partial velocity for a pivot reaction is wanted; P: platform centre
-    consistent with theta (fk_sample). Returns (pos, Rm, vel, omg, acc, alp, Pd, Pdd, status).
+
+@njit(cache=True)
+def jet_multi(theta, THD, THDD, APD, APDD, P, geo, E, U):
+    """Pose of all 16 bodies at motor angles theta, and their velocities and accelerations
+    for K sets of input rates at once (the pose-dependent part is computed once).
+
+    THD, THDD (K, 3): motor angle rates; APD, APDD (K, 3, 3): velocity and acceleration of
+    the three motor pivots, zero for the real robot and unit vectors when a partial
+    velocity for a pivot reaction is wanted; P: platform centre consistent with theta
+    (fk_sample). Returns (pos, Rm, vel, omg, acc, alp, Pd, Pdd, status) with pos (16, 3),
+    Rm (16, 3, 3) and the rates (K, 16, 3), Pd and Pdd (K, 3).
     """
     R, La, Lf, w, r, s = geo[0], geo[1], geo[2], geo[3], geo[4], geo[5]
+    K = THD.shape[0]
     pos = np.zeros((16, 3))
     Rm = np.zeros((16, 3, 3))
-    vel = np.zeros((16, 3))
-    omg = np.zeros((16, 3))
-    acc = np.zeros((16, 3))
-    alp = np.zeros((16, 3))
-    zhat = np.array([0.0, 0.0, 1.0])
+    vel = np.zeros((K, 16, 3))
+    omg = np.zeros((K, 16, 3))
+    acc = np.zeros((K, 16, 3))
+    alp = np.zeros((K, 16, 3))
+    Pd = np.zeros((K, 3))
+    Pdd = np.zeros((K, 3))
+    zhat = (0.0, 0.0, 1.0)
     b = np.empty((3, 3))
-    bd = np.empty((3, 3))
-    bdd = np.empty((3, 3))
     D = np.empty((3, 3))
-    rhs = np.empty(3)
+    T1 = np.empty((3, 3))
+    T2 = np.empty((3, 3))
+    Pv = _v(P)
     for i in range(3):
         c, sn = np.cos(theta[i]), np.sin(theta[i])
-        e = E[i]
-        u = U[i]
-        xa = c * e - sn * zhat
-        za = sn * e + c * zhat
-        t1 = La * (-sn * e - c * zhat)
-        t2 = -La * xa
-        a = R * e
-        for k in range(3):
-            b[i, k] = a[k] + La * xa[k]
-            bd[i, k] = apd[i, k] + thd[i] * t1[k]
-            bdd[i, k] = apdd[i, k] + thdd[i] * t1[k] + thd[i] * thd[i] * t2[k]
-            D[i, k] = P[k] + r * e[k] - b[i, k]
-        ia = i
-        pos[ia] = a
-        vel[ia] = apd[i]
-        acc[ia] = apdd[i]
-        for k in range(3):
-            Rm[ia, k, 0] = xa[k]
-            Rm[ia, k, 1] = u[k]
-            Rm[ia, k, 2] = za[k]
-        omg[ia] = thd[i] * u
-        alp[ia] = thdd[i] * u
-        rhs[i] = _dot(D[i], bd[i])
-    Pd, det = _solve3(D, rhs)
-    scale = Lf * Lf * Lf
-    if abs(det) < SINGULAR_TOL * scale:
-        return pos, Rm, vel, omg, acc, alp, Pd, Pd, 2
-    for i in range(3):
-        rel = Pd - bd[i]
-        rhs[i] = _dot(D[i], bdd[i]) - _dot(rel, rel)
-    Pdd, det = _solve3(D, rhs)
-    pos[15] = P
-    vel[15] = Pd
-    acc[15] = Pdd
+        e = _v(E[i])
+        u = _v(U[i])
+        xa = _sub(_mul(c, e), _mul(sn, zhat))
+        za = _add(_mul(sn, e), _mul(c, zhat))
+        a = _mul(R, e)
+        bi = _axpy(La, xa, a)
+        _put(b, i, bi)
+        _put(D, i, _sub(_axpy(r, e, Pv), bi))
+        _put(T1, i, _mul(La, _sub(_mul(-sn, e), _mul(c, zhat))))
+        _put(T2, i, _mul(-La, xa))
+        _put(pos, i, a)
+        _put_frame(Rm, i, xa, u, za)
+    Dinv, det = _inv3(D)
+    if abs(det) < SINGULAR_TOL * Lf * Lf * Lf:
+        return pos, Rm, vel, omg, acc, alp, Pd, Pdd, 2
+    _put(pos, 15, Pv)
     for k in range(3):
         Rm[15, k, k] = 1.0
+    inv = 1.0 / Lf
+    # pose-dependent forearm and rod frames
+    V_ = np.empty((3, 3))
+    N_ = np.empty((3, 3))
+    X_ = np.empty((3, 3))
+    NY = np.empty((3, 3))
+    SM = np.empty(3)
     for i in range(3):
-        u = U[i]
-        v = D[i] / Lf
-        vd = (Pd - bd[i]) / Lf
-        vdd = (Pdd - bdd[i]) / Lf
-        m = _cross(v, u)
-        if np.sqrt(_dot(m, m)) < SINGULAR_TOL:
+        u = _v(U[i])
+        v = _mul(inv, _v(D[i]))
+        m = _tcross(v, u)
+        sm = np.sqrt(_dot(m, m))
+        if sm < SINGULAR_TOL:
             return pos, Rm, vel, omg, acc, alp, Pd, Pdd, 3
-        n, nd, ndd, _ = _unit_jet(m, _cross(vd, u), _cross(vdd, u))
-        x = _cross(v, n)
-        xd = _cross(vd, n) + _cross(v, nd)
-        xdd = _cross(vdd, n) + 2.0 * _cross(vd, nd) + _cross(v, ndd)
-        Rf = np.empty((3, 3))
-        Rfd = np.empty((3, 3))
-        Rfdd = np.empty((3, 3))
-        for k in range(3):
-            Rf[k, 0], Rf[k, 1], Rf[k, 2] = x[k], v[k], n[k]
-            Rfd[k, 0], Rfd[k, 1], Rfd[k, 2] = xd[k], vd[k], nd[k]
-            Rfdd[k, 0], Rfdd[k, 1], Rfdd[k, 2] = xdd[k], vdd[k], ndd[k]
-        wf, af = _rates(Rf, Rfd, Rfdd)
-        ny = _cross(n, u)
-        nyd = _cross(nd, u)
-        nydd = _cross(ndd, u)
-        Rr = np.empty((3, 3))
-        Rrd = np.zeros((3, 3))
-        Rrdd = np.zeros((3, 3))
-        for k in range(3):
-            Rr[k, 0], Rr[k, 1], Rr[k, 2] = u[k], ny[k], n[k]
-            Rrd[k, 1], Rrd[k, 2] = nyd[k], nd[k]
-            Rrdd[k, 1], Rrdd[k, 2] = nydd[k], ndd[k]
-        wr, ar = _rates(Rr, Rrd, Rrdd)
+        n = _mul(1.0 / sm, m)
+        x = _tcross(v, n)
+        ny = _tcross(n, u)
+        _put(V_, i, v)
+        _put(N_, i, n)
+        _put(X_, i, x)
+        _put(NY, i, ny)
+        SM[i] = sm
+        bi = _v(b[i])
         for j in range(2):
             f = 3 + 2 * i + j
             sg = -0.5 * w if j == 0 else 0.5 * w
-            pos[f] = b[i] + sg * u + 0.5 * Lf * v
-            vel[f] = bd[i] + 0.5 * Lf * vd
-            acc[f] = bdd[i] + 0.5 * Lf * vdd
-            Rm[f] = Rf
-            omg[f] = wf
-            alp[f] = af
+            _put(pos, f, _axpy(0.5 * Lf, v, _axpy(sg, u, bi)))
+            _put_frame(Rm, f, x, v, n)
         for kk in range(2):
             rr = 9 + 2 * i + kk
-            ds = s if kk == 0 else Lf - s
-            pos[rr] = b[i] + ds * v
-            vel[rr] = bd[i] + ds * vd
-            acc[rr] = bdd[i] + ds * vdd
-            Rm[rr] = Rr
-            omg[rr] = wr
-            alp[rr] = ar
+            _put(pos, rr, _axpy(s if kk == 0 else Lf - s, v, bi))
+            _put_frame(Rm, rr, u, ny, n)
+    bd = np.empty((3, 3))
+    bdd = np.empty((3, 3))
+    rhs = np.empty(3)
+    for kd in range(K):
+        thd = THD[kd]
+        thdd = THDD[kd]
+        for i in range(3):
+            t1 = _v(T1[i])
+            bdi = _axpy(thd[i], t1, _v(APD[kd, i]))
+            bddi = _axpy(thd[i] * thd[i], _v(T2[i]), _axpy(thdd[i], t1, _v(APDD[kd, i])))
+            _put(bd, i, bdi)
+            _put(bdd, i, bddi)
+            rhs[i] = _dot(D[i], bdi)
+            u = _v(U[i])
+            _put(vel[kd], i, _v(APD[kd, i]))
+            _put(acc[kd], i, _v(APDD[kd, i]))
+            _put(omg[kd], i, _mul(thd[i], u))
+            _put(alp[kd], i, _mul(thdd[i], u))
+        Pdv = (_dot(Dinv[0], rhs), _dot(Dinv[1], rhs), _dot(Dinv[2], rhs))
+        for i in range(3):
+            rel = _sub(Pdv, _v(bd[i]))
+            rhs[i] = _dot(D[i], bdd[i]) - _dot(rel, rel)
+        Pddv = (_dot(Dinv[0], rhs), _dot(Dinv[1], rhs), _dot(Dinv[2], rhs))
+        _put(Pd, kd, Pdv)
+        _put(Pdd, kd, Pddv)
+        _put(vel[kd], 15, Pdv)
+        _put(acc[kd], 15, Pddv)
+        for i in range(3):
+            u = _v(U[i])
+            v, n, x, ny, sm = _v(V_[i]), _v(N_[i]), _v(X_[i]), _v(NY[i]), SM[i]
+            bdi, bddi = _v(bd[i]), _v(bdd[i])
+            vd = _mul(inv, _sub(Pdv, bdi))
+            vdd = _mul(inv, _sub(Pddv, bddi))
+            md = _tcross(vd, u)
+            mdd = _tcross(vdd, u)
+            # n = m / |m| differentiated twice (|m|' = n . m')
+            sd = _dot(n, md)
+            nd = _mul(1.0 / sm, _sub(md, _mul(sd, n)))
+            sdd = _dot(nd, md) + _dot(n, mdd)
+            ndd = _mul(1.0 / sm, _sub(_sub(mdd, _mul(2.0 * sd, nd)), _mul(sdd, n)))
+            xd = _add(_tcross(vd, n), _tcross(v, nd))
+            xdd = _add(_add(_tcross(vdd, n), _mul(2.0, _tcross(vd, nd))), _tcross(v, ndd))
+            wf, af = _rates(x, v, n, xd, vd, nd, xdd, vdd, ndd)
+            z3 = (0.0, 0.0, 0.0)
+            wr, ar = _rates(u, ny, n, z3, _tcross(nd, u), nd, z3, _tcross(ndd, u), ndd)
+            for j in range(2):
+                f = 3 + 2 * i + j
+                _put(vel[kd], f, _axpy(0.5 * Lf, vd, bdi))
+                _put(acc[kd], f, _axpy(0.5 * Lf, vdd, bddi))
+                _put(omg[kd], f, wf)
+                _put(alp[kd], f, af)
+            for kk in range(2):
+                rr = 9 + 2 * i + kk
+                ds = s if kk == 0 else Lf - s
+                _put(vel[kd], rr, _axpy(ds, vd, bdi))
+                _put(acc[kd], rr, _axpy(ds, vdd, bddi))
+                _put(omg[kd], rr, wr)
+                _put(alp[kd], rr, ar)
     return pos, Rm, vel, omg, acc, alp, Pd, Pdd, 0
+
+
+@njit(cache=True)
+def jet(theta, thd, thdd, apd, apdd, P, geo, E, U):
+    """jet_multi for one set of rates: (pos, Rm, vel, omg, acc, alp, Pd, Pdd, status) with
+    the rates of shape (16, 3)."""
+    THD = np.empty((1, 3))
+    THDD = np.empty((1, 3))
+    APD = np.empty((1, 3, 3))
+    APDD = np.empty((1, 3, 3))
+    THD[0] = thd
+    THDD[0] = thdd
+    APD[0] = apd
+    APDD[0] = apdd
+    pos, Rm, vel, omg, acc, alp, Pd, Pdd, st = jet_multi(theta, THD, THDD, APD, APDD, P, geo, E, U)
+    return pos, Rm, vel[0], omg[0], acc[0], alp[0], Pd[0], Pdd[0], st
 
 
 N_VIRTUAL = 12  # 3 motor angles, then 3 chains x 3 world components of a pivot translation
 
 
 @njit(cache=True)
-def partials(theta, P, geo, E, U, nvirt):
-    """Partial velocities (origin velocity, angular velocity) of all bodies for the first
-    ``nvirt`` virtual coordinates: k < 3 motor angle k; k = 3 + 3 i + c translation of
-    motor pivot i along world axis c (its generalised force is the base -> arm force)."""
-    V = np.zeros((nvirt, 16, 3))
-    W = np.zeros((nvirt, 16, 3))
-    z3 = np.zeros(3)
-    z33 = np.zeros((3, 3))
-    status = 0
+def _inputs(thd, thdd, nvirt):
+    """Input rates for jet_multi: row 0 the motion (thd, thdd), rows 1..nvirt the unit rates
+    of the virtual coordinates: k < 3 motor angle k; k = 3 + 3 i + c translation of motor
+    pivot i along world axis c (its generalised force is the base -> arm force)."""
+    THD = np.zeros((nvirt + 1, 3))
+    THDD = np.zeros((nvirt + 1, 3))
+    APD = np.zeros((nvirt + 1, 3, 3))
+    APDD = np.zeros((nvirt + 1, 3, 3))
+    THD[0] = thd
+    THDD[0] = thdd
     for k in range(nvirt):
-        thd = np.zeros(3)
-        apd = np.zeros((3, 3))
         if k < 3:
-            thd[k] = 1.0
+            THD[k + 1, k] = 1.0
         else:
-            apd[(k - 3) // 3, (k - 3) % 3] = 1.0
-        _, _, vel, omg, _, _, _, _, st = jet(theta, thd, z3, apd, z33, P, geo, E, U)
-        if st != 0:
-            status = st
-        V[k] = vel
-        W[k] = omg
-    return V, W, status
+            APD[k + 1, (k - 3) // 3, (k - 3) % 3] = 1.0
+    return THD, THDD, APD, APDD
+
+
+@njit(cache=True)
+def partials(theta, P, geo, E, U, nvirt):
+    """Partial velocities (origin velocity, angular velocity) of all bodies, shape
+    (nvirt, 16, 3), for the virtual coordinates of _inputs."""
+    THD, THDD, APD, APDD = _inputs(np.zeros(3), np.zeros(3), nvirt)
+    _, _, vel, omg, _, _, _, _, st = jet_multi(theta, THD[1:], THDD[1:], APD[1:], APDD[1:], P, geo, E, U)
+    return vel, omg, st
 
 
 @njit(cache=True)
 def body_regressor(Rb, a_o, alpha, omega, g, Vb, Wb, out, col0):
     """Add to out[:, col0:col0+10] the generalised inertia-minus-gravity forces of one body,
-    linear in its parameters [m, h' (3), I' (6)] (body frame, about the origin)."""
+    linear in its parameters [m, h' (3), I' (6)] (body frame, about the origin):
+        f   = m (a_o - g) + alpha x h + omega x (omega x h)
+        n_o = I_o alpha + omega x I_o omega + h x (a_o - g),  Q_k = f . v_k + n_o . w_k."""
     nk = Vb.shape[0]
-    ag = a_o - g
-    ab = _tmul(Rb, alpha)
-    wb = _tmul(Rb, omega)
-    w2 = _dot(omega, omega)
+    ag = _sub(_v(a_o), _v(g))
+    al = _v(alpha)
+    om = _v(omega)
+    ab = _tmul3(Rb, al)
+    wb = _tmul3(Rb, om)
+    w2 = _dot(om, om)
     for k in range(nk):
-        v = Vb[k]
-        wk = Wb[k]
+        v = _v(Vb[k])
+        wk = _v(Wb[k])
         out[k, col0] += _dot(ag, v)
-        ch = _cross(v, alpha) + omega * _dot(omega, v) - v * w2 + _cross(ag, wk)
-        chb = _tmul(Rb, ch)
+        ch = _add(_add(_tcross(v, al), _mul(_dot(om, v), om)), _sub(_tcross(ag, wk), _mul(w2, v)))
+        chb = _tmul3(Rb, ch)
         out[k, col0 + 1] += chb[0]
         out[k, col0 + 2] += chb[1]
         out[k, col0 + 3] += chb[2]
-        wp = _tmul(Rb, wk)
-        z = _cross(wp, wb)
+        wp = _tmul3(Rb, wk)
+        z = _tcross(wp, wb)
         out[k, col0 + 4] += wp[0] * ab[0] + z[0] * wb[0]
         out[k, col0 + 5] += wp[0] * ab[1] + wp[1] * ab[0] + z[0] * wb[1] + z[1] * wb[0]
         out[k, col0 + 6] += wp[0] * ab[2] + wp[2] * ab[0] + z[0] * wb[2] + z[2] * wb[0]
@@ -346,18 +460,24 @@ def regressor_from_motion(Rm, acc, alp, omg, g, V, W):
 
 
 @njit(cache=True)
+def _motion_and_partials(theta, thd, thdd, geo, E, U, nvirt):
+    P, st = fk_sample(theta, geo, E)
+    if st != 0:
+        z = np.zeros((nvirt + 1, 16, 3))
+        return P, np.zeros((16, 3, 3)), z, z, z, z, st
+    THD, THDD, APD, APDD = _inputs(thd, thdd, nvirt)
+    _, Rm, vel, omg, acc, alp, _, _, st = jet_multi(theta, THD, THDD, APD, APDD, P, geo, E, U)
+    return P, Rm, vel, omg, acc, alp, st
+
+
+@njit(cache=True)
 def regressor_sample(theta, thd, thdd, geo, E, U, g, nvirt):
     """Regression matrix of the generalised forces (motor torques first, then pivot
     forces) at one sample of a prescribed motion. Returns (Y, P, status)."""
-    P, st = fk_sample(theta, geo, E)
+    P, Rm, vel, omg, acc, alp, st = _motion_and_partials(theta, thd, thdd, geo, E, U, nvirt)
     if st != 0:
         return np.zeros((nvirt, N_KIND * PARAMS_PER_KIND)), P, st
-    z33 = np.zeros((3, 3))
-    _, Rm, _, omg, acc, alp, _, _, st = jet(theta, thd, thdd, z33, z33, P, geo, E, U)
-    if st != 0:
-        return np.zeros((nvirt, N_KIND * PARAMS_PER_KIND)), P, st
-    V, W, st = partials(theta, P, geo, E, U, nvirt)
-    return regressor_from_motion(Rm, acc, alp, omg, g, V, W), P, st
+    return regressor_from_motion(Rm, acc[0], alp[0], omg[0], g, vel[1:], omg[1:]), P, st
 
 
 @njit(cache=True)
@@ -365,42 +485,38 @@ def mass_bias(theta, thd, geo, E, U, g, pi):
     """Mass matrix M(theta) and bias h(theta, thd) (Coriolis, centrifugal, gravity) of the
     exact 3-DOF reduction: M thdd + h = tau. Returns (M, h, status)."""
     Mm = np.zeros((3, 3))
-    h = np.zeros(3)
-    P, st = fk_sample(theta, geo, E)
+    P, Rm, vel, omg, acc, alp, st = _motion_and_partials(theta, thd, np.zeros(3), geo, E, U, 3)
     if st != 0:
-        return Mm, h, st
-    z3 = np.zeros(3)
-    z33 = np.zeros((3, 3))
-    _, Rm, _, omg, acc, alp, _, _, st = jet(theta, thd, z3, z33, z33, P, geo, E, U)
-    if st != 0:
-        return Mm, h, st
-    V, W, st = partials(theta, P, geo, E, U, 3)
-    h = regressor_from_motion(Rm, acc, alp, omg, g, V, W) @ pi
+        return Mm, np.zeros(3), st
+    V, W = vel[1:], omg[1:]
+    h = regressor_from_motion(Rm, acc[0], alp[0], omg[0], g, V, W) @ pi
     zero = np.zeros((16, 3))
+    z3 = np.zeros(3)
     for col in range(3):
+        # with thd = 0 the acceleration of a unit thdd_col is the partial velocity itself
         Mm[:, col] = regressor_from_motion(Rm, V[col], W[col], zero, z3, V, W) @ pi
     return Mm, h, st
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def inverse_dynamics_traj(theta, thd, thdd, geo, E, U, g, pi, nvirt):
     """Generalised forces (T, nvirt) = Y @ pi along a prescribed motion; status per sample."""
     T = theta.shape[0]
     out = np.zeros((T, nvirt))
     status = np.zeros(T, dtype=np.int64)
-    for n in range(T):
+    for n in prange(T):
         Y, _, st = regressor_sample(theta[n], thd[n], thdd[n], geo, E, U, g, nvirt)
         status[n] = st
         out[n] = Y @ pi
     return out, status
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def regressor_traj(theta, thd, thdd, geo, E, U, g, nvirt):
     T = theta.shape[0]
     out = np.zeros((T, nvirt, N_KIND * PARAMS_PER_KIND))
     status = np.zeros(T, dtype=np.int64)
-    for n in range(T):
+    for n in prange(T):
         Y, _, st = regressor_sample(theta[n], thd[n], thdd[n], geo, E, U, g, nvirt)
         status[n] = st
         out[n] = Y
@@ -562,8 +678,11 @@ def pd_forward(theta0, thd0, qref, qdref, tau_ff, Ts, nsub, kp, kd, alpha_f, cou
             return TH, WD, AC, TAU, st, n
         if n == N - 1:
             break
-        for _ in range(nsub):
-            k1, s1 = _fd_rhs(th, w, tau, geo, E, U, g, pi, joint)
+        for sub in range(nsub):
+            if sub == 0:
+                k1, s1 = a0, 0  # the sample's acceleration is the first stage
+            else:
+                k1, s1 = _fd_rhs(th, w, tau, geo, E, U, g, pi, joint)
             k2, s2 = _fd_rhs(th + 0.5 * h * w, w + 0.5 * h * k1, tau, geo, E, U, g, pi, joint)
             w2 = w + 0.5 * h * k1
             k3, s3 = _fd_rhs(th + 0.5 * h * w2, w + 0.5 * h * k2, tau, geo, E, U, g, pi, joint)

@@ -15,7 +15,8 @@ import numpy as np
 from .geometry import BODY_NAMES, D3S800, Geometry
 
 STATUS_TEXT = {1: "out of reach (no real solution)", 2: "singular closure Jacobian",
-               3: "forearm parallel to the motor axis"}
+               3: "forearm parallel to the motor axis",
+               4: "platform singularity (forearm directions nearly coplanar)"}
 
 
 class KinematicsError(ValueError):
@@ -120,24 +121,43 @@ def jacobian(theta, geometry: Geometry = D3S800, t=None) -> np.ndarray:
     return J[0] if single else J
 
 
-def condition(theta, geometry: Geometry = D3S800, t=None) -> np.ndarray:
-    """2-norm condition number of the Jacobian: grows without bound at a singularity."""
-    return np.linalg.cond(np.atleast_3d(jacobian(np.atleast_2d(theta), geometry, t)))
-
-
-# Beyond this conditioning the torques needed for ordinary platform accelerations grow by
-# orders of magnitude; a scenario that goes there is refused rather than simulated.
-MAX_CONDITION = 1e3
-
-
-def check_workspace(theta, geometry: Geometry = D3S800, t=None, max_condition: float = MAX_CONDITION):
+def singularity_measures(theta, geometry: Geometry = D3S800, t=None):
+    """Normalised distances from the two kinds of singularity, both in [0, 1]:
+    transmission (T, 3) = |d_i . t_i| / (L_f L_a), zero when chain i is stretched or folded
+    (arm tangent normal to the forearm: the motor cannot move the platform along it);
+    platform (T,) = |det(D / L_f)| of the three forearm directions, zero when they are
+    coplanar (the platform gains a freedom). The Jacobian's condition number alone misses
+    the first kind when all chains degenerate together (J then shrinks uniformly)."""
     th, _ = as_samples(theta, "motor angles", t)
-    forward(th, geometry, t)  # reachability
-    c = condition(th, geometry, t)
-    bad = np.flatnonzero(~(c <= max_condition))
+    P = np.atleast_2d(forward(th, geometry, t))
+    g = geometry
+    c, s = np.cos(th)[..., None], np.sin(th)[..., None]
+    z = np.array([0.0, 0.0, 1.0])
+    xa = c * g.e - s * z
+    b = g.R * g.e + g.L_arm * xa
+    d = P[:, None, :] + g.r * g.e - b
+    tt = g.L_arm * (-s * g.e - c * z)
+    transmission = np.abs(np.sum(d * tt, axis=-1)) / (g.L_forearm * g.L_arm)
+    platform = np.abs(np.linalg.det(d / g.L_forearm))
+    return transmission, platform
+
+
+# Below these the torques needed for ordinary platform accelerations grow by more than an
+# order of magnitude over their values in the working region (0.5-1 for transmission,
+# ~0.1-0.3 for the platform measure); a scenario that goes there is refused.
+MIN_TRANSMISSION = 0.05
+MIN_PLATFORM_MEASURE = 0.01
+
+
+def check_workspace(theta, geometry: Geometry = D3S800, t=None):
+    th, _ = as_samples(theta, "motor angles", t)
+    tr, pl = singularity_measures(th, geometry, t)
+    bad = np.flatnonzero((tr.min(axis=1) < MIN_TRANSMISSION) | (pl < MIN_PLATFORM_MEASURE))
     if bad.size:
         n = int(bad[0])
         raise KinematicsError(
-            f"near-singular configuration at sample {n}{_when(t, n)}: Jacobian condition "
-            f"{c[n]:.3g} > {max_condition:.3g}, motor angles {np.array2string(th[n], precision=6)} rad")
-    return c
+            f"near-singular configuration at sample {n}{_when(t, n)}: transmission "
+            f"{np.array2string(tr[n], precision=3)} (min {MIN_TRANSMISSION}), platform measure "
+            f"{pl[n]:.3g} (min {MIN_PLATFORM_MEASURE}), motor angles "
+            f"{np.array2string(th[n], precision=6)} rad")
+    return tr, pl
