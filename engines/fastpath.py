@@ -144,10 +144,11 @@ class FastPath:
         diag["wall_time_s"] = time.perf_counter() - t0
         if progress is not None:
             progress(1.0)
-        if not status and not isinstance(drive, Kinematic):
+        if not isinstance(drive, Kinematic):
             # the closed-form reduction takes the lower forward-kinematics solution, which
-            # jumps at a platform singularity: stop there instead of returning a jump
-            _, pl = kinematics.singularity_measures(q, self.description.geometry, t)
+            # jumps at a platform singularity: stop before it instead of returning a jump
+            m = int(n_done) if status else len(t)
+            _, pl = kinematics.singularity_measures(q[:m], self.description.geometry, t[:m])
             bad = np.flatnonzero(pl < kinematics.MIN_PLATFORM_MEASURE)
             if bad.size:
                 status, n_done = 4, int(bad[0])

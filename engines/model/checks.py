@@ -14,17 +14,20 @@ def potential_energy(theta, desc: RobotDescription) -> float:
     return float(mechanics.energy(bs, desc)[1][0])
 
 
-def virtual_work_torque(desc: RobotDescription, theta=None, h: float = 1e-5) -> np.ndarray:
-    """Static holding torque tau_i = dV/dtheta_i (virtual work: tau . dtheta = dV), by a
-    4th-order central difference of the potential energy; truncation error ~h^4 V''''."""
+def virtual_work_torque(desc: RobotDescription, theta=None, h: float = 2e-3) -> np.ndarray:
+    """Static holding torque tau_i = dV/dtheta_i (virtual work: tau . dtheta = dV), from the
+    potential energy alone: 4th-order central differences at h and h/2, Richardson-combined
+    to 6th order. With h = 2e-3 rad the truncation (~h^6 V^(7)) and round-off (~eps V / h)
+    errors are both ~1e-11 N m, well below the 1e-9 N m the checks ask for."""
     th = kinematics.home_angles(desc.geometry) if theta is None else np.asarray(theta, float)
-    tau = np.zeros(3)
-    for i in range(3):
+
+    def d4(i, hh):
         d = np.zeros(3)
-        d[i] = h
-        tau[i] = (-potential_energy(th + 2 * d, desc) + 8 * potential_energy(th + d, desc)
-                  - 8 * potential_energy(th - d, desc) + potential_energy(th - 2 * d, desc)) / (12 * h)
-    return tau
+        d[i] = hh
+        return (-potential_energy(th + 2 * d, desc) + 8 * potential_energy(th + d, desc)
+                - 8 * potential_energy(th - d, desc) + potential_energy(th - 2 * d, desc)) / (12 * hh)
+
+    return np.array([(16 * d4(i, h / 2) - d4(i, h)) / 15 for i in range(3)])
 
 
 SAMPLED_DRIVES = ("pd", "torque_table")
