@@ -38,6 +38,7 @@ import scipy.linalg as sla
 from scipy.integrate import solve_ivp
 from threadpoolctl import threadpool_limits
 
+from . import dae_kernels
 from .model import kernels, kinematics
 from .model.description import RobotDescription
 from .model.effects import joint_array
@@ -57,54 +58,20 @@ class _Stalled(Exception):
         self.t = t
 
 
-# --- Euler parameters --------------------------------------------------------------------
+# --- Euler parameters (compiled in dae_kernels; batch wrappers for post-processing) ---
 def rot(p):
-    """A_h(p) (..., 3, 3): the rotation matrix as a homogeneous quadratic in p (equal to the
-    usual one on |p| = 1), so that d2/dt2 (A s) = A_s(p) pdd + 2 A_h(pd) s exactly."""
-    e0, e1, e2, e3 = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
-    A = np.empty(p.shape[:-1] + (3, 3))
-    A[..., 0, 0] = e0 * e0 + e1 * e1 - e2 * e2 - e3 * e3
-    A[..., 1, 1] = e0 * e0 - e1 * e1 + e2 * e2 - e3 * e3
-    A[..., 2, 2] = e0 * e0 - e1 * e1 - e2 * e2 + e3 * e3
-    A[..., 0, 1] = 2 * (e1 * e2 - e0 * e3)
-    A[..., 1, 0] = 2 * (e1 * e2 + e0 * e3)
-    A[..., 0, 2] = 2 * (e1 * e3 + e0 * e2)
-    A[..., 2, 0] = 2 * (e1 * e3 - e0 * e2)
-    A[..., 1, 2] = 2 * (e2 * e3 - e0 * e1)
-    A[..., 2, 1] = 2 * (e2 * e3 + e0 * e1)
-    return A
-
-
-def rot_jac(p, s):
-    """d(A_h(p) s)/dp (..., 3, 4)."""
-    e0 = p[..., 0:1]
-    e = p[..., 1:4]
-    es = np.sum(e * s, axis=-1)[..., None, None]
-    J = np.empty(p.shape[:-1] + (3, 4))
-    J[..., :, 0] = 2 * e0 * s + 2 * np.cross(e, s)
-    eye = np.eye(3)
-    J[..., :, 1:] = (-2 * s[..., :, None] * e[..., None, :] + 2 * es * eye
-                     + 2 * e[..., :, None] * s[..., None, :] + 2 * e0[..., None] * _skew(s))
-    return J
-
-
-def _skew(v):
-    """-[v]x, so that S @ e = e x v (the derivative of e x v with respect to e)."""
-    S = np.zeros(v.shape[:-1] + (3, 3))
-    S[..., 0, 1], S[..., 0, 2] = v[..., 2], -v[..., 1]
-    S[..., 1, 0], S[..., 1, 2] = -v[..., 2], v[..., 0]
-    S[..., 2, 0], S[..., 2, 1] = v[..., 1], -v[..., 0]
-    return S
+    """A(p) for Euler parameters of any leading shape (..., 4) -> (..., 3, 3)."""
+    p = np.asarray(p, float)
+    return dae_kernels.rot_many(np.ascontiguousarray(p.reshape(-1, 4))).reshape(p.shape[:-1] + (3, 3))
 
 
 def gmat(p):
     """G(p) (..., 3, 4): body angular velocity omega' = 2 G(p) pd."""
-    e0, e1, e2, e3 = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
-    G = np.empty(p.shape[:-1] + (3, 4))
-    G[..., 0, :] = np.stack([-e1, e0, e3, -e2], axis=-1)
-    G[..., 1, :] = np.stack([-e2, -e3, e0, e1], axis=-1)
-    G[..., 2, :] = np.stack([-e3, e2, -e1, e0], axis=-1)
-    return G
+    p = np.asarray(p, float)
+    return dae_kernels.gmat_many(np.ascontiguousarray(p.reshape(-1, 4))).reshape(p.shape[:-1] + (3, 4))
+
+
+rot_jac = dae_kernels.rot_jac
 
 
 def quat_from_matrix(R):
@@ -217,6 +184,12 @@ class ReferenceDAE:
         self._dh = np.array([d[2] for d in dts])
         self._df = np.array([d[4] for d in dts])
         self.n_point, self.n_dot = len(pts), len(dts)
+        for name in ("_pj", "_pi_", "_pbj", "_dj", "_di", "_dbj"):
+            setattr(self, name, getattr(self, name).astype(np.int64))
+        self._dh = np.ascontiguousarray(self._dh, dtype=float)
+        self._df = np.ascontiguousarray(self._df, dtype=float)
+        self._E = np.ascontiguousarray(self.description.geometry.e)
+        self._U = np.ascontiguousarray(self.description.geometry.u)
         # row layout: normalisation (16), then per joint in order its point rows and dot rows
         order = []
         for jid in range(len(J.joints)):
@@ -249,6 +222,7 @@ class ReferenceDAE:
                 basis = np.vstack([basis, res / nr])
                 keep.append(r)
         self._keep = np.array(sorted(keep))
+        self._keep_drive = np.concatenate([self._keep, self.n_rows_full + np.arange(3)])
         self.n_redundant = len(order) - len(keep)
         self.dof = NQ - len(keep)
         dropped = sorted(set(order) - set(keep))
@@ -272,12 +246,12 @@ class ReferenceDAE:
         self._g = description.gravity_vector()
         self._joint_fx = joint_array(description.effects)
         # joint vectors from the centre of mass, body axes
-        self._ps_i = self._ps_i0 - c[self._pi_]
+        self._ps_i = np.ascontiguousarray(self._ps_i0 - c[self._pi_])
         sj = self._ps_j0.copy()
         mask = self._pbj != GROUND
         sj[mask] -= c[self._pbj[mask]]
-        self._ps_j = sj
-        self._Mr = np.repeat(m, 3)
+        self._ps_j = np.ascontiguousarray(sj)
+        self._J = np.ascontiguousarray(I)
 
     def _home_state(self, desc, theta=None, thd=None):
         m, c, _ = body_inertias(desc)
@@ -299,117 +273,18 @@ class ReferenceDAE:
     def _assemble(self, q, qd, drive, full=False):
         """Phi, Phi_q, gamma (and Phi_t) for the kept rows (or all rows with full=True),
         followed by the three driving rows when ``drive`` = (theta_r, thd_r, thdd_r)."""
-        Q = q.reshape(N_BODIES, 7)
-        QD = qd.reshape(N_BODIES, 7)
-        r, p = Q[:, :3], Q[:, 3:]
-        rd, pd = QD[:, :3], QD[:, 3:]
-        A = rot(p)
-        Ad = rot(pd)
-        nrow = N_BODIES + 3 * self.n_point + self.n_dot
-        Jm = np.zeros((nrow, NQ))
-        gam = np.zeros(nrow)
-        phi = np.zeros(nrow)
-        bidx = np.arange(N_BODIES)
-        phi[:N_BODIES] = np.sum(p * p, axis=1) - 1.0
-        for c in range(4):
-            Jm[bidx, 7 * bidx + 3 + c] = 2 * p[:, c]
-        gam[:N_BODIES] = -2 * np.sum(pd * pd, axis=1)
-        # point constraints
-        bi, bj = self._pi_, self._pbj
-        si, sj = self._ps_i, self._ps_j
-        gj = bj == GROUND
-        bjc = np.where(gj, 0, bj)
-        xi = r[bi] + np.einsum("kab,kb->ka", A[bi], si)
-        xj = np.where(gj[:, None], sj, r[bjc] + np.einsum("kab,kb->ka", A[bjc], sj))
-        Ji = rot_jac(p[bi], si)
-        Jj = rot_jac(p[bjc], sj)
-        qi = 2 * np.einsum("kab,kb->ka", Ad[bi], si)
-        qj = np.where(gj[:, None], 0.0, 2 * np.einsum("kab,kb->ka", Ad[bjc], sj))
-        base = N_BODIES
-        for c in range(3):
-            rows = base + 3 * np.arange(self.n_point) + c
-            phi[rows] = xi[:, c] - xj[:, c]
-            gam[rows] = -(qi[:, c] - qj[:, c])
-            Jm[rows, 7 * bi + c] = 1.0
-            for k in range(4):
-                Jm[rows, 7 * bi + 3 + k] += Ji[:, c, k]
-            ng = ~gj
-            Jm[rows[ng], 7 * bj[ng] + c] -= 1.0
-            for k in range(4):
-                Jm[rows[ng], 7 * bj[ng] + 3 + k] -= Jj[ng, c, k]
-        # perpendicularity constraints
-        di, dj = self._di, self._dbj
-        dg = dj == GROUND
-        djc = np.where(dg, 0, dj)
-        a = np.einsum("kab,kb->ka", A[di], self._dh)
-        b = np.where(dg[:, None], self._df, np.einsum("kab,kb->ka", A[djc], self._df))
-        Ja = rot_jac(p[di], self._dh)
-        Jb = rot_jac(p[djc], self._df)
-        ad = np.einsum("kab,kb->ka", Ja, pd[di])
-        bd = np.where(dg[:, None], 0.0, np.einsum("kab,kb->ka", Jb, pd[djc]))
-        add = 2 * np.einsum("kab,kb->ka", Ad[di], self._dh)
-        bdd = np.where(dg[:, None], 0.0, 2 * np.einsum("kab,kb->ka", Ad[djc], self._df))
-        rows = base + 3 * self.n_point + np.arange(self.n_dot)
-        phi[rows] = np.sum(a * b, axis=1)
-        gam[rows] = -(np.sum(add * b, axis=1) + 2 * np.sum(ad * bd, axis=1) + np.sum(a * bdd, axis=1))
-        gi = np.einsum("ka,kab->kb", b, Ja)
-        gjv = np.einsum("ka,kab->kb", a, Jb)
-        for k in range(4):
-            Jm[rows, 7 * di + 3 + k] += gi[:, k]
-            ng = ~dg
-            Jm[rows[ng], 7 * dj[ng] + 3 + k] += gjv[ng, k]
+        ref = np.zeros((3, 3)) if drive is None else np.array(drive, dtype=float)
+        phi, J, gam, phit = dae_kernels.assemble(
+            q, qd, self._pi_, self._ps_i, self._pbj, self._ps_j, self._di, self._dh, self._dbj,
+            self._df, drive is not None, ref, self._E)
         if not full:
-            phi, Jm, gam = phi[self._keep], Jm[self._keep], gam[self._keep]
-        phit = np.zeros(len(phi))
-        if drive is not None:
-            thr, thdr, thddr = drive
-            E = self.description.geometry.e
-            rows_phi, rows_J, rows_g, rows_t = [], [], [], []
-            x1 = np.array([1.0, 0.0, 0.0])
-            for i in range(3):
-                b_ = arm_index(i)
-                s, c = np.sin(thr[i]), np.cos(thr[i])
-                n = -s * E[i] - c * ZHAT
-                dn = -c * E[i] + s * ZHAT
-                nd = thdr[i] * dn
-                ndd = thddr[i] * dn + thdr[i] ** 2 * (s * E[i] + c * ZHAT)
-                ax = A[b_] @ x1
-                Jx = rot_jac(p[b_], x1)
-                axd = Jx @ pd[b_]
-                row = np.zeros(NQ)
-                row[7 * b_ + 3: 7 * b_ + 7] = n @ Jx
-                rows_J.append(row)
-                rows_phi.append(ax @ n)
-                rows_t.append(ax @ nd)
-                rows_g.append(-(2 * (Ad[b_] @ x1) @ n + 2 * axd @ nd + ax @ ndd))
-            phi = np.concatenate([phi, rows_phi])
-            Jm = np.vstack([Jm, rows_J])
-            gam = np.concatenate([gam, rows_g])
-            phit = np.concatenate([phit, rows_t])
-        return phi, Jm, gam if drive is None else (gam, phit)
+            rows = self._keep if drive is None else self._keep_drive
+            phi, J, gam, phit = phi[rows], J[rows], gam[rows], phit[rows]
+        return phi, J, gam if drive is None else (gam, phit)
 
     def _mass_and_forces(self, q, qd, tau_motor):
-        Q = q.reshape(N_BODIES, 7)
-        QD = qd.reshape(N_BODIES, 7)
-        p, pd = Q[:, 3:], QD[:, 3:]
-        G = gmat(p)
-        Gd = gmat(pd)
-        M = np.zeros((NQ, NQ))
-        Mp = 4 * np.einsum("bki,bkl,blj->bij", G, self._J, G)
-        F = np.zeros((N_BODIES, 7))
-        F[:, :3] = self._m[:, None] * self._g
-        Fp = 8 * np.einsum("bki,bkl,blj,bj->bi", Gd, self._J, Gd, p)
-        if tau_motor is not None:
-            A = rot(p[:3])
-            U = self.description.geometry.u
-            nb = np.einsum("bji,bj->bi", A, tau_motor[:, None] * U)  # body-frame torque
-            Fp[:3] += 2 * np.einsum("bji,bj->bi", G[:3], nb)
-        F[:, 3:] = Fp
-        for b in range(N_BODIES):
-            o = 7 * b
-            M[o:o + 3, o:o + 3] = self._m[b] * np.eye(3)
-            M[o + 3:o + 7, o + 3:o + 7] = Mp[b]
-        return M, F.ravel()
+        tau = np.zeros(3) if tau_motor is None else np.asarray(tau_motor, float)
+        return dae_kernels.mass_forces(q, qd, self._m, self._J, self._g, tau, self._U)
 
     def _arm_rates(self, q, qd):
         """Motor angles and velocities read from the arms' coordinates."""
@@ -444,12 +319,12 @@ class ReferenceDAE:
         K[NQ:, :NQ] = Jm
         rhs = np.concatenate([F, gam])
         if self.multipliers == "independent_rows":
-            # LU with partial pivoting: ~3x faster here than solve(), which also estimates
-            # the condition number on every call
+            # LU of the whole augmented matrix. A Schur complement on J M^-1 J^T was tried:
+            # 15 % faster, but it squares the conditioning (rod inertias 1e-5 beside 3 kg
+            # masses) and cost two digits of torque agreement with the fast path.
             x = sla.lu_solve(sla.lu_factor(K, check_finite=False), rhs, check_finite=False)
         else:
             x = self._min_norm(q, qd, t, mode, tau, M, F)
-            return x[:NQ], x[NQ:], Jm
         return x[:NQ], x[NQ:], Jm
 
     def _min_norm(self, q, qd, t, mode, tau, M, F):

@@ -130,3 +130,17 @@ def test_engine_error_keeps_partial_result():
     assert err.engine == "fastpath" and "platform singularity" in str(err)
     assert err.partial is not None and err.partial.n > 100
     assert np.isfinite(err.partial.q).all()
+
+
+def test_newton_euler_equals_regressor_times_parameters(fastpath, rng):
+    """Two evaluations of the same dynamics: the regressor (linear in the parameters, used
+    by identification) and direct Newton-Euler (used for simulation)."""
+    th = kinematics.home_angles() + rng.uniform(-0.3, 0.3, (20, 3))
+    thd, thdd = rng.normal(0, 1, (20, 3)), rng.normal(0, 5, (20, 3))
+    pi = fastpath._pi * rng.uniform(0.5, 1.5, fastpath._pi.shape)  # any parameter vector
+    from deltabench.engines.model import kernels
+
+    g = fastpath._g
+    Y, _ = kernels.regressor_traj(th, thd, thdd, fastpath._geo, fastpath._E, fastpath._U, g, 12)
+    ne, _ = kernels.inverse_dynamics_traj(th, thd, thdd, fastpath._geo, fastpath._E, fastpath._U, g, pi, 12)
+    assert np.abs(Y @ pi - ne).max() < 1e-10

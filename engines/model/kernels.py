@@ -460,6 +460,43 @@ def regressor_from_motion(Rm, acc, alp, omg, g, V, W):
 
 
 @njit(cache=True)
+def forces_from_motion(Rm, acc, alp, omg, g, V, W, pi):
+    """Generalised inertia-minus-gravity forces (nvirt,) = regressor_from_motion(...) @ pi,
+    by Newton-Euler on each body directly (one wrench per body, then its partial velocities):
+    the cheaper path when the parameters are known."""
+    nk = V.shape[0]
+    out = np.zeros(nk)
+    for bdy in range(16):
+        c0 = PARAMS_PER_KIND * _KIND[bdy]
+        Rb = Rm[bdy]
+        m = pi[c0]
+        hb = (pi[c0 + 1], pi[c0 + 2], pi[c0 + 3])
+        h = (Rb[0, 0] * hb[0] + Rb[0, 1] * hb[1] + Rb[0, 2] * hb[2],
+             Rb[1, 0] * hb[0] + Rb[1, 1] * hb[1] + Rb[1, 2] * hb[2],
+             Rb[2, 0] * hb[0] + Rb[2, 1] * hb[1] + Rb[2, 2] * hb[2])
+        ag = _sub(_v(acc[bdy]), _v(g))
+        al = _v(alp[bdy])
+        om = _v(omg[bdy])
+        f = _add(_add(_mul(m, ag), _tcross(al, h)), _tcross(om, _tcross(om, h)))
+        # I_o in body axes applied to body-frame rates
+        ab = _tmul3(Rb, al)
+        wb = _tmul3(Rb, om)
+        Ixx, Ixy, Ixz, Iyy, Iyz, Izz = pi[c0 + 4], pi[c0 + 5], pi[c0 + 6], pi[c0 + 7], pi[c0 + 8], pi[c0 + 9]
+        Ia = (Ixx * ab[0] + Ixy * ab[1] + Ixz * ab[2], Ixy * ab[0] + Iyy * ab[1] + Iyz * ab[2],
+              Ixz * ab[0] + Iyz * ab[1] + Izz * ab[2])
+        Iw = (Ixx * wb[0] + Ixy * wb[1] + Ixz * wb[2], Ixy * wb[0] + Iyy * wb[1] + Iyz * wb[2],
+              Ixz * wb[0] + Iyz * wb[1] + Izz * wb[2])
+        nb = _add(Ia, _tcross(wb, Iw))
+        nw = (Rb[0, 0] * nb[0] + Rb[0, 1] * nb[1] + Rb[0, 2] * nb[2],
+              Rb[1, 0] * nb[0] + Rb[1, 1] * nb[1] + Rb[1, 2] * nb[2],
+              Rb[2, 0] * nb[0] + Rb[2, 1] * nb[1] + Rb[2, 2] * nb[2])
+        n = _add(nw, _tcross(h, ag))
+        for k in range(nk):
+            out[k] += _dot(f, V[k, bdy]) + _dot(n, W[k, bdy])
+    return out
+
+
+@njit(cache=True)
 def _motion_and_partials(theta, thd, thdd, geo, E, U, nvirt):
     P, st = fk_sample(theta, geo, E)
     if st != 0:
@@ -489,25 +526,26 @@ def mass_bias(theta, thd, geo, E, U, g, pi):
     if st != 0:
         return Mm, np.zeros(3), st
     V, W = vel[1:], omg[1:]
-    h = regressor_from_motion(Rm, acc[0], alp[0], omg[0], g, V, W) @ pi
+    h = forces_from_motion(Rm, acc[0], alp[0], omg[0], g, V, W, pi)
     zero = np.zeros((16, 3))
     z3 = np.zeros(3)
     for col in range(3):
         # with thd = 0 the acceleration of a unit thdd_col is the partial velocity itself
-        Mm[:, col] = regressor_from_motion(Rm, V[col], W[col], zero, z3, V, W) @ pi
+        Mm[:, col] = forces_from_motion(Rm, V[col], W[col], zero, z3, V, W, pi)
     return Mm, h, st
 
 
 @njit(cache=True, parallel=True)
 def inverse_dynamics_traj(theta, thd, thdd, geo, E, U, g, pi, nvirt):
-    """Generalised forces (T, nvirt) = Y @ pi along a prescribed motion; status per sample."""
+    """Generalised forces (T, nvirt) along a prescribed motion; status per sample."""
     T = theta.shape[0]
     out = np.zeros((T, nvirt))
     status = np.zeros(T, dtype=np.int64)
     for n in prange(T):
-        Y, _, st = regressor_sample(theta[n], thd[n], thdd[n], geo, E, U, g, nvirt)
+        _, Rm, vel, omg, acc, alp, st = _motion_and_partials(theta[n], thd[n], thdd[n], geo, E, U, nvirt)
         status[n] = st
-        out[n] = Y @ pi
+        if st == 0:
+            out[n] = forces_from_motion(Rm, acc[0], alp[0], omg[0], g, vel[1:], omg[1:], pi)
     return out, status
 
 

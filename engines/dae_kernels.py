@@ -1,0 +1,223 @@
+"""Compiled assembly of the reference DAE (engines/reference.py): Euler-parameter algebra,
+constraint equations, their Jacobian and the velocity-squared right-hand side gamma, the
+mass matrix and the generalised forces.
+
+Row layout of the full constraint vector: 16 normalisations p.p - 1, then 3 rows per point
+constraint (r_i + A_i s_i - r_j - A_j s_j, or minus a ground point), then one row per
+perpendicularity constraint ((A_i h_i) . (A_j f_j), or . a ground vector), then the three
+driving rows when a motion is prescribed. Body b owns columns 7b..7b+2 (centre of mass) and
+7b+3..7b+6 (Euler parameters).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+NB = 16
+NQ = 7 * NB
+
+
+@njit(cache=True)
+def rot(p):
+    """A_h(p): the rotation matrix as a homogeneous quadratic in p (equal to the usual one on
+    |p| = 1), so that d2/dt2 (A s) = d(A s)/dp pdd + 2 A_h(pd) s exactly."""
+    e0, e1, e2, e3 = p[0], p[1], p[2], p[3]
+    A = np.empty((3, 3))
+    A[0, 0] = e0 * e0 + e1 * e1 - e2 * e2 - e3 * e3
+    A[1, 1] = e0 * e0 - e1 * e1 + e2 * e2 - e3 * e3
+    A[2, 2] = e0 * e0 - e1 * e1 - e2 * e2 + e3 * e3
+    A[0, 1] = 2 * (e1 * e2 - e0 * e3)
+    A[1, 0] = 2 * (e1 * e2 + e0 * e3)
+    A[0, 2] = 2 * (e1 * e3 + e0 * e2)
+    A[2, 0] = 2 * (e1 * e3 - e0 * e2)
+    A[1, 2] = 2 * (e2 * e3 - e0 * e1)
+    A[2, 1] = 2 * (e2 * e3 + e0 * e1)
+    return A
+
+
+@njit(cache=True)
+def rot_jac(p, s):
+    """d(A_h(p) s)/dp (3, 4)."""
+    e0, e1, e2, e3 = p[0], p[1], p[2], p[3]
+    s0, s1, s2 = s[0], s[1], s[2]
+    es = e1 * s0 + e2 * s1 + e3 * s2
+    J = np.empty((3, 4))
+    # d/de0 = 2 e0 s + 2 e x s
+    J[0, 0] = 2 * e0 * s0 + 2 * (e2 * s2 - e3 * s1)
+    J[1, 0] = 2 * e0 * s1 + 2 * (e3 * s0 - e1 * s2)
+    J[2, 0] = 2 * e0 * s2 + 2 * (e1 * s1 - e2 * s0)
+    # d/de = -2 s e^T + 2 (e.s) 1 + 2 e s^T - 2 e0 [s]x
+    e = (e1, e2, e3)
+    sv = (s0, s1, s2)
+    S = ((0.0, -s2, s1), (s2, 0.0, -s0), (-s1, s0, 0.0))
+    for a in range(3):
+        for b in range(3):
+            v = -2 * sv[a] * e[b] + 2 * e[a] * sv[b] - 2 * e0 * S[a][b]
+            if a == b:
+                v += 2 * es
+            J[a, 1 + b] = v
+    return J
+
+
+@njit(cache=True)
+def gmat(p):
+    """G(p) (3, 4): body angular velocity omega' = 2 G(p) pd."""
+    e0, e1, e2, e3 = p[0], p[1], p[2], p[3]
+    G = np.empty((3, 4))
+    G[0, 0], G[0, 1], G[0, 2], G[0, 3] = -e1, e0, e3, -e2
+    G[1, 0], G[1, 1], G[1, 2], G[1, 3] = -e2, -e3, e0, e1
+    G[2, 0], G[2, 1], G[2, 2], G[2, 3] = -e3, e2, -e1, e0
+    return G
+
+
+@njit(cache=True)
+def rot_many(P):
+    out = np.empty((P.shape[0], 3, 3))
+    for n in range(P.shape[0]):
+        out[n] = rot(P[n])
+    return out
+
+
+@njit(cache=True)
+def gmat_many(P):
+    out = np.empty((P.shape[0], 3, 4))
+    for n in range(P.shape[0]):
+        out[n] = gmat(P[n])
+    return out
+
+
+@njit(cache=True)
+def assemble(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, drive, ref, E):
+    """Full (phi, Phi_q, gamma, Phi_t). Ground is body index -1 (then pt_sj / dt_f are world
+    vectors). ``drive``: append the driving rows (A_arm x') . n(theta_ref) = 0 with
+    ref = [[theta], [thetadot], [thetaddot]] (3, 3) of the reference motion."""
+    npt = pt_i.shape[0]
+    ndt = dt_i.shape[0]
+    nrow = NB + 3 * npt + ndt + (3 if drive else 0)
+    phi = np.zeros(nrow)
+    J = np.zeros((nrow, NQ))
+    gam = np.zeros(nrow)
+    phit = np.zeros(nrow)
+    A = np.empty((NB, 3, 3))
+    Ad = np.empty((NB, 3, 3))
+    for b in range(NB):
+        p = q[7 * b + 3:7 * b + 7]
+        pd = qd[7 * b + 3:7 * b + 7]
+        A[b] = rot(p)
+        Ad[b] = rot(pd)
+        phi[b] = p[0] * p[0] + p[1] * p[1] + p[2] * p[2] + p[3] * p[3] - 1.0
+        gam[b] = -2.0 * (pd[0] * pd[0] + pd[1] * pd[1] + pd[2] * pd[2] + pd[3] * pd[3])
+        for c in range(4):
+            J[b, 7 * b + 3 + c] = 2.0 * p[c]
+    for k in range(npt):
+        i = pt_i[k]
+        j = pt_j[k]
+        si = pt_si[k]
+        sj = pt_sj[k]
+        Ji = rot_jac(q[7 * i + 3:7 * i + 7], si)
+        xi = q[7 * i:7 * i + 3] + A[i] @ si
+        qi = 2.0 * (Ad[i] @ si)
+        if j >= 0:
+            Jj = rot_jac(q[7 * j + 3:7 * j + 7], sj)
+            xj = q[7 * j:7 * j + 3] + A[j] @ sj
+            qj = 2.0 * (Ad[j] @ sj)
+        else:
+            xj = sj.copy()
+            qj = np.zeros(3)
+        for c in range(3):
+            row = NB + 3 * k + c
+            phi[row] = xi[c] - xj[c]
+            gam[row] = -(qi[c] - qj[c])
+            J[row, 7 * i + c] = 1.0
+            for m in range(4):
+                J[row, 7 * i + 3 + m] += Ji[c, m]
+            if j >= 0:
+                J[row, 7 * j + c] -= 1.0
+                for m in range(4):
+                    J[row, 7 * j + 3 + m] -= Jj[c, m]
+    base = NB + 3 * npt
+    for k in range(ndt):
+        i = dt_i[k]
+        j = dt_j[k]
+        h = dt_h[k]
+        f = dt_f[k]
+        pi_ = q[7 * i + 3:7 * i + 7]
+        Ja = rot_jac(pi_, h)
+        a = A[i] @ h
+        ad = Ja @ qd[7 * i + 3:7 * i + 7]
+        add = 2.0 * (Ad[i] @ h)
+        if j >= 0:
+            pj = q[7 * j + 3:7 * j + 7]
+            Jb = rot_jac(pj, f)
+            bv = A[j] @ f
+            bd = Jb @ qd[7 * j + 3:7 * j + 7]
+            bdd = 2.0 * (Ad[j] @ f)
+        else:
+            Jb = np.zeros((3, 4))
+            bv = f.copy()
+            bd = np.zeros(3)
+            bdd = np.zeros(3)
+        row = base + k
+        phi[row] = a @ bv
+        gam[row] = -(add @ bv + 2.0 * (ad @ bd) + a @ bdd)
+        gi = bv @ Ja
+        for m in range(4):
+            J[row, 7 * i + 3 + m] += gi[m]
+        if j >= 0:
+            gj = a @ Jb
+            for m in range(4):
+                J[row, 7 * j + 3 + m] += gj[m]
+    if drive:
+        x1 = np.array([1.0, 0.0, 0.0])
+        z = np.array([0.0, 0.0, 1.0])
+        for i in range(3):
+            th, thd, thdd = ref[0, i], ref[1, i], ref[2, i]
+            s, c = np.sin(th), np.cos(th)
+            e = E[i]
+            n = -s * e - c * z
+            dn = -c * e + s * z
+            nd = thd * dn
+            ndd = thdd * dn + thd * thd * (s * e + c * z)
+            p = q[7 * i + 3:7 * i + 7]
+            Jx = rot_jac(p, x1)
+            ax = A[i] @ x1
+            axd = Jx @ qd[7 * i + 3:7 * i + 7]
+            row = base + ndt + i
+            g = n @ Jx
+            for m in range(4):
+                J[row, 7 * i + 3 + m] = g[m]
+            phi[row] = ax @ n
+            phit[row] = ax @ nd
+            gam[row] = -(2.0 * ((Ad[i] @ x1) @ n) + 2.0 * (axd @ nd) + ax @ ndd)
+    return phi, J, gam, phit
+
+
+@njit(cache=True)
+def mass_forces(q, qd, m, Jb, g, tau, U):
+    """Mass matrix (NQ, NQ) and generalised forces (NQ,): gravity on the centres of mass,
+    motor torques tau_i about U_i on arms 0-2, and the quadratic-velocity vector
+    8 G(pd)^T J' G(pd) p on the Euler parameters (paper Eq. 5)."""
+    M = np.zeros((NQ, NQ))
+    F = np.zeros(NQ)
+    for b in range(NB):
+        o = 7 * b
+        p = q[o + 3:o + 7]
+        pd = qd[o + 3:o + 7]
+        G = gmat(p)
+        Gd = gmat(pd)
+        Mp = 4.0 * (G.T @ Jb[b] @ G)
+        for c in range(3):
+            M[o + c, o + c] = m[b]
+            F[o + c] = m[b] * g[c]
+        for r in range(4):
+            for c in range(4):
+                M[o + 3 + r, o + 3 + c] = Mp[r, c]
+        Fp = 8.0 * (Gd.T @ (Jb[b] @ (Gd @ p)))
+        if b < 3:
+            nb = rot(p).T @ (tau[b] * U[b])
+            Fp += 2.0 * (G.T @ nb)
+        for r in range(4):
+            F[o + 3 + r] = Fp[r]
+    return M, F
+

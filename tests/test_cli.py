@@ -1,0 +1,85 @@
+"""The command line: every verb has --help, writes to --out, and fails with a clear message."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from deltabench.benchmarks.cli import build_parser, main
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "deltabench", *args], capture_output=True, text=True,
+                          timeout=300)
+
+
+def test_every_verb_has_help():
+    verbs = build_parser()._subparsers._group_actions[0].choices
+    assert {"run", "simulate", "info"} <= set(verbs)
+    for v in verbs:
+        r = run_cli(v, "--help")
+        assert r.returncode == 0 and "usage: deltabench" in r.stdout, v
+        if v != "info":
+            assert "--out" in r.stdout, v
+
+
+def test_simulate_writes_trajectory_and_figures(tmp_path):
+    out = tmp_path / "sim"
+    assert main(["simulate", "--scenario", "paper", "--engine", "fastpath", "--duration", "0.2",
+                 "--out", str(out)]) == 0
+    meta = json.loads((out / "paper_fastpath.json").read_text())
+    assert meta["samples"] == 201 and meta["engine"] == "fastpath"
+    assert "motor_moment_normal" in meta["indeterminate"]
+    header = [l for l in (out / "paper_fastpath.csv").read_text().splitlines() if not l.startswith("#")][0]
+    for col in ("t", "q1", "q2", "q3", "tau1", "tau2", "tau3", "x", "y", "z", "F1x", "base_Mz"):
+        assert col in header.split(",")
+    with np.load(out / "paper_fastpath.npz") as z:
+        assert z["tau"].shape == (201, 3)
+    for fig in ("fig09_platform_path.png", "fig12_13_motors.png", "fig10_11_base_reactions.png"):
+        assert (out / fig).stat().st_size > 10_000
+
+
+def test_simulate_failure_exits_nonzero_with_message(tmp_path):
+    r = run_cli("simulate", "--scenario", "paper", "--engine", "fastpath", "--duration", "8",
+                "--out", str(tmp_path / "x"))
+    assert r.returncode == 1
+    assert "out of reach" in r.stderr and "t = 6.1" in r.stderr
+
+
+def test_unwritable_output_refused_before_work(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    r = run_cli("simulate", "--out", str(blocker / "sub"))
+    assert r.returncode != 0 and "not writable" in r.stderr
+
+
+def test_unknown_engine_refused():
+    r = run_cli("simulate", "--engine", "nosuch")
+    assert r.returncode == 2 and "invalid choice" in r.stderr
+
+
+def test_bad_mass_properties_file_named(tmp_path):
+    f = tmp_path / "bad.json"
+    f.write_text('{"format": "deltabench.mass_properties/1", "bodies": {}}')
+    r = run_cli("info", "--mass-properties", str(f))
+    assert r.returncode != 0 and str(f) in r.stderr and "bodies" in r.stderr
+
+
+@pytest.mark.slow
+def test_run_quick_end_to_end(tmp_path):
+    """The README's main job in its short form: every implemented stage succeeds and the
+    report holds the numbers of this run."""
+    out = tmp_path / "report"
+    r = run_cli("run", "--quick", "--out", str(out))
+    assert r.returncode == 0, r.stderr[-2000:]
+    res = json.loads((out / "results.json").read_text())
+    assert res["failed_stages"] == []
+    assert abs(res["model"]["home_angle_deg"] + 1.528476) < 1e-6
+    paper = res["paper"]["engines"]
+    assert abs(paper["reference"]["energy_balance"]["error_J"]) < 1e-6
+    assert paper["fastpath"]["vs_reference"]["motor_torque_Nm"]["max"] < 1e-8
+    html = (out / "index.html").read_text()
+    assert "data:image/png;base64," in html and "not yet available" in html
+    assert (out / "summary.md").exists()
