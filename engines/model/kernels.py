@@ -45,15 +45,6 @@ def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-@njit(cache=True)
-def _tmul(R, v):
-    """R^T v for a 3x3 frame."""
-    out = np.empty(3)
-    for k in range(3):
-        out[k] = R[0, k] * v[0] + R[1, k] * v[1] + R[2, k] * v[2]
-    return out
-
-
 @njit(cache=True, inline="always")
 def _tmul3(R, v):
     """R^T v, v a tuple."""
