@@ -85,6 +85,42 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def cmd_cad(args) -> int:
+    import tempfile
+    import time
+
+    try:
+        from deltabench.cad import build
+    except ImportError as exc:
+        raise SystemExit(f"deltabench cad needs CadQuery: {exc} (install with pip install -e '.[cad]')")
+    from .progress import Progress
+
+    prog = Progress()
+    t0 = time.perf_counter()
+    if args.check:
+        with tempfile.TemporaryDirectory() as td:
+            build.regenerate(td, progress=prog.note, pictures=False)
+            problems = build.check(td)
+        if problems:
+            print("deltabench cad --check: the committed CAD files differ from a fresh regeneration:",
+                  file=sys.stderr)
+            for p in problems:
+                print(f"  {p}", file=sys.stderr)
+            return 1
+        prog.note(f"cad --check: committed files match a fresh regeneration "
+                  f"({time.perf_counter() - t0:.1f} s)")
+        return 0
+    out = _out_dir(args.out)
+    res = build.regenerate(out, progress=prog.note, pictures=not args.no_pictures)
+    for p in res["paths"].values():
+        print(p)
+    if args.update:
+        for p in build.install(out):
+            print(f"updated {p}")
+    prog.note(f"cad: done in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
 def cmd_info(args) -> int:
     from deltabench.engines.model import kinematics
     from deltabench.engines.registry import available
@@ -128,6 +164,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--mass-properties", default=None, help="mass-properties JSON (default: built-in)")
     s.add_argument("--out", default="simulate-out", help="output folder (default simulate-out)")
     s.set_defaults(func=cmd_simulate)
+
+    c = sub.add_parser("cad", help="regenerate the CAD parts and their mass properties",
+                       description="Build the D3S-800 parts with CadQuery, export STEP/STL, the assembly "
+                                   "(STEP, GLB, PNG), mass properties from the STEP files and the table "
+                                   "CAD vs Table 2, to --out.")
+    c.add_argument("--out", default="cad-out", help="output folder (default cad-out)")
+    c.add_argument("--check", action="store_true",
+                   help="regenerate in a temporary folder and compare with the committed files; "
+                        "exit 1 with the differences")
+    c.add_argument("--update", action="store_true",
+                   help="also replace the committed files (cad/mass_properties.json, cad/step/*.step)")
+    c.add_argument("--no-pictures", action="store_true", help="skip the assembly STEP/GLB/PNG")
+    c.set_defaults(func=cmd_cad)
 
     i = sub.add_parser("info", help="print the robot description and the engines",
                        description="Print the robot description, the home angle and the engines.")

@@ -25,7 +25,6 @@ from .harness import compare
 from .progress import Progress
 
 PENDING = [
-    ("CAD mass properties (CadQuery, STEP)", 3),
     ("Exudyn and pybullet engines, cross-validation", 4),
     ("Virtual experiments and parameter estimation (Table 3)", 5),
     ("Discrepancy workflow: hidden effect found and fixed", 6),
@@ -56,22 +55,55 @@ def _stage_model(desc, ctx):
     return sec, res
 
 
+def _stage_cad(desc, ctx):
+    from deltabench.cad import build
+
+    out = ctx["out"] / "cad"
+    with ctx["progress"].task("CAD regeneration") as cb:
+        res = build.regenerate(out, progress=lambda m: None, pictures=True)
+        cb(1.0)
+    problems = build.check(out)
+    rows = build.table_rows(res["data"])
+    chk = [[k, c["step_vs_shape"]["mass"], c["step_vs_shape"]["inertia"], c["trimesh_vs_step"]["mass"],
+            c["trimesh_vs_step"]["inertia"]] for k, c in res["data"]["checks"].items()]
+    sec = Section("CAD model and mass properties", [
+        "Parts generated with CadQuery in their engine body frames; mass properties from the "
+        "re-imported STEP files (OCP), cross-checked on the shape and on the STL (trimesh). "
+        + ("The committed mass-properties file and STEP files match this regeneration."
+           if not problems else f"MISMATCH with the committed files: {problems[:5]}"),
+        f"The engines in this run use: {desc.name} ({desc.source})."],
+        [Table(["body", "quantity", "about / axes", "Table 2", "CAD", "relative difference"], rows,
+               "CAD against Table 2"),
+         Table(["body", "STEP vs shape: mass", "inertia", "trimesh vs STEP: mass", "inertia"], chk,
+               f"agreement of the three derivations (STL chord tolerance {build.STL_TOLERANCE_MM} mm)")],
+        [res["paths"]["assembly_png"]], status="ok" if not problems else "failed")
+    if problems:
+        raise RuntimeError(f"CAD check failed: {problems[:3]}")
+    return sec, {"check_problems": problems, "table": rows, "checks": res["data"]["checks"]}
+
+
 def _stage_statics(desc, ctx):
     from deltabench.engines.model.scenario import Hold, Kinematic, Scenario
 
     hold = Scenario("hold", 0.002, Kinematic(Hold()), output_rate_hz=1000)
-    vw = checks.virtual_work_torque(desc)
-    rows, res = [], {"virtual_work_Nm": vw.tolist()}
-    for name in ctx["engines"]:
-        tau = ctx["engine"][name].run(hold).tau[0]
-        res[name] = tau.tolist()
-        rows.append([name, *tau, float(np.abs(tau - vw).max())])
-    rows.append(["virtual work dV/dtheta", *vw, 0.0])
+    rows, res = [], {}
+    for label, d in ((desc.name, desc), ("paper-table2", RobotDescription.paper())):
+        vw = checks.virtual_work_torque(d)
+        res[label] = {"virtual_work_Nm": vw.tolist()}
+        for name in ctx["engines"]:
+            eng = ctx["engine"][name]
+            eng.set_description(d)
+            tau = eng.run(hold).tau[0]
+            res[label][name] = tau.tolist()
+            rows.append([label, name, *tau, float(np.abs(tau - vw).max())])
+            eng.set_description(desc)
+        rows.append([label, "virtual work dV/dtheta", *vw, 0.0])
     return Section("Static holding torque at home", [
         "Torque each motor needs to hold the robot at home, against the virtual-work value "
-        "(4th-order central difference of the potential energy). Spec check value with Table 2 "
-        "masses: -19.851 N m."],
-        [Table(["source", "tau1 N m", "tau2 N m", "tau3 N m", "max diff to virtual work"], rows)]), res
+        "(6th-order difference of the potential energy), for the run's description and for "
+        "Table 2 (spec check value -19.851 N m)."],
+        [Table(["description", "source", "tau1 N m", "tau2 N m", "tau3 N m", "max diff to virtual work"],
+               rows)]), res
 
 
 def _run_all(scenario, ctx, label):
@@ -125,6 +157,7 @@ def run_pipeline(out, quick: bool = False, seed: int = 0, engines=("reference", 
     dur = 0.5 if quick else 3.0
     pd_dur = 0.3 if quick else 1.0
     stages = [
+        ("cad", lambda: _stage_cad(desc, ctx)),
         ("model", lambda: _stage_model(desc, ctx)),
         ("statics", lambda: _stage_statics(desc, ctx)),
         ("paper", lambda: _scenario_stage(

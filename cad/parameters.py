@@ -1,0 +1,111 @@
+"""Dimensions and materials of the D3S-800 CAD parts: the one place they are written.
+
+The joint positions come from the spec geometry (deltabench.engines.model.geometry); what
+is chosen here is what the spec leaves open: cross-sections, hubs, sockets and materials.
+Lengths in millimetres (the unit the STEP files declare), densities in kg/m^3.
+
+The section sizes were chosen so that, with the named real material, each part's mass is
+within 2 % of Table 2 and its inertia as close to Table 2 as a plausible part allows (the
+achieved values and their differences are in cad_vs_table2.md, written by `deltabench cad`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+from deltabench.engines.model.geometry import D3S800
+
+MM = 1000.0  # mm per m
+
+MATERIALS = {
+    "aluminium 6082-T6": 2700.0,
+    "steel S355": 7850.0,
+    "steel 42CrMo4": 7850.0,
+}
+
+
+@dataclass(frozen=True)
+class ArmParams:
+    """Motor hub (cylinder on the motor axis), a rectangular beam to the elbow, the elbow
+    cross-bar on the axis of the two upper balls and the two ball studs."""
+
+    length: float = D3S800.L_arm * MM  # motor axis to elbow centre
+    ball_spacing: float = D3S800.w * MM
+    hub_radius: float = 22.25
+    hub_length: float = 189.38
+    beam_width: float = 40.0  # along the motor axis (y)
+    beam_height: float = 94.98  # z
+    beam_wall: float = 8.59  # hollow rectangular section
+    elbow_radius: float = 16.0
+    ball_radius: float = 14.0
+    material: str = "aluminium 6082-T6"
+
+
+@dataclass(frozen=True)
+class ForearmParams:
+    """Carbon-steel tube between two ball sockets, with the two rod-revolute bosses."""
+
+    length: float = D3S800.L_forearm * MM  # ball centre to ball centre
+    tube_outer: float = 16.42  # diameter
+    tube_inner: float = 2.0  # a centre-drilled bar
+    socket_radius: float = 12.49  # ball sockets, centred on the ball centres
+    socket_bore: float = 10.0  # spherical seat of the ball
+    boss_radius: float = 8.0
+    boss_length: float = 30.0  # along the rod revolute axis (z)
+    boss_offset: float = D3S800.s * MM  # from the ball centres along the forearm
+    material: str = "steel S355"
+
+
+@dataclass(frozen=True)
+class RodParams:
+    """A bar between the two forearms of a chain with a bearing eye at each end."""
+
+    length: float = D3S800.w * MM  # between the two revolute axes
+    bar_width: float = 17.64  # y
+    bar_height: float = 14.0  # along the revolute axes (z)
+    eye_radius: float = 8.0
+    eye_length: float = 16.0
+    eye_bore: float = 4.0  # radius of the bearing bore
+    material: str = "steel 42CrMo4"
+
+
+@dataclass(frozen=True)
+class PlatformParams:
+    """A disc with three lugs carrying the six lower ball studs."""
+
+    ball_radius_from_centre: float = D3S800.r * MM
+    ball_spacing: float = D3S800.w * MM
+    disc_radius: float = 49.96
+    thickness: float = 27.09
+    lug_thickness: float = 18.11
+    ball_radius: float = 9.0
+    material: str = "aluminium 6082-T6"
+
+
+@dataclass(frozen=True)
+class BaseParams:
+    """A circular steel plate with the three motor flanges hanging below it."""
+
+    plate_radius: float = 256.45
+    plate_thickness: float = 18.0
+    motor_radius_from_centre: float = D3S800.R * MM
+    flange_radius: float = 26.25
+    flange_length: float = 16.0
+    material: str = "steel S355"
+
+
+def validate(params) -> None:
+    """Refuse non-positive or non-finite dimensions, naming the part and the parameter."""
+    part = type(params).__name__.replace("Params", "").lower()
+    for f in fields(params):
+        v = getattr(params, f.name)
+        if f.name == "material":
+            if v not in MATERIALS:
+                raise ValueError(f"CAD part {part}: material {v!r} unknown; known: {sorted(MATERIALS)}")
+            continue
+        if not (isinstance(v, (int, float)) and v == v and abs(v) != float("inf") and v > 0):
+            raise ValueError(f"CAD part {part}: parameter {f.name} must be a positive length in mm, got {v!r}")
+
+
+DEFAULTS = {"base": BaseParams(), "arm": ArmParams(), "forearm": ForearmParams(), "rod": RodParams(),
+            "platform": PlatformParams()}
