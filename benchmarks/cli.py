@@ -121,6 +121,19 @@ def cmd_cad(args) -> int:
     return 0
 
 
+def cmd_compare(args) -> int:
+    from deltabench.engines.registry import available
+
+    from .pipeline import run_compare
+
+    engines = args.engines.split(",")
+    bad = [e for e in engines if e not in available()]
+    if bad:
+        raise SystemExit(f"deltabench compare: unknown engine(s) {bad}; available: {available()}")
+    out = _out_dir(args.out)
+    return run_compare(out, engines, args.scenarios.split(","), args.duration)
+
+
 def cmd_info(args) -> int:
     from deltabench.engines.model import kinematics
     from deltabench.engines.registry import available
@@ -164,6 +177,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--mass-properties", default=None, help="mass-properties JSON (default: built-in)")
     s.add_argument("--out", default="simulate-out", help="output folder (default simulate-out)")
     s.set_defaults(func=cmd_simulate)
+
+    k = sub.add_parser("compare", help="run scenarios on several engines and compare them",
+                       description="Run scenarios on every engine; errors of each against the first "
+                                   "engine (determinate quantities), overlay and error plots, JSON.")
+    k.add_argument("--engines", default="reference,fastpath,exudyn",
+                   help="comma-separated; the first is the reference (default reference,fastpath,exudyn)")
+    k.add_argument("--scenarios", default="paper,exciting,free_swing", help="comma-separated scenario names")
+    k.add_argument("--duration", type=float, default=None, help="seconds (default: each scenario's)")
+    k.add_argument("--out", default="compare-out", help="output folder (default compare-out)")
+    k.set_defaults(func=cmd_compare)
 
     c = sub.add_parser("cad", help="regenerate the CAD parts and their mass properties",
                        description="Build the D3S-800 parts with CadQuery, export STEP/STL, the assembly "

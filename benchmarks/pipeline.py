@@ -25,7 +25,7 @@ from .harness import compare
 from .progress import Progress
 
 PENDING = [
-    ("Exudyn and pybullet engines, cross-validation", 4),
+    ("pybullet engine and the convergence study", 4),
     ("Virtual experiments and parameter estimation (Table 3)", 5),
     ("Discrepancy workflow: hidden effect found and fixed", 6),
     ("Campaigns and performance figures", 7),
@@ -109,8 +109,14 @@ def _stage_statics(desc, ctx):
 def _run_all(scenario, ctx, label):
     trajs = []
     for name in ctx["engines"]:
-        with ctx["progress"].task(f"{label}: {name}") as cb:
-            trajs.append(ctx["engine"][name].run(scenario, progress=cb))
+        try:
+            with ctx["progress"].task(f"{label}: {name}") as cb:
+                trajs.append(ctx["engine"][name].run(scenario, progress=cb))
+        except Exception as exc:  # one engine failing keeps the others' results
+            ctx.setdefault("engine_failures", []).append(f"{label} on {name}: {type(exc).__name__}: {exc}")
+            ctx["progress"].note(f"{label} on {name} FAILED: {exc}")
+    if not trajs:
+        raise RuntimeError(f"{label}: every engine failed")
     return trajs
 
 
@@ -145,14 +151,23 @@ def _scenario_stage(title, scenario, ctx, text):
     return sec, res
 
 
-def run_pipeline(out, quick: bool = False, seed: int = 0, engines=("reference", "fastpath")) -> int:
+DEFAULT_ENGINES = ("reference", "fastpath", "exudyn")
+
+
+def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINES) -> int:
     out = Path(out)
     t_start = time.perf_counter()
     desc = RobotDescription.default()
     prog = Progress()
     ctx = {"out": out, "seed": seed, "engines": list(engines), "progress": prog, "quick": quick}
     with prog.task("building engines") as cb:
-        ctx["engine"] = {n: create(n, desc) for n in engines}
+        ctx["engine"] = {}
+        for n in engines:
+            try:
+                ctx["engine"][n] = create(n, desc)
+            except ImportError as exc:  # an optional engine library is missing
+                prog.note(f"engine {n} skipped: {exc}")
+        ctx["engines"] = list(ctx["engine"])
         cb(1.0)
     dur = 0.5 if quick else 3.0
     pd_dur = 0.3 if quick else 1.0
@@ -189,6 +204,32 @@ def run_pipeline(out, quick: bool = False, seed: int = 0, engines=("reference", 
         sections.append(Section(title, [f"Arrives with issue #{issue}."], status="pending"))
     results["wall_time_s"] = time.perf_counter() - t_start
     results["failed_stages"] = failed
+    results["engine_failures"] = ctx.get("engine_failures", [])
     paths = write_report(out, "deltabench: D3S-800 main job", sections, results)
     prog.note(f"report: {paths['index']}  ({results['wall_time_s']:.1f} s)")
-    return 1 if failed else 0
+    return 1 if failed or ctx.get("engine_failures") else 0
+
+
+def run_compare(out, engines, scenarios, duration=None) -> int:
+    """`deltabench compare`: the given scenarios on every engine, against the first engine."""
+    from deltabench.engines.model.scenario import SCENARIOS
+
+    out = Path(out)
+    desc = RobotDescription.default()
+    prog = Progress()
+    ctx = {"out": out, "progress": prog, "engine": {n: create(n, desc) for n in engines}, "engines": list(engines)}
+    sections, results = [], {"engines": list(engines), "reference_engine": engines[0]}
+    for name in scenarios:
+        sc = SCENARIOS[name](**({} if duration is None else {"duration": duration}))
+        try:
+            sec, res = _scenario_stage(f"{name} ({sc.duration:g} s)", sc, ctx, [
+                f"Errors against {engines[0]}; determinate quantities only (motor-revolute moments "
+                "normal to the axis are indeterminate and not compared)."])
+        except Exception as exc:
+            sec, res = Section(name, [f"{type(exc).__name__}: {exc}"], status="failed"), {"error": str(exc)}
+        sections.append(sec)
+        results[name] = res
+    results["engine_failures"] = ctx.get("engine_failures", [])
+    paths = write_report(out, "deltabench compare", sections, results)
+    prog.note(f"report: {paths['index']}")
+    return 1 if results["engine_failures"] or any(s.status == "failed" for s in sections) else 0

@@ -9,6 +9,7 @@ from .model.description import RobotDescription
 ENGINES = {
     "reference": ("deltabench.engines.reference", "ReferenceDAE"),
     "fastpath": ("deltabench.engines.fastpath", "FastPath"),
+    "exudyn": ("deltabench.engines.exudyn_engine", "ExudynEngine"),
 }
 
 

@@ -1,7 +1,6 @@
 """CAD parts, STEP-derived mass properties, regeneration and its check."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -37,6 +37,17 @@ def quintic_ramp(tau):
     return w, dw, ddw
 
 
+def septic_ramp(tau):
+    """w, dw/dtau, d2w/dtau2 of the C3 ramp 35 tau^4 - 84 tau^5 + 70 tau^6 - 20 tau^7: the
+    jerk too is continuous, so no integrator meets a jump in the third derivative."""
+    x = np.clip(tau, 0.0, 1.0)
+    inside = (tau > 0) & (tau < 1)
+    w = 35 * x**4 - 84 * x**5 + 70 * x**6 - 20 * x**7
+    dw = np.where(inside, 140 * x**3 - 420 * x**4 + 420 * x**5 - 140 * x**6, 0.0)
+    ddw = np.where(inside, 420 * x**2 - 1680 * x**3 + 2100 * x**4 - 840 * x**5, 0.0)
+    return w, dw, ddw
+
+
 @dataclass(frozen=True)
 class PlatformLine:
     """Straight platform path from ``start`` along ``direction`` at ``speed``; the speed rises
@@ -75,7 +86,8 @@ class PlatformLine:
 @dataclass(frozen=True)
 class FourierMotion:
     """Motor angles home + w(t) sum_k [a_ik sin(k w0 t) + b_ik (1 - cos(k w0 t))], with w(t) a
-    quintic fade-in over ``fade`` seconds so the robot starts at rest (C2)."""
+    septic (C3) fade-in over ``fade`` seconds so the robot starts at rest with continuous
+    jerk (a C2 fade's jerk step costs generalized-alpha ~1 N m of torque transient)."""
 
     a: tuple = ((0.10, 0.04, 0.02), (-0.06, 0.08, 0.03), (0.05, -0.05, 0.04))
     b: tuple = ((0.04, -0.02, 0.01), (0.03, 0.02, -0.02), (-0.05, 0.03, 0.02))
@@ -103,7 +115,7 @@ class FourierMotion:
         f = s @ a.T + (1 - c) @ b.T
         fd = (c * k) @ a.T + (s * k) @ b.T
         fdd = (-s * k**2) @ a.T + (c * k**2) @ b.T
-        w, dw, ddw = quintic_ramp(t / self.fade)
+        w, dw, ddw = septic_ramp(t / self.fade)
         w, dw, ddw = w[:, None], dw[:, None] / self.fade, ddw[:, None] / self.fade**2
         center = np.asarray(self.center if self.center is not None
                             else kinematics.home_angles(self.geometry), float)

@@ -1,0 +1,322 @@
+"""Exudyn engine: the D3S-800 in Exudyn's redundant-coordinate formulation.
+
+16 rigid bodies (Euler-parameter nodes at the body origins of the kernels, inertia about
+the centre of mass), 12 spherical joints, and for each connecting rod a revolute joint to one
+forearm plus a generic joint to the other that constrains only what the loop still needs
+(rod frame x = u_i, z = n_i: upper rod translations y, z and rotation y, lower rod
+translation y). This is kinematically identical to the paper's Table 1 but has no redundant
+constraints, so Exudyn's default solvers apply (engine-notes.md; checked at build with
+exudyn.solver.ComputeSystemDegreeOfFreedom).
+
+Motors: a generic joint ground-arm in the frame [e_i, u_i, z]. Kinematic drive: all six axes
+constrained, the rotation about u_i offset to the prescribed angle (a cubic Hermite
+interpolant of the motion, exact at the output samples); the torque is the joint's reaction
+moment about u_i. Torque drives: the rotation about u_i is free and a torque load u_i tau
+acts on the arm; the sampled PD law (kernels.pd_update, the same code as the other engines)
+runs in a pre-step function at each drive sample, and tau is held between samples.
+
+Integration: generalized-alpha (index 3) at a fixed step (second order for smooth forcing,
+first order at the jumps of a held drive torque, see run()), Newton relative tolerance 1e-10
+(the default 1e-8 with modified Newton off leaves motor torques ~10 % off, engine-notes.md).
+Torque signs were calibrated against virtual work (tests/test_exudyn.py): the motor torque
+on the arm is TorqueLocal[1]; the base -> arm force is -R_joint ForceLocal.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+import exudyn as exu
+import exudyn.utilities as eu
+
+from .model import kernels, kinematics, mechanics
+from .model.description import RobotDescription
+from .model.engine import EngineError, require_same_geometry
+from .model.effects import joint_torque
+from .model.geometry import N_BODIES, PLATFORM
+from .model.mechanics import body_inertias
+from .model.scenario import PD, Kinematic, Scenario, TorqueTable, ZeroTorque
+from .model.trajectory import Trajectory
+
+OVT = exu.OutputVariableType
+
+
+class ExudynEngine:
+    name = "exudyn"
+
+    # Spectral radius of generalized-alpha. At 1 (no numerical damping) the index-3
+    # multipliers are neutrally stable and the motor torques drift: 172 N m off after 0.6 s
+    # of the exciting trajectory while positions stay within 2e-12 m. At 0.8 the torques are
+    # within 4e-4 N m there and 7.8e-4 N m RMS on the paper scenario (measured).
+    DEFAULT_SPECTRAL_RADIUS = 0.8
+
+    def __init__(self, description: RobotDescription | None = None, step: float = 1e-3,
+                 newton_tolerance: float = 1e-10, spectral_radius: float = DEFAULT_SPECTRAL_RADIUS):
+        self.description = description or RobotDescription.default()
+        self.step, self.newton_tolerance, self.spectral_radius = step, newton_tolerance, spectral_radius
+        self._build()
+
+    # -- model ---------------------------------------------------------------------------
+    def _build(self):
+        desc = self.description
+        g = desc.geometry
+        th0 = kinematics.home_angles(g)
+        bs = kinematics.body_states(th0, geometry=g)
+        pos, R = bs.position[0], bs.rotation[0]
+        self._th0, self._home_pos, self._home_R = th0, pos, R
+        self.SC = exu.SystemContainer()
+        mbs = self.mbs = self.SC.AddSystem()
+        ground = mbs.CreateGround(show=False)
+        m, c, I = body_inertias(desc)
+        self.bodies = []
+        for b in range(N_BODIES):
+            inertia = eu.RigidBodyInertia(mass=m[b], inertiaTensor=I[b], com=c[b], inertiaTensorAtCOM=True)
+            self.bodies.append(mbs.CreateRigidBody(referencePosition=pos[b], referenceRotationMatrix=R[b],
+                                                   inertia=inertia, gravity=desc.gravity_vector(), show=False))
+        self._nodes = [mbs.GetObject(b)["nodeNumber"] for b in self.bodies]
+        self._motor_frames = [np.column_stack([g.e[i], g.u[i], [0.0, 0.0, 1.0]]) for i in range(3)]
+        self._ref = None  # (spline) of the prescribed motion
+        self._tau_hold = np.zeros(3)
+        self._kinematic = True
+        self.motors = []
+        for i in range(3):
+            self.motors.append(mbs.CreateGenericJoint(
+                itemNumbers=[ground, self.bodies[i]], position=g.R * g.e[i],
+                rotationMatrixAxes=self._motor_frames[i], constrainedAxes=[1] * 6,
+                offsetUserFunction=self._offset_uf(i), useGlobalFrame=True, show=False))
+            mbs.CreateTorque(bodyNumber=self.bodies[i], loadVector=[0.0, 0.0, 0.0],
+                             loadVectorUserFunction=self._torque_uf(i), show=False)
+        b_ = kernels.elbows(th0, g.kernel_array(), g.e)
+        P = pos[PLATFORM]
+        for i in range(3):
+            for j, sg in enumerate((-0.5, 0.5)):
+                f = 3 + 2 * i + j
+                mbs.CreateSphericalJoint(itemNumbers=[self.bodies[i], self.bodies[f]],
+                                         position=b_[i] + sg * g.w * g.u[i], show=False)
+                mbs.CreateSphericalJoint(itemNumbers=[self.bodies[f], self.bodies[PLATFORM]],
+                                         position=P + g.r * g.e[i] + sg * g.w * g.u[i], show=False)
+            v = (P + g.r * g.e[i] - b_[i]) / g.L_forearm
+            n = np.cross(v, g.u[i])
+            n /= np.linalg.norm(n)
+            rod_axes = np.column_stack([g.u[i], np.cross(n, g.u[i]), n])
+            for lower in (0, 1):
+                rod = 9 + 2 * i + lower
+                d = g.L_forearm - g.s if lower else g.s
+                mbs.CreateRevoluteJoint(itemNumbers=[self.bodies[rod], self.bodies[3 + 2 * i]],
+                                        position=b_[i] - 0.5 * g.w * g.u[i] + d * v, axis=n,
+                                        useGlobalFrame=True, show=False)
+                mbs.CreateGenericJoint(itemNumbers=[self.bodies[rod], self.bodies[4 + 2 * i]],
+                                       position=b_[i] + 0.5 * g.w * g.u[i] + d * v,
+                                       rotationMatrixAxes=rod_axes,
+                                       constrainedAxes=[0, 1, 0, 0, 0, 0] if lower else [0, 1, 1, 0, 1, 0],
+                                       useGlobalFrame=True, show=False)
+        S = eu.SensorObject
+        self._s_torque = [mbs.AddSensor(S(objectNumber=j, storeInternal=True, outputVariableType=OVT.TorqueLocal))
+                          for j in self.motors]
+        self._s_force = [mbs.AddSensor(S(objectNumber=j, storeInternal=True, outputVariableType=OVT.ForceLocal))
+                         for j in self.motors]
+        B = eu.SensorBody
+        self._s_pos = [mbs.AddSensor(B(bodyNumber=b, storeInternal=True, outputVariableType=OVT.Position))
+                       for b in self.bodies]
+        self._s_rot = [mbs.AddSensor(B(bodyNumber=b, storeInternal=True, outputVariableType=OVT.RotationMatrix))
+                       for b in self.bodies]
+        self._s_vel = [mbs.AddSensor(B(bodyNumber=b, storeInternal=True, outputVariableType=OVT.Velocity))
+                       for b in self.bodies]
+        self._s_omg = [mbs.AddSensor(B(bodyNumber=b, storeInternal=True, outputVariableType=OVT.AngularVelocity))
+                       for b in self.bodies]
+        self._s_acc = [mbs.AddSensor(B(bodyNumber=b, storeInternal=True, outputVariableType=OVT.Acceleration))
+                       for b in self.bodies]
+        self._s_alp = [mbs.AddSensor(B(bodyNumber=b, storeInternal=True,
+                                       outputVariableType=OVT.AngularAcceleration)) for b in self.bodies]
+        mbs.Assemble()
+        dof = exu.solver.ComputeSystemDegreeOfFreedom(mbs, useSVD=True)
+        self.redundant_constraints = int(dof["redundantConstraints"])
+        self.dof_driven = int(dof["degreeOfFreedom"])
+        if self.redundant_constraints != 0 or self.dof_driven != 0:
+            raise EngineError(self.name, 0.0, f"model check: {self.redundant_constraints} redundant "
+                              f"constraints and {self.dof_driven} DOF with the motors locked (expected 0, 0)")
+
+    def _offset_uf(self, i):
+        def uf(mbs, t, itemNumber, params):
+            if self._ref is None:
+                return [0.0] * 6
+            return [0.0, 0.0, 0.0, 0.0, float(self._ref(t)[i]) - self._th0[i], 0.0]
+        return uf
+
+    def _torque_uf(self, i):
+        u = self.description.geometry.u[i]
+
+        def uf(mbs, t, load):
+            return list(self._tau_hold[i] * u)
+        return uf
+
+    def set_description(self, description: RobotDescription) -> None:
+        require_same_geometry(self.name, self.description, description)
+        m, c, I = body_inertias(description)
+        for b, obj in enumerate(self.bodies):
+            inertia = eu.RigidBodyInertia(mass=m[b], inertiaTensor=I[b], com=c[b], inertiaTensorAtCOM=True)
+            self.mbs.SetObjectParameter(obj, "mass", float(m[b]))
+            self.mbs.SetObjectParameter(obj, "inertia", inertia.GetInertia6D())
+            self.mbs.SetObjectParameter(obj, "centerOfMass", c[b])
+        if not np.allclose(description.gravity_vector(), self.description.gravity_vector()):
+            raise ValueError("exudyn: a new gravity vector needs a new engine")
+        self.description = description
+        self.mbs.Assemble()
+
+    # -- runs ------------------------------------------------------------------------------
+    def _arm_angles(self, rot_rows):
+        g = self.description.geometry
+        xa = rot_rows.reshape(-1, 3, 3)[:, :, 0]
+        return np.arctan2(-xa[:, 2], np.sum(xa * g.e, axis=1))
+
+    def _set_locked(self, locked: bool):
+        for j in self.motors:
+            self.mbs.SetObjectParameter(j, "constrainedAxes", [1, 1, 1, 1, 1 if locked else 0, 1])
+
+    def run(self, scenario: Scenario, progress=None) -> Trajectory:
+        from scipy.interpolate import CubicHermiteSpline
+
+        scenario.validate()
+        wall0 = time.perf_counter()
+        drive = scenario.drive
+        t = scenario.times()
+        Ts = 1.0 / scenario.sample_rate_hz
+        nsub = max(1, int(round(Ts / self.step)))
+        h = Ts / nsub
+        kinematic = isinstance(drive, Kinematic)
+        self._tau_hold = np.zeros(3)
+        if kinematic:
+            fine = np.arange(int(round(scenario.duration / h)) + 1) * h
+            q, qd, _ = drive.motion.evaluate(fine)
+            self._ref = CubicHermiteSpline(fine, q, qd, axis=0)
+        else:
+            self._ref = None
+            if scenario.initial_angles is not None and np.any(np.asarray(scenario.initial_angles) != self._th0):
+                raise NotImplementedError("exudyn: torque-driven runs start from home at rest")
+        self._set_locked(kinematic)
+        mbs = self.mbs
+        mbs.Assemble()
+        # The drive samples at t_n = n Ts. A post-step function sees the converged state at
+        # the end of each step: at t_n it sets tau_n, which the torque loads (evaluated at the
+        # end of each step) hold over (t_n, t_n+1]. Known error: generalized-alpha updates the
+        # velocity with the previous step's acceleration weighted (1 - gamma), so every torque
+        # jump costs ~0.5 h dtau / I of velocity: first order in h under a sampled drive
+        # (measured: platform 4.4e-5, 2.2e-5, 1.1e-5 m for h = 1, 0.5, 0.25 ms over 0.5 s of
+        # the PD scenario), second order for smooth loads.
+        if isinstance(drive, PD):
+            qref, qdref, _ = scenario.reference(t)
+            ff = np.zeros((len(t), 3)) if drive.feedforward is None else np.asarray(drive.feedforward(t))
+            state = {"qprev": kernels.quantise(self._th0, int(drive.counts_per_rev)), "vf": np.zeros(3)}
+
+            def sample(n, th):
+                tau, state["qprev"], state["vf"] = kernels.pd_update(
+                    th, state["qprev"], state["vf"], qref[n], qdref[n], ff[n], drive.kp, drive.kd,
+                    drive.filter_alpha, int(drive.counts_per_rev), Ts)
+                self._tau_hold[:] = tau
+        elif isinstance(drive, TorqueTable):
+            table = np.asarray(drive.tau, float)
+
+            def sample(n, th):
+                self._tau_hold[:] = table[n]
+        elif isinstance(drive, ZeroTorque) or kinematic:
+            sample = None
+        else:
+            raise TypeError(f"exudyn: unsupported drive {type(drive).__name__}")
+        if sample is not None:
+            sample(0, self._th0)
+
+            def poststep(mbs_, tnow):
+                n = int(round(tnow / Ts))
+                if abs(tnow - n * Ts) > 1e-9 * Ts or n >= len(t):
+                    return True
+                rows = np.array([mbs_.GetNodeOutput(self._nodes[i], OVT.RotationMatrix) for i in range(3)])
+                sample(n, self._arm_angles(rows))
+                if progress is not None and n % 100 == 0:
+                    progress(n / len(t))
+                return True
+        else:
+            poststep = 0
+        mbs.SetPostStepUserFunction(poststep)
+        ss = exu.SimulationSettings()
+        ss.timeIntegration.numberOfSteps = int(round(scenario.duration / h))
+        ss.timeIntegration.endTime = scenario.duration
+        ss.timeIntegration.newton.relativeTolerance = self.newton_tolerance
+        ss.timeIntegration.generalizedAlpha.spectralRadius = self.spectral_radius
+        ss.timeIntegration.verboseMode = 0
+        ss.solution.file.write = False
+        ss.solution.sensors.writePeriod = Ts
+        ok, msg = True, ""
+        try:
+            ok = bool(mbs.SolveDynamic(ss))
+        except Exception as exc:  # the solver raises on divergence
+            ok, msg = False, f": {exc}"
+        finally:
+            mbs.SetPostStepUserFunction(0)
+        wall = time.perf_counter() - wall0
+        if progress is not None:
+            progress(1.0)
+        traj = self._trajectory(scenario, t, kinematic, {"integrator": "generalized-alpha (index 3)",
+                                                         "step_s": h, "newton_rtol": self.newton_tolerance,
+                                                         "redundant_constraints": self.redundant_constraints,
+                                                         "wall_time_s": wall})
+        if not ok:
+            raise EngineError(self.name, float(traj.t[-1]) if traj is not None and traj.n else 0.0,
+                              "solver did not converge" + msg, partial=traj)
+        return traj
+
+    def _stored(self, sensors, n):
+        return np.stack([self.mbs.GetSensorStoredData(s)[:n, 1:] for s in sensors], axis=1)
+
+    def _trajectory(self, scenario, t, kinematic, diag):
+        g = self.description.geometry
+        n = min(len(t), len(self.mbs.GetSensorStoredData(self._s_pos[0])))
+        if n == 0:
+            return None
+        t = t[:n]
+        pos = self._stored(self._s_pos, n)
+        R = self._stored(self._s_rot, n).reshape(n, N_BODIES, 3, 3)
+        vel, omg = self._stored(self._s_vel, n), self._stored(self._s_omg, n)
+        acc, alp = self._stored(self._s_acc, n), self._stored(self._s_alp, n)
+        TL, FL = self._stored(self._s_torque, n), self._stored(self._s_force, n)
+        A = np.array(self._motor_frames)
+        F = -np.einsum("ijk,tik->tij", A, FL)  # base -> arm, world
+        Mj = -np.einsum("ijk,tik->tij", A, TL)  # reaction moment on the arm, world
+        q = np.arctan2(-R[:, :3, 2, 0], np.einsum("tij,ij->ti", R[:, :3, :, 0], g.e))
+        qd = np.einsum("tij,ij->ti", omg[:, :3], g.u)
+        qdd = np.einsum("tij,ij->ti", alp[:, :3], g.u)
+        if kinematic:
+            tau = TL[:, :, 1] + joint_torque(self.description.effects, qd, qdd)
+            Mj = Mj + 2 * TL[:, :, 1:2] * g.u[None]  # the drive moment acts on the arm as +tau u
+        else:
+            tau = self._commanded(scenario, t, q)
+            Mj = Mj + tau[:, :, None] * g.u[None]
+        a = g.R * g.e
+        base = -np.concatenate([F.sum(axis=1), (np.cross(a[None], F) + Mj).sum(axis=1)], axis=1)
+        bs = kinematics.BodyStates(pos, R, vel, omg, acc, alp)
+        kin, pot = mechanics.energy(bs, self.description)
+        return Trajectory(engine=self.name, scenario=scenario.describe(), t=t, q=q, qd=qd, qdd=qdd, tau=tau,
+                          platform=pos[:, PLATFORM], platform_velocity=vel[:, PLATFORM], body_position=pos,
+                          body_rotation=R, body_velocity=vel, body_angular_velocity=omg, motor_force=F,
+                          base_wrench=base,
+                          motor_moment_normal=np.stack([np.einsum("tij,ij->ti", Mj, g.e), Mj[..., 2]], -1),
+                          energy=kin + pot, diagnostics=diag)
+
+    def _commanded(self, scenario, t, q):
+        """The held drive torque at each sample, recomputed from the sampled angles with the
+        same law (so that the log is what the drive applied)."""
+        drive = scenario.drive
+        if isinstance(drive, ZeroTorque):
+            return np.zeros((len(t), 3))
+        if isinstance(drive, TorqueTable):
+            return np.asarray(drive.tau, float)[: len(t)]
+        qref, qdref, _ = scenario.reference(t)
+        ff = np.zeros((len(t), 3)) if drive.feedforward is None else np.asarray(drive.feedforward(t))
+        out = np.zeros((len(t), 3))
+        qprev, vf = kernels.quantise(q[0], int(drive.counts_per_rev)), np.zeros(3)
+        for n in range(len(t)):
+            out[n], qprev, vf = kernels.pd_update(q[n], qprev, vf, qref[n], qdref[n], ff[n], drive.kp, drive.kd,
+                                                  drive.filter_alpha, int(drive.counts_per_rev),
+                                                  1.0 / drive.rate_hz)
+        return out

@@ -1,0 +1,101 @@
+"""Exudyn engine against the fast path (exact) on shortened scenarios.
+
+Tolerances come from Exudyn's known errors, measured (docs/engines.md): kinematically
+driven, positions follow the constraints to the Newton tolerance, and torques/forces carry
+the O(h^2) acceleration error of generalized-alpha (spectral radius 0.8, h = 1 ms: 7.8e-4 N m
+RMS, 0.018 N max over 0.5 s of the paper scenario); torque-driven, positions carry O(h^2)
+for smooth loads (free swing 3.2e-6 m at 1 ms) and O(h) at the jumps of a held drive torque
+(4.4e-5 m, 0.17 N m RMS).
+"""
+
+import warnings
+
+import numpy as np
+import pytest
+
+pytest.importorskip("exudyn")
+
+from deltabench.benchmarks.harness import compare  # noqa: E402
+from deltabench.engines.model import checks, kinematics, scenario as S  # noqa: E402
+
+warnings.filterwarnings("ignore", category=DeprecationWarning)
+
+
+@pytest.fixture(scope="module")
+def exudyn_engine(paper_desc):
+    from deltabench.engines.exudyn_engine import ExudynEngine
+
+    return ExudynEngine(paper_desc)
+
+
+def test_model_has_no_redundant_constraints(exudyn_engine):
+    assert exudyn_engine.redundant_constraints == 0 and exudyn_engine.dof_driven == 0
+
+
+def test_holding_torque_equals_virtual_work(exudyn_engine, paper_desc):
+    tr = exudyn_engine.run(S.Scenario("hold", 0.01, S.Kinematic(S.Hold())))
+    # static: only the Newton tolerance (1e-10 relative) and the start-up of generalized-alpha
+    assert np.abs(tr.tau - checks.virtual_work_torque(paper_desc)).max() < 5e-5
+
+
+def test_torques_do_not_drift_on_exciting_motion(exudyn_engine, fastpath):
+    """With no numerical damping (spectral radius 1) the torques drifted by 172 N m over
+    this run; the default damping keeps them at the integrator's error."""
+    sc = S.exciting_scenario(0.6)
+    ref, tr = fastpath.run(sc), exudyn_engine.run(sc)
+    assert np.abs(tr.tau[-100:] - ref.tau[-100:]).max() < 0.01  # measured 4e-4
+    assert compare(ref, tr)["platform_position_m"]["max"] < 1e-8
+
+
+def test_paper_scenario_matches_reference_within_exudyn_error(exudyn_engine, fastpath):
+    sc = S.paper_scenario(0.5)
+    c = compare(fastpath.run(sc), exudyn_engine.run(sc))
+    assert c["platform_position_m"]["max"] <= 1e-8  # issue #4 bound; measured 4e-13
+    assert c["motor_torque_Nm"]["rms"] <= 0.05  # issue bound; measured 7.8e-4 at h = 1 ms
+    assert c["motor_force_N"]["max"] <= 0.1  # measured 0.018
+    assert c["base_force_N"]["max"] <= 0.2 and c["base_moment_Nm"]["max"] <= 0.1
+
+
+def test_kinematic_torque_error_falls_with_step(paper_desc, fastpath):
+    from deltabench.engines.exudyn_engine import ExudynEngine
+
+    sc = S.paper_scenario(0.3)
+    ref = fastpath.run(sc)
+    e = [compare(ref, ExudynEngine(paper_desc, step=h, spectral_radius=0.6).run(sc))["motor_torque_Nm"]["rms"]
+         for h in (1e-3, 5e-4)]
+    assert e[1] < e[0] / 2.5, e  # second order: measured ratio ~4
+
+
+def test_free_swing_second_order(paper_desc, fastpath):
+    from deltabench.engines.exudyn_engine import ExudynEngine
+
+    sc = S.free_swing(0.3)
+    ref = fastpath.run(sc)
+    e = [compare(ref, ExudynEngine(paper_desc, step=h).run(sc))["platform_position_m"]["max"]
+         for h in (1e-3, 5e-4)]
+    assert e[0] < 1e-5 and 3.2 < e[0] / e[1] < 4.8, e
+
+
+def test_pd_drive_first_order_at_torque_jumps(exudyn_engine, fastpath, paper_desc):
+    sc = S.paper_pd_scenario(0.5)
+    ref = fastpath.run(sc)
+    tr = exudyn_engine.run(sc)
+    c = compare(ref, tr)
+    assert c["platform_position_m"]["max"] < 1e-4 and c["motor_torque_Nm"]["rms"] < 0.3
+    eb = checks.energy_balance(tr, paper_desc)
+    assert abs(eb["error_J"]) < 0.02  # the integrator's energy error, measured 0.0066 J
+
+
+def test_parameter_change_without_rebuild(paper_desc, fastpath):
+    from deltabench.engines.exudyn_engine import ExudynEngine
+
+    new = paper_desc.with_params(m_arm=3.19, m_forearm=1.36, m_rod=0.3, m_platform=1.09, c_arm_x=0.2)
+    eng = ExudynEngine(paper_desc)
+    eng.set_description(new)
+    sc = S.Scenario("hold", 0.005, S.Kinematic(S.Hold()))
+    a, b = eng.run(sc), ExudynEngine(new).run(sc)
+    assert np.abs(a.tau - b.tau).max() < 1e-9
+    th = kinematics.home_angles()
+    from deltabench.engines.fastpath import FastPath
+
+    assert np.abs(a.tau[-1] - FastPath(new).inverse_dynamics(th, np.zeros(3), np.zeros(3))[0]).max() < 5e-5
