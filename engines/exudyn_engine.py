@@ -142,6 +142,10 @@ class ExudynEngine:
         def uf(mbs, t, itemNumber, params):
             if self._ref is None:
                 return [0.0] * 6
+            # the solver asks at the step times: a table lookup there, the interpolant elsewhere
+            k = int(round(t / self._ref_h))
+            if abs(t - k * self._ref_h) < 1e-12 and k < len(self._ref_table):
+                return [0.0, 0.0, 0.0, 0.0, self._ref_table[k, i], 0.0]
             return [0.0, 0.0, 0.0, 0.0, float(self._ref(t)[i]) - self._th0[i], 0.0]
         return uf
 
@@ -191,6 +195,7 @@ class ExudynEngine:
             fine = np.arange(int(round(scenario.duration / h)) + 1) * h
             q, qd, _ = drive.motion.evaluate(fine)
             self._ref = CubicHermiteSpline(fine, q, qd, axis=0)
+            self._ref_h, self._ref_table = h, q - self._th0
         else:
             self._ref = None
             if scenario.initial_angles is not None and np.any(np.asarray(scenario.initial_angles) != self._th0):
