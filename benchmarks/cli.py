@@ -181,8 +181,8 @@ def build_parser() -> argparse.ArgumentParser:
     k = sub.add_parser("compare", help="run scenarios on several engines and compare them",
                        description="Run scenarios on every engine; errors of each against the first "
                                    "engine (determinate quantities), overlay and error plots, JSON.")
-    k.add_argument("--engines", default="reference,fastpath,exudyn",
-                   help="comma-separated; the first is the reference (default reference,fastpath,exudyn)")
+    k.add_argument("--engines", default="reference,fastpath,exudyn,pybullet",
+                   help="comma-separated; the first is the reference (default reference,fastpath,exudyn,pybullet)")
     k.add_argument("--scenarios", default="paper,exciting,free_swing", help="comma-separated scenario names")
     k.add_argument("--duration", type=float, default=None, help="seconds (default: each scenario's)")
     k.add_argument("--out", default="compare-out", help="output folder (default compare-out)")

@@ -25,7 +25,7 @@ from .harness import compare
 from .progress import Progress
 
 PENDING = [
-    ("pybullet engine and the convergence study", 4),
+    ("pybullet motor reactions, engine speed targets", 4),
     ("Virtual experiments and parameter estimation (Table 3)", 5),
     ("Discrepancy workflow: hidden effect found and fixed", 6),
     ("Campaigns and performance figures", 7),
@@ -151,7 +151,7 @@ def _scenario_stage(title, scenario, ctx, text):
     return sec, res
 
 
-DEFAULT_ENGINES = ("reference", "fastpath", "exudyn")
+DEFAULT_ENGINES = ("reference", "fastpath", "exudyn", "pybullet")
 
 
 def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINES) -> int:

@@ -10,6 +10,7 @@ ENGINES = {
     "reference": ("deltabench.engines.reference", "ReferenceDAE"),
     "fastpath": ("deltabench.engines.fastpath", "FastPath"),
     "exudyn": ("deltabench.engines.exudyn_engine", "ExudynEngine"),
+    "pybullet": ("deltabench.engines.pybullet_engine", "PybulletEngine"),
 }
 
 
