@@ -1,0 +1,56 @@
+"""Wall time and real-time factor per engine for the 3 s paper scenario, kinematically driven
+and under the sampled PD drive, at each engine's default (test-meeting) settings.
+
+    python benchmarks/bench_engines.py [--out DIR] [--engines ...] [--duration S]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+from pathlib import Path
+
+from deltabench.engines.model import scenario as S
+from deltabench.engines.model.description import RobotDescription
+from deltabench.engines.model.files import atomic_write_json, atomic_write_text
+from deltabench.engines.registry import create
+from deltabench.reports.report import provenance
+
+TARGETS = {("exudyn", "paper"): 1.5, ("pybullet", "paper"): 1.0}  # issue #4, seconds for 3 s
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default="reports/bench-engines")
+    ap.add_argument("--engines", default="fastpath,exudyn,pybullet,reference")
+    ap.add_argument("--duration", type=float, default=3.0)
+    args = ap.parse_args(argv)
+    warnings.simplefilter("ignore", DeprecationWarning)
+    desc = RobotDescription.default()
+    rows = []
+    for name in args.engines.split(","):
+        t0 = time.perf_counter()
+        eng = create(name, desc)
+        build = time.perf_counter() - t0
+        for sc in (S.paper_scenario(args.duration), S.paper_pd_scenario(args.duration)):
+            eng.run(S.paper_scenario(0.01))  # warm-up (compiled kernels, caches)
+            t0 = time.perf_counter()
+            eng.run(sc)
+            wall = time.perf_counter() - t0
+            tgt = TARGETS.get((name, sc.name)) if args.duration == 3.0 else None
+            rows.append({"engine": name, "scenario": sc.name, "build_s": build, "wall_s": wall,
+                         "real_time_factor": sc.duration / wall, "target_s": tgt})
+            print(f"{name:10s} {sc.name:9s} build {build:6.3f} s  run {wall:8.3f} s  RTF {sc.duration / wall:8.2f}"
+                  + (f"  target {tgt} s {'met' if wall <= tgt else 'MISSED'}" if tgt else ""))
+    out = Path(args.out)
+    atomic_write_json(out / "bench_engines.json", {"results": rows, "provenance": provenance()})
+    lines = ["| engine | scenario | build s | run s | real-time factor | target s |", "|---|---|---|---|---|---|"]
+    lines += [f"| {r['engine']} | {r['scenario']} | {r['build_s']:.3f} | {r['wall_s']:.3f} | "
+              f"{r['real_time_factor']:.2f} | {r['target_s'] or ''} |" for r in rows]
+    atomic_write_text(out / "bench_engines.md", "\n".join(lines) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
