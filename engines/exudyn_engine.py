@@ -37,7 +37,7 @@ from .model.engine import EngineError, require_same_geometry
 from .model.effects import joint_torque
 from .model.geometry import N_BODIES, PLATFORM
 from .model.mechanics import body_inertias
-from .model.scenario import PD, Kinematic, Scenario, TorqueTable, ZeroTorque
+from .model.scenario import DriveSampler, Kinematic, Scenario
 from .model.trajectory import Trajectory
 
 OVT = exu.OutputVariableType
@@ -210,25 +210,14 @@ class ExudynEngine:
         # jump costs ~0.5 h dtau / I of velocity: first order in h under a sampled drive
         # (measured: platform 4.4e-5, 2.2e-5, 1.1e-5 m for h = 1, 0.5, 0.25 ms over 0.5 s of
         # the PD scenario), second order for smooth loads.
-        if isinstance(drive, PD):
-            qref, qdref, _ = scenario.reference(t)
-            ff = np.zeros((len(t), 3)) if drive.feedforward is None else np.asarray(drive.feedforward(t))
-            state = {"qprev": kernels.quantise(self._th0, int(drive.counts_per_rev)), "vf": np.zeros(3)}
+        sampler = None if kinematic else DriveSampler(scenario)
+        if sampler is not None:
+            sampler.reset(self._th0)
 
             def sample(n, th):
-                tau, state["qprev"], state["vf"] = kernels.pd_update(
-                    th, state["qprev"], state["vf"], qref[n], qdref[n], ff[n], drive.kp, drive.kd,
-                    drive.filter_alpha, int(drive.counts_per_rev), Ts)
-                self._tau_hold[:] = tau
-        elif isinstance(drive, TorqueTable):
-            table = np.asarray(drive.tau, float)
-
-            def sample(n, th):
-                self._tau_hold[:] = table[n]
-        elif isinstance(drive, ZeroTorque) or kinematic:
-            sample = None
+                self._tau_hold[:] = sampler(n, th)
         else:
-            raise TypeError(f"exudyn: unsupported drive {type(drive).__name__}")
+            sample = None
         if sample is not None:
             sample(0, self._th0)
 
@@ -310,18 +299,7 @@ class ExudynEngine:
 
     def _commanded(self, scenario, t, q):
         """The held drive torque at each sample, recomputed from the sampled angles with the
-        same law (so that the log is what the drive applied)."""
-        drive = scenario.drive
-        if isinstance(drive, ZeroTorque):
-            return np.zeros((len(t), 3))
-        if isinstance(drive, TorqueTable):
-            return np.asarray(drive.tau, float)[: len(t)]
-        qref, qdref, _ = scenario.reference(t)
-        ff = np.zeros((len(t), 3)) if drive.feedforward is None else np.asarray(drive.feedforward(t))
-        out = np.zeros((len(t), 3))
-        qprev, vf = kernels.quantise(q[0], int(drive.counts_per_rev)), np.zeros(3)
-        for n in range(len(t)):
-            out[n], qprev, vf = kernels.pd_update(q[n], qprev, vf, qref[n], qdref[n], ff[n], drive.kp, drive.kd,
-                                                  drive.filter_alpha, int(drive.counts_per_rev),
-                                                  1.0 / drive.rate_hz)
-        return out
+        same sampler (so that the log is what the drive applied)."""
+        sampler = DriveSampler(scenario)
+        sampler.reset(q[0])
+        return np.array([sampler(n, q[n]) for n in range(len(t))])

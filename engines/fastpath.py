@@ -18,7 +18,7 @@ from .model.description import RobotDescription
 from .model.effects import joint_torque
 from .model.engine import EngineError, require_same_geometry
 from .model.kinematics import KinematicsError
-from .model.scenario import PD, Kinematic, Scenario, TorqueTable, ZeroTorque
+from .model.scenario import PD, DriveSampler, Kinematic, Scenario, TorqueTable, ZeroTorque
 from .model.trajectory import Trajectory
 
 # Largest RK4 step. Within a zero-order-hold interval the torque is constant, so the ODE
@@ -138,8 +138,7 @@ class FastPath:
                     self._geo, self._E, self._U, self._g, self._pi, self._joint, ext)
                 diag["integrator"] = f"rk4, {nsub} steps of {Ts / nsub:.3g} s per sample"
             else:
-                q, qd, qdd, tau_drv, status, n_done = self._scipy_forward(
-                    q0, qd0, qref, qdref, ff + ext, Ts, gains)
+                q, qd, qdd, tau_drv, status, n_done = self._scipy_forward(q0, qd0, DriveSampler(scenario))
                 diag["integrator"] = f"{self.integrator} rtol {self.rtol} atol {self.atol} per sample"
         diag["wall_time_s"] = time.perf_counter() - t0
         if progress is not None:
@@ -159,16 +158,13 @@ class FastPath:
                               kinematics.STATUS_TEXT.get(int(status), "failed"), partial=traj)
         return traj
 
-    def _scipy_forward(self, q0, qd0, qref, qdref, ff, Ts, gains):
-        kp, kd, alpha, counts = gains
-        N = len(qref)
+    def _scipy_forward(self, q0, qd0, sampler):
+        N, Ts = len(sampler.t), sampler.Ts
         Q, QD, QDD, TAU = (np.zeros((N, 3)) for _ in range(4))
         y = np.concatenate([q0, qd0])
-        qprev, vf = kernels.quantise(np.asarray(q0, float), counts), np.zeros(3)
-
+        sampler.reset(q0)
         for n in range(N):
-            tau, qprev, vf = kernels.pd_update(y[:3].copy(), qprev, vf, qref[n], qdref[n], ff[n],
-                                               kp, kd, alpha, counts, Ts)
+            tau = sampler(n, y[:3].copy())
             Q[n], QD[n], TAU[n] = y[:3], y[3:], tau
             try:
                 QDD[n] = self.forward_acceleration(y[:3], y[3:], tau)
@@ -187,8 +183,7 @@ class FastPath:
             if not sol.success:
                 return Q, QD, QDD, TAU, 2, n
             y = sol.y[:, -1]
-        TAU_out = TAU
-        return Q, QD, QDD, TAU_out, 0, N
+        return Q, QD, QDD, TAU, 0, N
 
     def _trajectory(self, scenario, t, q, qd, qdd, diag) -> Trajectory:
         gf = self.generalized_forces(q, qd, qdd, t)

@@ -36,7 +36,7 @@ from .model.engine import EngineError, require_same_geometry
 from .model.effects import joint_torque
 from .model.geometry import N_BODIES, PLATFORM
 from .model.mechanics import body_inertias
-from .model.scenario import PD, Kinematic, Scenario, TorqueTable, ZeroTorque
+from .model.scenario import DriveSampler, Kinematic, Scenario
 from .model.trajectory import Trajectory
 
 ROD_AXIS_SPAN = 0.01  # m between the two point constraints of a rod-forearm revolute
@@ -259,20 +259,14 @@ class PybulletEngine:
         else:
             for uid in self.uids:
                 pb.setJointMotorControl2(uid, 0, pb.VELOCITY_CONTROL, force=0, physicsClientId=cl)
-        if isinstance(drive, PD):
-            qref, qdref, _ = scenario.reference(t)
-            ff = np.zeros((N, 3)) if drive.feedforward is None else np.asarray(drive.feedforward(t))
-            qprev, vf = kernels.quantise(self._th0, int(drive.counts_per_rev)), np.zeros(3)
-        elif not (kinematic or isinstance(drive, (ZeroTorque, TorqueTable))):
-            raise TypeError(f"pybullet: unsupported drive {type(drive).__name__}")
+        sampler = None if kinematic else DriveSampler(scenario)
+        if sampler is not None:
+            sampler.reset(self._th0)
         tau_hold = np.zeros(3)
         for n in range(N):
             q, qd, applied = self._joint_states()
-            if isinstance(drive, PD):
-                tau_hold, qprev, vf = kernels.pd_update(q, qprev, vf, qref[n], qdref[n], ff[n], drive.kp, drive.kd,
-                                                        drive.filter_alpha, int(drive.counts_per_rev), Ts)
-            elif isinstance(drive, TorqueTable):
-                tau_hold = np.asarray(drive.tau[n], float)
+            if sampler is not None:
+                tau_hold = sampler(n, q)
             out["q"][n], out["qd"][n] = q, qd
             out["tau"][n] = applied if kinematic else tau_hold
             for arr, val in zip(bodies, self._bodies()):

@@ -45,7 +45,7 @@ from .model.effects import joint_array
 from .model.engine import EngineError, require_same_geometry
 from .model.geometry import N_BODIES, PLATFORM, arm_index, forearm_index, rod_index
 from .model.mechanics import body_inertias
-from .model.scenario import PD, Kinematic, Scenario, TorqueTable, ZeroTorque
+from .model.scenario import DriveSampler, Kinematic, Scenario
 from .model.trajectory import Trajectory
 
 NQ = 7 * N_BODIES
@@ -387,29 +387,18 @@ class ReferenceDAE:
         out["energy"] = np.zeros(N)
         res_pos, res_vel = np.zeros(N), np.zeros(N)
         nfev = 0
-        if isinstance(drive, PD):
-            qref, qdref, _ = scenario.reference(t)
-            ff = np.zeros((N, 3)) if drive.feedforward is None else np.asarray(drive.feedforward(t))
-            qprev, vf = None, np.zeros(3)
+        sampler = None if mode == "kinematic" else DriveSampler(scenario)
         err = None
         n_done = 0
         for n in range(N):
             q, qd, res_pos[n], res_vel[n] = self._project(q, qd, t[n], mode)
             th, thd = self._arm_rates(q, qd)
-            if isinstance(drive, PD):
-                if qprev is None:
-                    qprev = kernels.quantise(th, int(drive.counts_per_rev))
-                tau, qprev, vf = kernels.pd_update(th, qprev, vf, qref[n], qdref[n], ff[n], drive.kp,
-                                                   drive.kd, drive.filter_alpha, int(drive.counts_per_rev),
-                                                   1.0 / drive.rate_hz)
-            elif isinstance(drive, TorqueTable):
-                tau = np.asarray(drive.tau[n], float)
-            elif isinstance(drive, ZeroTorque):
-                tau = np.zeros(3)
-            elif mode == "kinematic":
+            if sampler is None:
                 tau = None
             else:
-                raise TypeError(f"reference: unsupported drive {type(drive).__name__}")
+                if n == 0:
+                    sampler.reset(th)
+                tau = sampler(n, th)
             qdd, lam, Jm = self._solve(q, qd, t[n], mode, tau)
             tau_out, F, Mom = self._reactions(q, qd, lam, Jm, mode, tau, thd)
             self._record(out, n, q, qd, qdd, th, thd, tau_out, F, Mom)

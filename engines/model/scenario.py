@@ -286,3 +286,45 @@ def exciting_scenario(duration: float = 3.0, rate_hz: float = 1000.0, motion=Non
 
 SCENARIOS = {"paper": paper_scenario, "paper_pd": paper_pd_scenario, "free_swing": free_swing,
              "exciting": exciting_scenario}
+
+
+class DriveSampler:
+    """The torque a sampled drive (PD, torque table, zero torque) holds over [t_n, t_n+1),
+    from the angle the drive reads at t_n: the one implementation every Python-stepped engine
+    uses (the compiled fast path runs the same kernels.pd_update inside its loop).
+
+    Call ``reset(q0)`` once with the angles at t_0, then ``sampler(n, q_n)`` at each sample."""
+
+    def __init__(self, scenario: Scenario):
+        self.drive = d = scenario.drive
+        self.t = scenario.times()
+        self.Ts = 1.0 / scenario.sample_rate_hz
+        if isinstance(d, PD):
+            self.qref, self.qdref, _ = scenario.reference(self.t)
+            self.ff = (np.zeros((len(self.t), 3)) if d.feedforward is None
+                       else np.asarray(d.feedforward(self.t), float))
+        elif isinstance(d, TorqueTable):
+            self.table = np.asarray(d.tau, float)
+        elif not isinstance(d, ZeroTorque):
+            raise TypeError(f"DriveSampler: {type(d).__name__} is not a sampled torque drive")
+        self.qprev, self.vf = None, np.zeros(3)
+
+    def reset(self, q0) -> None:
+        from .kernels import quantise
+
+        if isinstance(self.drive, PD):
+            self.qprev = quantise(np.asarray(q0, float), int(self.drive.counts_per_rev))
+        self.vf = np.zeros(3)
+
+    def __call__(self, n: int, q) -> np.ndarray:
+        d = self.drive
+        if isinstance(d, ZeroTorque):
+            return np.zeros(3)
+        if isinstance(d, TorqueTable):
+            return self.table[n].copy()
+        from .kernels import pd_update
+
+        tau, self.qprev, self.vf = pd_update(np.asarray(q, float), self.qprev, self.vf, self.qref[n],
+                                             self.qdref[n], self.ff[n], d.kp, d.kd, d.filter_alpha,
+                                             int(d.counts_per_rev), self.Ts)
+        return tau
