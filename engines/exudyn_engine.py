@@ -41,6 +41,7 @@ from .model.scenario import DriveSampler, Kinematic, Scenario
 from .model.trajectory import Trajectory
 
 OVT = exu.OutputVariableType
+TORQUE_LOCAL_SIGNS = np.array([-1.0, 1.0, 1.0])  # joint-frame moment on the arm = signs * TorqueLocal
 
 
 class ExudynEngine:
@@ -52,10 +53,20 @@ class ExudynEngine:
     # within 4e-4 N m there and 7.8e-4 N m RMS on the paper scenario (measured).
     DEFAULT_SPECTRAL_RADIUS = 0.8
 
+    JOINT_SETS = ("non_redundant", "paper")
+
     def __init__(self, description: RobotDescription | None = None, step: float = 1e-3,
-                 newton_tolerance: float = 1e-10, spectral_radius: float = DEFAULT_SPECTRAL_RADIUS):
+                 newton_tolerance: float = 1e-10, spectral_radius: float = DEFAULT_SPECTRAL_RADIUS,
+                 joint_set: str = "non_redundant"):
+        """joint_set "paper": the paper's Table 1 (two full revolutes per rod, 18 redundant
+        constraints), which Exudyn only solves with the dense full-pivot LU and
+        ignoreSingularJacobian (engine-notes.md); "non_redundant": the identical mechanism
+        without redundancy, solved by the default sparse solver."""
+        if joint_set not in self.JOINT_SETS:
+            raise ValueError(f"exudyn: joint_set must be one of {self.JOINT_SETS}, got {joint_set!r}")
         self.description = description or RobotDescription.default()
         self.step, self.newton_tolerance, self.spectral_radius = step, newton_tolerance, spectral_radius
+        self.joint_set = joint_set
         self._build()
 
     # -- model ---------------------------------------------------------------------------
@@ -107,11 +118,15 @@ class ExudynEngine:
                 mbs.CreateRevoluteJoint(itemNumbers=[self.bodies[rod], self.bodies[3 + 2 * i]],
                                         position=b_[i] - 0.5 * g.w * g.u[i] + d * v, axis=n,
                                         useGlobalFrame=True, show=False)
-                mbs.CreateGenericJoint(itemNumbers=[self.bodies[rod], self.bodies[4 + 2 * i]],
-                                       position=b_[i] + 0.5 * g.w * g.u[i] + d * v,
-                                       rotationMatrixAxes=rod_axes,
-                                       constrainedAxes=[0, 1, 0, 0, 0, 0] if lower else [0, 1, 1, 0, 1, 0],
-                                       useGlobalFrame=True, show=False)
+                xb = b_[i] + 0.5 * g.w * g.u[i] + d * v
+                if self.joint_set == "paper":
+                    mbs.CreateRevoluteJoint(itemNumbers=[self.bodies[rod], self.bodies[4 + 2 * i]],
+                                            position=xb, axis=n, useGlobalFrame=True, show=False)
+                else:
+                    mbs.CreateGenericJoint(itemNumbers=[self.bodies[rod], self.bodies[4 + 2 * i]],
+                                           position=xb, rotationMatrixAxes=rod_axes,
+                                           constrainedAxes=[0, 1, 0, 0, 0, 0] if lower else [0, 1, 1, 0, 1, 0],
+                                           useGlobalFrame=True, show=False)
         S = eu.SensorObject
         self._s_torque = [mbs.AddSensor(S(objectNumber=j, storeInternal=True, outputVariableType=OVT.TorqueLocal))
                           for j in self.motors]
@@ -134,9 +149,11 @@ class ExudynEngine:
         dof = exu.solver.ComputeSystemDegreeOfFreedom(mbs, useSVD=True)
         self.redundant_constraints = int(dof["redundantConstraints"])
         self.dof_driven = int(dof["degreeOfFreedom"])
-        if self.redundant_constraints != 0 or self.dof_driven != 0:
-            raise EngineError(self.name, 0.0, f"model check: {self.redundant_constraints} redundant "
-                              f"constraints and {self.dof_driven} DOF with the motors locked (expected 0, 0)")
+        expected = 18 if self.joint_set == "paper" else 0
+        if self.redundant_constraints != expected or self.dof_driven != 0:
+            raise EngineError(self.name, 0.0, f"model check ({self.joint_set} joint set): "
+                              f"{self.redundant_constraints} redundant constraints and {self.dof_driven} "
+                              f"DOF with the motors locked (expected {expected}, 0)")
 
     def _offset_uf(self, i):
         def uf(mbs, t, itemNumber, params):
@@ -239,6 +256,9 @@ class ExudynEngine:
         ss.timeIntegration.newton.relativeTolerance = self.newton_tolerance
         ss.timeIntegration.generalizedAlpha.spectralRadius = self.spectral_radius
         ss.timeIntegration.verboseMode = 0
+        if self.joint_set == "paper":
+            ss.linearSolver.solverType = exu.LinearSolverType.EigenDense
+            ss.linearSolver.ignoreSingularJacobian = True
         ss.solution.file.write = False
         ss.solution.sensors.writePeriod = Ts
         ok, msg = True, ""
@@ -276,13 +296,15 @@ class ExudynEngine:
         TL, FL = self._stored(self._s_torque, n), self._stored(self._s_force, n)
         A = np.array(self._motor_frames)
         F = -np.einsum("ijk,tik->tij", A, FL)  # base -> arm, world
-        Mj = -np.einsum("ijk,tik->tij", A, TL)  # reaction moment on the arm, world
+        # reaction moment on the arm in the joint frame: (-T0, +T1, +T2) of TorqueLocal (the raw
+        # multipliers carry per-axis signs, engine-notes.md); calibrated by the base moment,
+        # which is determinate, against the fast path with both joint sets (tests/test_exudyn.py)
+        Mj = np.einsum("ijk,tik->tij", A, TL * TORQUE_LOCAL_SIGNS)
         q = np.arctan2(-R[:, :3, 2, 0], np.einsum("tij,ij->ti", R[:, :3, :, 0], g.e))
         qd = np.einsum("tij,ij->ti", omg[:, :3], g.u)
         qdd = np.einsum("tij,ij->ti", alp[:, :3], g.u)
         if kinematic:
             tau = TL[:, :, 1] + joint_torque(self.description.effects, qd, qdd)
-            Mj = Mj + 2 * TL[:, :, 1:2] * g.u[None]  # the drive moment acts on the arm as +tau u
         else:
             tau = self._commanded(scenario, t, q)
             Mj = Mj + tau[:, :, None] * g.u[None]

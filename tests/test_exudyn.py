@@ -99,3 +99,30 @@ def test_parameter_change_without_rebuild(paper_desc, fastpath):
     from deltabench.engines.fastpath import FastPath
 
     assert np.abs(a.tau[-1] - FastPath(new).inverse_dynamics(th, np.zeros(3), np.zeros(3))[0]).max() < 5e-5
+
+
+def test_base_wrench_from_motor_reactions(exudyn_engine, fastpath):
+    """The base moment sums the motor joints' moments incl. the components normal to the
+    axis: it checks the per-axis signs of Exudyn's TorqueLocal (a wrong x sign gives 1.25 N m)."""
+    sc = S.paper_scenario(0.5)
+    c = compare(fastpath.run(sc), exudyn_engine.run(sc))
+    assert c["base_moment_Nm"]["max"] < 0.05  # measured 0.018, the torque error's scale
+
+
+def test_paper_joint_set_redundant_but_determinate_outputs_agree(paper_desc, exudyn_engine):
+    """Table 1's joint set: Exudyn's DOF analysis finds the 18 redundant constraints, it runs
+    only with the dense full-pivot solver, and the determinate outputs match the
+    non-redundant set (measured: torque 3.3e-5 N m, forces 8.8e-5 N). The base moment agrees
+    to 0.16 N m only: the solve that ignores the singular Jacobian is documented as possibly
+    erroneous (engine-notes.md), and this is where it shows."""
+    from deltabench.engines.exudyn_engine import ExudynEngine
+
+    paper = ExudynEngine(paper_desc, joint_set="paper")
+    assert paper.redundant_constraints == 18
+    sc = S.paper_scenario(0.5)
+    c = compare(exudyn_engine.run(sc), paper.run(sc))
+    assert c["platform_position_m"]["max"] < 1e-10
+    assert c["motor_torque_Nm"]["max"] < 1e-3 and c["motor_force_N"]["max"] < 1e-3
+    assert c["base_moment_Nm"]["max"] < 0.3
+    with pytest.raises(ValueError, match="joint_set must be one of"):
+        ExudynEngine(paper_desc, joint_set="other")
