@@ -16,8 +16,9 @@ controller lands one step early), the torque being the motor's reported applied 
 torque drives through TORQUE_CONTROL with the held drive torque (the log is the commanded
 torque: pybullet reports none in that mode). Accuracy is that of its semi-implicit Euler
 step with an iterative constraint solver: settings `step` (default 1e-4 s), `iterations`
-(200) and `residual` (1e-12) are exposed. Motor-revolute reaction forces are not reported
-yet (pybullet's joint sensors need their own frame and sign calibration).
+(200) and `residual` (1e-12) are exposed. Motor-revolute reaction forces are reported
+for kinematic drives only (joint sensors in world axes, moments about the joint; under
+TORQUE_CONTROL their readings disagree with the other engines and are not reported).
 """
 
 from __future__ import annotations
@@ -106,7 +107,10 @@ class PybulletEngine:
         pb.resetSimulation(physicsClientId=cl)
         pb.setGravity(*desc.gravity_vector(), physicsClientId=cl)
         pb.setTimeStep(self.step, physicsClientId=cl)
+        # joint reaction sensors in world axes with moments about the joint (the default is the
+        # link frame with moments about the link's centre of mass)
         pb.setPhysicsEngineParameter(numSolverIterations=self.iterations, solverResidualThreshold=self.residual,
+                                     jointFeedbackMode=pb.JOINT_FEEDBACK_IN_WORLD_SPACE | pb.JOINT_FEEDBACK_IN_JOINT_FRAME,
                                      physicsClientId=cl)
         m, c, I = body_inertias(desc)
         self.chains, self.uids, self.link_index = [], [], []
@@ -194,6 +198,8 @@ class PybulletEngine:
                         physicsClientId=cl))
         for cid in self.constraints:
             pb.changeConstraint(cid, maxForce=1e9, physicsClientId=cl)
+        for uid in self.uids:
+            pb.enableJointForceTorqueSensor(uid, 0, True, physicsClientId=cl)
         self._origin_in_link = [{name: ch.origin_in_link(name, pos) for name in LINKS} for ch in self.chains]
         self._state0 = pb.saveState(physicsClientId=cl)
 
@@ -209,7 +215,7 @@ class PybulletEngine:
     def _joint_states(self):
         st = [pb.getJointState(uid, 0, physicsClientId=self.client) for uid in self.uids]
         return (np.array([s[0] for s in st]) + self._th0, np.array([s[1] for s in st]),
-                np.array([s[3] for s in st]))
+                np.array([s[3] for s in st]), np.array([s[2] for s in st]))
 
     def _bodies(self):
         cl = self.client
@@ -251,6 +257,7 @@ class PybulletEngine:
             raise NotImplementedError("pybullet: torque-driven runs start from home at rest")
         N = len(t)
         out = {k: np.zeros((N, 3)) for k in ("q", "qd", "tau")}
+        out["reaction"] = np.zeros((N, 3, 6))
         bodies = [np.zeros((N, N_BODIES, 3)), np.zeros((N, N_BODIES, 3, 3)), np.zeros((N, N_BODIES, 3)),
                   np.zeros((N, N_BODIES, 3))]
         if kinematic:
@@ -264,11 +271,12 @@ class PybulletEngine:
             sampler.reset(self._th0)
         tau_hold = np.zeros(3)
         for n in range(N):
-            q, qd, applied = self._joint_states()
+            q, qd, applied, reaction = self._joint_states()
             if sampler is not None:
                 tau_hold = sampler(n, q)
             out["q"][n], out["qd"][n] = q, qd
             out["tau"][n] = applied if kinematic else tau_hold
+            out["reaction"][n] = reaction
             for arr, val in zip(bodies, self._bodies()):
                 arr[n] = val
             if not np.isfinite(q).all() or np.abs(bodies[0][n]).max() > 10:
@@ -287,10 +295,12 @@ class PybulletEngine:
                 pb.stepSimulation(physicsClientId=cl)
             if progress is not None and n % 100 == 0:
                 progress(n / N)
-        if kinematic and N > 1:
-            # the torque read at t_n is the one applied in the last step before t_n (one step,
-            # 0.1 ms, stale); at t_0 nothing has been applied yet: take the next sample's
-            out["tau"][0] = out["tau"][1]
+        if N > 1:
+            # torques and reactions read at t_n are those of the last step before t_n (one
+            # step, 0.1 ms, stale); at t_0 nothing has been solved yet: take the next sample's
+            if kinematic:
+                out["tau"][0] = out["tau"][1]
+            out["reaction"][0] = out["reaction"][1]
         return self._trajectory(scenario, t, out, bodies, {"wall_time_s": time.perf_counter() - wall0})
 
     def _fail(self, scenario, t, n, out, bodies, wall0, what):
@@ -307,9 +317,22 @@ class PybulletEngine:
         if isinstance(scenario.drive, Kinematic):
             tau = tau + joint_torque(self.description.effects, out["qd"], np.zeros_like(out["qd"]))
         diag.update({"integrator": "semi-implicit Euler (pybullet)", "step_s": self.step,
-                     "solver_iterations": self.iterations, "solver_residual": self.residual,
-                     "not_reported": ["motor_force", "base_wrench"]})
+                     "solver_iterations": self.iterations, "solver_residual": self.residual})
+        geo = self.description.geometry
+        if not isinstance(scenario.drive, Kinematic):
+            # under TORQUE_CONTROL the joint sensors disagree with every other engine by up to
+            # 177 N (free swing): not understood yet, so not reported rather than wrong
+            diag["not_reported"] = ["motor_force", "base_wrench"]
+            return Trajectory(engine=self.name, scenario=scenario.describe(), t=t, q=out["q"], qd=out["qd"],
+                              tau=tau, platform=pos[:, PLATFORM], platform_velocity=vel[:, PLATFORM],
+                              body_position=pos, body_rotation=R, body_velocity=vel, body_angular_velocity=omg,
+                              energy=kin + pot, diagnostics=diag)
+        F = out["reaction"][:, :, :3]  # base -> arm, world (calibrated against the fast path)
+        Mj = out["reaction"][:, :, 3:] + out["tau"][:, :, None] * geo.u[None]  # + the motor torque
+        a = geo.R * geo.e
+        base = -np.concatenate([F.sum(axis=1), (np.cross(a[None], F) + Mj).sum(axis=1)], axis=1)
+        normal = np.stack([np.einsum("tij,ij->ti", Mj, geo.e), Mj[..., 2]], -1)
         return Trajectory(engine=self.name, scenario=scenario.describe(), t=t, q=out["q"], qd=out["qd"], tau=tau,
                           platform=pos[:, PLATFORM], platform_velocity=vel[:, PLATFORM], body_position=pos,
-                          body_rotation=R, body_velocity=vel, body_angular_velocity=omg,
-                          energy=kin + pot, diagnostics=diag)
+                          body_rotation=R, body_velocity=vel, body_angular_velocity=omg, motor_force=F,
+                          base_wrench=base, motor_moment_normal=normal, energy=kin + pot, diagnostics=diag)

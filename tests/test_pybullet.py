@@ -36,6 +36,8 @@ def test_paper_scenario_within_pybullet_error(pybullet_engine, fastpath):
     assert c["platform_position_m"]["max"] <= 1e-5  # issue #4 bound; measured 5.8e-6
     assert c["motor_torque_Nm"]["rms"] <= 0.05  # measured 9e-4
     assert c["body_position_m"]["max"] <= 2e-5  # measured 9.7e-6
+    assert c["motor_force_N"]["max"] <= 0.5  # issue bound; measured 0.051
+    assert c["base_moment_Nm"]["max"] <= 0.1  # measured 0.022 (sensor moments + motor torques)
 
 
 def test_pd_drive_within_pybullet_error(pybullet_engine, fastpath):
