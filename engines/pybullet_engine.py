@@ -48,10 +48,24 @@ def _fmt(v):
     return " ".join(f"{x:.17g}" for x in v)
 
 
+def principal(Ic):
+    """Principal moments and axes (a rotation) of an inertia tensor."""
+    ev, V = np.linalg.eigh(Ic)
+    if np.linalg.det(V) < 0:
+        V[:, 0] = -V[:, 0]
+    return ev, V
+
+
 def _inertial(mass, com, Ic):
-    return (f'<inertial><origin xyz="{_fmt(com)}" rpy="0 0 0"/><mass value="{mass:.17g}"/>'
-            f'<inertia ixx="{Ic[0, 0]:.17g}" ixy="{Ic[0, 1]:.17g}" ixz="{Ic[0, 2]:.17g}" '
-            f'iyy="{Ic[1, 1]:.17g}" iyz="{Ic[1, 2]:.17g}" izz="{Ic[2, 2]:.17g}"/></inertial>')
+    """URDF inertial in principal axes. pybullet diagonalises a tensor itself and places the
+    link's centre-of-mass frame (to which constraint pivots refer) on its principal axes:
+    with near-equal moments (forearm Ixx ~ Izz) and 1e-13 off-diagonal terms from CAD those
+    axes turn arbitrarily, so the axes are chosen here and the pivots use the same frame."""
+    ev, V = principal(Ic)
+    rpy = Rotation.from_matrix(V).as_euler("xyz")
+    return (f'<inertial><origin xyz="{_fmt(com)}" rpy="{_fmt(rpy)}"/><mass value="{mass:.17g}"/>'
+            f'<inertia ixx="{ev[0]:.17g}" ixy="0" ixz="0" iyy="{ev[1]:.17g}" iyz="0" izz="{ev[2]:.17g}"/>'
+            '</inertial>')
 
 
 class _Chain:
@@ -74,6 +88,10 @@ class _Chain:
     def local(self, name, x):
         o, Rf = self.frames[name]
         return Rf.T @ (np.asarray(x) - o)
+
+    def pivot(self, name, x):
+        """A point in the link's centre-of-mass frame (principal axes), as pybullet wants it."""
+        return self.com_axes[name].T @ (self.local(name, x) - self.com_link[name])
 
     def origin_in_link(self, name, pos):
         return self.local(name, pos[self.body[name]])
@@ -155,6 +173,7 @@ class PybulletEngine:
             idx = {pb.getJointInfo(uid, j, physicsClientId=cl)[12].decode(): j
                    for j in range(pb.getNumJoints(uid, physicsClientId=cl))}
             ch.com_link = {name: com_link(name) for name in LINKS}
+            ch.com_axes = {name: principal(I[ch.body[name]])[1] for name in LINKS}
             self.chains.append(ch)
             self.uids.append(uid)
             self.link_index.append(idx)
@@ -163,7 +182,8 @@ class PybulletEngine:
             f.write(f'<robot name="platform_{tag}"><link name="platform">{_inertial(m[15], c[15], I[15])}'
                     "</link></robot>")
         self._c_plat = c[15]
-        self.platform = pb.loadURDF(fn, basePosition=P + c[15], baseOrientation=[0, 0, 0, 1],
+        self._plat_axes = principal(I[15])[1]
+        self.platform = pb.loadURDF(fn, basePosition=P, baseOrientation=[0, 0, 0, 1],
                                     flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cl)
         for uid in self.uids + [self.platform]:
             for link in range(-1, pb.getNumJoints(uid, physicsClientId=cl)):
@@ -186,7 +206,7 @@ class PybulletEngine:
                 # pivots are relative to the link's centre-of-mass frame
                 self.constraints.append(pb.createConstraint(
                     uid, idx[name], self.platform, -1, pb.JOINT_POINT2POINT, [0, 0, 0],
-                    ch.local(name, x) - ch.com_link[name], (x - P) - c[15], physicsClientId=cl))
+                    ch.pivot(name, x), self._plat_axes.T @ ((x - P) - c[15]), physicsClientId=cl))
             for k in (0, 1):
                 d = geo.L_forearm - geo.s if k else geo.s
                 xb = b_[i] + 0.5 * geo.w * geo.u[i] + d * ch.v
@@ -194,8 +214,7 @@ class PybulletEngine:
                     x = xb + sgn * ROD_AXIS_SPAN * ch.n
                     self.constraints.append(pb.createConstraint(
                         uid, idx[f"r{k}"], uid, idx["f1"], pb.JOINT_POINT2POINT, [0, 0, 0],
-                        ch.local(f"r{k}", x) - ch.com_link[f"r{k}"], ch.local("f1", x) - ch.com_link["f1"],
-                        physicsClientId=cl))
+                        ch.pivot(f"r{k}", x), ch.pivot("f1", x), physicsClientId=cl))
         for cid in self.constraints:
             pb.changeConstraint(cid, maxForce=1e9, physicsClientId=cl)
         for uid in self.uids:
@@ -235,7 +254,8 @@ class PybulletEngine:
                 vel[b] = np.array(s[6]) + np.cross(omg[b], pos[b] - np.array(s[0]))
         p, o = pb.getBasePositionAndOrientation(self.platform, physicsClientId=cl)
         v, w = pb.getBaseVelocity(self.platform, physicsClientId=cl)
-        Rp = np.array(pb.getMatrixFromQuaternion(o)).reshape(3, 3)
+        # the base pose pybullet reports is that of its centre-of-mass frame (principal axes)
+        Rp = np.array(pb.getMatrixFromQuaternion(o)).reshape(3, 3) @ self._plat_axes.T
         pos[PLATFORM] = np.array(p) - Rp @ self._c_plat
         R[PLATFORM], omg[PLATFORM] = Rp, w
         vel[PLATFORM] = np.array(v) + np.cross(w, pos[PLATFORM] - np.array(p))

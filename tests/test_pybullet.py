@@ -66,3 +66,15 @@ def test_parameter_change_equals_rebuild(paper_desc):
     a, b = eng.run(HOLD), PybulletEngine(new).run(HOLD)
     assert np.abs(a.tau - b.tau).max() < 1e-9
     assert np.abs(a.tau[-1] - checks.virtual_work_torque(new)).max() < 1e-5
+
+
+def test_cad_inertias_with_near_equal_moments():
+    """CAD inertias carry ~1e-13 off-diagonal terms and the forearm's Ixx ~ Izz: pybullet's
+    own diagonalisation then turned the centre-of-mass frame that constraint pivots refer to,
+    and the holding torque started 3.2 N m off. Principal axes are now written explicitly."""
+    from deltabench.engines.model.description import RobotDescription
+    from deltabench.engines.pybullet_engine import PybulletEngine
+
+    cad = RobotDescription.default()
+    tr = PybulletEngine(cad).run(S.Scenario("hold", 0.005, S.Kinematic(S.Hold())))
+    assert np.abs(tr.tau - checks.virtual_work_torque(cad)).max() < 2e-2  # measured 8.4e-3 (first ms)
