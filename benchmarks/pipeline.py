@@ -129,6 +129,8 @@ def _scenario_stage(title, scenario, ctx, text):
     for tr in trajs:
         eb = checks.energy_balance(tr, ctx['engine'][tr.engine].description)
         tr.save(out)
+        closure = checks.closure_residual(tr, ctx["engine"][tr.engine].description.geometry)
+        tr.diagnostics.setdefault("closure_residual_max_m", None if closure is None else float(closure.max()))
         entry = {"energy_balance": eb, "wall_time_s": tr.diagnostics.get("wall_time_s"),
                  "diagnostics": tr.diagnostics, "final_platform_m": tr.platform[-1].tolist()}
         if tr is not ref:
@@ -138,7 +140,7 @@ def _scenario_stage(title, scenario, ctx, text):
         rows.append([tr.engine, tr.diagnostics.get("wall_time_s", float("nan")),
                      scenario.duration / max(tr.diagnostics.get("wall_time_s", 1e-9), 1e-9),
                      eb["work_J"], eb["energy_change_J"], eb["error_J"],
-                     tr.diagnostics.get("constraint_residual_max", float("nan")),
+                     tr.diagnostics.get("closure_residual_max_m", float("nan")),
                      c.get("platform_position_m", {}).get("max", 0.0),
                      c.get("motor_torque_Nm", {}).get("max", 0.0),
                      c.get("motor_force_N", {}).get("max", 0.0)])
@@ -146,7 +148,7 @@ def _scenario_stage(title, scenario, ctx, text):
     sec = Section(title, text + [
         f"P(end) = {np.array2string(ref.platform[-1], precision=5)} m ({ref.engine})."],
         [Table(["engine", "wall s", "real-time factor", "drive work J", "energy change J",
-                "work - energy J", "constraint residual", f"max |P - P_{ref.engine}| m",
+                "work - energy J", "joint closure gap m", f"max |P - P_{ref.engine}| m",
                 "max torque diff N m", "max motor force diff N"], rows)], figs)
     return sec, res
 

@@ -90,3 +90,30 @@ def momentum_balance(traj, desc: RobotDescription) -> dict:
     err = np.abs(expected - reported)
     return {"max_error_N": float(err.max()), "scale_N": float(np.abs(expected).max()),
             "expected": expected, "reported": reported}
+
+
+def closure_residual(traj, geometry=None) -> np.ndarray:
+    """Largest gap (m) per sample between the two sides of every joint of Table 1, computed
+    from the body poses alone: an engine-independent measure of constraint drift."""
+    from .geometry import D3S800
+
+    g = geometry or D3S800
+    pos, R = traj.body_position, traj.body_rotation
+    if pos is None or R is None:
+        return None
+    worst = np.zeros(len(pos))
+    a = g.R * g.e
+    for i in range(3):
+        arm, fa, fb, ru, rl = i, 3 + 2 * i, 4 + 2 * i, 9 + 2 * i, 10 + 2 * i
+        gaps = [np.linalg.norm(pos[:, arm] - a[i], axis=1)]
+        for f, sg in ((fa, -1), (fb, 1)):
+            top = pos[:, f] - 0.5 * g.L_forearm * R[:, f, :, 1]
+            bottom = pos[:, f] + 0.5 * g.L_forearm * R[:, f, :, 1]
+            elbow = pos[:, arm] + g.L_arm * R[:, arm, :, 0] + sg * 0.5 * g.w * R[:, arm, :, 1]
+            lower = pos[:, 15] + np.einsum("tij,j->ti", R[:, 15], g.r * g.e[i] + sg * 0.5 * g.w * g.u[i])
+            gaps += [np.linalg.norm(top - elbow, axis=1), np.linalg.norm(bottom - lower, axis=1)]
+            for rod, d in ((ru, g.s), (rl, g.L_forearm - g.s)):
+                end = pos[:, rod] + sg * 0.5 * g.w * R[:, rod, :, 0]
+                gaps.append(np.linalg.norm(end - (top + d * R[:, f, :, 1]), axis=1))
+        worst = np.maximum(worst, np.max(gaps, axis=0))
+    return worst

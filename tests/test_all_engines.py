@@ -1,0 +1,35 @@
+"""What every engine must show (issue #4): the virtual-work holding torque, the energy
+balance of the paper scenario, and its joints closed, each bound from that engine's known
+error (docs/engines.md), measured values beside them."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from deltabench.engines.model import checks, scenario as S
+from deltabench.engines.registry import available, create
+
+warnings.filterwarnings("ignore", category=DeprecationWarning)
+
+# engine: (holding torque error N m after start-up, |work - energy| J over 0.3 s, closure gap m)
+BOUNDS = {
+    "fastpath": (1e-9, 1e-6, 1e-13),  # exact; Simpson on the power: 1.8e-9 J; 2.5e-16 m
+    "reference": (1e-9, 1e-6, 1e-12),  # DOP853 + projection: 1.8e-9 J; 2.0e-15 m
+    "exudyn": (5e-5, 1e-5, 1e-10),  # Newton 1e-10, gen-alpha: 9e-8 J; 9e-13 m
+    "pybullet": (1e-5, 5e-3, 1e-6),  # semi-implicit Euler, iterative solver: 5.4e-4 J; 3e-7 m
+}
+
+
+@pytest.mark.parametrize("name", available())
+def test_engine_statics_energy_and_closure(name, paper_desc):
+    pytest.importorskip({"exudyn": "exudyn", "pybullet": "pybullet"}.get(name, "numpy"))
+    tau_tol, energy_tol, closure_tol = BOUNDS[name]
+    eng = create(name, paper_desc)
+    hold = eng.run(S.Scenario("hold", 0.01, S.Kinematic(S.Hold())))
+    assert np.abs(hold.tau[-1] - checks.virtual_work_torque(paper_desc)).max() < tau_tol
+    tr = eng.run(S.paper_scenario(0.3))
+    eb = checks.energy_balance(tr, paper_desc)
+    assert abs(eb["error_J"]) < energy_tol, eb
+    assert abs(eb["energy_change_J"]) > 1.0  # not vacuous: the platform descends
+    assert checks.closure_residual(tr, paper_desc.geometry).max() < closure_tol
