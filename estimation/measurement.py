@@ -1,0 +1,215 @@
+"""Measured data: the file contract of spec/measurement-format.md (CSV + optional JSON sidecar).
+
+``load(path)`` validates and refuses a file that breaks the contract with a message naming
+the file, the line or column and the problem; nothing is dropped or resampled silently.
+``Measurement.save(path)`` writes both files atomically. ``from_trajectory`` turns any
+engine's run into a measurement (the basis of virtual experiments).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from deltabench.engines.model.files import atomic_write_json, atomic_write_text
+
+REQUIRED = ("t", "q1", "q2", "q3", "tau1", "tau2", "tau3")
+OPTIONAL_GROUPS = {"qd": ("qd1", "qd2", "qd3"), "qref": ("qref1", "qref2", "qref3"), "xyz": ("x", "y", "z")}
+MIN_SAMPLES = 10  # "fewer than a handful of samples" is refused
+SIDECAR_KEYS = {"robot", "sample_rate_hz", "encoder_counts_per_rev", "controller", "payload_kg", "notes"}
+
+
+class MeasurementError(ValueError):
+    """A data file that breaks the contract: names the file, where, and what."""
+
+
+@dataclass
+class Measurement:
+    path: str
+    t: np.ndarray
+    q: np.ndarray
+    tau: np.ndarray
+    qd: np.ndarray | None = None
+    qref: np.ndarray | None = None
+    xyz: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)  # other columns: kept, ignored
+    meta: dict = field(default_factory=dict)  # the sidecar
+
+    @property
+    def n(self) -> int:
+        return len(self.t)
+
+    @property
+    def sample_rate_hz(self) -> float:
+        return float(self.meta.get("sample_rate_hz") or 1.0 / np.median(np.diff(self.t)))
+
+    @property
+    def controller(self) -> dict | None:
+        return self.meta.get("controller")
+
+    def columns(self) -> dict:
+        cols = {"t": self.t}
+        for i in range(3):
+            cols[f"q{i + 1}"] = self.q[:, i]
+        for i in range(3):
+            cols[f"tau{i + 1}"] = self.tau[:, i]
+        for key, names in OPTIONAL_GROUPS.items():
+            arr = getattr(self, key)
+            if arr is not None:
+                for i, nm in enumerate(names):
+                    cols[nm] = arr[:, i]
+        cols.update(self.extra)
+        return cols
+
+    def save(self, path) -> dict:
+        """Write ``stem.csv`` and ``stem.json`` (atomically)."""
+        path = Path(path).with_suffix(".csv")
+        cols = self.columns()
+        buf = io.StringIO()
+        buf.write(",".join(cols) + "\n")
+        data = np.column_stack(list(cols.values()))
+        for row in data:
+            buf.write(",".join(f"{x:.17g}" for x in row) + "\n")
+        out = {"csv": atomic_write_text(path, buf.getvalue())}
+        if self.meta:
+            out["json"] = atomic_write_json(path.with_suffix(".json"), self.meta)
+        return out
+
+
+def _fail(path, where, what):
+    raise MeasurementError(f"{path}: {where}: {what}")
+
+
+def _read_sidecar(csv_path: Path) -> dict:
+    side = csv_path.with_suffix(".json")
+    if not side.exists():
+        return {}
+    try:
+        meta = json.loads(side.read_text())
+    except json.JSONDecodeError as exc:
+        _fail(side, f"line {exc.lineno}", f"not valid JSON ({exc.msg})")
+    if not isinstance(meta, dict):
+        _fail(side, "top level", "must be a JSON object")
+    for key in ("sample_rate_hz", "encoder_counts_per_rev", "payload_kg"):
+        v = meta.get(key)
+        if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            _fail(side, f"field '{key}'", f"must be a positive number, got {v!r}")
+    ctrl = meta.get("controller")
+    if ctrl is not None:
+        if not isinstance(ctrl, dict) or "type" not in ctrl:
+            _fail(side, "field 'controller'", "must be an object with a 'type'")
+        if ctrl["type"] == "pd":
+            for key in ("kp", "kd"):
+                v = ctrl.get(key)
+                if not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float)) for x in v)):
+                    _fail(side, f"field 'controller.{key}'", f"must be a list of 3 numbers, got {v!r}")
+            vf = ctrl.get("velocity_filter")
+            if vf is not None:
+                if vf.get("type") != "lowpass1":
+                    _fail(side, "field 'controller.velocity_filter.type'",
+                          f"unknown filter {vf.get('type')!r} (known: 'lowpass1')")
+                c = vf.get("cutoff_hz")
+                if not (isinstance(c, (int, float)) and c > 0):
+                    _fail(side, "field 'controller.velocity_filter.cutoff_hz'", f"must be positive, got {c!r}")
+            if meta.get("sample_rate_hz") is None:
+                _fail(side, "field 'sample_rate_hz'", "a 'pd' controller needs the drive's sample rate")
+    return meta
+
+
+def load(path) -> Measurement:
+    """Read and validate one measurement (CSV and its sidecar, if any)."""
+    path = Path(path)
+    if path.suffix == ".json":
+        path = path.with_suffix(".csv")
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise MeasurementError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    rows = []
+    header, header_line = None, None
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        fields = next(csv.reader([line]))
+        if header is None:
+            header = [h.strip() for h in fields]
+            header_line = lineno
+            dup = {h for h in header if header.count(h) > 1}
+            if dup:
+                _fail(path, f"line {lineno} (header)", f"duplicate column(s) {sorted(dup)}")
+            missing = [c for c in REQUIRED if c not in header]
+            if missing:
+                _fail(path, f"line {lineno} (header)", f"missing required column(s) {missing}")
+            continue
+        if len(fields) != len(header):
+            _fail(path, f"line {lineno}", f"{len(fields)} values for {len(header)} columns")
+        vals = []
+        for name, raw in zip(header, fields):
+            try:
+                v = float(raw)
+            except ValueError:
+                _fail(path, f"line {lineno}, column '{name}'", f"{raw.strip()!r} is not a number")
+            if not math.isfinite(v):
+                _fail(path, f"line {lineno}, column '{name}'", f"non-finite value {raw.strip()!r}")
+            vals.append(v)
+        rows.append((lineno, vals))
+    if header is None:
+        _fail(path, "line 1", "no header line")
+    if len(rows) < MIN_SAMPLES:
+        _fail(path, f"after line {header_line}", f"{len(rows)} samples; at least {MIN_SAMPLES} are needed")
+    data = np.array([r[1] for r in rows])
+    col = {h: data[:, k] for k, h in enumerate(header)}
+    t = col["t"]
+    dt = np.diff(t)
+    bad = np.flatnonzero(dt <= 0)
+    if bad.size:
+        k = int(bad[0]) + 1
+        _fail(path, f"line {rows[k][0]}, column 't'",
+              f"time not strictly increasing ({t[k - 1]!r} then {t[k]!r})")
+    meta = _read_sidecar(path)
+    rate = meta.get("sample_rate_hz")
+    if rate is not None and np.max(np.abs(dt * rate - 1.0)) > 1e-3:
+        k = int(np.argmax(np.abs(dt * rate - 1.0))) + 1
+        _fail(path.with_suffix(".json"), "field 'sample_rate_hz'",
+              f"{rate} Hz does not match the time column (step {dt[k - 1]:.6g} s at line {rows[k][0]})")
+    groups = {}
+    for key, names in OPTIONAL_GROUPS.items():
+        present = [n for n in names if n in col]
+        if present and len(present) != 3:
+            _fail(path, f"line {header_line} (header)", f"columns {names} must come together, found {present}")
+        groups[key] = np.column_stack([col[n] for n in names]) if present else None
+    known = set(REQUIRED) | {n for names in OPTIONAL_GROUPS.values() for n in names}
+    extra = {h: col[h] for h in header if h not in known}
+    return Measurement(path=str(path), t=t, q=np.column_stack([col[f"q{i}"] for i in (1, 2, 3)]),
+                       tau=np.column_stack([col[f"tau{i}"] for i in (1, 2, 3)]), extra=extra, meta=meta,
+                       **groups)
+
+
+def load_many(paths) -> list[Measurement]:
+    """Several files forming one estimation; each is validated on its own."""
+    out = [load(p) for p in paths]
+    if not out:
+        raise MeasurementError("no measurement files given")
+    return out
+
+
+def from_trajectory(traj, meta: dict | None = None, path: str = "") -> Measurement:
+    """A measurement of the contract from any engine's trajectory: angles, velocities and
+    torques at the samples, the reference and the drive settings when the run had them."""
+    drive = traj.scenario.get("drive", {})
+    meta = dict(meta or {})
+    meta.setdefault("robot", "D3S-800")
+    rate = 1.0 / float(np.median(np.diff(traj.t)))
+    meta.setdefault("sample_rate_hz", round(rate, 9))
+    if drive.get("type") == "pd":
+        meta.setdefault("controller", {"type": "pd", "kp": [drive["kp"]] * 3, "kd": [drive["kd"]] * 3,
+                                       **({"velocity_filter": drive["velocity_filter"]}
+                                          if drive.get("velocity_filter") else {})})
+    return Measurement(path=path, t=traj.t.copy(), q=traj.q.copy(), tau=traj.tau.copy(), qd=traj.qd.copy(),
+                       xyz=traj.platform.copy(), meta=meta)
