@@ -39,7 +39,7 @@ from scipy.integrate import solve_ivp
 from threadpoolctl import threadpool_limits
 
 from . import dae_kernels
-from .model import kernels, kinematics
+from .model import kernels, kinematics, mechanics
 from .model.description import RobotDescription
 from .model.effects import joint_array
 from .model.engine import EngineError, require_same_geometry
@@ -384,7 +384,6 @@ class ReferenceDAE:
         out["stated"] = np.zeros((N, NQ))
         out["force"] = np.zeros((N, 3, 3))
         out["moment"] = np.zeros((N, 3, 3))
-        out["energy"] = np.zeros(N)
         res_pos, res_vel = np.zeros(N), np.zeros(N)
         nfev = 0
         sampler = None if mode == "kinematic" else DriveSampler(scenario)
@@ -510,9 +509,6 @@ class ReferenceDAE:
         out["P"][n] = rp
         out["Pd"][n] = QD[PLATFORM, :3]
         out["force"][n], out["moment"][n] = F, Mom
-        wb = 2 * np.einsum("bij,bj->bi", gmat(Q[:, 3:]), QD[:, 3:])
-        kin = 0.5 * np.sum(self._m * np.sum(QD[:, :3] ** 2, axis=1)) + 0.5 * np.einsum("bi,bij,bj->", wb, self._J, wb)
-        out["energy"][n] = kin - np.sum(self._m * (Q[:, :3] @ self._g))
 
     def _trajectory(self, scenario, t, o, diag):
         geo = self.description.geometry
@@ -527,8 +523,10 @@ class ReferenceDAE:
         a = geo.R * geo.e
         base = -np.concatenate([F.sum(axis=1), (np.cross(a[None], F) + Mom).sum(axis=1)], axis=1)
         normal = np.stack([np.einsum("tij,ij->ti", Mom, geo.e), Mom[..., 2]], axis=-1)
+        z = np.zeros_like(vel)
+        kin, pot = mechanics.energy(kinematics.BodyStates(origin, R, vel, w, z, z), self.description)
         return Trajectory(
             engine=self.name, scenario=scenario.describe(), t=t, q=o["q"], qd=o["qd"], qdd=o["qdd"],
             tau=o["tau"], platform=o["P"], platform_velocity=o["Pd"], body_position=origin,
             body_rotation=R, body_velocity=vel, body_angular_velocity=w, motor_force=F,
-            base_wrench=base, motor_moment_normal=normal, energy=o["energy"], diagnostics=diag)
+            base_wrench=base, motor_moment_normal=normal, energy=kin + pot, diagnostics=diag)
