@@ -63,23 +63,18 @@ def _stage_cad(desc, ctx):
         res = build.regenerate(out, progress=lambda m: None, pictures=True)
         cb(1.0)
     problems = build.check(out)
-    rows = build.table_rows(res["data"])
-    chk = [[k, c["step_vs_shape"]["mass"], c["step_vs_shape"]["inertia"], c["trimesh_vs_step"]["mass"],
-            c["trimesh_vs_step"]["inertia"]] for k, c in res["data"]["checks"].items()]
     sec = Section("CAD model and mass properties", [
         "Parts generated with CadQuery in their engine body frames; mass properties from the "
         "re-imported STEP files (OCP), cross-checked on the shape and on the STL (trimesh). "
         + ("The committed mass-properties file and STEP files match this regeneration."
            if not problems else f"MISMATCH with the committed files: {problems[:5]}"),
         f"The engines in this run use: {desc.name} ({desc.source})."],
-        [Table(["body", "quantity", "about / axes", "Table 2", "CAD", "relative difference"], rows,
-               "CAD against Table 2"),
-         Table(["body", "STEP vs shape: mass", "inertia", "trimesh vs STEP: mass", "inertia"], chk,
-               f"agreement of the three derivations (STL chord tolerance {build.STL_TOLERANCE_MM} mm)")],
+        build.tables(res["data"]),
         [res["paths"]["assembly_png"]], status="ok" if not problems else "failed")
     if problems:
         raise RuntimeError(f"CAD check failed: {problems[:3]}")
-    return sec, {"check_problems": problems, "table": rows, "checks": res["data"]["checks"]}
+    return sec, {"check_problems": problems, "table": build.table_rows(res["data"]),
+                 "checks": res["data"]["checks"]}
 
 
 def _stage_statics(desc, ctx):

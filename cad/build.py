@@ -231,16 +231,23 @@ def table_rows(data) -> list:
     return rows
 
 
-def write_tables(data, out) -> dict:
-    from deltabench.reports.report import Section, Table, provenance, to_html, to_markdown
+def tables(data) -> list:
+    """The CAD-vs-Table-2 table and the agreement of the three derivations (reports use them)."""
+    from deltabench.reports.report import Table
 
-    rows = table_rows(data)
-    t = Table(["body", "quantity", "about / axes", "Table 2", "CAD", "relative difference"], rows,
+    t = Table(["body", "quantity", "about / axes", "Table 2", "CAD", "relative difference"], table_rows(data),
               "CAD mass properties (from the exported STEP files) against the paper's Table 2")
     chk = [[k, c["step_vs_shape"]["mass"], c["step_vs_shape"]["inertia"], c["trimesh_vs_step"]["mass"],
             c["trimesh_vs_step"]["inertia"]] for k, c in data["checks"].items()]
     t2 = Table(["body", "STEP vs shape: mass", "inertia", "trimesh (STL) vs STEP: mass", "inertia"], chk,
                f"agreement of the three derivations (STL chord tolerance {STL_TOLERANCE_MM} mm)")
+    return [t, t2]
+
+
+def write_tables(data, out) -> dict:
+    from deltabench.reports.report import Section, provenance, to_html, to_markdown
+
+    t, t2 = tables(data)
     sec = [Section("CAD versus Table 2", [
         "Each part is modelled in its engine body frame; Table 2's inertias are read as the spec "
         "does (arm about the motor joint, the others about their centre of mass)."], [t, t2])]

@@ -175,22 +175,22 @@ class ExudynEngine:
 
     def set_description(self, description: RobotDescription) -> None:
         require_same_geometry(self.name, self.description, description)
+        if not np.allclose(description.gravity_vector(), self.description.gravity_vector()):
+            raise ValueError("exudyn: a new gravity vector needs a new engine")
         m, c, I = body_inertias(description)
         for b, obj in enumerate(self.bodies):
             inertia = eu.RigidBodyInertia(mass=m[b], inertiaTensor=I[b], com=c[b], inertiaTensorAtCOM=True)
             self.mbs.SetObjectParameter(obj, "mass", float(m[b]))
             self.mbs.SetObjectParameter(obj, "inertia", inertia.GetInertia6D())
             self.mbs.SetObjectParameter(obj, "centerOfMass", c[b])
-        if not np.allclose(description.gravity_vector(), self.description.gravity_vector()):
-            raise ValueError("exudyn: a new gravity vector needs a new engine")
         self.description = description
         self.mbs.Assemble()
 
     # -- runs ------------------------------------------------------------------------------
-    def _arm_angles(self, rot_rows):
-        g = self.description.geometry
-        xa = rot_rows.reshape(-1, 3, 3)[:, :, 0]
-        return np.arctan2(-xa[:, 2], np.sum(xa * g.e, axis=1))
+    def _arm_angles(self, R_arms):
+        """Motor angles from the arms' rotation matrices (..., 3 arms, 3, 3)."""
+        xa = R_arms[..., :, 0]
+        return np.arctan2(-xa[..., 2], np.sum(xa * self.description.geometry.e, axis=-1))
 
     def _set_locked(self, locked: bool):
         for j in self.motors:
@@ -227,15 +227,16 @@ class ExudynEngine:
         # jump costs ~0.5 h dtau / I of velocity: first order in h under a sampled drive
         # (measured: platform 4.4e-5, 2.2e-5, 1.1e-5 m for h = 1, 0.5, 0.25 ms over 0.5 s of
         # the PD scenario), second order for smooth loads.
-        sampler = None if kinematic else DriveSampler(scenario)
-        if sampler is not None:
+        self._tau_log = np.zeros((len(t), 3))  # the held torque of each sample, as applied
+        if kinematic:
+            poststep = 0
+        else:
+            sampler = DriveSampler(scenario)
             sampler.reset(self._th0)
 
             def sample(n, th):
-                self._tau_hold[:] = sampler(n, th)
-        else:
-            sample = None
-        if sample is not None:
+                self._tau_hold[:] = self._tau_log[n] = sampler(n, th)
+
             sample(0, self._th0)
 
             def poststep(mbs_, tnow):
@@ -243,12 +244,10 @@ class ExudynEngine:
                 if abs(tnow - n * Ts) > 1e-9 * Ts or n >= len(t):
                     return True
                 rows = np.array([mbs_.GetNodeOutput(self._nodes[i], OVT.RotationMatrix) for i in range(3)])
-                sample(n, self._arm_angles(rows))
+                sample(n, self._arm_angles(rows.reshape(3, 3, 3)))
                 if progress is not None and n % 100 == 0:
                     progress(n / len(t))
                 return True
-        else:
-            poststep = 0
         mbs.SetPostStepUserFunction(poststep)
         ss = exu.SimulationSettings()
         ss.timeIntegration.numberOfSteps = int(round(scenario.duration / h))
@@ -300,13 +299,13 @@ class ExudynEngine:
         # multipliers carry per-axis signs, engine-notes.md); calibrated by the base moment,
         # which is determinate, against the fast path with both joint sets (tests/test_exudyn.py)
         Mj = np.einsum("ijk,tik->tij", A, TL * TORQUE_LOCAL_SIGNS)
-        q = np.arctan2(-R[:, :3, 2, 0], np.einsum("tij,ij->ti", R[:, :3, :, 0], g.e))
+        q = self._arm_angles(R[:, :3])
         qd = np.einsum("tij,ij->ti", omg[:, :3], g.u)
         qdd = np.einsum("tij,ij->ti", alp[:, :3], g.u)
         if kinematic:
             tau = TL[:, :, 1] + joint_torque(self.description.effects, qd, qdd)
         else:
-            tau = self._commanded(scenario, t, q)
+            tau = self._tau_log[:n].copy()
             Mj = Mj + tau[:, :, None] * g.u[None]
         a = g.R * g.e
         base = -np.concatenate([F.sum(axis=1), (np.cross(a[None], F) + Mj).sum(axis=1)], axis=1)
@@ -318,10 +317,3 @@ class ExudynEngine:
                           base_wrench=base,
                           motor_moment_normal=np.stack([np.einsum("tij,ij->ti", Mj, g.e), Mj[..., 2]], -1),
                           energy=kin + pot, diagnostics=diag)
-
-    def _commanded(self, scenario, t, q):
-        """The held drive torque at each sample, recomputed from the sampled angles with the
-        same sampler (so that the log is what the drive applied)."""
-        sampler = DriveSampler(scenario)
-        sampler.reset(q[0])
-        return np.array([sampler(n, q[n]) for n in range(len(t))])

@@ -52,12 +52,7 @@ class FastPath:
 
     # -- inverse dynamics ------------------------------------------------------------------
     def _check(self, status, q, t, what):
-        bad = np.flatnonzero(status)
-        if bad.size:
-            n = int(bad[0])
-            when = "" if t is None else f" t = {np.atleast_1d(t)[n]:.6g} s,"
-            raise KinematicsError(f"fastpath {what}: {kinematics.STATUS_TEXT.get(int(status[n]), 'failed')}"
-                                  f" at sample {n},{when} motor angles {q[n]}")
+        kinematics._raise_status(status, f"fastpath {what}", q, t)
 
     def _motion(self, q, qd, qdd, t):
         q = kinematics.as_samples(q, "motor angles", t)[0]
