@@ -134,6 +134,109 @@ def cmd_compare(args) -> int:
     return run_compare(out, engines, args.scenarios.split(","), args.duration)
 
 
+def _engine_name(name, verb):
+    from deltabench.engines.registry import available
+
+    if name not in available():
+        raise SystemExit(f"deltabench {verb}: unknown engine {name!r}; available: {', '.join(available())}")
+    return name
+
+
+def cmd_experiment(args) -> int:
+    from deltabench.engines.model.description import ParameterView
+    from deltabench.engines.model.scenario import FourierMotion
+    from deltabench.estimation import excitation
+    from deltabench.estimation.virtual import MASSES, SensorModel, VirtualExperiment, table3_truth
+
+    from .progress import Progress
+
+    engine = _engine_name(args.engine, "experiment")
+    out = _out_dir(args.out)
+    base = _description(args)
+    truth = table3_truth(base) if args.truth == "table3" else base
+    if args.set:
+        try:
+            truth = truth.with_params({k: float(v) for k, v in (kv.split("=") for kv in args.set)})
+        except (ValueError, KeyError) as exc:
+            raise SystemExit(f"deltabench experiment: --set: {exc}")
+    prog = Progress()
+    if args.optimise:
+        with prog.task("optimising the excitation") as cb:
+            exc = excitation.optimise(MASSES, base, seed=args.seed, starts=2, maxiter=150, progress=cb)
+        motion = exc.motion
+        prog.note(f"excitation: condition number {exc.initial_condition_number:.1f} -> {exc.condition_number:.1f}")
+    else:
+        motion = FourierMotion.random(args.seed, amplitude=0.15, harmonics=4)
+    exp = VirtualExperiment(truth, motion=motion, duration=args.duration, engine=engine,
+                            sensor=SensorModel(args.counts, args.torque_noise), seed=args.seed, name=args.name)
+    with prog.task(f"virtual experiment on {engine}") as cb:
+        res = exp.write(out, progress=cb)
+    vals = ParameterView(MASSES).get(truth)
+    prog.note("truth: " + ", ".join(f"{n} {v:.4g}" for n, v in zip(MASSES, vals)) + f"; seed {args.seed}")
+    for p in res["files"].values():
+        print(p)
+    return 0
+
+
+def cmd_estimate(args) -> int:
+    from deltabench.estimation.estimate import EstimationError
+    from deltabench.estimation.measurement import MeasurementError, load_many
+    from deltabench.estimation.workflow import METHODS, estimate
+
+    from .progress import Progress
+
+    engine = _engine_name(args.engine, "estimate")
+    if args.method not in METHODS:
+        raise SystemExit(f"deltabench estimate: unknown method {args.method!r}; available: {', '.join(METHODS)}")
+    params = [p.strip() for p in args.params.split(",") if p.strip()]
+    desc = _description(args)
+    try:
+        from deltabench.engines.model.description import ParameterView
+
+        ParameterView(params).get(desc)
+    except KeyError as exc:
+        raise SystemExit(f"deltabench estimate: --params: {exc}")
+    try:
+        meas = load_many(args.files)
+    except MeasurementError as exc:
+        raise SystemExit(f"deltabench estimate: {exc}")
+    out = _out_dir(args.out)
+    prog = Progress()
+    try:
+        with prog.task(f"{args.method} on {engine}") as cb:
+            rec = estimate(meas, engine, args.method, params, desc, out, progress=cb)
+    except EstimationError as exc:
+        print(f"deltabench estimate: {exc}; what it reached is in {out / 'estimate.json'}", file=sys.stderr)
+        return 2
+    for n, r in rec["parameters"].items():
+        std = "not identifiable" if r["std"] is None else f"+- {r['std']:.3g}"
+        prog.note(f"{n:12s} {r['initial']:10.5g} -> {r['value']:10.5g} {std} {r['unit']}  ({r['verdict']})")
+    prog.note(f"fit {rec['fit']['initial']:.4g} -> {rec['fit']['final']:.4g} ({rec['fit']['metric']}); "
+              f"{rec['wall_time_s']:.2f} s")
+    print(out / "estimate.json")
+    return 0
+
+
+def cmd_validate(args) -> int:
+    from deltabench.estimation.measurement import MeasurementError
+    from deltabench.estimation.workflow import validate
+
+    engine = _engine_name(args.engine, "validate")
+    out = _out_dir(args.out)
+    try:
+        rec = validate(args.model, args.files, engine, out)
+    except (MeasurementError, ValueError) as exc:
+        raise SystemExit(f"deltabench validate: {exc}")
+    for f in rec["files"]:
+        lp = (f"; low-passed {f['rms_torque_residual_lowpass_initial_Nm']:.4g} -> "
+              f"{f['rms_torque_residual_lowpass_Nm']:.4g} N m; angles {f['rms_angle_residual_initial_rad']:.3g} -> "
+              f"{f['rms_angle_residual_rad']:.3g} rad" if "rms_angle_residual_rad" in f else "")
+        print(f"{f['file']}: rms torque residual {f['rms_torque_residual_initial_Nm']:.4g} (initial) -> "
+              f"{f['rms_torque_residual_Nm']:.4g} N m (estimated){lp}, by {f['prediction']}")
+    print(out / "validation.json")
+    return 0
+
+
 def cmd_info(args) -> int:
     from deltabench.engines.model import kinematics
     from deltabench.engines.registry import available
@@ -200,6 +303,46 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also replace the committed files (cad/mass_properties.json, cad/step/*.step)")
     c.add_argument("--no-pictures", action="store_true", help="skip the assembly STEP/GLB/PNG")
     c.set_defaults(func=cmd_cad)
+
+    x = sub.add_parser("experiment", help="write a virtual experiment (measurement files + truth)",
+                       description="Run an engine as a virtual D3S-800 under the sampled PD drive with "
+                                   "encoder quantisation and torque noise; write NAME.csv/.json (the "
+                                   "measurement contract) and NAME.truth.json to --out.")
+    x.add_argument("--engine", default="fastpath", help="engine of the virtual robot (default fastpath)")
+    x.add_argument("--truth", choices=["table3", "default"], default="table3",
+                   help="true masses: the paper's Table 3 estimates (default) or the description's")
+    x.add_argument("--set", nargs="*", metavar="NAME=VALUE", help="override true parameters, e.g. m_rod=0.31")
+    x.add_argument("--duration", type=float, default=8.0, help="seconds (default 8)")
+    x.add_argument("--counts", type=int, default=2**17, help="encoder counts per revolution (default 2^17)")
+    x.add_argument("--torque-noise", type=float, default=0.05, help="torque noise std, N m (default 0.05)")
+    x.add_argument("--optimise", action="store_true", help="optimise the Fourier excitation first")
+    x.add_argument("--seed", type=int, default=0, help="seed of the motion and the noise (recorded)")
+    x.add_argument("--name", default="virtual", help="file stem (default virtual)")
+    x.add_argument("--mass-properties", default=None, help="base description (default built-in)")
+    x.add_argument("--out", default="experiment-out", help="output folder (default experiment-out)")
+    x.set_defaults(func=cmd_experiment)
+
+    e = sub.add_parser("estimate", help="estimate parameters from measurement files",
+                       description="Fit parameters to one or more measurement files (CSV + JSON contract; "
+                                   "several files share the parameters). Writes estimate.json, figures "
+                                   "and a report to --out.")
+    e.add_argument("files", nargs="+", help="measurement CSV files")
+    e.add_argument("--engine", default="fastpath", help="engine (default fastpath)")
+    e.add_argument("--method", default="idim", help="idim or output_error (default idim)")
+    e.add_argument("--params", default="m_arm,m_forearm,m_rod,m_platform",
+                   help="comma-separated parameter names (default the four masses)")
+    e.add_argument("--mass-properties", default=None, help="initial description (default built-in)")
+    e.add_argument("--out", default="estimate-out", help="output folder (default estimate-out)")
+    e.set_defaults(func=cmd_estimate)
+
+    v = sub.add_parser("validate", help="predict held-out data with an estimated model",
+                       description="Predict measurement files with the model of an estimate.json and "
+                                   "report the residual against the initial model.")
+    v.add_argument("model", help="estimate.json written by deltabench estimate")
+    v.add_argument("files", nargs="+", help="held-out measurement CSV files")
+    v.add_argument("--engine", default="fastpath", help="engine (default fastpath)")
+    v.add_argument("--out", default="validate-out", help="output folder (default validate-out)")
+    v.set_defaults(func=cmd_validate)
 
     i = sub.add_parser("info", help="print the robot description and the engines",
                        description="Print the robot description, the home angle and the engines.")

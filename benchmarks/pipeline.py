@@ -26,7 +26,6 @@ from .progress import Progress
 
 PENDING = [
     ("pybullet motor reactions, engine speed targets", 4),
-    ("Virtual experiments and parameter estimation (Table 3)", 5),
     ("Discrepancy workflow: hidden effect found and fixed", 6),
     ("Campaigns and performance figures", 7),
 ]
@@ -148,6 +147,69 @@ def _scenario_stage(title, scenario, ctx, text):
     return sec, res
 
 
+def _stage_estimation(ctx):
+    from deltabench.estimation import table3
+    from deltabench.estimation.workflow import report_sections
+    from deltabench.reports import estimation_plots
+
+    mode = "quick" if ctx["quick"] else "full"
+    res = table3.reproduce(mode, seed=ctx["seed"], engines=ctx["engines"], task=ctx["progress"].task)
+    meas = res.pop("measurement")
+    out = ctx["out"] / "estimation"
+    out.mkdir(parents=True, exist_ok=True)
+    meas.save(out / "table3_data.csv")
+    names = list(res["truth"])
+    head = ["estimated by", "data s", "wall s"] + [f"{n} kg" for n in names] + ["fit initial", "fit final", "status"]
+    rows = [["paper Table 2 (initial)", "", ""] + [res["initial"][n] for n in names] + ["", "", ""],
+            ["paper Table 3 (estimated)", "", ""] + [res["paper"][n][1] for n in names] + ["", "", ""],
+            ["truth of this virtual experiment", res["data_s"], ""] + [res["truth"][n] for n in names] + ["", "", ""]]
+    figs, failures = [], []
+    for run in res["runs"]:
+        est = run.get("estimate")
+        label = f"{run['method']} on {run['engine']}"
+        if est is None:
+            rows.append([label, run["data_s"], run["wall_time_s"]] + ["-"] * len(names) + ["", "", run["error"][:80]])
+            failures.append(label)
+            continue
+        vals = []
+        for n in names:
+            p = est["parameters"][n]
+            vals.append(f"{p['value']:.4f} +- {p['std']:.4f}" if p["std"] is not None else f"{p['value']:.4f} (n.i.)")
+        rows.append([label, run["data_s"], run["wall_time_s"]] + vals +
+                    [est["fit"].get("initial"), est["fit"].get("final"), "ok" if est["converged"] else est["message"][:60]])
+        if run["engine"] == "fastpath":
+            sub = out / run["method"]
+            sub.mkdir(exist_ok=True)
+            figs += estimation_plots.estimate_figures(est, sub)
+    text = [
+        "A virtual D3S-800 (fast path, sampled PD drive at 1 kHz, encoder 2^17 counts/rev, torque "
+        f"noise 0.05 N m, seed {res['seed']}) whose true masses are the paper's Table 3 estimates; "
+        "every estimation starts from Table 2. Centres of mass and inertias about them are held at "
+        "Table 2 (the data cannot separate an arm's mass from its centre of mass: see assumptions).",
+        "Output error on Exudyn and pybullet replays the drive at 1 ms and 0.5 ms steps and "
+        "extrapolates (Richardson): both engines are first order under a held torque, and the "
+        "extrapolation takes their replay error from 5e-5 to 3e-7 rad (tests/test_estimation_engines.py). "
+        "The reference DAE supplies an IDIM design on a 1 s window only (11 s of wall time per "
+        "simulated second); its output error is not run here. Shorter windows are stated per row."]
+    cal = res.get("calibration")
+    tables = [Table(head, rows, "masses +- one sigma; fit = the method's metric (see its JSON)")]
+    if cal:
+        text.append(f"Calibration over {cal['seeds']} seeds (excitation and noise drawn from each, IDIM on "
+                    f"the fast path, {cal['duration_s']:g} s each): the 95 % interval contains the truth in "
+                    + ", ".join(f"{n} {k}/{cal['seeds']}" for n, k in cal["inside_95"].items()) + ".")
+    fp_oe = next((r for r in res["runs"] if r["engine"] == "fastpath" and r["method"] == "output_error"
+                  and r.get("estimate")), None)
+    if fp_oe:
+        text.append("Identifiability (output error, fast path): " + ", ".join(
+            f"{n} {v}" for n, v in fp_oe["estimate"]["identifiability"]["verdict"].items()) + ". " +
+            " ".join(fp_oe["estimate"]["assumptions"][:2]))
+    sec = Section("Parameter estimation: paper Table 3 reproduced", text, tables, figs,
+                  status="failed" if failures else "ok")
+    if failures:
+        ctx.setdefault("engine_failures", []).extend(f"estimation: {f}" for f in failures)
+    return sec, res
+
+
 DEFAULT_ENGINES = ("reference", "fastpath", "exudyn", "pybullet")
 
 
@@ -184,6 +246,7 @@ def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINE
         ("free_swing", lambda: _scenario_stage(
             "Zero-torque free swing from home (0.3 s)", free_swing(0.3), ctx,
             ["No drive torque: total mechanical energy must stay constant."])),
+        ("estimation", lambda: _stage_estimation(ctx)),
     ]
     sections, results, failed = [], {"quick": quick, "seed": seed}, []
     for key, fn in stages:

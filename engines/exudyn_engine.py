@@ -46,6 +46,10 @@ TORQUE_LOCAL_SIGNS = np.array([-1.0, 1.0, 1.0])  # joint-frame moment on the arm
 
 class ExudynEngine:
     name = "exudyn"
+    # Order of the error in ``step`` under a sampled (held-torque) drive, measured against
+    # the fast path (generalized-alpha carries the previous step's acceleration across each held-torque jump): output error extrapolates
+    # replays at step and step / 2 (Richardson) when this is 1.
+    sampled_drive_order = 1
 
     # Spectral radius of generalized-alpha. At 1 (no numerical damping) the index-3
     # multipliers are neutrally stable and the motor torques drift: 172 N m off after 0.6 s
@@ -215,7 +219,8 @@ class ExudynEngine:
             self._ref_h, self._ref_table = h, q - self._th0
         else:
             self._ref = None
-            if scenario.initial_angles is not None and np.any(np.asarray(scenario.initial_angles) != self._th0):
+            if scenario.initial_angles is not None and not np.allclose(scenario.initial_angles, self._th0,
+                                                                       rtol=0, atol=1e-12):
                 raise NotImplementedError("exudyn: torque-driven runs start from home at rest")
         self._set_locked(kinematic)
         mbs = self.mbs

@@ -110,30 +110,15 @@ class FastPath:
             diag["integrator"] = "none (closed-form kinematics)"
             status, n_done = 0, len(t)
         else:
-            q0, qd0 = scenario.initial_state()
-            N = len(t)
-            Ts = 1.0 / scenario.sample_rate_hz
-            zeros = np.zeros((N, 3))
-            if isinstance(drive, PD):
-                qref, qdref, _ = scenario.reference(t)
-                ff = zeros if drive.feedforward is None else np.asarray(drive.feedforward(t), float)
-                gains = (drive.kp, drive.kd, drive.filter_alpha, int(drive.counts_per_rev))
-                ext = zeros
-            elif isinstance(drive, (ZeroTorque, TorqueTable)):
-                qref = qdref = ff = zeros
-                gains = (0.0, 0.0, 1.0, 0)
-                ext = zeros if isinstance(drive, ZeroTorque) else np.ascontiguousarray(drive.tau[:N], float)
-            else:
+            if not isinstance(drive, (PD, ZeroTorque, TorqueTable)):
                 raise TypeError(f"fastpath: unsupported drive {type(drive).__name__}")
             if self.integrator == "rk4":
-                nsub = max(1, int(np.ceil(Ts / self.max_step - 1e-9)))
-                q, qd, qdd, tau_drv, status, n_done = kernels.pd_forward(
-                    q0, qd0, np.ascontiguousarray(qref), np.ascontiguousarray(qdref),
-                    np.ascontiguousarray(ff), Ts, nsub, *gains,
-                    self._geo, self._E, self._U, self._g, self._pi, self._joint, ext)
-                diag["integrator"] = f"rk4, {nsub} steps of {Ts / nsub:.3g} s per sample"
+                _, head, ext = self._drive_args(scenario)
+                q, qd, qdd, _, status, n_done = kernels.pd_forward(*head, self._g, self._pi, self._joint, ext)
+                diag["integrator"] = f"rk4, {head[6]} steps of {head[5] / head[6]:.3g} s per sample"
             else:
-                q, qd, qdd, tau_drv, status, n_done = self._scipy_forward(q0, qd0, DriveSampler(scenario))
+                q0, qd0 = scenario.initial_state()
+                q, qd, qdd, _, status, n_done = self._scipy_forward(q0, qd0, DriveSampler(scenario))
                 diag["integrator"] = f"{self.integrator} rtol {self.rtol} atol {self.atol} per sample"
         diag["wall_time_s"] = time.perf_counter() - t0
         if progress is not None:
@@ -152,6 +137,56 @@ class FastPath:
             raise EngineError(self.name, float(t[min(int(n_done), len(t) - 1)]),
                               kinematics.STATUS_TEXT.get(int(status), "failed"), partial=traj)
         return traj
+
+    def simulate_drive(self, scenario: Scenario) -> tuple:
+        """(t, q, qd, tau) of a sampled-drive run at the samples, without body poses or
+        reactions: the inner loop of output-error estimation (RK4 path only)."""
+        if isinstance(scenario.drive, Kinematic) or self.integrator != "rk4":
+            tr = self.run(scenario)
+            return tr.t, tr.q, tr.qd, tr.tau
+        t, head, ext = self._drive_args(scenario)
+        q, qd, _, tau, status, n_done = kernels.pd_forward(*head, self._g, self._pi, self._joint, ext)
+        if status:
+            raise EngineError(self.name, float(t[min(int(n_done), len(t) - 1)]),
+                              kinematics.STATUS_TEXT.get(int(status), "failed"))
+        return t, q, qd, tau
+
+    def simulate_drive_batch(self, scenario: Scenario, descriptions) -> tuple:
+        """(t, q (K, N, 3), tau (K, N, 3)) for K descriptions of this geometry, in parallel
+        threads: the columns of a finite-difference Jacobian in one call."""
+        if isinstance(scenario.drive, Kinematic) or self.integrator != "rk4":
+            raise ValueError("fastpath: batched runs need a sampled drive and the rk4 integrator")
+        for d in descriptions:
+            require_same_geometry(self.name, self.description, d)
+        G = np.array([d.gravity_vector() for d in descriptions])
+        PI = np.array([d.standard_parameters() for d in descriptions])
+        JO = np.array([d.joint_effects() for d in descriptions])
+        t, head, ext = self._drive_args(scenario)
+        q, tau, st, nd = kernels.pd_forward_batch(*head, G, PI, JO, ext)
+        bad = np.flatnonzero(st)
+        if bad.size:
+            k = int(bad[0])
+            raise EngineError(self.name, float(t[min(int(nd[k]), len(t) - 1)]),
+                              f"{kinematics.STATUS_TEXT.get(int(st[k]), 'failed')} (parameter set {k})")
+        return t, q, tau
+
+    def _drive_args(self, scenario):
+        drive = scenario.drive
+        t = scenario.times()
+        N, Ts = len(t), 1.0 / scenario.sample_rate_hz
+        q0, qd0 = scenario.initial_state()
+        zeros = np.zeros((N, 3))
+        if isinstance(drive, PD):
+            qref, qdref, _ = scenario.reference(t)
+            ff = zeros if drive.feedforward is None else np.asarray(drive.feedforward(t), float)
+            gains, ext = (drive.kp, drive.kd, drive.filter_alpha, int(drive.counts_per_rev)), zeros
+        else:
+            qref = qdref = ff = zeros
+            gains = (0.0, 0.0, 1.0, 0)
+            ext = zeros if isinstance(drive, ZeroTorque) else np.ascontiguousarray(drive.tau[:N], float)
+        nsub = max(1, int(np.ceil(Ts / self.max_step - 1e-9)))
+        return t, (q0, qd0, np.ascontiguousarray(qref), np.ascontiguousarray(qdref), np.ascontiguousarray(ff),
+                   Ts, nsub, *gains, self._geo, self._E, self._U), ext
 
     def _scipy_forward(self, q0, qd0, sampler):
         N, Ts = len(sampler.t), sampler.Ts

@@ -99,6 +99,10 @@ class _Chain:
 
 class PybulletEngine:
     name = "pybullet"
+    # Order of the error in ``step`` under a sampled (held-torque) drive, measured against
+    # the fast path (semi-implicit Euler): output error extrapolates
+    # replays at step and step / 2 (Richardson) when this is 1.
+    sampled_drive_order = 1
 
     def __init__(self, description: RobotDescription | None = None, step: float = 1e-4,
                  iterations: int = 200, residual: float = 1e-12):
@@ -273,7 +277,8 @@ class PybulletEngine:
         h = Ts / nsub
         pb.setTimeStep(h, physicsClientId=cl)
         kinematic = isinstance(drive, Kinematic)
-        if not kinematic and scenario.initial_angles is not None:
+        if not kinematic and scenario.initial_angles is not None and not np.allclose(
+                scenario.initial_angles, kinematics.home_angles(self.description.geometry), rtol=0, atol=1e-12):
             raise NotImplementedError("pybullet: torque-driven runs start from home at rest")
         N = len(t)
         out = {k: np.zeros((N, 3)) for k in ("q", "qd", "tau")}

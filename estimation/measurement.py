@@ -67,6 +67,17 @@ class Measurement:
         cols.update(self.extra)
         return cols
 
+    def window(self, t_end: float, label: str | None = None) -> "Measurement":
+        """The samples with t - t[0] <= t_end (a shorter experiment, same sidecar)."""
+        k = int(np.searchsorted(self.t - self.t[0], t_end + 1e-12, side="right"))
+        if k < MIN_SAMPLES:
+            raise MeasurementError(f"{self.path}: a window of {t_end} s keeps {k} samples; at least "
+                                   f"{MIN_SAMPLES} are needed")
+        cut = {key: (None if getattr(self, key) is None else getattr(self, key)[:k]) for key in OPTIONAL_GROUPS}
+        return Measurement(path=label or f"{self.path}[0:{t_end:g} s]", t=self.t[:k], q=self.q[:k],
+                           tau=self.tau[:k], extra={n: v[:k] for n, v in self.extra.items()},
+                           meta=dict(self.meta), **cut)
+
     def save(self, path) -> dict:
         """Write ``stem.csv`` and ``stem.json`` (atomically)."""
         path = Path(path).with_suffix(".csv")

@@ -163,6 +163,28 @@ class RobotDescription:
                    name=data.get("name", path.stem), source=str(path))
 
     @classmethod
+    def from_dict(cls, data: dict, where: str = "description") -> "RobotDescription":
+        """Inverse of :meth:`to_dict` (an estimated model saved in a results JSON)."""
+        geo = data.get("geometry")
+        if geo is not None and geo != D3S800.to_dict():
+            raise ValueError(f"{where}: field 'geometry' differs from the D3S-800's; only the "
+                             "D3S-800 geometry is supported")
+        recs = data.get("bodies", {})
+        missing = [k for k in KINDS if k not in recs]
+        if missing:
+            raise ValueError(f"{where}: field 'bodies' lacks {missing}")
+        bodies = {k: _body_from_record(recs[k], f"{where}: bodies.{k}") for k in KINDS}
+        effects = []
+        for k, e in enumerate(data.get("effects", [])):
+            try:
+                effects.append(Effect(e["id"], dict(e.get("parameters", {})), tuple(e.get("joints", (1, 2, 3)))))
+            except (KeyError, ValueError, TypeError) as exc:
+                raise ValueError(f"{where}: effects[{k}]: {exc}") from None
+        grav = tuple(float(x) for x in data.get("gravity", GRAVITY))
+        return cls(bodies=bodies, gravity=grav, effects=tuple(effects), name=data.get("name", "D3S-800"),
+                   source=data.get("source", where))
+
+    @classmethod
     def paper(cls) -> "RobotDescription":
         return cls.from_file(PAPER_TABLE2_FILE)
 

@@ -723,3 +723,25 @@ def pd_forward(theta0, thd0, qref, qdref, tau_ff, Ts, nsub, kp, kd, alpha_f, cou
             th = th + h / 6.0 * (w + 2.0 * w2 + 2.0 * w3 + w4)
             w = w + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     return TH, WD, AC, TAU, 0, N
+
+
+@njit(cache=True, parallel=True)
+def pd_forward_batch(theta0, thd0, qref, qdref, tau_ff, Ts, nsub, kp, kd, alpha_f, counts,
+                     geo, E, U, G, PI, JOINT, tau_ext):
+    """pd_forward for K parameter sets at once (rows of G, PI, JOINT), one thread each:
+    the finite-difference columns of an output-error Jacobian. Returns theta (K, N, 3),
+    tau (K, N, 3), status (K,) and n_done (K,)."""
+    K = PI.shape[0]
+    N = qref.shape[0]
+    TH = np.zeros((K, N, 3))
+    TAU = np.zeros((K, N, 3))
+    ST = np.zeros(K, dtype=np.int64)
+    ND = np.zeros(K, dtype=np.int64)
+    for k in prange(K):
+        th, _, _, tau, st, nd = pd_forward(theta0, thd0, qref, qdref, tau_ff, Ts, nsub, kp, kd, alpha_f,
+                                           counts, geo, E, U, G[k], PI[k], JOINT[k], tau_ext)
+        TH[k] = th
+        TAU[k] = tau
+        ST[k] = st
+        ND[k] = nd
+    return TH, TAU, ST, ND

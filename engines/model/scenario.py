@@ -126,6 +126,39 @@ class FourierMotion:
                 "base_frequency": self.base_frequency, "fade": self.fade}
 
 
+@dataclass(frozen=True, eq=False)
+class SampledMotion:
+    """Motor angles known only at samples (a logged reference, a filtered encoder record):
+    a quintic interpolating spline, so angles, velocities and accelerations are continuous
+    (C4) and match the samples exactly. ``shift`` evaluates the motion at t + shift (used to
+    centre a zero-order-hold interval on the sample time)."""
+
+    t: np.ndarray = field(repr=False)
+    q: np.ndarray = field(repr=False)
+    shift: float = 0.0
+    label: str = "samples"
+
+    def __post_init__(self) -> None:
+        from scipy.interpolate import make_interp_spline
+
+        t = np.asarray(self.t, float)
+        q = np.asarray(self.q, float)
+        if t.ndim != 1 or q.shape != (t.size, 3) or t.size < 6:
+            raise ValueError(f"SampledMotion: need t (N,) and q (N, 3) with N >= 6, got {t.shape}, {q.shape}")
+        if not (np.all(np.diff(t) > 0) and np.isfinite(q).all()):
+            raise ValueError("SampledMotion: times must increase strictly and angles be finite")
+        object.__setattr__(self, "_spline", make_interp_spline(t, q, k=5))
+
+    def evaluate(self, t):
+        t = np.atleast_1d(np.asarray(t, dtype=float)) + self.shift
+        s = self._spline
+        return s(t), s(t, 1), s(t, 2)
+
+    def describe(self) -> dict:
+        return {"type": "sampled", "label": self.label, "samples": int(len(self.t)),
+                "start": float(self.t[0]), "end": float(self.t[-1]), "shift": self.shift}
+
+
 @dataclass(frozen=True)
 class Hold:
     """Constant motor angles (default: home)."""

@@ -1,0 +1,119 @@
+"""Exciting trajectories: Fourier-series motor motions optimised for the condition number
+of the identification matrix, inside the workspace and the torque limit.
+
+The criterion is the condition number of the design d tau / d p scaled by the parameter
+values (so a 1 % change of every parameter counts the same), over one period of the motion
+on a coarse grid (the motion is periodic after its fade-in). Workspace (transmission and
+platform measures with a margin above the engines' refusal limits) and peak torque enter
+as penalties; scipy's Powell search runs from several seeded random starts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import optimize
+
+from deltabench.engines.fastpath import FastPath
+from deltabench.engines.model import kinematics
+from deltabench.engines.model.description import ParameterView, RobotDescription
+from deltabench.engines.model.kinematics import KinematicsError
+from deltabench.engines.model.scenario import FourierMotion
+
+TORQUE_LIMIT = 150.0  # N m, peak motor torque allowed for an excitation (drive rating)
+WORKSPACE_MARGIN = 3.0  # x the engines' minimum transmission / platform measures
+GRID_HZ = 50.0
+
+
+@dataclass
+class ExcitationResult:
+    motion: FourierMotion
+    condition_number: float
+    initial_condition_number: float
+    peak_torque: float
+    seed: int
+    evaluations: int
+
+    def to_dict(self) -> dict:
+        return {"motion": self.motion.describe(), "condition_number": self.condition_number,
+                "initial_condition_number": self.initial_condition_number,
+                "peak_torque_Nm": self.peak_torque, "torque_limit_Nm": TORQUE_LIMIT, "seed": self.seed,
+                "evaluations": self.evaluations, "criterion": "cond(d tau/d p diag(p)) over one period"}
+
+
+def design(fp: FastPath, view: ParameterView, desc: RobotDescription, motion, t) -> tuple[np.ndarray, np.ndarray]:
+    q, qd, qdd = motion.evaluate(t)
+    Y = fp.regressor(q, qd, qdd)
+    p = view.get(desc)
+    cols = []
+    for k in range(len(p)):
+        h = 1e-4 * max(1.0, abs(p[k]))
+        pp, pm = p.copy(), p.copy()
+        pp[k] += h
+        pm[k] -= h
+        cols.append(Y @ ((view.set(desc, pp).standard_parameters() - view.set(desc, pm).standard_parameters()) / (2 * h)))
+    A = np.stack(cols, -1) * p[None, None, :]
+    tau = Y @ desc.standard_parameters()
+    return A.reshape(-1, len(p)), tau
+
+
+def condition(fp, view, desc, motion, t) -> tuple[float, float]:
+    A, tau = design(fp, view, desc, motion, t)
+    s = np.linalg.svd(A, compute_uv=False)
+    return float(s[0] / max(s[-1], 1e-300)), float(np.abs(tau).max())
+
+
+def optimise(params, description: RobotDescription | None = None, harmonics: int = 4,
+             base_frequency: float = 0.8, amplitude: float = 0.15, seed: int = 0, starts: int = 4,
+             maxiter: int = 400, progress=None) -> ExcitationResult:
+    desc = description or RobotDescription.default()
+    view = ParameterView(params)
+    fp = FastPath(desc)
+    period = 1.0 / base_frequency
+    t = 1.0 + np.arange(0.0, period, 1.0 / GRID_HZ)  # after the fade-in
+    rng = np.random.default_rng(seed)
+    n = 3 * harmonics
+    scale = amplitude / np.arange(1, harmonics + 1)
+
+    def motion_of(x):
+        a = (x[:n].reshape(3, harmonics) * scale)
+        b = (x[n:].reshape(3, harmonics) * scale)
+        return FourierMotion(tuple(map(tuple, a)), tuple(map(tuple, b)), base_frequency)
+
+    evals = [0]
+
+    def cost(x):
+        evals[0] += 1
+        m = motion_of(x)
+        q, _, _ = m.evaluate(t)
+        try:
+            tr, pl = kinematics.singularity_measures(q, desc.geometry)
+        except KinematicsError:
+            return 1e6
+        pen = 0.0
+        pen += 1e3 * max(0.0, WORKSPACE_MARGIN * kinematics.MIN_TRANSMISSION - tr.min())
+        pen += 1e3 * max(0.0, WORKSPACE_MARGIN * kinematics.MIN_PLATFORM_MEASURE - pl.min())
+        if pen > 0:
+            return 100.0 + pen
+        try:
+            c, peak = condition(fp, view, desc, m, t)
+        except KinematicsError:
+            return 1e6
+        return np.log(c) + 10.0 * max(0.0, peak / TORQUE_LIMIT - 1.0)
+
+    best, best_x, first = np.inf, None, None
+    for k in range(starts):
+        x0 = rng.uniform(-1, 1, 2 * n)
+        if first is None:
+            first = motion_of(x0)
+        sol = optimize.minimize(cost, x0, method="Powell", bounds=[(-1.5, 1.5)] * (2 * n),
+                                options={"maxiter": maxiter, "xtol": 1e-3, "ftol": 1e-4})
+        if sol.fun < best:
+            best, best_x = sol.fun, sol.x
+        if progress is not None:
+            progress((k + 1) / starts)
+    m = motion_of(best_x)
+    c, peak = condition(fp, view, desc, m, t)
+    c0, _ = condition(fp, view, desc, first, t)
+    return ExcitationResult(m, c, c0, peak, seed, evals[0])

@@ -1,0 +1,304 @@
+"""Output-error estimation (the paper's method): replay the experiment in closed loop on an
+engine and fit simulated to measured encoder angles and torques by nonlinear least squares.
+
+The replay reproduces the discrete drive of the sidecar exactly (sampling rate, zero-order
+hold, backward-difference velocity with its low-pass); a continuous PD in its place biases
+masses by 5-80 % (spec/engine-notes.md). The simulated encoder is *not* quantised inside the
+fit: quantised angles make finite-difference Jacobians jump when a count flips.
+
+Residuals are weighted by their noise, estimated from the data: first from the signals
+themselves (the encoder resolution; the high-frequency torque jitter), then from the
+residuals of a first fit (a second, reweighted fit starts from the first).
+
+Jacobian: an engine that offers ``simulate_drive`` (the fast path) differentiates itself by
+forward differences on its fixed-step RK4 (deterministic, so differences are clean);
+another engine takes the fast path's Jacobian at the same parameters ("fastpath") -- the
+same physics, agreeing with the engine to its tested error -- so each iteration costs one
+engine run; ``jacobian="fd"`` differences the engine itself (the baseline a user would write).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy import optimize, signal
+
+from deltabench.engines.fastpath import FastPath
+from deltabench.engines.model.description import ParameterView, RobotDescription
+from deltabench.engines.model.engine import EngineError
+from deltabench.engines.model.kinematics import KinematicsError
+from deltabench.engines.model.scenario import PD, SampledMotion, Scenario
+from deltabench.engines.registry import create
+
+from .estimate import Estimate, EstimationError, assumptions_for
+from .measurement import Measurement
+from .uncertainty import analyse
+
+PAPER_TOL = 1e-6  # the paper's tolerance, used for ftol, xtol and gtol
+FD_STEP = 1e-6  # relative forward-difference step on the deterministic RK4 fast path
+HAC_WINDOW_S = 0.05  # autocorrelation window of the closed-loop angle residuals
+
+
+def replay_scenario(meas: Measurement) -> Scenario:
+    """The closed-loop replay of a measurement: the sidecar's PD drive tracking the logged
+    reference, from the first logged angles at rest."""
+    ctrl = meas.controller
+    if not ctrl or ctrl.get("type") != "pd":
+        raise EstimationError(f"{meas.path}: sidecar field 'controller' must describe a 'pd' drive "
+                              "for a closed-loop replay (output error)")
+    if meas.qref is None:
+        raise EstimationError(f"{meas.path}: columns qref1..qref3 are needed to replay the closed loop")
+    for key in ("kp", "kd"):
+        if len(set(ctrl[key])) != 1:
+            raise EstimationError(f"{meas.path}: field 'controller.{key}': per-joint gains that differ "
+                                  f"({ctrl[key]}) are not supported by the replay yet")
+    vf = ctrl.get("velocity_filter")
+    rate = float(ctrl.get("rate_hz") or meas.sample_rate_hz)
+    t = meas.t - meas.t[0]
+    drive = PD(SampledMotion(t, meas.qref, label=f"qref of {meas.path}"), kp=float(ctrl["kp"][0]),
+               kd=float(ctrl["kd"][0]), rate_hz=rate, cutoff_hz=None if not vf else float(vf["cutoff_hz"]),
+               counts_per_rev=0)
+    # A robot that starts at rest on its reference reads it to within one encoder count:
+    # start the replay there (exactly where the experiment started), else at the reading.
+    counts = meas.meta.get("encoder_counts_per_rev")
+    tol = 2 * np.pi / counts if counts else 1e-9
+    q0 = meas.qref[0] if np.all(np.abs(meas.q[0] - meas.qref[0]) <= tol) else meas.q[0]
+    return Scenario("replay", float(t[-1]), drive, initial_angles=tuple(map(float, q0)),
+                    initial_velocities=(0.0, 0.0, 0.0))
+
+
+def _a_priori_noise(meas: Measurement) -> np.ndarray:
+    counts = meas.meta.get("encoder_counts_per_rev")
+    sq = 2 * np.pi / counts / np.sqrt(12) if counts else 1e-5
+    sos = signal.butter(4, 0.1 * meas.sample_rate_hz, fs=meas.sample_rate_hz, output="sos")
+    jitter = meas.tau - signal.sosfiltfilt(sos, meas.tau, axis=0)
+    st = np.maximum(np.sqrt(np.mean(jitter**2, axis=0)), 1e-3)
+    return np.concatenate([[sq] * 3, st])
+
+
+class _Replay:
+    """Simulated outputs of one measurement on one engine."""
+
+    def __init__(self, engine, meas: Measurement, half=None):
+        self.engine, self.meas, self.half = engine, meas, half
+        self.scenario = replay_scenario(meas)
+        t_sim = self.scenario.times()
+        # logged samples on the drive grid
+        self.idx = np.rint((meas.t - meas.t[0]) * self.scenario.sample_rate_hz).astype(int)
+        if self.idx[-1] >= len(t_sim):
+            self.idx = self.idx[self.idx < len(t_sim)]
+        self.n = len(self.idx)
+        self.y = np.hstack([meas.q[: self.n], meas.tau[: self.n]])
+
+    def outputs(self, engine=None) -> np.ndarray:
+        eng = engine or self.engine
+        if self.half is not None and eng is self.engine:
+            # first-order engine: 2 y(h/2) - y(h) cancels the leading error term (measured:
+            # replay angle error 5e-5 -> 3e-7 rad rms on Exudyn and pybullet at 0.5 ms)
+            self.half.set_description(eng.description)
+            return 2.0 * self._simulate(self.half) - self._simulate(eng)
+        return self._simulate(eng)
+
+    def _simulate(self, eng) -> np.ndarray:
+        if hasattr(eng, "simulate_drive"):
+            _, q, _, tau = eng.simulate_drive(self.scenario)
+        else:
+            tr = eng.run(self.scenario)
+            q, tau = tr.q, tr.tau
+        if len(q) < self.idx[-1] + 1:
+            raise EngineError(getattr(eng, "name", "engine"), float(len(q)) / self.scenario.sample_rate_hz,
+                              "replay ended early")
+        return np.hstack([q[self.idx], tau[self.idx]])
+
+
+class OutputError:
+    """Closed-loop output-error fit on any engine.
+
+    ``params``: names of the parameter view; ``engine``: name or built engine;
+    ``jacobian``: "auto" (the engine's own differences if it is the fast path, else the fast
+    path's), "fastpath" or "fd"; ``outputs``: which logged signals enter ("q", "tau").
+    After :meth:`fit`: an :class:`Estimate`."""
+
+    method = "output_error"
+
+    def __init__(self, params, engine="fastpath", description: RobotDescription | None = None,
+                 jacobian: str = "auto", outputs=("q", "tau"), tol: float = PAPER_TOL, max_nfev: int = 40,
+                 reweight: bool = True, richardson: bool = True, engine_settings=None):
+        if jacobian not in ("auto", "fastpath", "fd"):
+            raise ValueError(f"jacobian must be 'auto', 'fastpath' or 'fd', got {jacobian!r}")
+        bad = set(outputs) - {"q", "tau"}
+        if bad or not outputs:
+            raise ValueError(f"outputs must be some of 'q', 'tau', got {outputs!r}")
+        self.view = ParameterView(params)
+        self.description = description or RobotDescription.default()
+        self.view.get(self.description)
+        self.engine, self.engine_settings = engine, dict(engine_settings or {})
+        self.jacobian, self.outputs, self.tol, self.max_nfev = jacobian, tuple(outputs), tol, int(max_nfev)
+        self.reweight, self.richardson = reweight, richardson
+
+    def _bounds(self):
+        lo = []
+        for n in self.view.names:
+            head = n.split("_")
+            positive = head[0] == "m" or (head[0] == "I" and len(head) == 3 and head[2] in ("xx", "yy", "zz")) \
+                or n[:1] in ("J", "b") and n[1:].isdigit() or n.startswith("fc") or n == "m_payload"
+            lo.append(0.0 if positive else -np.inf)
+        return np.array(lo), np.full(len(lo), np.inf)
+
+    def fit(self, measurements, progress=None) -> Estimate:
+        t_start = time.perf_counter()
+        meas = list(measurements) if isinstance(measurements, (list, tuple)) else [measurements]
+        eng = create(self.engine, self.description, **self.engine_settings) if isinstance(self.engine, str) else self.engine
+        own_fd = hasattr(eng, "simulate_drive")
+        half = None
+        if self.richardson and getattr(eng, "sampled_drive_order", None) == 1 and hasattr(eng, "step"):
+            half = create(eng.name, self.description, **{**self.engine_settings, "step": eng.step / 2})
+        extrapolated = half is not None
+        mode = self.jacobian if self.jacobian != "auto" else ("fd" if own_fd else "fastpath")
+        jac_eng = eng if mode == "fd" else FastPath(self.description)
+        replays = [_Replay(eng, m, half) for m in meas]
+        jac_replays = [_Replay(jac_eng, m) for m in meas] if jac_eng is not eng else replays
+        cols = ([0, 1, 2] if "q" in self.outputs else []) + ([3, 4, 5] if "tau" in self.outputs else [])
+        sigma = [(_a_priori_noise(m))[cols] for m in meas]
+        desc, view = self.description, self.view
+        p0 = view.get(desc)
+        lo, hi = self._bounds()
+        scale = np.maximum(np.abs(p0), 1e-3)
+        history, state = [], {"nfev": 0, "last": None, "last_good": p0.copy()}
+
+        def outputs(p, engine, reps):
+            engine.set_description(view.set(desc, p))
+            return [r.outputs() for r in reps]
+
+        def resid(x, sig):
+            p = x * scale
+            try:
+                out = outputs(p, eng, replays)
+            except (EngineError, KinematicsError) as exc:
+                raise _Stop(p, f"replay failed at {dict(zip(view.names, p.round(6)))}: {exc}") from None
+            state["nfev"] += 1
+            state["last_good"] = p.copy()
+            if progress is not None:
+                progress(min(0.99, state["nfev"] / self.max_nfev))
+            r = np.concatenate([((o - r.y)[:, cols] / s).ravel() for o, r, s in zip(out, replays, sig)])
+            state["last"] = (x.copy(), float(0.5 * r @ r))
+            return r
+
+        def jac(x, sig):
+            p = x * scale
+            steps = FD_STEP * scale
+            points = [p] + [p + steps[k] * np.eye(len(p))[k] for k in range(len(p))]
+            if hasattr(jac_eng, "simulate_drive_batch"):  # all columns in one parallel call
+                descs = [view.set(desc, pk) for pk in points]
+                runs = []
+                for rp in jac_replays:
+                    _, q, tau = jac_eng.simulate_drive_batch(rp.scenario, descs)
+                    runs.append(np.concatenate([q[:, rp.idx], tau[:, rp.idx]], axis=2))
+                outs = [[run[k] for run in runs] for k in range(len(points))]
+            else:
+                outs = [outputs(pk, jac_eng, jac_replays) for pk in points]
+            base = outs[0]
+            J = np.array([np.concatenate([((a - b)[:, cols] / s).ravel() for a, b, s in zip(outs[k + 1], base, sig)])
+                          / steps[k] * scale[k] for k in range(len(p))]).T
+            last = state["last"]
+            cost = last[1] if last is not None and np.array_equal(last[0], x) else None
+            history.append({"iteration": len(history), "values": p.tolist(), "cost": cost})
+            return J
+
+        passes = 2 if self.reweight else 1
+        x = p0 / scale
+        sol, message, converged = None, "", True
+        try:
+            for ps in range(passes):
+                sig = sigma
+                sol = optimize.least_squares(resid, x, jac=jac, bounds=(lo / scale, hi / scale), args=(sig,),
+                                             method="trf", ftol=self.tol, xtol=self.tol, gtol=self.tol,
+                                             max_nfev=self.max_nfev)
+                x = sol.x
+                if not sol.success or sol.status == 0:
+                    converged, message = False, f"least_squares stopped: {sol.message}"
+                    break
+                if ps + 1 < passes:  # noise per channel from the residuals of this fit
+                    out = outputs(x * scale, eng, replays)
+                    sigma = [np.maximum(np.sqrt(np.mean(((o - r.y)[:, cols]) ** 2, axis=0)), 1e-12)
+                             for o, r in zip(out, replays)]
+        except _Stop as stop:
+            converged, message = False, stop.message
+            x = stop.p / scale
+        p = x * scale
+        # final residuals and Jacobian (weighted, unscaled parameters) for the uncertainty
+        try:
+            out = outputs(p, eng, replays)
+            out0 = outputs(p0, eng, replays)
+        except (EngineError, KinematicsError) as exc:
+            out = out0 = None
+            message += f"; final replay failed: {exc}"
+        ana, fit, series = {}, {}, {}
+        if out is not None:
+            r = np.concatenate([((o - rp.y)[:, cols] / s).ravel() for o, rp, s in zip(out, replays, sigma)])
+            Jw = jac(x, sigma) / scale[None, :]
+            history.pop()
+            n_samp = sum(rp.n for rp in replays)
+            rate = replays[0].scenario.sample_rate_hz
+            ana = analyse(Jw, r, view.names, p, n_samp, nlags=max(int(np.ceil(HAC_WINDOW_S * rate)), 1))
+            ana["noise_per_channel"] = [s.tolist() for s in sigma]
+            tau_res = np.concatenate([(o - rp.y)[:, 3:] for o, rp in zip(out, replays)])
+            tau_res0 = np.concatenate([(o - rp.y)[:, 3:] for o, rp in zip(out0, replays)])
+            q_res = np.concatenate([(o - rp.y)[:, :3] for o, rp in zip(out, replays)])
+            q_res0 = np.concatenate([(o - rp.y)[:, :3] for o, rp in zip(out0, replays)])
+            fit = {"metric": "rms torque residual, N m", "initial": float(np.sqrt(np.mean(tau_res0**2))),
+                   "final": float(np.sqrt(np.mean(tau_res**2))),
+                   "angle_rms_initial_rad": float(np.sqrt(np.mean(q_res0**2))),
+                   "angle_rms_final_rad": float(np.sqrt(np.mean(q_res**2))),
+                   "weighted_cost_final": float(0.5 * r @ r), "nfev": state["nfev"]}
+            step = max(1, replays[0].n // 2000)
+            rp = replays[0]
+            series = {"t": (rp.meas.t[: rp.n:step] - rp.meas.t[0]).tolist(),
+                      "q_measured": rp.y[::step, :3].tolist(), "q_model_final": out[0][::step, :3].tolist(),
+                      "q_model_initial": out0[0][::step, :3].tolist(),
+                      "tau_measured": rp.y[::step, 3:].tolist(), "tau_model_final": out[0][::step, 3:].tolist(),
+                      "tau_model_initial": out0[0][::step, 3:].tolist()}
+        history.append({"iteration": len(history), "values": p.tolist(),
+                        "cost": fit.get("weighted_cost_final")})
+        est = Estimate(
+            method=self.method, engine=getattr(eng, "name", str(self.engine)), names=view.names, initial=p0,
+            values=p, analysis=ana, description=desc, data=[m.path for m in meas], fit=fit, history=history,
+            converged=converged, message=message or (sol.message if sol is not None else ""),
+            wall_time_s=time.perf_counter() - t_start,
+            assumptions=assumptions_for(view.names, desc) + [
+                "Closed-loop replay of the sidecar's discrete PD drive (sampling, hold, filtered "
+                "backward-difference velocity) from the first logged angles at rest; simulated "
+                "encoder not quantised.",
+                f"Outputs fitted: {', '.join(self.outputs)}, each weighted by its noise estimated from "
+                "the residuals.",
+                *(["Engine replays extrapolated from steps h and h/2 (Richardson; the engine is first "
+                   "order under a held torque)."] if extrapolated else []),
+                f"Jacobian: {'forward differences on ' + jac_eng.name if mode == 'fd' else 'fast path (same physics) at the same parameters'}."],
+            settings={"jacobian": mode, "richardson": extrapolated, "outputs": list(self.outputs), "tol": self.tol, "max_nfev": self.max_nfev,
+                      "reweight": self.reweight, "hac_window_s": HAC_WINDOW_S})
+        est.series = series
+        if out is not None:
+            est.workspace = {"jacobian_weighted": Jw, "sigma": sigma, "columns": cols}
+        if progress is not None:
+            progress(1.0)
+        if not converged:
+            raise EstimationError(f"output error on {est.engine} did not converge: {message}", partial=est)
+        return est
+
+
+class _Stop(Exception):
+    def __init__(self, p, message):
+        super().__init__(message)
+        self.p, self.message = p, message
+
+
+def propagated_deviation(est: Estimate, delta_outputs) -> np.ndarray:
+    """The parameter change an output error ``delta_outputs`` (list of (n, 6) arrays, one per
+    file: what an engine adds to the exact replay) causes in a converged fit, to first
+    order: -(J^T J)^-1 J^T (delta / sigma). The expected deviation of an engine's estimate
+    from its known simulation error."""
+    ws = est.workspace
+    d = np.concatenate([(np.asarray(dl)[:, ws["columns"]] / s).ravel() for dl, s in zip(delta_outputs, ws["sigma"])])
+    step, *_ = np.linalg.lstsq(ws["jacobian_weighted"], -d, rcond=None)
+    return step

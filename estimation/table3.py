@@ -1,0 +1,102 @@
+"""Paper Table 3 reproduced: a virtual experiment whose truth is the paper's estimated
+masses, estimation from Table 2 on every engine with every method, and the calibration of
+the reported intervals over seeds. The computation behind the `deltabench run` stage and
+benchmarks/bench_estimation.py."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from deltabench.engines.model.description import PAPER_TABLE3, ParameterView, RobotDescription
+from deltabench.engines.model.scenario import FourierMotion
+
+from .estimate import EstimationError
+from .idim import IDIM
+from .output_error import OutputError
+from .virtual import MASSES, VirtualExperiment, table3_truth
+
+# Per engine: how much of the file each method uses and the engine's step. The reference
+# DAE (11 s of wall time per simulated second) only supplies an IDIM design on a short
+# window; the first-order engines replay at 1 ms and 0.5 ms, extrapolated (Richardson; the
+# remaining error is propagated in tests/test_estimation_engines.py).
+PLAN = {
+    "full": {"data_s": 8.0, "seeds": 20,
+             "runs": [("fastpath", "idim", 8.0, {}), ("fastpath", "output_error", 8.0, {}),
+                      ("exudyn", "idim", 8.0, {}), ("exudyn", "output_error", 2.0, {"step": 1e-3}),
+                      ("pybullet", "idim", 3.0, {"step": 5e-4}), ("pybullet", "output_error", 2.0, {"step": 1e-3}),
+                      ("reference", "idim", 1.0, {})]},
+    "quick": {"data_s": 2.0, "seeds": 0,
+              "runs": [("fastpath", "idim", 2.0, {}), ("fastpath", "output_error", 2.0, {}),
+                       ("exudyn", "idim", 1.0, {}), ("exudyn", "output_error", 0.6, {"step": 1e-3}),
+                       ("pybullet", "idim", 1.0, {"step": 5e-4}), ("pybullet", "output_error", 0.6, {"step": 1e-3})]},
+}
+METHOD = {"idim": IDIM, "output_error": OutputError}
+
+
+def experiment(duration: float, seed: int, motion=None):
+    truth = table3_truth(RobotDescription.paper())
+    motion = motion or FourierMotion.random(seed, amplitude=0.15, harmonics=4)
+    return VirtualExperiment(truth, motion=motion, duration=duration, seed=seed, name=f"table3_seed{seed}")
+
+
+def reproduce(mode: str = "full", seed: int = 0, engines=None, motion=None, progress=None, task=None) -> dict:
+    """Runs the plan; ``task(label)`` (optional) is a context manager giving a progress
+    callback. One failing run is recorded and the others go on."""
+    plan = PLAN[mode]
+    exp = experiment(plan["data_s"], seed, motion)
+    meas, truth = exp.run()
+    meas.path = f"{exp.name}.csv"
+    init = RobotDescription.paper()
+    view = ParameterView(MASSES)
+    out = {"truth": dict(zip(MASSES, view.get(exp.truth).tolist())), "initial": dict(zip(MASSES, view.get(init).tolist())),
+           "paper": {k: list(v) for k, v in PAPER_TABLE3.items()}, "seed": seed, "data_s": plan["data_s"],
+           "experiment": {k: truth[k] for k in ("engine", "sensor", "motion", "seed")}, "runs": [], "measurement": meas}
+    for engine, method, window, settings in plan["runs"]:
+        if engines is not None and engine not in engines:
+            continue
+        m = meas if window >= plan["data_s"] else meas.window(window)
+        label = f"{method} on {engine} ({window:g} s)"
+        rec = {"engine": engine, "method": method, "data_s": window, "engine_settings": settings}
+        t0 = time.perf_counter()
+        try:
+            est_obj = METHOD[method](MASSES, engine=engine, description=init, engine_settings=settings)
+            if task is not None:
+                with task(label) as cb:
+                    est = est_obj.fit([m], progress=cb)
+            else:
+                est = est_obj.fit([m])
+            rec["estimate"] = est.to_json()
+        except EstimationError as exc:
+            rec["error"] = str(exc)
+            if exc.partial is not None:
+                rec["estimate"] = exc.partial.to_json()
+        except Exception as exc:  # noqa: BLE001 - one engine failing keeps the others
+            rec["error"] = f"{type(exc).__name__}: {exc}"
+        rec["wall_time_s"] = time.perf_counter() - t0
+        out["runs"].append(rec)
+        if progress is not None:
+            progress(len(out["runs"]) / len(plan["runs"]))
+    if plan["seeds"]:
+        out["calibration"] = calibration(plan["seeds"], plan["data_s"], seed)
+    return out
+
+
+def calibration(n_seeds: int, duration: float, seed0: int = 0) -> dict:
+    """How often the 95 % intervals of IDIM (fast path) contain the truth, over seeds that
+    draw both the excitation and the noise."""
+    init = RobotDescription.paper()
+    hits = np.zeros(len(MASSES), int)
+    zs = []
+    for k in range(n_seeds):
+        s = 1000 + seed0 + k
+        meas, _ = experiment(duration, s).run()
+        meas.path = f"seed{s}"
+        est = IDIM(MASSES, description=init).fit([meas])
+        truth = ParameterView(MASSES).get(table3_truth(init))
+        z = (est.values - truth) / np.array(est.std, float)
+        zs.append(z.tolist())
+        hits += np.abs(z) <= 1.96
+    return {"seeds": n_seeds, "first_seed": 1000 + seed0, "duration_s": duration,
+            "inside_95": dict(zip(MASSES, hits.tolist())), "z": zs, "method": "idim", "engine": "fastpath"}

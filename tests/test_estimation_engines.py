@@ -1,0 +1,66 @@
+"""Output error on Exudyn and pybullet against the fast path on the same data.
+
+Known error (measured, benchmarks/replay_convergence.py): under the sampled PD drive both
+engines are first order in their step -- generalized-alpha carries the previous step's
+acceleration across each torque jump, pybullet's semi-implicit Euler is first order -- with
+replay angle errors of 5.1e-5 rad rms at 0.5 ms against the fast path's exact
+zero-order-hold integration; output error therefore extrapolates replays at h and h/2
+(Richardson), which leaves 3e-7 rad. An engine's estimate must then differ from the fast path's by
+what that known error predicts: the engine's replay error at the fast-path solution,
+propagated through the fit's Jacobian and weights (output_error.propagated_deviation).
+"""
+
+import numpy as np
+import pytest
+
+from deltabench.engines.registry import create
+from deltabench.estimation.output_error import OutputError, _Replay, propagated_deviation
+
+from test_estimation import MASSES, PAPER, data
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+STEP = 1e-3
+
+
+@pytest.fixture(scope="module")
+def measured():
+    return data(1.0, seed=4)
+
+
+@pytest.fixture(scope="module")
+def fastpath_fit(measured):
+    return OutputError(MASSES, description=PAPER).fit([measured])
+
+
+@pytest.mark.parametrize("engine", ["exudyn", "pybullet"])
+def test_output_error_on_engine_agrees_within_its_known_error(engine, measured, fastpath_fit):
+    est = OutputError(MASSES, engine=engine, description=PAPER, engine_settings={"step": STEP}).fit([measured])
+    assert est.converged and est.settings["jacobian"] == "fastpath"
+    # the engine's known error: its replay minus the exact one, at the fast-path solution
+    assert est.settings["richardson"]
+    model = fastpath_fit.model()
+    exact = _Replay(create("fastpath", model), measured).outputs()
+    delta = _Replay(create(engine, model, step=STEP), measured,
+                    half=create(engine, model, step=STEP / 2)).outputs() - exact
+    # propagated with the engine fit's own weights (its residual noise includes the error)
+    predicted = propagated_deviation(est, [delta])
+    actual = est.values - fastpath_fit.values
+    std = np.array(fastpath_fit.std)
+    print(engine, "actual", actual.round(4), "predicted", predicted.round(4), "std", std.round(4))
+    # the propagation is linear, so exact to first order in the deviation: measured within
+    # 1 % of it on both engines; 10 % of it plus one sigma of the fit is the bound
+    assert np.all(np.abs(actual - predicted) <= 0.1 * np.abs(predicted) + std)
+    assert np.all(np.abs(actual) < 0.01 * fastpath_fit.values)  # and the error is a small one
+
+
+@pytest.mark.parametrize("engine", ["exudyn", "pybullet"])
+def test_richardson_is_what_makes_engine_replays_exact(engine, measured):
+    """Single replays at h and h/2 are first order (error halves); their extrapolation is
+    two orders of magnitude closer to the exact zero-order-hold replay."""
+    model = PAPER
+    exact = _Replay(create("fastpath", model), measured).outputs()
+    e1 = _Replay(create(engine, model, step=STEP), measured).outputs() - exact
+    e2 = _Replay(create(engine, model, step=STEP / 2), measured).outputs() - exact
+    rms = [float(np.sqrt(np.mean(e[:, :3] ** 2))) for e in (e1, e2, 2 * e2 - e1)]
+    assert 1.8 < rms[0] / rms[1] < 2.2  # first order
+    assert rms[2] < 0.02 * rms[0]
