@@ -84,6 +84,7 @@ def main(argv=None):
     ap.add_argument("--engines", default="fastpath,exudyn,pybullet")
     ap.add_argument("--baseline-s", type=float, default=1.0, help="window for baselines on slow engines")
     ap.add_argument("--no-baselines", action="store_true")
+    ap.add_argument("--minimize-iter", type=int, default=300, help="Nelder-Mead iterations of the Minimize baseline")
     ap.add_argument("--out", default="bench-estimation")
     a = ap.parse_args(argv)
     out = Path(a.out)
@@ -111,7 +112,7 @@ def main(argv=None):
         e = create(eng, init, **SETTINGS[eng])
         for label, fn in (("least_squares_fd", baseline_least_squares), ("exudyn_minimize", baseline_exudyn_minimize)):
             try:
-                wall, vals, nfev = fn(e, win)
+                wall, vals, nfev = fn(e, win) if label == "least_squares_fd" else fn(e, win, a.minimize_iter)
             except Exception as exc:  # noqa: BLE001 - a baseline failing is a result too
                 res["runs"][f"baseline_{label}_{eng}"] = {"error": f"{type(exc).__name__}: {exc}"}
                 continue

@@ -34,7 +34,7 @@ import exudyn.utilities as eu
 from .model import kernels, kinematics, mechanics
 from .model.description import RobotDescription
 from .model.engine import EngineError, require_same_geometry
-from .model.effects import joint_torque
+from .model.effects import friction_torque, has_friction, joint_torque
 from .model.geometry import N_BODIES, PLATFORM
 from .model.mechanics import body_inertias
 from .model.scenario import DriveSampler, Kinematic, Scenario
@@ -95,13 +95,14 @@ class ExudynEngine:
         self._ref = None  # (spline) of the prescribed motion
         self._tau_hold = np.zeros(3)
         self._kinematic = True
+        self._friction = has_friction(desc.effects)
         self.motors = []
         for i in range(3):
             self.motors.append(mbs.CreateGenericJoint(
                 itemNumbers=[ground, self.bodies[i]], position=g.R * g.e[i],
                 rotationMatrixAxes=self._motor_frames[i], constrainedAxes=[1] * 6,
                 offsetUserFunction=self._offset_uf(i), useGlobalFrame=True, show=False))
-            mbs.CreateTorque(bodyNumber=self.bodies[i], loadVector=[0.0, 0.0, 0.0],
+            mbs.CreateTorque(itemNumber=self.bodies[i], loadVector=[0.0, 0.0, 0.0],
                              loadVectorUserFunction=self._torque_uf(i), show=False)
         b_ = kernels.elbows(th0, g.kernel_array(), g.e)
         P = pos[PLATFORM]
@@ -172,9 +173,15 @@ class ExudynEngine:
 
     def _torque_uf(self, i):
         u = self.description.geometry.u[i]
+        node = self._nodes[i]
 
         def uf(mbs, t, load):
-            return list(self._tau_hold[i] * u)
+            tau = self._tau_hold[i]
+            if self._friction and not self._kinematic:
+                # joint friction at the current Newton iterate (implicit, like the rest)
+                w = np.asarray(mbs.GetNodeOutput(node, OVT.AngularVelocity, exu.ConfigurationType.Current))
+                tau -= friction_torque(self.description.effects, w @ u, i)
+            return list(tau * u)
         return uf
 
     def set_description(self, description: RobotDescription) -> None:
@@ -188,6 +195,7 @@ class ExudynEngine:
             self.mbs.SetObjectParameter(obj, "inertia", inertia.GetInertia6D())
             self.mbs.SetObjectParameter(obj, "centerOfMass", c[b])
         self.description = description
+        self._friction = has_friction(description.effects)
         self.mbs.Assemble()
 
     # -- runs ------------------------------------------------------------------------------
@@ -211,6 +219,7 @@ class ExudynEngine:
         nsub = max(1, int(round(Ts / self.step)))
         h = Ts / nsub
         kinematic = isinstance(drive, Kinematic)
+        self._kinematic = kinematic
         self._tau_hold = np.zeros(3)
         if kinematic:
             fine = np.arange(int(round(scenario.duration / h)) + 1) * h
@@ -308,7 +317,8 @@ class ExudynEngine:
         qd = np.einsum("tij,ij->ti", omg[:, :3], g.u)
         qdd = np.einsum("tij,ij->ti", alp[:, :3], g.u)
         if kinematic:
-            tau = TL[:, :, 1] + joint_torque(self.description.effects, qd, qdd)
+            # the rotor is part of the arm body (mechanics.body_inertias): friction only here
+            tau = TL[:, :, 1] + joint_torque(self.description.effects, qd, np.zeros_like(qdd))
         else:
             tau = self._tau_log[:n].copy()
             Mj = Mj + tau[:, :, None] * g.u[None]

@@ -34,7 +34,7 @@ from scipy.spatial.transform import Rotation
 from .model import kernels, kinematics, mechanics
 from .model.description import RobotDescription
 from .model.engine import EngineError, require_same_geometry
-from .model.effects import joint_torque
+from .model.effects import friction_torque, has_friction, joint_torque
 from .model.geometry import N_BODIES, PLATFORM
 from .model.mechanics import body_inertias
 from .model.scenario import DriveSampler, Kinematic, Scenario
@@ -295,6 +295,8 @@ class PybulletEngine:
         if sampler is not None:
             sampler.reset(self._th0)
         tau_hold = np.zeros(3)
+        effects = self.description.effects
+        friction = has_friction(effects)
         for n in range(N):
             q, qd, applied, reaction = self._joint_states()
             if sampler is not None:
@@ -316,7 +318,10 @@ class PybulletEngine:
                                                  targetVelocity=qdr[s, i], positionGain=1, velocityGain=1, force=1e9,
                                                  physicsClientId=cl)
                     else:
-                        pb.setJointMotorControl2(uid, 0, pb.TORQUE_CONTROL, force=tau_hold[i], physicsClientId=cl)
+                        tau_i = tau_hold[i]
+                        if friction:  # explicit, at the velocity of this substep
+                            tau_i -= friction_torque(effects, pb.getJointState(uid, 0, physicsClientId=cl)[1], i)
+                        pb.setJointMotorControl2(uid, 0, pb.TORQUE_CONTROL, force=tau_i, physicsClientId=cl)
                 pb.stepSimulation(physicsClientId=cl)
             if progress is not None and n % 100 == 0:
                 progress(n / N)

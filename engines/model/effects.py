@@ -89,6 +89,21 @@ def joint_torque(effects, qd, qdd) -> np.ndarray:
     return ja[0:3] * qdd + ja[3:6] * qd + ja[6:9] * np.tanh(qd / ja[9])
 
 
+def has_friction(effects) -> bool:
+    ja = joint_array(effects)
+    return bool(np.any(ja[3:9] != 0.0))
+
+
+def friction_torque(effects, qd, joint: int | None = None):
+    """Viscous + Coulomb torque the joints take from the drive at velocity qd (all three
+    joints, or the one given by index)."""
+    ja = joint_array(effects)
+    if joint is None:
+        qd = np.asarray(qd, float)
+        return ja[3:6] * qd + ja[6:9] * np.tanh(qd / ja[9])
+    return float(ja[3 + joint] * qd + ja[6 + joint] * np.tanh(qd / ja[9]))
+
+
 def apply_inertial_effects(bodies: dict, effects) -> dict:
     from .description import BodyInertia  # local: description imports this module
 

@@ -15,14 +15,20 @@ from .kinematics import BodyStates
 
 def body_inertias(desc: RobotDescription):
     """Per body: mass (16,), centre of mass in the body frame (16, 3), inertia about it
-    (16, 3, 3); effects applied (payload on the platform, rotor inertia on each arm's y)."""
+    (16, 3, 3); effects applied (payload on the platform, rotor inertia on each arm).
+
+    The rotor is a thin disk on the motor axis (the arm's y) turning with the arm: polar
+    inertia J about y, J / 2 about x and z, no mass. Adding J about y alone breaks the
+    triangle inequality of a slender arm, which pybullet answers by zeroing the inertia and
+    Exudyn with a warning; the disk's x, z parts only change the indeterminate moments normal
+    to the axis (the arm turns about y alone)."""
     eff = desc.effective_bodies()
     m = np.array([eff[KINDS[k]].mass for k in BODY_KIND])
     c = np.array([eff[KINDS[k]].com_vector for k in BODY_KIND])
     I = np.array([eff[KINDS[k]].inertia_matrix for k in BODY_KIND])
     J = desc.joint_effects()[0:3]
     for i in range(3):
-        I[i, 1, 1] += J[i]
+        I[i] += J[i] * np.diag([0.5, 1.0, 0.5])
     return m, c, I
 
 
