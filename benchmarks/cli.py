@@ -237,6 +237,44 @@ def cmd_validate(args) -> int:
     return 0
 
 
+def cmd_diagnose(args) -> int:
+    from deltabench.engines.model.effects import EFFECTS
+    from deltabench.engines.registry import create
+    from deltabench.estimation.diagnosis import diagnose
+    from deltabench.estimation.measurement import MeasurementError, load_many
+
+    from .progress import Progress
+
+    engine = _engine_name(args.engine, "diagnose")
+    cands = tuple(c.strip() for c in args.candidates.split(",")) if args.candidates else tuple(EFFECTS)
+    bad = [c for c in cands if c not in EFFECTS]
+    if bad:
+        raise SystemExit(f"deltabench diagnose: unknown effect(s) {bad}; known: {', '.join(EFFECTS)}")
+    params = [p.strip() for p in args.params.split(",") if p.strip()]
+    desc = _description(args)
+    try:
+        meas = load_many(args.files)
+    except MeasurementError as exc:
+        raise SystemExit(f"deltabench diagnose: {exc}")
+    out = _out_dir(args.out)
+    prog = Progress()
+    verify = None if engine == "fastpath" else create(engine, desc)
+    with prog.task("diagnosis") as cb:
+        res = diagnose(meas, desc, out, progress=cb, verify_engine=verify, base_names=params, candidates=cands)
+    g = res["gap"]
+    for e in res["effects"]:
+        prog.note(f"found {e['id']} on joints {e['joints'] or '-'}: " +
+                  ", ".join(f"{n} = {v:.4g} {e['units'][n]}" for n, v in e["parameters"].items()))
+        if e["not_separable_from"]:
+            prog.note(f"  cannot be separated from: {', '.join(a['id'] for a in e['not_separable_from'])}")
+    if not res["effects"]:
+        prog.note("no effect named: the model explains the data within its noise")
+    prog.note(f"gap {g['before']:.4g} -> {g['after']:.4g} N m (noise floor {g['noise_floor']:.4g}); "
+              f"{res['wall_time_s']:.1f} s")
+    print(out / "diagnosis.json")
+    return 0
+
+
 def cmd_info(args) -> int:
     from deltabench.engines.model import kinematics
     from deltabench.engines.registry import available
@@ -343,6 +381,21 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--engine", default="fastpath", help="engine (default fastpath)")
     v.add_argument("--out", default="validate-out", help="output folder (default validate-out)")
     v.set_defaults(func=cmd_validate)
+
+    d = sub.add_parser("diagnose", help="find the effects the model misses in measurement files",
+                       description="Fit the nominal model, locate where it disagrees with the data, name "
+                                   "the missing effects one by one (library of spec ids) until none is "
+                                   "significant; writes diagnosis.json, figures and a report to --out.")
+    d.add_argument("files", nargs="+", help="measurement CSV files")
+    d.add_argument("--engine", default="fastpath",
+                   help="engine on which the final model is verified (the search runs on the fast path)")
+    d.add_argument("--params", default="m_arm,m_forearm,m_rod",
+                   help="base parameters estimated with the effects (default the arm, forearm and rod "
+                        "masses; the platform's mass is held, a payload then shows as payload_mass)")
+    d.add_argument("--candidates", default=None, help="comma-separated effect ids (default the whole library)")
+    d.add_argument("--mass-properties", default=None, help="nominal description (default built-in)")
+    d.add_argument("--out", default="diagnose-out", help="output folder (default diagnose-out)")
+    d.set_defaults(func=cmd_diagnose)
 
     i = sub.add_parser("info", help="print the robot description and the engines",
                        description="Print the robot description, the home angle and the engines.")

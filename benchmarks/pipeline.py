@@ -26,7 +26,6 @@ from .progress import Progress
 
 PENDING = [
     ("pybullet motor reactions, engine speed targets", 4),
-    ("Discrepancy workflow: hidden effect found and fixed", 6),
     ("Campaigns and performance figures", 7),
 ]
 
@@ -210,6 +209,42 @@ def _stage_estimation(ctx):
     return sec, res
 
 
+def _stage_diagnosis(ctx):
+    from deltabench.engines.model.effects import Effect
+    from deltabench.estimation.diagnosis import diagnose
+    from deltabench.estimation.virtual import VirtualExperiment
+    from deltabench.reports import diagnosis_plots
+
+    from deltabench.engines.model.scenario import FourierMotion
+
+    # hidden from the workflow: viscous friction on all joints and a payload
+    hidden = (Effect("viscous_friction", {"b1": 2.0, "b2": 2.2, "b3": 1.8}), Effect("payload_mass", {"m_payload": 0.3}))
+    nominal = RobotDescription.paper()
+    truth = nominal.with_params(m_arm=3.19, m_forearm=1.36, m_rod=0.3).with_effects(*hidden)
+    engine = "reference" if "reference" in ctx["engines"] else "fastpath"
+    dur = 1.0 if ctx["quick"] else 2.0
+    exp = VirtualExperiment(truth, motion=FourierMotion.random(ctx["seed"] + 11, amplitude=0.15, harmonics=4),
+                            duration=dur, engine=engine, seed=ctx["seed"], name="hidden_effects")
+    out = ctx["out"] / "diagnosis"
+    with ctx["progress"].task(f"virtual data with hidden effects on {engine} ({dur:g} s)") as cb:
+        files = exp.write(out, progress=cb)
+    with ctx["progress"].task("diagnosis") as cb:
+        res = diagnose([files["measurement"]], nominal, out, progress=cb)
+    figs = diagnosis_plots.figures(res, out)
+    sec = diagnosis_plots.section(res, figs, "Diagnosis: a hidden effect found and fixed")
+    found = {e["id"] for e in res["effects"]}
+    want = {e.id for e in hidden}
+    sec.text.insert(0, f"Virtual data from the {engine} engine ({dur:g} s, PD drive, quantised encoder, torque "
+                    "noise) with hidden viscous friction (2.0, 2.2, 1.8 N m s/rad) and a 0.3 kg payload, "
+                    "diagnosed on the fast path without being told. "
+                    + ("Both named." if want <= found else f"MISSED: {sorted(want - found)}.")
+                    + (f" Also named: {sorted(found - want)}." if found - want else ""))
+    if not want <= found:
+        sec.status = "failed"
+    res["hidden"] = [e.to_dict() for e in hidden]
+    return sec, res
+
+
 DEFAULT_ENGINES = ("reference", "fastpath", "exudyn", "pybullet")
 
 
@@ -247,6 +282,7 @@ def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINE
             "Zero-torque free swing from home (0.3 s)", free_swing(0.3), ctx,
             ["No drive torque: total mechanical energy must stay constant."])),
         ("estimation", lambda: _stage_estimation(ctx)),
+        ("diagnosis", lambda: _stage_diagnosis(ctx)),
     ]
     sections, results, failed = [], {"quick": quick, "seed": seed}, []
     for key, fn in stages:

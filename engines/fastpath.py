@@ -179,10 +179,10 @@ class FastPath:
         if isinstance(drive, PD):
             qref, qdref, _ = scenario.reference(t)
             ff = zeros if drive.feedforward is None else np.asarray(drive.feedforward(t), float)
-            gains, ext = (drive.kp, drive.kd, drive.filter_alpha, int(drive.counts_per_rev)), zeros
+            gains, ext = (*drive.gains, drive.filter_alpha, int(drive.counts_per_rev)), zeros
         else:
             qref = qdref = ff = zeros
-            gains = (0.0, 0.0, 1.0, 0)
+            gains = (np.zeros(3), np.zeros(3), 1.0, 0)
             ext = zeros if isinstance(drive, ZeroTorque) else np.ascontiguousarray(drive.tau[:N], float)
         nsub = max(1, int(np.ceil(Ts / self.max_step - 1e-9)))
         return t, (q0, qd0, np.ascontiguousarray(qref), np.ascontiguousarray(qdref), np.ascontiguousarray(ff),

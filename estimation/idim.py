@@ -78,7 +78,7 @@ class Prepared:
         self.t_fit = t[self.idx]
         self.q, self.qd, self.qdd = self.motion.evaluate(self.t_fit)
         self.tau = tf[self.idx]
-        self.rate, self.timing, self.step = rate, timing, step
+        self.rate, self.timing, self.step, self.cutoff_hz = rate, timing, step, cutoff_hz
 
 
 def _model_torques(engine, desc, view, p, prep: Prepared, analytic: bool):

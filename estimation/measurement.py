@@ -219,7 +219,8 @@ def from_trajectory(traj, meta: dict | None = None, path: str = "") -> Measureme
     rate = 1.0 / float(np.median(np.diff(traj.t)))
     meta.setdefault("sample_rate_hz", round(rate, 9))
     if drive.get("type") == "pd":
-        meta.setdefault("controller", {"type": "pd", "kp": [drive["kp"]] * 3, "kd": [drive["kd"]] * 3,
+        per_joint = lambda g: list(g) if isinstance(g, (list, tuple)) else [g] * 3  # noqa: E731
+        meta.setdefault("controller", {"type": "pd", "kp": per_joint(drive["kp"]), "kd": per_joint(drive["kd"]),
                                        **({"velocity_filter": drive["velocity_filter"]}
                                           if drive.get("velocity_filter") else {})})
     return Measurement(path=path, t=traj.t.copy(), q=traj.q.copy(), tau=traj.tau.copy(), qd=traj.qd.copy(),

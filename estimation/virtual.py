@@ -64,9 +64,27 @@ class VirtualExperiment:
     cutoff_hz: float | None = DEFAULT_VELOCITY_CUTOFF
     name: str = "virtual"
 
+    def sensor_effects(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """(encoder offset dq (3), torque gain k (3), logging delay d) of the truth's
+        sensor-hook effects (spec ids encoder_offset, torque_gain, time_delay)."""
+        dq, k, d = np.zeros(3), np.ones(3), 0.0
+        for e in self.truth.effects:
+            if e.id == "encoder_offset":
+                dq += [e.parameters[f"dq{i}"] for i in (1, 2, 3)]
+            elif e.id == "torque_gain":
+                k *= [e.parameters[f"k{i}"] for i in (1, 2, 3)]
+            elif e.id == "time_delay":
+                d += e.parameters["delay"]
+        return dq, k, d
+
     def scenario(self) -> Scenario:
-        drive = PD(self.motion, kp=self.kp, kd=self.kd, rate_hz=self.rate_hz, cutoff_hz=self.cutoff_hz,
-                   counts_per_rev=self.sensor.counts_per_rev)
+        dq, k, _ = self.sensor_effects()
+        # the drive reads q + dq, so tracking qref it holds the true angle at qref - dq; its
+        # amplifier applies k x the commanded torque (gains and all)
+        motion = self.motion if not dq.any() else OffsetMotion(self.motion, tuple(-dq))
+        drive = PD(motion, kp=tuple(self.kp * k) if (k != 1).any() else self.kp,
+                   kd=tuple(self.kd * k) if (k != 1).any() else self.kd, rate_hz=self.rate_hz,
+                   cutoff_hz=self.cutoff_hz, counts_per_rev=self.sensor.counts_per_rev)
         return Scenario(self.name, self.duration, drive)
 
     def run(self, progress=None, engine=None) -> tuple[Measurement, dict]:
@@ -83,9 +101,14 @@ class VirtualExperiment:
         k = self.sensor.log_every
         sel = slice(None, None, k)
         counts = self.sensor.counts_per_rev
-        q_read = np.array([kernels.quantise(np.ascontiguousarray(row), counts) for row in traj.q])
-        tau_log = traj.tau + rng.normal(0.0, self.sensor.torque_noise, traj.tau.shape)
-        qref, _, _ = sc.reference(traj.t)
+        dq, gain, delay = self.sensor_effects()
+        q_read = np.array([kernels.quantise(np.ascontiguousarray(row + dq), counts) for row in traj.q])
+        tau_cmd = traj.tau / gain  # what the drive commanded (and logs)
+        lag = int(round(delay * self.rate_hz))
+        if lag:  # the logger stamps the torque late by whole samples
+            tau_cmd = np.vstack([np.repeat(tau_cmd[:1], lag, axis=0), tau_cmd[:-lag]])
+        tau_log = tau_cmd + rng.normal(0.0, self.sensor.torque_noise, traj.tau.shape)
+        qref, _, _ = self.motion.evaluate(traj.t)
         meta = {
             "robot": "D3S-800", "sample_rate_hz": self.rate_hz / k,
             "encoder_counts_per_rev": counts or None,
@@ -127,6 +150,21 @@ class VirtualExperiment:
 MASSES = ["m_arm", "m_forearm", "m_rod", "m_platform"]
 
 
+@dataclass(frozen=True)
+class OffsetMotion:
+    """A motion shifted by constant motor angles."""
+
+    motion: object
+    offset: tuple
+
+    def evaluate(self, t):
+        q, qd, qdd = self.motion.evaluate(t)
+        return q + np.asarray(self.offset, float), qd, qdd
+
+    def describe(self) -> dict:
+        return {"type": "offset", "offset": list(self.offset), "motion": self.motion.describe()}
+
+
 def table3_truth(base: RobotDescription | None = None) -> RobotDescription:
     """The paper's estimated masses (Table 3) on the Table 2 description: the truth of the
     Table 3 reproduction (estimation then starts from Table 2)."""
@@ -138,3 +176,33 @@ def table3_truth(base: RobotDescription | None = None) -> RobotDescription:
 
 def with_seed(exp: VirtualExperiment, seed: int) -> VirtualExperiment:
     return replace(exp, seed=seed)
+
+
+# Hidden-effect cases for the discrepancy workflow (sizes a user would care about: each
+# moves the torques by several times the noise floor of an 8 s log).
+HIDDEN_EFFECTS = {
+    "viscous_friction": ({"b1": 2.0, "b2": 2.2, "b3": 1.8}, (1, 2, 3)),
+    "coulomb_friction": ({"fc1": 1.5, "fc2": 1.2, "fc3": 1.8}, (1, 2, 3)),
+    "rotor_inertia": ({"J1": 0.02, "J2": 0.025, "J3": 0.018}, (1, 2, 3)),
+    "payload_mass": ({"m_payload": 0.3}, ()),
+    "gravity_tilt": ({"tilt_x": 0.01, "tilt_y": -0.006}, ()),
+    "encoder_offset": ({"dq2": 0.01}, (2,)),
+    "torque_gain": ({"k3": 1.05}, (3,)),
+    "time_delay": ({"delay": 0.002}, ()),
+}
+
+
+def hidden_effect_experiment(effect_ids, engine="reference", duration=1.5, seed=1, nominal=None,
+                             masses_differ: bool = True, **kw):
+    """Virtual data with effects switched on that the workflow is not told about, produced by
+    ``engine``: the truth is the nominal description with the named effects (HIDDEN_EFFECTS
+    sizes) and, when ``masses_differ``, the paper's estimated arm, forearm and rod masses."""
+    from deltabench.engines.model.effects import Effect
+
+    nominal = nominal or RobotDescription.paper()
+    effects = [Effect(i, HIDDEN_EFFECTS[i][0]) for i in effect_ids]
+    truth = nominal.with_params(m_arm=3.19, m_forearm=1.36, m_rod=0.3) if masses_differ else nominal
+    truth = truth.with_effects(*effects)
+    motion = kw.pop("motion", None) or FourierMotion.random(seed + 100, amplitude=0.15, harmonics=4)
+    return VirtualExperiment(truth, motion=motion, duration=duration, engine=engine, seed=seed,
+                             name="hidden_" + ("_".join(effect_ids) or "none"), **kw)

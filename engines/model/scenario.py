@@ -202,13 +202,21 @@ class PD:
     feedforward: object = None  # None, or callable t -> (T, 3) torque added to the PD law
 
     @property
+    def gains(self) -> tuple[np.ndarray, np.ndarray]:
+        """(kp, kd) per joint (a scalar gain applies to all three)."""
+        return (np.broadcast_to(np.asarray(self.kp, float), (3,)).copy(),
+                np.broadcast_to(np.asarray(self.kd, float), (3,)).copy())
+
+    @property
     def filter_alpha(self) -> float:
         if self.cutoff_hz is None:
             return 1.0
         return float(1.0 - np.exp(-2 * np.pi * self.cutoff_hz / self.rate_hz))
 
     def describe(self) -> dict:
-        return {"type": "pd", "kp": self.kp, "kd": self.kd, "rate_hz": self.rate_hz,
+        kp, kd = self.gains
+        return {"type": "pd", "kp": kp.tolist() if np.ndim(self.kp) else self.kp,
+                "kd": kd.tolist() if np.ndim(self.kd) else self.kd, "rate_hz": self.rate_hz,
                 "velocity_filter": None if self.cutoff_hz is None else
                 {"type": "lowpass1", "cutoff_hz": self.cutoff_hz},
                 "counts_per_rev": self.counts_per_rev, "motion": self.motion.describe(),
@@ -358,6 +366,6 @@ class DriveSampler:
         from .kernels import pd_update
 
         tau, self.qprev, self.vf = pd_update(np.asarray(q, float), self.qprev, self.vf, self.qref[n],
-                                             self.qdref[n], self.ff[n], d.kp, d.kd, d.filter_alpha,
+                                             self.qdref[n], self.ff[n], *d.gains, d.filter_alpha,
                                              int(d.counts_per_rev), self.Ts)
         return tau

@@ -1,0 +1,91 @@
+"""Figures and report section of a diagnosis, from its JSON alone."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .plots import CHAIN_COLORS, _save, plt
+
+
+def gap_bars(res: dict, out, name="gap_shrink.png"):
+    steps = [s for s in res["steps"] if "added" in s]
+    labels = ["nominal"] + [f"+ {s['added']}" for s in steps]
+    gaps = [res["gap"]["before"]] + [s["gap_after"] for s in steps]
+    fig, ax = plt.subplots(figsize=(6.5, 3.6))
+    ax.bar(range(len(gaps)), gaps, color=["tab:red"] + ["tab:blue"] * len(steps))
+    ax.axhline(res["gap"]["noise_floor"], color="k", ls="--", lw=1, label="noise floor")
+    ax.axhline(1.3 * res["gap"]["noise_floor"], color="0.5", ls=":", lw=1, label="1.3 x floor")
+    ax.set_xticks(range(len(gaps)), labels, rotation=20, ha="right")
+    ax.set(ylabel=res["gap"]["metric"], title="gap between model and data, effect by effect")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, axis="y")
+    return _save(fig, out, name)
+
+
+def where(res: dict, out, name="where_residual.png"):
+    w = res["where"]
+    t = np.asarray(w["t"])
+    r0 = np.asarray(w["residual"])
+    r1 = np.asarray(res["final_residual"])
+    fig, axes = plt.subplots(3, 2, figsize=(13, 7), gridspec_kw={"width_ratios": [3, 1.3]})
+    for i, m in enumerate(w["motors"]):
+        ax = axes[i, 0]
+        ax.plot(t, r0[:, i], color="tab:red", lw=0.8, label="nominal model")
+        ax.plot(t, r1[:, i], color=CHAIN_COLORS[i], lw=0.8, label="final model")
+        for a, b in m["windows_above_2x_floor"]:
+            ax.axvspan(a, b, color="tab:red", alpha=0.12, lw=0)
+        ax.set(ylabel=f"motor {i + 1} residual, N m")
+        ax.grid(alpha=0.3)
+        c = m["correlation"]
+        axes[i, 1].barh(list(c), list(c.values()), color="0.4")
+        axes[i, 1].set_xlim(-1, 1)
+        axes[i, 1].set_title(f"correlation (Ljung-Box p {m['ljung_box_p']:.2g})", fontsize=8)
+        axes[i, 1].tick_params(labelsize=7)
+    axes[0, 0].legend(fontsize=8)
+    axes[-1, 0].set_xlabel("t, s (shaded: nominal residual above 2 x the noise floor)")
+    return _save(fig, out, name)
+
+
+def spectrum(res: dict, out, name="residual_spectrum.png"):
+    fig, ax = plt.subplots(figsize=(6, 3.4))
+    for i, m in enumerate(res["where"]["motors"]):
+        ax.semilogy(m["spectrum"]["f_hz"], m["spectrum"]["psd"], color=CHAIN_COLORS[i], label=f"motor {i + 1}")
+    ax.set(xlabel="Hz", ylabel="PSD, (N m)^2/Hz", title="nominal residual spectrum")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    return _save(fig, out, name)
+
+
+def figures(res: dict, out) -> list:
+    return [gap_bars(res, out), where(res, out), spectrum(res, out)]
+
+
+def section(res: dict, figs, title="Diagnosis: where model and data disagree, and why"):
+    from .report import Section, Table
+
+    g = res["gap"]
+    text = [f"Data: {', '.join(map(str, res['data']))}. Gap ({g['metric']}): {g['before']:.4g} -> {g['after']:.4g}; "
+            f"noise floor {g['noise_floor']:.4g} ({res['settings']['noise_floor']}); final / floor "
+            f"{g['after_over_floor']:.3g}. Wall time {res['wall_time_s']:.2f} s."]
+    for m in res["where"]["motors"]:
+        c = max(m["correlation"], key=lambda k: abs(m["correlation"][k]))
+        text.append(f"Motor {m['motor']}: nominal residual {m['rms_Nm']:.4g} N m rms, above 2 x floor "
+                    f"{100 * m['fraction_above']:.0f} % of the time, most correlated with {c} "
+                    f"({m['correlation'][c]:+.2f}); Ljung-Box p {m['ljung_box_p']:.2g}.")
+    rows = []
+    for e in res["effects"]:
+        for n, v in e["parameters"].items():
+            rows.append([e["id"], ",".join(map(str, e["joints"])) or "-", n, v, e["std"][n], e["units"][n],
+                         e["evidence"]])
+    if not res["effects"]:
+        text.append("No effect named: the nominal model explains the data within its noise.")
+    for s in res["steps"]:
+        if "stop" in s:
+            text.append(f"Stopped: {s['stop']}.")
+    tables = [Table(["effect", "joints", "parameter", "value", "std", "unit", "evidence"], rows,
+                    "effects in the order they were added")] if rows else []
+    b = res["base_parameters"]
+    tables.append(Table(["parameter", "initial", "final", "std"],
+                        [[n, v["initial"], v["value"], v["std"]] for n, v in b.items()],
+                        "base parameters re-estimated with the effects found"))
+    return Section(title, text, tables, list(figs))
