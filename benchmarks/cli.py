@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from pathlib import Path
@@ -275,6 +276,59 @@ def cmd_diagnose(args) -> int:
     return 0
 
 
+def _seeds(text: str) -> list[int]:
+    out = []
+    for part in text.split(","):
+        if "-" in part:
+            a, b = part.split("-")
+            out += list(range(int(a), int(b) + 1))
+        elif part:
+            out.append(int(part))
+    return out
+
+
+def cmd_campaign(args) -> int:
+    from deltabench.engines.model.effects import EFFECTS
+    from deltabench.engines.registry import available
+    from deltabench.estimation.workflow import METHODS
+    from deltabench.reports.report import Section, Table, write_report
+
+    from . import campaign
+    from .progress import Progress
+
+    engines, methods = args.engines.split(","), args.methods.split(",")
+    effects = args.effects.split(",")
+    bad = [e for e in engines if e not in available()] + [m for m in methods if m not in (*METHODS, "diagnose")] \
+        + [x for x in effects if x != "none" and x not in EFFECTS]
+    if bad:
+        raise SystemExit(f"deltabench campaign: unknown engine, method or effect {bad}")
+    try:
+        seeds = _seeds(args.seeds)
+    except ValueError:
+        raise SystemExit(f"deltabench campaign: --seeds {args.seeds!r}: use e.g. 0-19 or 1,2,5")
+    out = _out_dir(args.out)
+    try:
+        ex = campaign.make_executor(args.executor, args.scheduler, args.workers)
+    except ImportError as exc:
+        raise SystemExit(f"deltabench campaign: {exc}")
+    tasks = campaign.tasks_of(seeds, engines, methods, effects, args.duration)
+    prog = Progress()
+    try:
+        with prog.task(f"campaign: {len(tasks)} tasks on {ex.name}") as cb:
+            rec = campaign.run_campaign(tasks, out, ex, progress=cb)
+    finally:
+        ex.close()
+    fig = campaign.plot(rec, out)
+    rows = [[k, v["runs"], json.dumps(v.get("inside_95", {k2: v[k2] for k2 in ("named_exactly", "false_alarms") if k2 in v}))]
+            for k, v in rec["summary"].items()]
+    write_report(out, "deltabench campaign", [Section("Campaign", [
+        f"{rec['tasks']} tasks ({rec['from_cache']} from the cache, {rec['run_now']} run now) on the {rec['executor']} "
+        f"executor in {rec['wall_s']:.1f} s; seeds {args.seeds} (recorded per task)."],
+        [Table(["study", "runs", "inside 95 % / named"], rows)], [fig])], {"campaign": rec})
+    prog.note(f"campaign: {rec['tasks']} tasks, {rec['from_cache']} cached; {out / 'campaign.json'}")
+    return 0
+
+
 def cmd_info(args) -> int:
     from deltabench.engines.model import kinematics
     from deltabench.engines.registry import available
@@ -396,6 +450,22 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--mass-properties", default=None, help="nominal description (default built-in)")
     d.add_argument("--out", default="diagnose-out", help="output folder (default diagnose-out)")
     d.set_defaults(func=cmd_diagnose)
+
+    g = sub.add_parser("campaign", help="Monte Carlo / sweep studies over seeds, engines, methods, effects",
+                       description="Virtual experiments and their estimation (or diagnosis) for every "
+                                   "combination, mapped over a process pool (default), in-process dask or a "
+                                   "dask.distributed scheduler; each task cached under --out/cache, so a "
+                                   "rerun resumes an interrupted campaign.")
+    g.add_argument("--seeds", default="0-9", help="e.g. 0-19 or 1,2,5 (default 0-9)")
+    g.add_argument("--engines", default="fastpath", help="comma-separated estimation engines")
+    g.add_argument("--methods", default="idim", help="comma-separated: idim, output_error, diagnose")
+    g.add_argument("--effects", default="none", help="comma-separated hidden effects ('none' for clean data)")
+    g.add_argument("--duration", type=float, default=4.0, help="seconds per virtual experiment")
+    g.add_argument("--executor", default="process", choices=["serial", "process", "dask"])
+    g.add_argument("--scheduler", default=None, help="dask.distributed scheduler address (implies dask)")
+    g.add_argument("--workers", type=int, default=None, help="workers of the local pool or cluster")
+    g.add_argument("--out", default="campaign-out", help="output folder (default campaign-out)")
+    g.set_defaults(func=cmd_campaign)
 
     i = sub.add_parser("info", help="print the robot description and the engines",
                        description="Print the robot description, the home angle and the engines.")

@@ -26,7 +26,8 @@ from .progress import Progress
 
 PENDING = [
     ("pybullet motor reactions, engine speed targets", 4),
-    ("Campaigns and performance figures", 7),
+    ("Campaign stage in this report and `deltabench bench` performance figures (campaigns run with "
+     "`deltabench campaign`)", 7),
 ]
 
 
@@ -245,6 +246,23 @@ def _stage_diagnosis(ctx):
     return sec, res
 
 
+def _timing_section(results) -> Section:
+    """Wall time of every timed step of this run (nothing pasted: read from the results)."""
+    rows = []
+    for key in ("paper", "paper_pd", "free_swing"):
+        for eng, e in (results.get(key, {}).get("engines") or {}).items():
+            wall = e.get("wall_time_s")
+            dur = results[key]["scenario"]["duration"]
+            rows.append([f"{key} ({dur:g} s)", eng, wall, dur / wall if wall else None])
+    for run in (results.get("estimation") or {}).get("runs", []):
+        rows.append([f"{run['method']} ({run['data_s']:g} s of data)", run["engine"], run["wall_time_s"], None])
+    diag = results.get("diagnosis") or {}
+    if diag.get("wall_time_s"):
+        rows.append(["diagnosis (whole library)", "fastpath", diag["wall_time_s"], None])
+    return Section("Timing", ["Wall time of each step of this run on this machine (see the provenance below)."],
+                   [Table(["step", "engine", "wall s", "real-time factor"], rows)])
+
+
 DEFAULT_ENGINES = ("reference", "fastpath", "exudyn", "pybullet")
 
 
@@ -296,6 +314,7 @@ def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINE
             res = {"error": f"{type(exc).__name__}: {exc}"}
         sections.append(sec)
         results[key] = res
+    sections.append(_timing_section(results))
     for title, issue in PENDING:
         sections.append(Section(title, [f"Arrives with issue #{issue}."], status="pending"))
     results["wall_time_s"] = time.perf_counter() - t_start

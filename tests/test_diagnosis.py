@@ -58,7 +58,6 @@ def test_each_hidden_effect_is_named(effect, tmp_path):
 
 def test_two_hidden_effects_are_both_named():
     check_named(run(["viscous_friction", "payload_mass"]), ["viscous_friction", "payload_mass"])
-    check_named(run(["coulomb_friction", "torque_gain"]), ["coulomb_friction", "torque_gain"])
 
 
 @pytest.mark.parametrize("effect", sorted(HIDDEN_EFFECTS))

@@ -1,0 +1,234 @@
+"""Campaigns: Monte Carlo and sweep studies (seeds x engines x methods x hidden effects)
+mapped over a pluggable executor, every task's result cached so an interrupted campaign
+resumes where it stopped.
+
+Executors (``map(fn, tasks)`` yields (task, result) as tasks finish):
+    serial    in this process
+    process   a local process pool (concurrent.futures), the default
+    dask      dask.distributed: a scheduler address, or an in-process LocalCluster
+The cache is one JSON file per task under ``out/cache``, named by the hash of the task's
+canonical JSON and written atomically; a task found there is not run again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+from deltabench.engines.model.files import atomic_write_json
+
+TASK_FORMAT = "deltabench.campaign_task/1"
+
+
+def task_key(task: dict) -> str:
+    return hashlib.sha256(json.dumps(task, sort_keys=True).encode()).hexdigest()[:20]
+
+
+def run_task(task: dict) -> dict:
+    """One virtual experiment and its estimation or diagnosis; plain data in and out (so
+    any executor can ship it)."""
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    from deltabench.engines.model.description import ParameterView, RobotDescription
+    from deltabench.estimation.diagnosis import Diagnosis
+    from deltabench.estimation.estimate import EstimationError
+    from deltabench.estimation.virtual import MASSES, hidden_effect_experiment
+    from deltabench.estimation.workflow import make_estimator
+
+    t0 = time.perf_counter()
+    effects = [e for e in task["effects"] if e != "none"]
+    exp = hidden_effect_experiment(effects, engine=task["data_engine"], duration=task["duration"], seed=task["seed"],
+                                   masses_differ=True)
+    meas, truth = exp.run()
+    meas.path = f"seed{task['seed']}"
+    nominal = RobotDescription.paper()
+    out = {"task": task, "key": task_key(task)}
+    if task["method"] == "diagnose":
+        r = Diagnosis(description=nominal).fit([meas])
+        out["found"] = [e["id"] for e in r["effects"]]
+        out["parameters"] = {e["id"]: e["parameters"] for e in r["effects"]}
+        out["gap"] = r["gap"]
+    else:
+        names = [n for n in MASSES if n != "m_platform"] if effects else list(MASSES)
+        est = make_estimator(task["method"], names, task["engine"], nominal)
+        try:
+            e = est.fit([meas])
+            out["converged"] = True
+        except EstimationError as exc:
+            e, out["converged"] = exc.partial, False
+        truth_v = ParameterView(names).get(exp.truth)
+        out["values"] = dict(zip(names, e.values.tolist()))
+        out["std"] = dict(zip(names, e.std))
+        out["truth"] = dict(zip(names, truth_v.tolist()))
+        out["inside_95"] = {n: (s is not None and abs(v - t) <= 1.96 * s)
+                            for n, v, s, t in zip(names, e.values, e.std, truth_v)}
+    out["wall_s"] = time.perf_counter() - t0
+    return out
+
+
+class SerialExecutor:
+    name = "serial"
+
+    def map(self, fn, tasks):
+        for t in tasks:
+            yield t, fn(t)
+
+    def close(self):
+        pass
+
+
+class ProcessExecutor:
+    name = "process"
+
+    def __init__(self, workers: int | None = None):
+        self.workers = workers or max(1, (os.cpu_count() or 2))
+        self.pool = ProcessPoolExecutor(self.workers)
+
+    def map(self, fn, tasks):
+        futs = {self.pool.submit(fn, t): t for t in tasks}
+        for f in as_completed(futs):
+            yield futs[f], f.result()
+
+    def close(self):
+        self.pool.shutdown(cancel_futures=True)
+
+
+class DaskExecutor:
+    """dask.distributed: ``address`` of a running scheduler, or None for an in-process
+    LocalCluster (``workers`` threads)."""
+
+    name = "dask"
+
+    def __init__(self, address: str | None = None, workers: int = 2, processes: bool = False):
+        try:
+            from dask.distributed import Client, LocalCluster
+        except ImportError as exc:  # an optional dependency
+            raise ImportError(f"the dask executor needs dask[distributed] (pip install -e '.[scale]'): {exc}") from exc
+        self._cluster = None
+        if address:
+            self.client = Client(address)
+        else:
+            self._cluster = LocalCluster(n_workers=1 if not processes else workers,
+                                         threads_per_worker=workers if not processes else 1,
+                                         processes=processes, dashboard_address=None)
+            self.client = Client(self._cluster)
+
+    def map(self, fn, tasks):
+        from dask.distributed import as_completed as dask_completed
+
+        futs = {}
+        for t in tasks:
+            f = self.client.submit(fn, t, key=f"deltabench-{task_key(t)}", pure=False)
+            futs[f.key] = (f, t)
+        for f in dask_completed([v[0] for v in futs.values()]):
+            yield futs[f.key][1], f.result()
+
+    def close(self):
+        self.client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+
+
+def make_executor(kind: str = "process", address: str | None = None, workers: int | None = None):
+    if address or kind == "dask":
+        return DaskExecutor(address, workers or 2)
+    if kind == "serial":
+        return SerialExecutor()
+    if kind == "process":
+        return ProcessExecutor(workers)
+    raise ValueError(f"unknown executor {kind!r}; use serial, process or dask")
+
+
+def tasks_of(seeds, engines=("fastpath",), methods=("idim",), effects=("none",), duration=4.0,
+             data_engine="fastpath") -> list[dict]:
+    return [{"format": TASK_FORMAT, "seed": int(s), "engine": e, "method": m, "effects": [x] if x != "none" else [],
+             "duration": float(duration), "data_engine": data_engine}
+            for s, e, m, x in itertools.product(seeds, engines, methods, effects)]
+
+
+class Interrupted(RuntimeError):
+    pass
+
+
+def run_campaign(tasks, out, executor=None, progress=None, stop_after: int | None = None) -> dict:
+    """Run the tasks not yet in the cache; returns every task's result in task order.
+    ``stop_after`` simulates an interruption after that many newly finished tasks."""
+    out = Path(out)
+    cache = out / "cache"
+    cache.mkdir(parents=True, exist_ok=True)
+    results, todo = {}, []
+    for t in tasks:
+        p = cache / f"{task_key(t)}.json"
+        if p.exists():
+            results[task_key(t)] = json.loads(p.read_text())
+        else:
+            todo.append(t)
+    n_cached = len(results)
+    ex = executor or ProcessExecutor()
+    done = 0
+    t0 = time.perf_counter()
+    try:
+        for t, r in ex.map(run_task, todo):
+            atomic_write_json(cache / f"{task_key(t)}.json", r)
+            results[task_key(t)] = r
+            done += 1
+            if progress is not None:
+                progress((n_cached + done) / max(len(tasks), 1))
+            if stop_after is not None and done >= stop_after:
+                raise Interrupted(f"stopped after {done} new tasks (simulated interruption)")
+    finally:
+        if executor is None:
+            ex.close()
+    ordered = [results[task_key(t)] for t in tasks]
+    summary = summarise(ordered)
+    record = {"format": "deltabench.campaign/1", "executor": ex.name, "tasks": len(tasks), "from_cache": n_cached,
+              "run_now": done, "wall_s": time.perf_counter() - t0, "summary": summary, "results": ordered}
+    atomic_write_json(out / "campaign.json", record)
+    return record
+
+
+def summarise(results) -> dict:
+    """Per (engine, method, effects): coverage of the 95 % intervals, bias and spread of the
+    estimates, or how often the hidden effect was named."""
+    groups = {}
+    for r in results:
+        t = r["task"]
+        groups.setdefault((t["engine"], t["method"], ",".join(t["effects"]) or "none"), []).append(r)
+    out = {}
+    for (eng, meth, eff), rs in groups.items():
+        key = f"{meth} on {eng}, hidden {eff}"
+        if meth == "diagnose":
+            want = set(rs[0]["task"]["effects"])
+            out[key] = {"runs": len(rs), "named_exactly": sum(set(r["found"]) == want for r in rs),
+                        "false_alarms": sum(len(set(r["found"]) - want) for r in rs)}
+        else:
+            names = list(rs[0]["values"])
+            out[key] = {"runs": len(rs), "inside_95": {n: int(sum(r["inside_95"][n] for r in rs)) for n in names},
+                        "mean_error": {n: float(np.mean([r["values"][n] - r["truth"][n] for r in rs])) for n in names},
+                        "std_of_estimates": {n: float(np.std([r["values"][n] for r in rs])) for n in names},
+                        "mean_reported_std": {n: float(np.mean([r["std"][n] or np.nan for r in rs])) for n in names}}
+    return out
+
+
+def plot(record, out):
+    from deltabench.reports.plots import _save, plt
+
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    k = 0
+    for key, s in record["summary"].items():
+        if "inside_95" not in s:
+            continue
+        names = list(s["inside_95"])
+        ax.bar(np.arange(len(names)) + 0.25 * k, [s["inside_95"][n] / s["runs"] for n in names], width=0.25, label=key)
+        ax.set_xticks(np.arange(len(names)), names)
+        k += 1
+    ax.axhline(0.95, color="k", ls="--", lw=1, label="nominal 95 %")
+    ax.set(ylim=(0, 1.05), ylabel="fraction of runs inside the 95 % interval", title="calibration of the intervals")
+    ax.legend(fontsize=7)
+    return _save(fig, out, "campaign_coverage.png")
