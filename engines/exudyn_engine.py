@@ -253,10 +253,17 @@ class ExudynEngine:
 
             sample(0, self._th0)
 
+            last = [0]
+
             def poststep(mbs_, tnow):
                 n = int(round(tnow / Ts))
-                if abs(tnow - n * Ts) > 1e-9 * Ts or n >= len(t):
+                # Exudyn's time is a running sum of steps: after 16000 steps of 0.5 ms it is off
+                # by ~3e-11 s, so a sample is recognised within a quarter step (a tolerance of
+                # 1e-9 Ts missed the samples of an 8 s run and held a stale torque until the
+                # robot fell)
+                if abs(tnow - n * Ts) > 0.25 * h or n >= len(t) or n <= last[0]:
                     return True
+                last[0] = n
                 rows = np.array([mbs_.GetNodeOutput(self._nodes[i], OVT.RotationMatrix) for i in range(3)])
                 sample(n, self._arm_angles(rows.reshape(3, 3, 3)))
                 if progress is not None and n % 100 == 0:

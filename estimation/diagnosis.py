@@ -399,6 +399,7 @@ class Diagnosis:
                         step["removed"].append({"id": old.id, "p": p_o, "reason": f"no longer significant with {term.id}"})
                         steps[:] = [s_ for s_ in steps if s_.get("added") != old.id]
             step["gap_after"] = current.gap
+            step["residual_after"] = current.residual[: len(preps[0].idx)].tolist()
             steps.append(step)
         # final: every parameter re-estimated with the effects found
         effects = []

@@ -165,7 +165,7 @@ class OutputError:
         p0 = view.get(desc)
         lo, hi = self._bounds()
         scale = np.maximum(np.abs(p0), 1e-3)
-        history, state = [], {"nfev": 0, "last": None, "last_good": p0.copy()}
+        history, state = [], {"nfev": 0, "last": None, "last_good": p0.copy(), "failed_trials": []}
 
         def outputs(p, engine, reps):
             engine.set_description(view.set(desc, p))
@@ -176,7 +176,13 @@ class OutputError:
             try:
                 out = outputs(p, eng, replays)
             except (EngineError, KinematicsError) as exc:
-                raise _Stop(p, f"replay failed at {dict(zip(view.names, p.round(6)))}: {exc}") from None
+                if state["last"] is None:  # the starting point itself cannot be replayed
+                    raise _Stop(p, f"replay failed at {dict(zip(view.names, p.round(6)))}: {exc}") from None
+                # a trial point the engine cannot simulate: a cost far above the last one,
+                # so the trust region rejects the step and shrinks
+                state["failed_trials"].append({"values": p.tolist(), "error": str(exc)[:200]})
+                n = sum(rp.n for rp in replays) * len(cols)
+                return np.full(n, np.sqrt(2.0 * max(state["last"][1], 1.0) * 1e3 / n))
             state["nfev"] += 1
             state["last_good"] = p.copy()
             if progress is not None:
@@ -227,6 +233,10 @@ class OutputError:
             converged, message = False, stop.message
             x = stop.p / scale
         p = x * scale
+        if state["failed_trials"] and np.allclose(p, p0):
+            converged = False
+            message = (f"every trial step failed to replay on {getattr(eng, 'name', eng)} "
+                       f"({len(state['failed_trials'])} failures, first: {state['failed_trials'][0]['error']})")
         # final residuals and Jacobian (weighted, unscaled parameters) for the uncertainty
         try:
             out = outputs(p, eng, replays)
@@ -251,7 +261,8 @@ class OutputError:
                    "final": float(np.sqrt(np.mean(tau_res**2))),
                    "angle_rms_initial_rad": float(np.sqrt(np.mean(q_res0**2))),
                    "angle_rms_final_rad": float(np.sqrt(np.mean(q_res**2))),
-                   "weighted_cost_final": float(0.5 * r @ r), "nfev": state["nfev"]}
+                   "weighted_cost_final": float(0.5 * r @ r), "nfev": state["nfev"],
+                   "failed_trial_points": state["failed_trials"]}
             step = max(1, replays[0].n // 2000)
             rp = replays[0]
             series = {"t": (rp.meas.t[: rp.n:step] - rp.meas.t[0]).tolist(),

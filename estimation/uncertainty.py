@@ -80,6 +80,8 @@ def analyse(J, r, names, values, n_samples: int, nlags: int | None = None) -> di
         "singular_values_normalised": s.tolist(), "condition_number": float(smax / s[keep][-1]) if keep.any() else None,
         "null_directions": [dict(zip(names, map(float, v))) for v in null],
         "hac_lags": nlags, "covariance": "Newey-West HAC sandwich (statsmodels), Bartlett weights",
+        "sensitivity_rms": dict(zip(names, np.sqrt(np.mean(normalised_sensitivity(J, values) ** 2, axis=0)).tolist())),
+        "sensitivity_meaning": "rms change of the weighted residual (noise sigmas) per 100 % change of each parameter",
     }
 
 

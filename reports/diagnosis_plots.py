@@ -46,6 +46,24 @@ def where(res: dict, out, name="where_residual.png"):
     return _save(fig, out, name)
 
 
+def steps(res: dict, out, name="residual_by_step.png"):
+    """The residual of each motor after every step of the loop."""
+    added = [s for s in res["steps"] if "added" in s]
+    t = np.asarray(res["where"]["t"])
+    series = [("nominal", np.asarray(res["where"]["residual"]))] + \
+        [(f"+ {s['added']}", np.asarray(s["residual_after"])) for s in added if "residual_after" in s]
+    fig, axes = plt.subplots(3, 1, figsize=(11, 6.5), sharex=True)
+    for i in range(3):
+        for k, (label, r) in enumerate(series):
+            axes[i].plot(t, r[:, i], lw=0.8, alpha=0.9, label=label)
+        axes[i].set(ylabel=f"motor {i + 1}, N m")
+        axes[i].grid(alpha=0.3)
+    axes[0].legend(fontsize=8, ncol=len(series))
+    axes[-1].set_xlabel("t, s")
+    fig.suptitle("residual after each step of the diagnosis")
+    return _save(fig, out, name)
+
+
 def spectrum(res: dict, out, name="residual_spectrum.png"):
     fig, ax = plt.subplots(figsize=(6, 3.4))
     for i, m in enumerate(res["where"]["motors"]):
@@ -57,7 +75,7 @@ def spectrum(res: dict, out, name="residual_spectrum.png"):
 
 
 def figures(res: dict, out) -> list:
-    return [gap_bars(res, out), where(res, out), spectrum(res, out)]
+    return [gap_bars(res, out), where(res, out), steps(res, out), spectrum(res, out)]
 
 
 def section(res: dict, figs, title="Diagnosis: where model and data disagree, and why"):
