@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import multiprocessing
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -88,7 +89,10 @@ class ProcessExecutor:
 
     def __init__(self, workers: int | None = None):
         self.workers = workers or max(1, (os.cpu_count() or 2))
-        self.pool = ProcessPoolExecutor(self.workers)
+        # spawn, not fork: a parent that has run numba's parallel kernels holds a GNU OpenMP
+        # runtime, and forking it kills the children ("fork() called from a process already
+        # using GNU OpenMP")
+        self.pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"))
 
     def map(self, fn, tasks):
         futs = {self.pool.submit(fn, t): t for t in tasks}

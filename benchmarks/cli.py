@@ -329,6 +329,12 @@ def cmd_campaign(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    from .bench import run_bench
+
+    return run_bench(_out_dir(args.out), quick=args.quick)
+
+
 def cmd_info(args) -> int:
     from deltabench.engines.model import kinematics
     from deltabench.engines.registry import available
@@ -466,6 +472,14 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--workers", type=int, default=None, help="workers of the local pool or cluster")
     g.add_argument("--out", default="campaign-out", help="output folder (default campaign-out)")
     g.set_defaults(func=cmd_campaign)
+
+    b = sub.add_parser("bench", help="performance figures: engines, estimation and diagnosis scaling, workers",
+                       description="Time every engine on the paper scenario (kinematic and PD), estimation "
+                                   "and diagnosis against trajectory length, number of parameters and of "
+                                   "experiments, and a campaign against its workers; report with plots in --out.")
+    b.add_argument("--quick", action="store_true", help="short scenarios")
+    b.add_argument("--out", default="bench-out", help="output folder (default bench-out)")
+    b.set_defaults(func=cmd_bench)
 
     i = sub.add_parser("info", help="print the robot description and the engines",
                        description="Print the robot description, the home angle and the engines.")

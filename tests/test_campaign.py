@@ -41,3 +41,19 @@ def test_cli_campaign_refuses_bad_names_before_work(tmp_path):
 
     with pytest.raises(SystemExit, match="unknown engine, method or effect"):
         main(["campaign", "--engines", "mujoco", "--out", str(tmp_path)])
+
+
+def test_process_pool_after_parallel_kernels(tmp_path):
+    """The default executor, from a parent that has already run numba's parallel kernels
+    (a forked child of such a parent dies; the pool spawns)."""
+    from deltabench.engines.fastpath import FastPath
+    from deltabench.engines.model.scenario import paper_scenario
+
+    FastPath().run(paper_scenario(0.1))  # the parallel inverse-dynamics kernel runs here
+    serial = campaign.run_campaign(TASKS[:2], tmp_path / "s", campaign.SerialExecutor())
+    ex = campaign.ProcessExecutor(2)
+    try:
+        pooled = campaign.run_campaign(TASKS[:2], tmp_path / "p", ex)
+    finally:
+        ex.close()
+    assert _values(pooled) == _values(serial)

@@ -1,0 +1,147 @@
+"""`deltabench bench`: performance figures with plots -- engine wall time and real-time
+factor, how estimation and diagnosis cost grows with trajectory length, number of
+parameters and number of experiments, and a campaign's wall time against its workers.
+Every number is measured in the run that reports it."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from deltabench.engines.model.description import RobotDescription
+from deltabench.engines.model.scenario import paper_pd_scenario, paper_scenario
+from deltabench.engines.registry import create
+from deltabench.reports.plots import _save, plt
+from deltabench.reports.report import Section, Table, write_report
+
+
+def _engines(quick, prog):
+    dur = 0.5 if quick else 3.0
+    rows, res = [], {}
+    desc = RobotDescription.default()
+    for name in ("fastpath", "exudyn", "pybullet", "reference"):
+        try:
+            eng = create(name, desc)
+        except ImportError as exc:
+            rows.append([name, "-", "-", "-", "-", f"skipped: {exc}"])
+            continue
+        rec = {}
+        for sc in (paper_scenario(dur), paper_pd_scenario(dur)):
+            with prog.task(f"{sc.name} on {name}") as cb:
+                t0 = time.perf_counter()
+                eng.run(sc, progress=cb)
+                rec[sc.name] = time.perf_counter() - t0
+        res[name] = rec
+        rows.append([name, dur, rec["paper"], dur / rec["paper"], rec["paper_pd"], dur / rec["paper_pd"]])
+    return rows, res
+
+
+def _scaling(quick, prog):
+    from deltabench.estimation.idim import IDIM
+    from deltabench.estimation.output_error import OutputError
+    from deltabench.estimation.diagnosis import Diagnosis
+    from deltabench.estimation.table3 import experiment
+    from deltabench.estimation.virtual import MASSES
+
+    init = RobotDescription.paper()
+    lengths = (1.0, 2.0, 4.0) if quick else (2.0, 4.0, 8.0)
+    meas = {L: experiment(L, 0).run()[0] for L in lengths}
+    out = {"length": {}, "params": {}, "experiments": {}}
+    for L, m in meas.items():
+        m.path = f"{L:g}s"
+        rec = {}
+        for label, fn in (("idim", lambda: IDIM(MASSES, description=init).fit([m])),
+                          ("output_error", lambda: OutputError(MASSES, description=init).fit([m])),
+                          ("diagnosis", lambda: Diagnosis(description=init).fit([m]))):
+            with prog.task(f"{label}, {L:g} s") as cb:
+                t0 = time.perf_counter()
+                fn()
+                rec[label] = time.perf_counter() - t0
+                cb(1.0)
+        out["length"][L] = rec
+    m = meas[lengths[-1]]
+    from deltabench.engines.model.effects import Effect
+
+    fr = init.with_effects(Effect("viscous_friction"), Effect("coulomb_friction"), Effect("rotor_inertia"))
+    sets = {4: MASSES, 7: MASSES + ["b1", "b2", "b3"], 13: MASSES + ["b1", "b2", "b3", "fc1", "fc2", "fc3", "J1", "J2", "J3"]}
+    for k, names in sets.items():
+        rec = {}
+        for label, cls in (("idim", IDIM), ("output_error", OutputError)):
+            t0 = time.perf_counter()
+            cls(names, description=fr).fit([m])
+            rec[label] = time.perf_counter() - t0
+        out["params"][k] = rec
+    short = meas[lengths[0]]
+    for n in (1, 2, 4):
+        files = [short] * n
+        t0 = time.perf_counter()
+        IDIM(MASSES, description=init).fit(files)
+        t1 = time.perf_counter()
+        OutputError(MASSES, description=init).fit(files)
+        out["experiments"][n] = {"idim": t1 - t0, "output_error": time.perf_counter() - t1}
+    return out
+
+
+def _workers(quick, out_dir, prog):
+    from . import campaign
+
+    tasks = campaign.tasks_of(range(4 if quick else 8), methods=["idim"], duration=2.0)
+    res = {}
+    for w in (1, 2):
+        ex = campaign.ProcessExecutor(w)
+        try:
+            with prog.task(f"campaign, {w} worker(s)") as cb:
+                t0 = time.perf_counter()
+                campaign.run_campaign(tasks, Path(out_dir) / f"campaign_w{w}", ex, progress=cb)
+                res[w] = time.perf_counter() - t0
+        finally:
+            ex.close()
+        for p in (Path(out_dir) / f"campaign_w{w}" / "cache").glob("*.json"):
+            p.unlink()  # a cache would time nothing the next time
+    return {"tasks": len(tasks), "wall_s": res}
+
+
+def run_bench(out, quick: bool = False) -> int:
+    from .progress import Progress
+
+    out = Path(out)
+    prog = Progress()
+    erows, eres = _engines(quick, prog)
+    sc = _scaling(quick, prog)
+    wk = _workers(quick, out, prog)
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    L = sorted(sc["length"])
+    for label in ("idim", "output_error", "diagnosis"):
+        axes[0].plot(L, [sc["length"][x][label] for x in L], "o-", label=label)
+    axes[0].set(xlabel="trajectory length, s", ylabel="wall s", title="cost vs length (fast path)")
+    K = sorted(sc["params"])
+    for label in ("idim", "output_error"):
+        axes[1].plot(K, [sc["params"][k][label] for k in K], "o-", label=label)
+    axes[1].set(xlabel="parameters", ylabel="wall s", title="cost vs parameters")
+    N = sorted(sc["experiments"])
+    for label in ("idim", "output_error"):
+        axes[2].plot(N, [sc["experiments"][n][label] for n in N], "o-", label=label)
+    W = sorted(wk["wall_s"])
+    axes[2].plot(W, [wk["wall_s"][w] for w in W], "s--", label=f"campaign of {wk['tasks']} vs workers")
+    axes[2].set(xlabel="experiments / workers", ylabel="wall s", title="cost vs experiments and workers")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    figp = _save(fig, out, "bench_scaling.png")
+    rows = [[f"{L:g} s", *[sc["length"][L][k] for k in ("idim", "output_error", "diagnosis")]] for L in L]
+    sections = [
+        Section("Engines: wall time and real-time factor", [], [Table(
+            ["engine", "simulated s", "kinematic wall s", "RTF", "PD wall s", "RTF"], erows)]),
+        Section("Estimation and diagnosis cost (fast path, four masses)", [
+            f"Campaign of {wk['tasks']} IDIM tasks on a process pool: "
+            + ", ".join(f"{w} worker(s) {s:.1f} s" for w, s in wk["wall_s"].items()) + "."],
+            [Table(["data", "IDIM s", "output error s", "diagnosis s"], rows),
+             Table(["parameters", "IDIM s", "output error s"], [[k, *sc["params"][k].values()] for k in K]),
+             Table(["experiments", "IDIM s", "output error s"], [[n, *sc["experiments"][n].values()] for n in N])],
+            [figp]),
+    ]
+    write_report(out, "deltabench bench", sections, {"engines": eres, "scaling": sc, "workers": wk, "quick": quick})
+    prog.note(f"bench: {out / 'index.html'}")
+    return 0
