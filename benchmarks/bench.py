@@ -8,7 +8,6 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import numpy as np
 
 from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.model.scenario import paper_pd_scenario, paper_scenario

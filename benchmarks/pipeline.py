@@ -149,7 +149,6 @@ def _scenario_stage(title, scenario, ctx, text):
 
 def _stage_estimation(ctx):
     from deltabench.estimation import table3
-    from deltabench.estimation.workflow import report_sections
     from deltabench.reports import estimation_plots
 
     mode = "quick" if ctx["quick"] else "full"

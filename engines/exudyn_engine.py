@@ -34,7 +34,7 @@ import exudyn.utilities as eu
 from .model import kernels, kinematics, mechanics
 from .model.description import RobotDescription
 from .model.engine import EngineError, require_same_geometry
-from .model.effects import friction_torque, has_friction, joint_torque
+from .model.effects import friction_at, has_friction, joint_array, joint_torque
 from .model.geometry import N_BODIES, PLATFORM
 from .model.mechanics import body_inertias
 from .model.scenario import DriveSampler, Kinematic, Scenario
@@ -95,7 +95,7 @@ class ExudynEngine:
         self._ref = None  # (spline) of the prescribed motion
         self._tau_hold = np.zeros(3)
         self._kinematic = True
-        self._friction = has_friction(desc.effects)
+        self._joint = joint_array(desc.effects)
         self.motors = []
         for i in range(3):
             self.motors.append(mbs.CreateGenericJoint(
@@ -177,10 +177,10 @@ class ExudynEngine:
 
         def uf(mbs, t, load):
             tau = self._tau_hold[i]
-            if self._friction and not self._kinematic:
+            if not self._kinematic and has_friction(self._joint):
                 # joint friction at the current Newton iterate (implicit, like the rest)
                 w = np.asarray(mbs.GetNodeOutput(node, OVT.AngularVelocity, exu.ConfigurationType.Current))
-                tau -= friction_torque(self.description.effects, w @ u, i)
+                tau -= friction_at(self._joint, i, w @ u)
             return list(tau * u)
         return uf
 
@@ -195,7 +195,7 @@ class ExudynEngine:
             self.mbs.SetObjectParameter(obj, "inertia", inertia.GetInertia6D())
             self.mbs.SetObjectParameter(obj, "centerOfMass", c[b])
         self.description = description
-        self._friction = has_friction(description.effects)
+        self._joint = joint_array(description.effects)
         self.mbs.Assemble()
 
     # -- runs ------------------------------------------------------------------------------

@@ -34,7 +34,7 @@ from scipy.spatial.transform import Rotation
 from .model import kernels, kinematics, mechanics
 from .model.description import RobotDescription
 from .model.engine import EngineError, require_same_geometry
-from .model.effects import friction_torque, has_friction, joint_torque
+from .model.effects import friction_at, has_friction, joint_array, joint_torque
 from .model.geometry import N_BODIES, PLATFORM
 from .model.mechanics import body_inertias
 from .model.scenario import DriveSampler, Kinematic, Scenario
@@ -295,8 +295,8 @@ class PybulletEngine:
         if sampler is not None:
             sampler.reset(self._th0)
         tau_hold = np.zeros(3)
-        effects = self.description.effects
-        friction = has_friction(effects)
+        ja = joint_array(self.description.effects)
+        friction = has_friction(ja)
         for n in range(N):
             q, qd, applied, reaction = self._joint_states()
             if sampler is not None:
@@ -320,7 +320,7 @@ class PybulletEngine:
                     else:
                         tau_i = tau_hold[i]
                         if friction:  # explicit, at the velocity of this substep
-                            tau_i -= friction_torque(effects, pb.getJointState(uid, 0, physicsClientId=cl)[1], i)
+                            tau_i -= friction_at(ja, i, pb.getJointState(uid, 0, physicsClientId=cl)[1])
                         pb.setJointMotorControl2(uid, 0, pb.TORQUE_CONTROL, force=tau_i, physicsClientId=cl)
                 pb.stepSimulation(physicsClientId=cl)
             if progress is not None and n % 100 == 0:

@@ -41,7 +41,7 @@ from threadpoolctl import threadpool_limits
 from . import dae_kernels
 from .model import kernels, kinematics, mechanics
 from .model.description import RobotDescription
-from .model.effects import joint_array
+from .model.effects import friction, joint_array
 from .model.engine import EngineError, require_same_geometry
 from .model.geometry import N_BODIES, PLATFORM, arm_index, forearm_index, rod_index
 from .model.mechanics import body_inertias
@@ -299,8 +299,7 @@ class ReferenceDAE:
         return th, np.sum(w * U, axis=1)
 
     def _friction(self, thd):
-        fx = self._joint_fx
-        return fx[3:6] * thd + fx[6:9] * np.tanh(thd / fx[9])
+        return friction(self._joint_fx, thd)
 
     def _solve(self, q, qd, t, mode, tau):
         """Accelerations and multipliers. mode 'kinematic' uses the driving rows with the

@@ -34,7 +34,7 @@ from deltabench.engines.fastpath import FastPath
 from deltabench.engines.model.description import ParameterView, RobotDescription
 from deltabench.engines.model.effects import EFFECTS, Effect
 
-from .idim import DEFAULT_CUTOFF_HZ, Prepared, torque_timing
+from .idim import DEFAULT_CUTOFF_HZ, Prepared, engine_torques, torque_timing
 from .measurement import Measurement
 from .uncertainty import analyse
 from .virtual import MASSES
@@ -92,7 +92,6 @@ class Model:
             self.signs = [filtered_sign(pr) for pr in preps]
         self.view = ParameterView(self.base_names + self.dyn_names)
         self.names = self.base_names + self.dyn_names + self.sensor_names
-        self._tilt = any(n.startswith("tilt") for n in self.dyn_names)
 
     def initial(self, base_values=None) -> np.ndarray:
         p = self.view.get(self.desc)
@@ -104,10 +103,7 @@ class Model:
     def predict(self, x) -> np.ndarray:
         nb = len(self.base_names) + len(self.dyn_names)
         desc = self.view.set(self.desc, x[:nb])
-        if self._tilt:
-            self.fp = FastPath(desc)  # gravity is part of the build
-        else:
-            self.fp.set_description(desc)
+        self.fp.set_description(desc)  # gravity (a tilt) included
         sens = dict(zip(self.sensor_names, x[nb:]))
         dq = np.array([sens.get(f"dq{i}", 0.0) for i in (1, 2, 3)])
         k = np.array([sens.get(f"k{i}", 1.0) for i in (1, 2, 3)])
@@ -461,8 +457,6 @@ def _params(f: Fit, term: Term) -> dict:
 def verify(engine, preps, final: Fit, y) -> dict:
     """The final model's gap predicted on another engine (kinematically driven along the
     filtered motion; the sensor terms applied as in the fit)."""
-    from deltabench.engines.model.scenario import Kinematic, Scenario
-
     m = final.model
     nb = len(m.base_names) + len(m.dyn_names)
     engine.set_description(m.view.set(m.desc, final.values[:nb]))
@@ -471,11 +465,7 @@ def verify(engine, preps, final: Fit, y) -> dict:
         return {"engine": engine.name, "skipped": "encoder offset / time delay are applied to the motion; "
                 "verified on the fast path only"}
     k = np.array([sens.get(f"k{i}", 1.0) for i in (1, 2, 3)])
-    preds = []
-    for pr in preps:
-        sc = Scenario("verify", float(pr.t[-1]), Kinematic(pr.motion), output_rate_hz=pr.rate)
-        preds.append(engine.run(sc).tau[pr.idx] / k)
-    r = y - np.concatenate(preds)
+    r = y - np.concatenate([engine_torques(engine, pr) / k for pr in preps])
     return {"engine": engine.name, "gap_Nm": float(np.sqrt(np.mean(r**2))), "fastpath_gap_Nm": final.gap}
 
 

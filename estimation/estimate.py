@@ -109,13 +109,11 @@ class Estimate:
 def model_from_json(record: dict, base: RobotDescription | None = None) -> RobotDescription:
     """The estimated model of an estimate JSON: its stored description, or ``base`` with
     the estimated parameter values."""
-    from deltabench.engines.model.description import RobotDescription as RD
-
     if base is None:
         model = record.get("model")
         if not model:
             raise ValueError("estimate JSON has no 'model'; give the base description")
-        base = RD.from_dict(model)
+        base = RobotDescription.from_dict(model)
     names = list(record["parameters"])
     vals = [record["parameters"][n]["value"] for n in names]
     try:

@@ -43,17 +43,12 @@ class ExcitationResult:
 
 
 def design(fp: FastPath, view: ParameterView, desc: RobotDescription, motion, t) -> tuple[np.ndarray, np.ndarray]:
+    from .idim import standard_parameter_jacobian
+
     q, qd, qdd = motion.evaluate(t)
     Y = fp.regressor(q, qd, qdd)
     p = view.get(desc)
-    cols = []
-    for k in range(len(p)):
-        h = 1e-4 * max(1.0, abs(p[k]))
-        pp, pm = p.copy(), p.copy()
-        pp[k] += h
-        pm[k] -= h
-        cols.append(Y @ ((view.set(desc, pp).standard_parameters() - view.set(desc, pm).standard_parameters()) / (2 * h)))
-    A = np.stack(cols, -1) * p[None, None, :]
+    A = (Y @ standard_parameter_jacobian(view, desc, p)[0]) * p[None, None, :]
     tau = Y @ desc.standard_parameters()
     return A.reshape(-1, len(p)), tau
 

@@ -81,42 +81,54 @@ class Prepared:
         self.rate, self.timing, self.step, self.cutoff_hz = rate, timing, step, cutoff_hz
 
 
+def standard_parameter_jacobian(view: ParameterView, desc: RobotDescription, p) -> tuple[np.ndarray, list]:
+    """d pi / d p (40, P) of the standard parameters, and per parameter the pair of
+    descriptions at p -/+ h: pi(p) is at most quadratic, so a central difference is exact up
+    to rounding."""
+    cols, pairs = [], []
+    for k in range(len(p)):
+        h = 1e-4 * max(1.0, abs(p[k]))
+        pp, pm = np.array(p, float), np.array(p, float)
+        pp[k] += h
+        pm[k] -= h
+        dp_, dm_ = view.set(desc, pp), view.set(desc, pm)
+        cols.append((dp_.standard_parameters() - dm_.standard_parameters()) / (2 * h))
+        pairs.append((dm_, dp_, h))
+    return np.stack(cols, -1), pairs
+
+
+def engine_torques(engine, prep: Prepared) -> np.ndarray:
+    """Drive torques (S, 3) of the engine's current description along the prepared (filtered)
+    motion at the fit samples: vectorised inverse dynamics where the engine has it, else a
+    kinematically driven run."""
+    if hasattr(engine, "inverse_dynamics"):
+        return engine.inverse_dynamics(prep.q, prep.qd, prep.qdd)
+    sc = Scenario("along_measured_motion", float(prep.t[-1]), Kinematic(prep.motion), output_rate_hz=prep.rate)
+    return engine.run(sc).tau[prep.idx]
+
+
 def _model_torques(engine, desc, view, p, prep: Prepared, analytic: bool):
     """tau(p) (S, 3) and d tau / dp (S, 3, P) at the fit samples."""
     P = len(p)
+    d = view.set(desc, p)
+    engine.set_description(d)
     if analytic:
-        engine.set_description(view.set(desc, p))
         Y = engine.regressor(prep.q, prep.qd, prep.qdd)  # (S, 3, 40)
-        d = view.set(desc, p)
         tau0 = Y @ d.standard_parameters() + joint_torque(d.effects, prep.qd, prep.qdd)
-        A = np.empty(tau0.shape + (P,))
-        for k in range(P):
-            # pi(p) is at most quadratic and the joint effects linear: a central difference
-            # is exact up to rounding
-            h = 1e-4 * max(1.0, abs(p[k]))
-            pp, pm = p.copy(), p.copy()
-            pp[k] += h
-            pm[k] -= h
-            dp_, dm_ = view.set(desc, pp), view.set(desc, pm)
-            dpi = (dp_.standard_parameters() - dm_.standard_parameters()) / (2 * h)
-            dj = (joint_torque(dp_.effects, prep.qd, prep.qdd) - joint_torque(dm_.effects, prep.qd, prep.qdd)) / (2 * h)
-            A[..., k] = Y @ dpi + dj
+        dpi, pairs = standard_parameter_jacobian(view, desc, p)
+        A = Y @ dpi
+        for k, (dm_, dp_, h) in enumerate(pairs):  # the joint effects are linear too
+            A[..., k] += (joint_torque(dp_.effects, prep.qd, prep.qdd) - joint_torque(dm_.effects, prep.qd, prep.qdd)) / (2 * h)
         return tau0, A
     # any engine: kinematically driven runs along the filtered motion, one per parameter
-    sc = Scenario("idim_design", float(prep.t[-1]), Kinematic(prep.motion), output_rate_hz=prep.rate)
-
-    def run(pv):
-        engine.set_description(view.set(desc, pv))
-        tr = engine.run(sc)
-        return tr.tau[prep.idx]
-
-    tau0 = run(p)
+    tau0 = engine_torques(engine, prep)
     A = np.empty(tau0.shape + (P,))
     for k in range(P):
         h = 0.05 * max(abs(p[k]), 1e-3)
         pp = p.copy()
         pp[k] += h
-        A[..., k] = (run(pp) - tau0) / h
+        engine.set_description(view.set(desc, pp))
+        A[..., k] = (engine_torques(engine, prep) - tau0) / h
     return tau0, A
 
 

@@ -9,7 +9,7 @@ measurement noise, the reference. The truth is written beside the data, never in
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -172,10 +172,6 @@ def table3_truth(base: RobotDescription | None = None) -> RobotDescription:
     from deltabench.engines.model.description import PAPER_TABLE3
 
     return base.with_params({k: v[1] for k, v in PAPER_TABLE3.items()})
-
-
-def with_seed(exp: VirtualExperiment, seed: int) -> VirtualExperiment:
-    return replace(exp, seed=seed)
 
 
 # Hidden-effect cases for the discrepancy workflow (sizes a user would care about: each

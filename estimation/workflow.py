@@ -10,11 +10,11 @@ from pathlib import Path
 
 import numpy as np
 
-from deltabench.engines.model.description import ParameterView, RobotDescription
+from deltabench.engines.model.description import ParameterView
 from deltabench.engines.model.files import atomic_write_json
 
 from .estimate import Estimate, EstimationError, model_from_json
-from .idim import IDIM
+from .idim import DEFAULT_CUTOFF_HZ, IDIM, Prepared, engine_torques, torque_timing
 from .measurement import Measurement, load_many
 from .output_error import OutputError, _Replay
 
@@ -122,11 +122,8 @@ def validate(model_file, files, engine="fastpath", out=None, progress=None) -> d
                 o = rp.outputs()
                 res[label] = (o[:, 3:] - rp.y[:, 3:], o[:, :3] - rp.y[:, :3], o)
             else:
-                from .idim import DEFAULT_CUTOFF_HZ, Prepared, torque_timing
-
                 pr = Prepared(m, DEFAULT_CUTOFF_HZ, torque_timing(m, "auto"), None)
-                sc_tau = _kinematic_torques(eng, pr)
-                res[label] = (sc_tau - pr.tau, None, None)
+                res[label] = (engine_torques(eng, pr) - pr.tau, None, None)
         tr_e, tr_i = res["estimated"][0], res["initial"][0]
         rec = {"file": m.path, "prediction": how,
                "rms_torque_residual_Nm": float(np.sqrt(np.mean(tr_e**2))),
@@ -173,19 +170,3 @@ def validate(model_file, files, engine="fastpath", out=None, progress=None) -> d
             figs)
         write_report(out, "deltabench validate", [sec], {"validation": out_rec})
     return out_rec
-
-
-def _kinematic_torques(eng, pr):
-    from deltabench.engines.model.scenario import Kinematic, Scenario
-
-    if hasattr(eng, "inverse_dynamics"):
-        return eng.inverse_dynamics(pr.q, pr.qd, pr.qdd)
-    sc = Scenario("validate", float(pr.t[-1]), Kinematic(pr.motion), output_rate_hz=pr.rate)
-    return eng.run(sc).tau[pr.idx]
-
-
-def load_truth(path) -> dict:
-    return json.loads(Path(path).read_text())
-
-
-__all__ = ["estimate", "validate", "make_estimator", "METHODS", "DEFAULT_PARAMS", "RobotDescription"]

@@ -12,7 +12,6 @@ about 0.1 ms (measured), which the workflow rightly names."""
 
 import json
 
-import numpy as np
 import pytest
 
 from deltabench.engines.model.description import RobotDescription

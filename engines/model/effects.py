@@ -84,23 +84,23 @@ def joint_array(effects) -> np.ndarray:
 def joint_torque(effects, qd, qdd) -> np.ndarray:
     """Torque the joint effects take from the drive (so tau_drive = tau_rigid + this)."""
     ja = joint_array(effects)
-    qd = np.asarray(qd, float)
-    qdd = np.asarray(qdd, float)
-    return ja[0:3] * qdd + ja[3:6] * qd + ja[6:9] * np.tanh(qd / ja[9])
+    return ja[0:3] * np.asarray(qdd, float) + friction(ja, qd)
 
 
-def has_friction(effects) -> bool:
-    ja = joint_array(effects)
+def has_friction(ja) -> bool:
+    """Whether a joint array (joint_array) carries viscous or Coulomb friction."""
     return bool(np.any(ja[3:9] != 0.0))
 
 
-def friction_torque(effects, qd, joint: int | None = None):
-    """Viscous + Coulomb torque the joints take from the drive at velocity qd (all three
-    joints, or the one given by index)."""
-    ja = joint_array(effects)
-    if joint is None:
-        qd = np.asarray(qd, float)
-        return ja[3:6] * qd + ja[6:9] * np.tanh(qd / ja[9])
+def friction(ja, qd):
+    """Viscous + Coulomb torque the joints take from the drive at joint velocities qd (..., 3),
+    from a joint array (joint_array)."""
+    qd = np.asarray(qd, float)
+    return ja[3:6] * qd + ja[6:9] * np.tanh(qd / ja[9])
+
+
+def friction_at(ja, joint: int, qd: float) -> float:
+    """friction() of one joint (index 0-2) at a scalar velocity: the per-step engine loops."""
     return float(ja[3 + joint] * qd + ja[6 + joint] * np.tanh(qd / ja[9]))
 
 
