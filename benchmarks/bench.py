@@ -27,6 +27,8 @@ def _engines(quick, prog):
             rows.append([name, "-", "-", "-", "-", f"skipped: {exc}"])
             continue
         rec = {}
+        eng.run(paper_scenario(0.01))  # warm-up: compiled kernels are not what is timed
+        eng.run(paper_pd_scenario(0.01))
         for sc in (paper_scenario(dur), paper_pd_scenario(dur)):
             with prog.task(f"{sc.name} on {name}") as cb:
                 t0 = time.perf_counter()
@@ -102,14 +104,36 @@ def _workers(quick, out_dir, prog):
     return {"tasks": len(tasks), "wall_s": res}
 
 
-def run_bench(out, quick: bool = False) -> int:
-    from .progress import Progress
+def baselines(engine: str = "fastpath", window_s: float = 1.0, minimize_iter: int = 150, settings=None) -> dict:
+    """deltabench's output error against the baselines a user would write, on one window of
+    virtual data (Table 3 truth, seed 0): wall time, engine runs and the ratio to ours."""
+    from deltabench.estimation.output_error import OutputError
+    from deltabench.estimation.table3 import experiment
+    from deltabench.estimation.virtual import MASSES
 
-    out = Path(out)
-    prog = Progress()
-    erows, eres = _engines(quick, prog)
-    sc = _scaling(quick, prog)
-    wk = _workers(quick, out, prog)
+    from .bench_estimation import baseline_exudyn_minimize, baseline_least_squares
+
+    settings = settings or {}
+    init = RobotDescription.paper()
+    meas = experiment(window_s, 0).run()[0]
+    t0 = time.perf_counter()
+    est = OutputError(MASSES, engine=engine, description=init, engine_settings=settings).fit([meas])
+    ours = time.perf_counter() - t0
+    rows = [{"method": f"deltabench output error ({engine})", "wall_s": ours, "nfev": est.fit.get("nfev"),
+             "ratio": 1.0, "values": est.values.tolist()}]
+    for label, fn in (("scipy least_squares, finite differences", baseline_least_squares),
+                      ("exudyn.processing.Minimize (Nelder-Mead)", baseline_exudyn_minimize)):
+        eng = create(engine, init, **settings)
+        try:
+            wall, vals, nfev = fn(eng, meas) if fn is baseline_least_squares else fn(eng, meas, minimize_iter)
+        except ImportError as exc:
+            rows.append({"method": label, "wall_s": None, "nfev": None, "ratio": None, "error": str(exc)})
+            continue
+        rows.append({"method": label, "wall_s": wall, "nfev": nfev, "ratio": wall / ours, "values": list(vals)})
+    return {"engine": engine, "window_s": window_s, "minimize_iter": minimize_iter, "rows": rows}
+
+
+def scaling_figure(sc, wk, out):
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
     L = sorted(sc["length"])
     for label in ("idim", "output_error", "diagnosis"):
@@ -128,7 +152,24 @@ def run_bench(out, quick: bool = False) -> int:
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    figp = _save(fig, out, "bench_scaling.png")
+    return _save(fig, out, "bench_scaling.png")
+
+
+def run_bench(out, quick: bool = False) -> int:
+    from .progress import Progress
+
+    out = Path(out)
+    prog = Progress()
+    erows, eres = _engines(quick, prog)
+    sc = _scaling(quick, prog)
+    wk = _workers(quick, out, prog)
+    with prog.task("baselines (fast path, 1 s window)") as cb:
+        base = baselines("fastpath", 1.0, 150 if quick else 300)
+        cb(1.0)
+    figp = scaling_figure(sc, wk, out)
+    L = sorted(sc["length"])
+    K = sorted(sc["params"])
+    N = sorted(sc["experiments"])
     rows = [[f"{L:g} s", *[sc["length"][L][k] for k in ("idim", "output_error", "diagnosis")]] for L in L]
     sections = [
         Section("Engines: wall time and real-time factor", [], [Table(
@@ -140,7 +181,12 @@ def run_bench(out, quick: bool = False) -> int:
              Table(["parameters", "IDIM s", "output error s"], [[k, *sc["params"][k].values()] for k in K]),
              Table(["experiments", "IDIM s", "output error s"], [[n, *sc["experiments"][n].values()] for n in N])],
             [figp]),
+        Section("Baselines", ["The same output-error problem solved the ways a user would otherwise "
+                              "write it; ratio = their wall time / ours on the same data."],
+                [Table(["method", "wall s", "engine runs", "x deltabench"],
+                       [[r["method"], r["wall_s"], r["nfev"], r["ratio"]] for r in base["rows"]])]),
     ]
-    write_report(out, "deltabench bench", sections, {"engines": eres, "scaling": sc, "workers": wk, "quick": quick})
+    write_report(out, "deltabench bench", sections, {"engines": eres, "scaling": sc, "workers": wk,
+                                                      "baselines": base, "quick": quick})
     prog.note(f"bench: {out / 'index.html'}")
     return 0

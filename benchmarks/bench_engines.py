@@ -28,6 +28,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore", DeprecationWarning)
     desc = RobotDescription.default()
+    from deltabench.benchmarks.harness import compare
+
+    exact = create("fastpath", desc)
+    refs = {sc.name: exact.run(sc) for sc in (S.paper_scenario(args.duration), S.paper_pd_scenario(args.duration))}
     rows = []
     for name in args.engines.split(","):
         t0 = time.perf_counter()
@@ -35,19 +39,29 @@ def main(argv=None) -> int:
         build = time.perf_counter() - t0
         for sc in (S.paper_scenario(args.duration), S.paper_pd_scenario(args.duration)):
             eng.run(S.paper_scenario(0.01))  # warm-up (compiled kernels, caches)
+            eng.run(S.paper_pd_scenario(0.01))
             t0 = time.perf_counter()
-            eng.run(sc)
+            tr = eng.run(sc)
             wall = time.perf_counter() - t0
             tgt = TARGETS.get((name, sc.name)) if args.duration == 3.0 else None
+            c = compare(refs[sc.name], tr) if name != "fastpath" else {}
+            err = {"platform_max_m": c.get("platform_position_m", {}).get("max"),
+                   "torque_rms_Nm": c.get("motor_torque_Nm", {}).get("rms"),
+                   "motor_force_max_N": c.get("motor_force_N", {}).get("max")}
             rows.append({"engine": name, "scenario": sc.name, "build_s": build, "wall_s": wall,
-                         "real_time_factor": sc.duration / wall, "target_s": tgt})
+                         "real_time_factor": sc.duration / wall, "target_s": tgt, "vs_fastpath": err})
             print(f"{name:10s} {sc.name:9s} build {build:6.3f} s  run {wall:8.3f} s  RTF {sc.duration / wall:8.2f}"
-                  + (f"  target {tgt} s {'met' if wall <= tgt else 'MISSED'}" if tgt else ""))
+                  + (f"  target {tgt} s {'met' if wall <= tgt else 'MISSED'}" if tgt else "")
+                  + ("  vs fastpath: " + ", ".join(f"{k} {v:.2e}" for k, v in err.items() if v is not None)
+                     if c else ""))
     out = Path(args.out)
     atomic_write_json(out / "bench_engines.json", {"results": rows, "provenance": provenance()})
-    lines = ["| engine | scenario | build s | run s | real-time factor | target s |", "|---|---|---|---|---|---|"]
+    lines = ["| engine | scenario | build s | run s | real-time factor | target s | platform err m | torque RMS err N m |",
+             "|---|---|---|---|---|---|---|---|"]
+    fmt = lambda v: "" if v is None else f"{v:.2e}"  # noqa: E731
     lines += [f"| {r['engine']} | {r['scenario']} | {r['build_s']:.3f} | {r['wall_s']:.3f} | "
-              f"{r['real_time_factor']:.2f} | {r['target_s'] or ''} |" for r in rows]
+              f"{r['real_time_factor']:.2f} | {r['target_s'] or ''} | {fmt(r['vs_fastpath']['platform_max_m'])} | "
+              f"{fmt(r['vs_fastpath']['torque_rms_Nm'])} |" for r in rows]
     atomic_write_text(out / "bench_engines.md", "\n".join(lines) + "\n")
     return 0
 

@@ -25,11 +25,16 @@ from deltabench.engines.model.files import atomic_savefig, atomic_write_json
 from deltabench.engines.registry import create
 from deltabench.reports.report import provenance
 
-# engine -> (setting name, values, constructor keyword or a function of the value)
+# label -> (engine, setting name, values, constructor keywords as a function of the value)
 SWEEPS = {
-    "reference": ("rtol", [1e-4, 1e-6, 1e-8, 1e-10], lambda v: {"rtol": v, "atol": v * 1e-2}),
-    "fastpath": ("max step s", [1e-3, 5e-4, 2.5e-4, 1.25e-4], lambda v: {"max_step": v}),
-    "exudyn": ("step s", [1e-3, 5e-4, 2.5e-4, 1.25e-4], lambda v: {"step": v}),
+    "reference": ("reference", "rtol", [1e-4, 1e-6, 1e-8, 1e-10], lambda v: {"rtol": v, "atol": v * 1e-2}),
+    "fastpath": ("fastpath", "max step s", [1e-3, 5e-4, 2.5e-4, 1.25e-4], lambda v: {"max_step": v}),
+    "exudyn": ("exudyn", "step s", [1e-3, 5e-4, 2.5e-4, 1.25e-4], lambda v: {"step": v}),
+    "pybullet": ("pybullet", "step s", [1e-3, 5e-4, 2.5e-4, 1.25e-4], lambda v: {"step": v}),
+    # the solver's passes per step at the default 1 ms step: the iterative error, which
+    # decides platform drift and forces on kinematic runs
+    "pybullet-passes": ("pybullet", "passes per step", [20, 40, 70, 140, 280],
+                        lambda v: {"inner_iterations": int(v)}),
 }
 # the free swing is sampled at 10 Hz: between 1 ms samples DOP853's error stays at round-off
 # whatever its tolerance, so the reference's curve needs long segments
@@ -52,7 +57,8 @@ def order(x, y):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="reports/convergence")
-    ap.add_argument("--engines", default="reference,fastpath,exudyn")
+    ap.add_argument("--engines", default="reference,fastpath,exudyn,pybullet,pybullet-passes",
+                    help="sweep labels: " + ", ".join(SWEEPS))
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore", DeprecationWarning)
     desc = RobotDescription.default()
@@ -65,18 +71,26 @@ def main(argv=None) -> int:
         for eng in args.engines.split(","):
             if eng == "reference" and case != "free_swing":
                 continue  # its segments are the 1 ms samples: the tolerance does not show
-            name, values, kw = SWEEPS[eng]
+            if eng == "pybullet-passes" and case != "paper_kinematic":
+                continue  # torque runs: the step's first-order error hides the solver's
+            engine, name, values, kw = SWEEPS[eng]
             if eng == "fastpath" and case == "paper_kinematic":
                 continue  # closed form: no setting to converge
             errs = []
             for v in values:
-                tr = create(eng, desc, **kw(v)).run(sc)
-                c = compare(ref, tr)[metric]
+                tr = create(engine, desc, **kw(v)).run(sc)
+                cmp = compare(ref, tr)
+                c = cmp[metric]
                 errs.append({"setting": v, "max": c["max"], "rms": c["rms"],
+                             "platform_max_m": cmp["platform_position_m"]["max"],
+                             "motor_force_max_N": (cmp.get("motor_force_N") or {}).get("max"),
                              "wall_s": tr.diagnostics.get("wall_time_s")})
-                print(f"{case:16s} {eng:10s} {name} {v:8.1e}  max {c['max']:.3e}  rms {c['rms']:.3e}")
+                print(f"{case:16s} {eng:15s} {name} {v:8.1e}  max {c['max']:.3e}  rms {c['rms']:.3e}  "
+                      f"platform {errs[-1]['platform_max_m']:.2e} m")
+            # passes are not a step: the iterative error falls with them, no order is fitted
             results[case][eng] = {"setting": name, "points": errs,
-                                  "order": order(values, [e["max"] for e in errs])}
+                                  "order": None if eng == "pybullet-passes" else
+                                  order(values, [e["max"] for e in errs])}
     out = Path(args.out)
     atomic_write_json(out / "convergence.json", {"results": results, "provenance": provenance()})
     import matplotlib
@@ -84,10 +98,20 @@ def main(argv=None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axs = plt.subplots(1, len(CASES), figsize=(5 * len(CASES), 3.8))
+    passes = results["paper_kinematic"].get("pybullet-passes")
+    fig, axs = plt.subplots(1, len(CASES) + bool(passes), figsize=(5 * (len(CASES) + bool(passes)), 3.8))
+    if passes:
+        ax = axs[-1]
+        xs = [p["setting"] for p in passes["points"]]
+        ax.loglog(xs, [p["platform_max_m"] for p in passes["points"]], "o-", label="platform max, m")
+        ax.loglog(xs, [p["max"] for p in passes["points"]], "s-", label="motor torque max, N m")
+        ax.loglog(xs, [p["motor_force_max_N"] for p in passes["points"]], "^-", label="motor force max, N")
+        ax.set(title="pybullet at 1 ms: solver passes per step (paper, kinematic)", xlabel="passes")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
     for ax, (case, _, metric) in zip(axs, CASES):
         for eng, r in results[case].items():
-            if eng == "metric":
+            if eng in ("metric", "pybullet-passes"):
                 continue
             xs = [p["setting"] for p in r["points"]]
             ys = [max(p["max"], 1e-16) for p in r["points"]]

@@ -24,11 +24,7 @@ from deltabench.reports.report import Section, Table, write_report
 from .harness import compare
 from .progress import Progress
 
-PENDING = [
-    ("pybullet motor reactions, engine speed targets", 4),
-    ("Campaign stage in this report and `deltabench bench` performance figures (campaigns run with "
-     "`deltabench campaign`)", 7),
-]
+PENDING: list[tuple[str, int]] = []  # (stage title, issue) of capabilities not landed yet
 
 
 def _stage_model(desc, ctx):
@@ -245,6 +241,100 @@ def _stage_diagnosis(ctx):
     return sec, res
 
 
+def _stage_campaign(ctx):
+    """A small campaign on the process pool: a Monte Carlo of the estimators over seeds and a
+    sweep of hidden effects, interrupted half way and resumed from its cache; a few tasks are
+    then rerun from scratch and must match the resumed results bit for bit."""
+    import json
+
+    from . import campaign
+
+    quick = ctx["quick"]
+    seeds = range(ctx["seed"], ctx["seed"] + (3 if quick else 6))
+    tasks = campaign.tasks_of(seeds, methods=("idim",) if quick else ("idim", "output_error"), duration=2.0)
+    tasks += campaign.tasks_of(range(ctx["seed"], ctx["seed"] + (1 if quick else 2)), methods=("diagnose",),
+                               effects=("viscous_friction", "payload_mass") if quick else
+                               ("viscous_friction", "coulomb_friction", "payload_mass", "encoder_offset"),
+                               duration=2.0)
+    out = ctx["out"] / "campaign"
+    for p in (out / "cache").glob("*.json"):
+        p.unlink()  # this run's numbers are computed in this run
+    ex = campaign.ProcessExecutor(2)
+    half = len(tasks) // 2
+    try:
+        with ctx["progress"].task(f"campaign: {len(tasks)} tasks, interrupted after {half}") as cb:
+            try:
+                campaign.run_campaign(tasks, out, ex, progress=cb, stop_after=half)
+            except campaign.Interrupted:
+                pass
+        with ctx["progress"].task("campaign: resumed") as cb:
+            rec = campaign.run_campaign(tasks, out, ex, progress=cb)
+    finally:
+        ex.close()
+    check = [tasks[0], tasks[-1]]  # one task run before the interruption, one after
+    fresh = [r for _, r in campaign.SerialExecutor().map(campaign.run_task, check)]
+    key = {campaign.task_key(t): i for i, t in enumerate(tasks)}
+
+    def same(a, b):
+        strip = lambda r: {k: v for k, v in r.items() if k != "wall_s"}  # noqa: E731
+        return json.dumps(strip(a), sort_keys=True) == json.dumps(strip(b), sort_keys=True)
+
+    identical = all(same(f, rec["results"][key[campaign.task_key(t)]]) for t, f in zip(check, fresh))
+    fig = campaign.plot(rec, out)
+    rows = []
+    for k, v in rec["summary"].items():
+        if "inside_95" in v:
+            rows.append([k, v["runs"], ", ".join(f"{n} {c}/{v['runs']}" for n, c in v["inside_95"].items()),
+                         ", ".join(f"{n} {v['mean_error'][n]:+.4f}" for n in v["mean_error"])])
+        else:
+            rows.append([k, v["runs"], f"named exactly {v['named_exactly']}/{v['runs']}",
+                         f"false alarms {v['false_alarms']}"])
+    res = {k: rec[k] for k in ("executor", "tasks", "from_cache", "run_now", "wall_s", "summary")}
+    res.update({"interrupted_after": half, "rerun_identical": identical, "seeds": list(seeds)})
+    sec = Section("Campaign: Monte Carlo and hidden-effect sweep", [
+        f"{len(tasks)} tasks (seeds {seeds.start}-{seeds.stop - 1}, 2 s of virtual data each) on a process "
+        f"pool of 2 workers, stopped after {half} finished tasks and resumed: {rec['from_cache']} came from "
+        f"the cache, {rec['run_now']} ran on resuming ({rec['wall_s']:.1f} s). Two tasks rerun from scratch "
+        f"(one from each side of the interruption) {'match' if identical else 'DO NOT match'} the resumed "
+        "campaign bit for bit. `deltabench campaign` runs larger studies, on dask.distributed with --scheduler."],
+        [Table(["study", "runs", "inside 95 % / named", "mean error kg / alarms"], rows)], [fig],
+        status="ok" if identical else "failed")
+    return sec, res
+
+
+def _stage_performance(ctx):
+    """How estimation cost grows (length, parameters, experiments, workers) and the baselines a
+    user would otherwise run, measured now on the fast path."""
+    from . import bench
+
+    out = ctx["out"] / "performance"
+    with ctx["progress"].task("performance: scaling") as cb:
+        sc = bench._scaling(True, ctx["progress"])
+        cb(1.0)
+    wk = bench._workers(True, out, ctx["progress"])
+    with ctx["progress"].task("performance: baselines (1 s window)") as cb:
+        base = bench.baselines("fastpath", window_s=1.0, minimize_iter=150)
+        cb(1.0)
+    fig = bench.scaling_figure(sc, wk, out)
+    L, K, N = sorted(sc["length"]), sorted(sc["params"]), sorted(sc["experiments"])
+    tables = [
+        Table(["data s", "IDIM s", "output error s", "diagnosis s"],
+              [[x, *[sc["length"][x][k] for k in ("idim", "output_error", "diagnosis")]] for x in L]),
+        Table(["parameters", "IDIM s", "output error s"], [[k, *sc["params"][k].values()] for k in K]),
+        Table(["experiments", "IDIM s", "output error s"], [[n, *sc["experiments"][n].values()] for n in N]),
+        Table(["method (1 s window, fast path, four masses)", "wall s", "engine runs", "x deltabench"],
+              [[r["method"], r["wall_s"], r["nfev"], r["ratio"]] for r in base["rows"]],
+              "ratio = wall time / deltabench output error on the same window"),
+    ]
+    text = [f"Campaign of {wk['tasks']} IDIM tasks: " + ", ".join(
+        f"{w} worker(s) {t:.1f} s" for w, t in wk["wall_s"].items()) + " (process start-up included).",
+        "Baselines: scipy least_squares with 2-point finite differences around engine.run, and "
+        "exudyn.processing.Minimize (Nelder-Mead) on the same cost; `deltabench bench` and "
+        "benchmarks/bench_estimation.py run them on the other engines."]
+    return Section("Performance: estimation cost and baselines", text, tables, [fig]), \
+        {"scaling": sc, "workers": wk, "baselines": base}
+
+
 def _timing_section(results) -> Section:
     """Wall time of every timed step of this run (nothing pasted: read from the results)."""
     rows = []
@@ -300,7 +390,10 @@ def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINE
             ["No drive torque: total mechanical energy must stay constant."])),
         ("estimation", lambda: _stage_estimation(ctx)),
         ("diagnosis", lambda: _stage_diagnosis(ctx)),
+        ("campaign", lambda: _stage_campaign(ctx)),
     ]
+    if not quick:
+        stages.append(("performance", lambda: _stage_performance(ctx)))
     sections, results, failed = [], {"quick": quick, "seed": seed}, []
     for key, fn in stages:
         prog.note(f"stage {key}")

@@ -10,10 +10,12 @@ exudyn.solver.ComputeSystemDegreeOfFreedom).
 
 Motors: a generic joint ground-arm in the frame [e_i, u_i, z]. Kinematic drive: all six axes
 constrained, the rotation about u_i offset to the prescribed angle (a cubic Hermite
-interpolant of the motion, exact at the output samples); the torque is the joint's reaction
-moment about u_i. Torque drives: the rotation about u_i is free and a torque load u_i tau
-acts on the arm; the sampled PD law (kernels.pd_update, the same code as the other engines)
-runs in a pre-step function at each drive sample, and tau is held between samples.
+interpolant of the motion, exact at the output samples, as a symbolic user function whose
+per-step coefficients a pre-step function sets); the torque is the joint's reaction moment
+about u_i. Torque drives: the rotation about u_i is free and a torque load u_i tau acts on the
+arm; the sampled PD law (kernels.pd_update, the same code as the other engines) runs in a
+post-step function at each drive sample, and tau is held between samples (a symbolic load;
+a Python one only when joint friction must read the arm's velocity).
 
 Integration: generalized-alpha (index 3) at a fixed step (second order for smooth forcing,
 first order at the jumps of a held drive torque, see run()), Newton relative tolerance 1e-10
@@ -30,6 +32,7 @@ import numpy as np
 
 import exudyn as exu
 import exudyn.utilities as eu
+from exudyn.advancedUtilities import CreateSymbolicUserFunction
 
 from .model import kernels, kinematics, mechanics
 from .model.description import RobotDescription
@@ -92,18 +95,31 @@ class ExudynEngine:
                                                    inertia=inertia, gravity=desc.gravity_vector(), show=False))
         self._nodes = [mbs.GetObject(b)["nodeNumber"] for b in self.bodies]
         self._motor_frames = [np.column_stack([g.e[i], g.u[i], [0.0, 0.0, 1.0]]) for i in range(3)]
-        self._ref = None  # (spline) of the prescribed motion
         self._tau_hold = np.zeros(3)
         self._kinematic = True
         self._joint = joint_array(desc.effects)
-        self.motors = []
+        # Symbolic user functions (evaluated in C++, no Python call per Newton iteration: the
+        # Python callbacks were ~80 % of a kinematic run). The prescribed angle is one cubic
+        # Hermite segment per step whose coefficients a pre-step function sets; the motor
+        # torque is a held value the drive sets at each sample.
+        esym = exu.symbolic
+        tag = f"{id(self):x}"
+        self._seg_t0 = esym.Real(f"t0_{tag}", 0.0)
+        self._seg_c = [[esym.Real(f"c{k}_{i}_{tag}", 0.0) for k in range(4)] for i in range(3)]
+        self._tau_sym = [esym.Real(f"tau{i}_{tag}", 0.0) for i in range(3)]
+        self._sym_offset = [CreateSymbolicUserFunction(mbs, self._offset_uf(i), "offsetUserFunction",
+                                                       itemTypeName="ObjectJointGeneric") for i in range(3)]
+        self._sym_torque = [CreateSymbolicUserFunction(mbs, self._torque_sym(i), "loadVectorUserFunction",
+                                                       itemTypeName="LoadTorqueVector") for i in range(3)]
+        self._py_torque = [self._torque_uf(i) for i in range(3)]
+        self.motors, self._loads = [], []
         for i in range(3):
             self.motors.append(mbs.CreateGenericJoint(
                 itemNumbers=[ground, self.bodies[i]], position=g.R * g.e[i],
                 rotationMatrixAxes=self._motor_frames[i], constrainedAxes=[1] * 6,
-                offsetUserFunction=self._offset_uf(i), useGlobalFrame=True, show=False))
-            mbs.CreateTorque(itemNumber=self.bodies[i], loadVector=[0.0, 0.0, 0.0],
-                             loadVectorUserFunction=self._torque_uf(i), show=False)
+                offsetUserFunction=self._sym_offset[i], useGlobalFrame=True, show=False))
+            self._loads.append(mbs.CreateTorque(itemNumber=self.bodies[i], loadVector=[0.0, 0.0, 0.0],
+                                                loadVectorUserFunction=self._sym_torque[i], show=False))
         b_ = kernels.elbows(th0, g.kernel_array(), g.e)
         P = pos[PLATFORM]
         for i in range(3):
@@ -161,14 +177,18 @@ class ExudynEngine:
                               f"DOF with the motors locked (expected {expected}, 0)")
 
     def _offset_uf(self, i):
-        def uf(mbs, t, itemNumber, params):
-            if self._ref is None:
-                return [0.0] * 6
-            # the solver asks at the step times: a table lookup there, the interpolant elsewhere
-            k = int(round(t / self._ref_h))
-            if abs(t - k * self._ref_h) < 1e-12 and k < len(self._ref_table):
-                return [0.0, 0.0, 0.0, 0.0, self._ref_table[k, i], 0.0]
-            return [0.0, 0.0, 0.0, 0.0, float(self._ref(t)[i]) - self._th0[i], 0.0]
+        c, t0 = self._seg_c[i], self._seg_t0
+
+        def uf(mbs, t, itemNumber, params):  # traced once into a symbolic expression
+            s = t - t0
+            return [0.0, 0.0, 0.0, 0.0, c[0] + s * (c[1] + s * (c[2] + s * c[3])), 0.0]
+        return uf
+
+    def _torque_sym(self, i):
+        u, tau = self.description.geometry.u[i], self._tau_sym[i]
+
+        def uf(mbs, t, load):  # traced once into a symbolic expression
+            return [tau * float(u[0]), tau * float(u[1]), tau * float(u[2])]
         return uf
 
     def _torque_uf(self, i):
@@ -176,13 +196,23 @@ class ExudynEngine:
         node = self._nodes[i]
 
         def uf(mbs, t, load):
-            tau = self._tau_hold[i]
-            if not self._kinematic and has_friction(self._joint):
-                # joint friction at the current Newton iterate (implicit, like the rest)
-                w = np.asarray(mbs.GetNodeOutput(node, OVT.AngularVelocity, exu.ConfigurationType.Current))
-                tau -= friction_at(self._joint, i, w @ u)
-            return list(tau * u)
+            # joint friction at the current Newton iterate (implicit, like the rest); Python
+            # because the symbolic load cannot read the arm's angular velocity
+            w = np.asarray(mbs.GetNodeOutput(node, OVT.AngularVelocity, exu.ConfigurationType.Current))
+            return list((self._tau_hold[i] - friction_at(self._joint, i, w @ u)) * u)
         return uf
+
+    def _set_segment(self, k):
+        """The prescribed angles' Hermite segment over step k, relative to home."""
+        self._seg_t0.SetValue(k * self._ref_h)
+        for i in range(3):
+            for j in range(4):
+                self._seg_c[i][j].SetValue(float(self._coef[k, i, j]))
+
+    def _hold(self, tau):
+        self._tau_hold[:] = tau
+        for i in range(3):
+            self._tau_sym[i].SetValue(float(tau[i]))
 
     def set_description(self, description: RobotDescription) -> None:
         require_same_geometry(self.name, self.description, description)
@@ -209,8 +239,6 @@ class ExudynEngine:
             self.mbs.SetObjectParameter(j, "constrainedAxes", [1, 1, 1, 1, 1 if locked else 0, 1])
 
     def run(self, scenario: Scenario, progress=None) -> Trajectory:
-        from scipy.interpolate import CubicHermiteSpline
-
         scenario.validate()
         wall0 = time.perf_counter()
         drive = scenario.drive
@@ -220,19 +248,29 @@ class ExudynEngine:
         h = Ts / nsub
         kinematic = isinstance(drive, Kinematic)
         self._kinematic = kinematic
-        self._tau_hold = np.zeros(3)
+        self._hold(np.zeros(3))
+        self._ref_h = h
         if kinematic:
             fine = np.arange(int(round(scenario.duration / h)) + 1) * h
             q, qd, _ = drive.motion.evaluate(fine)
-            self._ref = CubicHermiteSpline(fine, q, qd, axis=0)
-            self._ref_h, self._ref_table = h, q - self._th0
+            # cubic Hermite coefficients of every step (k, motor, power of t - t_k): exact at the
+            # step ends, where generalized-alpha evaluates the constraint
+            dq, v0, v1 = (q[1:] - q[:-1]) / h, qd[:-1], qd[1:]
+            self._coef = np.stack([q[:-1] - self._th0, v0, (3 * dq - 2 * v0 - v1) / h,
+                                   (v0 + v1 - 2 * dq) / h ** 2], axis=-1)
+            self._coef = np.concatenate([self._coef, self._coef[-1:]])  # a last evaluation past the end
         else:
-            self._ref = None
+            self._coef = np.zeros((1, 3, 4))
             if scenario.initial_angles is not None and not np.allclose(scenario.initial_angles, self._th0,
                                                                        rtol=0, atol=1e-12):
                 raise NotImplementedError("exudyn: torque-driven runs start from home at rest")
         self._set_locked(kinematic)
+        self._set_segment(0)
+        friction = not kinematic and has_friction(self._joint)
         mbs = self.mbs
+        for i, load in enumerate(self._loads):
+            mbs.SetLoadParameter(load, "loadVectorUserFunction",
+                                 self._py_torque[i] if friction else self._sym_torque[i])
         mbs.Assemble()
         # The drive samples at t_n = n Ts. A post-step function sees the converged state at
         # the end of each step: at t_n it sets tau_n, which the torque loads (evaluated at the
@@ -244,12 +282,22 @@ class ExudynEngine:
         self._tau_log = np.zeros((len(t), 3))  # the held torque of each sample, as applied
         if kinematic:
             poststep = 0
+            nseg = len(self._coef) - 1
+
+            def prestep(mbs_, tnow):  # called with the end time of the coming step
+                k = int(round(tnow / h)) - 1
+                self._set_segment(min(max(k, 0), nseg))
+                if progress is not None and k % 500 == 0:
+                    progress(k / nseg)
+                return True
         else:
+            prestep = 0
             sampler = DriveSampler(scenario)
             sampler.reset(self._th0)
 
             def sample(n, th):
-                self._tau_hold[:] = self._tau_log[n] = sampler(n, th)
+                self._tau_log[n] = sampler(n, th)
+                self._hold(self._tau_log[n])
 
             sample(0, self._th0)
 
@@ -270,14 +318,17 @@ class ExudynEngine:
                     progress(n / len(t))
                 return True
         mbs.SetPostStepUserFunction(poststep)
+        mbs.SetPreStepUserFunction(prestep)
         ss = exu.SimulationSettings()
         ss.timeIntegration.numberOfSteps = int(round(scenario.duration / h))
         ss.timeIntegration.endTime = scenario.duration
         ss.timeIntegration.newton.relativeTolerance = self.newton_tolerance
         ss.timeIntegration.generalizedAlpha.spectralRadius = self.spectral_radius
         ss.timeIntegration.verboseMode = 0
+        # dense LU: ~210 unknowns is small enough that it beats the sparse solver (3 s paper
+        # scenario, kinematic: 1.3 s against 1.8 s, measured); the paper joint set needs it anyway
+        ss.linearSolver.solverType = exu.LinearSolverType.EigenDense
         if self.joint_set == "paper":
-            ss.linearSolver.solverType = exu.LinearSolverType.EigenDense
             ss.linearSolver.ignoreSingularJacobian = True
         ss.solution.file.write = False
         ss.solution.sensors.writePeriod = Ts
@@ -288,6 +339,7 @@ class ExudynEngine:
             ok, msg = False, f": {exc}"
         finally:
             mbs.SetPostStepUserFunction(0)
+            mbs.SetPreStepUserFunction(0)
         wall = time.perf_counter() - wall0
         if progress is not None:
             progress(1.0)

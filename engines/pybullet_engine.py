@@ -11,14 +11,16 @@ velocity motors of every revolute and spherical joint disabled, joint speed cap 
 constraint force cap raised to 1e9 N; URDF files get per-engine names (pybullet caches URDFs
 by file name for the life of a connection); each engine has its own DIRECT connection.
 
-Drives: kinematic through POSITION_CONTROL with unit gains and the target one step ahead (the
-controller lands one step early), the torque being the motor's reported applied torque;
-torque drives through TORQUE_CONTROL with the held drive torque (the log is the commanded
-torque: pybullet reports none in that mode). Accuracy is that of its semi-implicit Euler
-step with an iterative constraint solver: settings `step` (default 1e-4 s), `iterations`
-(200) and `residual` (1e-12) are exposed. Motor-revolute reaction forces are reported
-for kinematic drives only (joint sensors in world axes, moments about the joint; under
-TORQUE_CONTROL their readings disagree with the other engines and are not reported).
+Drives: kinematic through POSITION_CONTROL with unit gains, zero target velocity and the
+next step's angle as target (lands on it exactly), the torque being the motor's reported
+applied torque; torque drives through TORQUE_CONTROL with the held drive torque (the log is
+the commanded torque: pybullet reports none in that mode). Torques and reactions of sample
+t_n are those of the step that starts there. Accuracy is that of its semi-implicit Euler step
+with an iterative constraint solver: `step` (default 1 ms), `iterations` x `inner_iterations`
+(1 x 70), `erp` (0.3) and `residual` (1e-12) are exposed. Motor-revolute reactions: joint
+force sensors (world axes, moments about the joint) for kinematic drives; Newton-Euler on the
+bodies with the loop-closure constraint forces for torque drives, where the sensors are wrong
+(see _newton_euler).
 """
 
 from __future__ import annotations
@@ -104,10 +106,28 @@ class PybulletEngine:
     # replays at step and step / 2 (Richardson) when this is 1.
     sampled_drive_order = 1
 
-    def __init__(self, description: RobotDescription | None = None, step: float = 1e-4,
-                 iterations: int = 200, residual: float = 1e-12):
+    # Solver passes per step: ``iterations`` outer sweeps of ``inner_iterations`` passes over the
+    # joint constraints each (numNonContactInnerIterations). A step costs 0.06 ms + 2.4 us per
+    # pass however they are split, but inner passes converge the loop closures better: on 1 s
+    # of the paper path at 1 ms, 25 x 4 passes leave 2.4e-6 m, 100 x 1 6.4e-6 m. Constraint
+    # drift grows linearly with time at these budgets; ``erp`` (Baumgarte factor, pybullet's
+    # default 0.2) trades it against force noise: on the 3 s paper path at 1 x 70 passes, erp
+    # 0.3 gives a platform error of 6.7e-6 m and motor forces within 0.043 N in 0.90 s, where
+    # the default needs 1 x 100 passes (1.08 s) for 5.8e-6 m and erp 0.6 spoils the forces
+    # (0.97 N). Measured on this machine; the convergence study shows the curves.
+    SETTLE_STEPS = 50  # holding home before the state is saved: warm-starts the impulses
+
+    # Motor reactions of kinematic runs: "sensors" (joint force sensors) or "newton_euler"
+    # (from body accelerations and the loop-closure constraint forces, as torque runs always are)
+    kinematic_reactions = "sensors"
+
+    def __init__(self, description: RobotDescription | None = None, step: float = 1e-3,
+                 iterations: int = 1, inner_iterations: int = 70, residual: float = 1e-12,
+                 erp: float | None = 0.3):
         self.description = description or RobotDescription.default()
         self.step, self.iterations, self.residual = step, int(iterations), residual
+        self.inner_iterations = int(inner_iterations)
+        self.erp = erp
         self._dir = tempfile.TemporaryDirectory(prefix="deltabench-pybullet-")
         self.client = pb.connect(pb.DIRECT)
         self._build()
@@ -132,6 +152,8 @@ class PybulletEngine:
         # joint reaction sensors in world axes with moments about the joint (the default is the
         # link frame with moments about the link's centre of mass)
         pb.setPhysicsEngineParameter(numSolverIterations=self.iterations, solverResidualThreshold=self.residual,
+                                     numNonContactInnerIterations=self.inner_iterations,
+                                     **({} if self.erp is None else {"erp": self.erp}),
                                      jointFeedbackMode=pb.JOINT_FEEDBACK_IN_WORLD_SPACE | pb.JOINT_FEEDBACK_IN_JOINT_FRAME,
                                      physicsClientId=cl)
         m, c, I = body_inertias(desc)
@@ -224,6 +246,16 @@ class PybulletEngine:
         for uid in self.uids:
             pb.enableJointForceTorqueSensor(uid, 0, True, physicsClientId=cl)
         self._origin_in_link = [{name: ch.origin_in_link(name, pos) for name in LINKS} for ch in self.chains]
+        self._link_ids = [[idx[name] for name in LINKS] for idx in self.link_index]
+        # The iterative solver warm-starts each step from the last one's impulses; from a cold
+        # start the first step's motor force was 0.33 N off (25 x 4 passes). Holding home for a
+        # few steps before saving the state (saveState keeps the impulses) primes them: 0.002 N.
+        # The held state stays within 5e-9 rad of home (measured).
+        for _ in range(self.SETTLE_STEPS):
+            for uid in self.uids:
+                pb.setJointMotorControl2(uid, 0, pb.POSITION_CONTROL, targetPosition=0.0, targetVelocity=0.0,
+                                         positionGain=1, velocityGain=1, force=1e9, physicsClientId=cl)
+            pb.stepSimulation(physicsClientId=cl)
         self._state0 = pb.saveState(physicsClientId=cl)
 
     def set_description(self, description: RobotDescription) -> None:
@@ -235,34 +267,53 @@ class PybulletEngine:
         self._build()
 
     # -- runs ----------------------------------------------------------------------------------
-    def _joint_states(self):
-        st = [pb.getJointState(uid, 0, physicsClientId=self.client) for uid in self.uids]
-        return (np.array([s[0] for s in st]) + self._th0, np.array([s[1] for s in st]),
-                np.array([s[3] for s in st]), np.array([s[2] for s in st]))
+    def _read_joints(self):
+        return [pb.getJointState(uid, 0, physicsClientId=self.client) for uid in self.uids]
 
-    def _bodies(self):
+    def _read_bodies(self, row):
+        """This sample's link and base states as pybullet reports them, flat into row (converted
+        in _bodies, vectorised; Python objects kept per sample cost more than the reads)."""
         cl = self.client
-        pos = np.zeros((N_BODIES, 3))
-        R = np.zeros((N_BODIES, 3, 3))
-        vel = np.zeros((N_BODIES, 3))
-        omg = np.zeros((N_BODIES, 3))
-        for ch, uid, idx, oil in zip(self.chains, self.uids, self.link_index, self._origin_in_link):
-            states = pb.getLinkStates(uid, [idx[n] for n in LINKS], computeLinkVelocity=1,
-                                      computeForwardKinematics=1, physicsClientId=cl)
-            for name, s in zip(LINKS, states):
-                b = ch.body[name]
-                Rl = np.array(pb.getMatrixFromQuaternion(s[5])).reshape(3, 3)
-                pos[b] = np.array(s[4]) + Rl @ oil[name]
-                R[b] = Rl
-                omg[b] = s[7]
-                vel[b] = np.array(s[6]) + np.cross(omg[b], pos[b] - np.array(s[0]))
+        k = 0
+        for uid, ids in zip(self.uids, self._link_ids):
+            for st in pb.getLinkStates(uid, ids, computeLinkVelocity=1, computeForwardKinematics=1,
+                                       physicsClientId=cl):
+                row[k:k + 16] = st[0] + st[4] + st[5] + st[6] + st[7]
+                k += 16
         p, o = pb.getBasePositionAndOrientation(self.platform, physicsClientId=cl)
         v, w = pb.getBaseVelocity(self.platform, physicsClientId=cl)
+        row[k:k + 13] = p + o + v + w
+
+    def _fields(self, raw):
+        """Per body (N, 16, .): centre of mass, link frame origin (the joint point of each
+        chain link), frame quaternion, centre-of-mass velocity, angular velocity."""
+        N = len(raw)
+        links = raw[:, :15 * 16].reshape(N, 3, 5, 16)
+        com, frame, v_com, omg = (np.zeros((N, N_BODIES, 3)) for _ in range(4))
+        quat = np.zeros((N, N_BODIES, 4))
+        for i, ch in enumerate(self.chains):
+            for j, name in enumerate(LINKS):
+                b = ch.body[name]
+                com[:, b], frame[:, b], quat[:, b] = links[:, i, j, 0:3], links[:, i, j, 3:6], links[:, i, j, 6:10]
+                v_com[:, b], omg[:, b] = links[:, i, j, 10:13], links[:, i, j, 13:16]
+        base = raw[:, 15 * 16:]
+        com[:, PLATFORM], quat[:, PLATFORM] = base[:, 0:3], base[:, 3:7]
+        v_com[:, PLATFORM], omg[:, PLATFORM] = base[:, 7:10], base[:, 10:13]
+        return com, frame, quat, v_com, omg
+
+    def _bodies(self, raw):
+        """Body origins, rotations, velocities of N samples from the raw link and base states."""
+        com, frame, quat, v_com, omg = self._fields(raw)
+        oil = np.zeros((N_BODIES, 3))
+        for ch, o in zip(self.chains, self._origin_in_link):
+            for name in LINKS:
+                oil[ch.body[name]] = o[name]
+        R = Rotation.from_quat(quat.reshape(-1, 4)).as_matrix().reshape(len(raw), N_BODIES, 3, 3)
         # the base pose pybullet reports is that of its centre-of-mass frame (principal axes)
-        Rp = np.array(pb.getMatrixFromQuaternion(o)).reshape(3, 3) @ self._plat_axes.T
-        pos[PLATFORM] = np.array(p) - Rp @ self._c_plat
-        R[PLATFORM], omg[PLATFORM] = Rp, w
-        vel[PLATFORM] = np.array(v) + np.cross(w, pos[PLATFORM] - np.array(p))
+        R[:, PLATFORM] = R[:, PLATFORM] @ self._plat_axes.T
+        pos = frame + np.einsum("tbij,bj->tbi", R, oil)
+        pos[:, PLATFORM] = com[:, PLATFORM] - R[:, PLATFORM] @ self._c_plat
+        vel = v_com + np.cross(omg, pos - com)
         return pos, R, vel, omg
 
     def run(self, scenario: Scenario, progress=None) -> Trajectory:
@@ -283,11 +334,18 @@ class PybulletEngine:
         N = len(t)
         out = {k: np.zeros((N, 3)) for k in ("q", "qd", "tau")}
         out["reaction"] = np.zeros((N, 3, 6))
-        bodies = [np.zeros((N, N_BODIES, 3)), np.zeros((N, N_BODIES, 3, 3)), np.zeros((N, N_BODIES, 3)),
-                  np.zeros((N, N_BODIES, 3))]
+        out["raw"] = np.zeros((N, 15 * 16 + 13))
+        newton_euler = not kinematic or self.kinematic_reactions == "newton_euler"
+        if newton_euler:  # the states after the first substep and its constraint forces
+            out["raw1"] = np.zeros_like(out["raw"])
+            out["cforce"] = np.zeros((N, len(self.constraints), 3))
         if kinematic:
+            # POSITION_CONTROL with unit gains asks v_n+1 = (target - q_n) / h + target velocity, so
+            # a zero target velocity lands each step on the target (semi-implicit Euler then
+            # makes the velocity the backward difference); a nonzero one overshoots by
+            # h qd: 2.7e-4 rad at h = 1 ms (measured)
             fine = np.arange(N * nsub + 1) * h
-            qr, qdr, _ = drive.motion.evaluate(fine + h)  # the position motor lands one step early
+            qr = drive.motion.evaluate(fine + h)[0] - self._th0
         else:
             for uid in self.uids:
                 pb.setJointMotorControl2(uid, 0, pb.VELOCITY_CONTROL, force=0, physicsClientId=cl)
@@ -297,68 +355,107 @@ class PybulletEngine:
         tau_hold = np.zeros(3)
         ja = joint_array(self.description.effects)
         friction = has_friction(ja)
+        js = self._read_joints()
         for n in range(N):
-            q, qd, applied, reaction = self._joint_states()
+            q = np.array([s[0] for s in js]) + self._th0
+            out["q"][n], out["qd"][n] = q, [s[1] for s in js]
             if sampler is not None:
                 tau_hold = sampler(n, q)
-            out["q"][n], out["qd"][n] = q, qd
-            out["tau"][n] = applied if kinematic else tau_hold
-            out["reaction"][n] = reaction
-            for arr, val in zip(bodies, self._bodies()):
-                arr[n] = val
-            if not np.isfinite(q).all() or np.abs(bodies[0][n]).max() > 10:
-                return self._fail(scenario, t, n, out, bodies, wall0, "state diverged")
-            if n == N - 1:
-                break
-            for k in range(nsub):
+            out["tau"][n] = tau_hold
+            self._read_bodies(out["raw"][n])
+            if not np.isfinite(q).all() or np.abs(out["raw"][n, 15 * 16:15 * 16 + 3]).max() > 10:
+                return self._fail(scenario, t, n, out, wall0, h, "state diverged")
+            for k in range(nsub if n < N - 1 else 1):
                 for i, uid in enumerate(self.uids):
                     if kinematic:
-                        s = n * nsub + k
-                        pb.setJointMotorControl2(uid, 0, pb.POSITION_CONTROL, targetPosition=qr[s, i] - self._th0[i],
-                                                 targetVelocity=qdr[s, i], positionGain=1, velocityGain=1, force=1e9,
+                        pb.setJointMotorControl2(uid, 0, pb.POSITION_CONTROL, targetPosition=qr[n * nsub + k, i],
+                                                 targetVelocity=0.0, positionGain=1, velocityGain=1, force=1e9,
                                                  physicsClientId=cl)
                     else:
                         tau_i = tau_hold[i]
                         if friction:  # explicit, at the velocity of this substep
-                            tau_i -= friction_at(ja, i, pb.getJointState(uid, 0, physicsClientId=cl)[1])
+                            tau_i -= friction_at(ja, i, js[i][1])
                         pb.setJointMotorControl2(uid, 0, pb.TORQUE_CONTROL, force=tau_i, physicsClientId=cl)
                 pb.stepSimulation(physicsClientId=cl)
+                js = self._read_joints()
+                if k == 0:
+                    # the motor torque and joint reactions of the step that starts at t_n: with
+                    # the positions of t_n - h, t_n, t_n + h their accelerations are the central
+                    # difference at t_n (read at t_n they would be one step, h, late)
+                    if kinematic:
+                        out["tau"][n] = [s[3] for s in js]
+                    out["reaction"][n] = [s[2] for s in js]
+                    if newton_euler:
+                        self._read_bodies(out["raw1"][n])
+                        out["cforce"][n] = [pb.getConstraintState(c, physicsClientId=cl) for c in self.constraints]
             if progress is not None and n % 100 == 0:
                 progress(n / N)
-        if N > 1:
-            # torques and reactions read at t_n are those of the last step before t_n (one
-            # step, 0.1 ms, stale); at t_0 nothing has been solved yet: take the next sample's
-            if kinematic:
-                out["tau"][0] = out["tau"][1]
-            out["reaction"][0] = out["reaction"][1]
-        return self._trajectory(scenario, t, out, bodies, {"wall_time_s": time.perf_counter() - wall0})
+        return self._trajectory(scenario, t, out, {"wall_time_s": time.perf_counter() - wall0, "step_s": h})
 
-    def _fail(self, scenario, t, n, out, bodies, wall0, what):
+    def _fail(self, scenario, t, n, out, wall0, h, what):
         traj = self._trajectory(scenario, t[:n], {k: v[:n] for k, v in out.items()},
-                                [b[:n] for b in bodies], {"wall_time_s": time.perf_counter() - wall0})
+                                {"wall_time_s": time.perf_counter() - wall0, "step_s": h})
         raise EngineError(self.name, float(t[n]), what, partial=traj)
 
-    def _trajectory(self, scenario, t, out, bodies, diag):
-        pos, R, vel, omg = bodies
+    def _newton_euler(self, out, h):
+        """Motor revolute force F (base -> arm, world) and moment Mj (about the joint, with the
+        motor torque) per sample, from the bodies' motion over the step after t_n and the
+        point-to-point constraint forces of that step. pybullet's joint force sensors are wrong
+        without a motor constraint (bulletphysics/bullet3#4451: a passive pendulum reads ~1.6x
+        the reaction; here up to 177 N off in the free swing), so torque runs do not use them.
+
+        getConstraintState is the force on the constraint's child (calibrated against the joint
+        sensors of a kinematic run, tests/test_pybullet.py). Per chain, with cp the platform
+        constraints' forces and cr the rods' (rod -> forearm b):
+            forearm b:          m (a - g) = F_elbow,b - cp_b + cr
+            forearm a and rods: sum m (a - g) = F_elbow,a - cp_a - cr
+            arm:                F = m (a - g) + F_elbow,a + F_elbow,b
+            Mj = I alpha + w x I w + (c - A) x m (a_c - g) + sum (x_elbow - A) x F_elbow
+        """
+        m, c, I = body_inertias(self.description)
+        g = self.description.gravity_vector()
+        _, R0, _, _ = self._bodies(out["raw"])
+        com, joint, _, vc0, w0 = self._fields(out["raw"])
+        _, _, _, vc1, w1 = self._fields(out["raw1"])
+        # the difference of the centre-of-mass velocities over the step is its acceleration
+        acc, alpha = (vc1 - vc0) / h, (w1 - w0) / h
+        fm = m[None, :, None] * (acc - g)  # m (a - g) per body
+        Iw = np.einsum("tbij,bjk,tblk->tbil", R0, I, R0)
+        cf = out["cforce"].reshape(len(acc), 3, 6, 3)  # chain, [plat a, plat b, rod0 x2, rod1 x2]
+        geo = self.description.geometry
+        F, Mj = np.zeros((len(acc), 3, 3)), np.zeros((len(acc), 3, 3))
+        for i, ch in enumerate(self.chains):
+            b = ch.body
+            cr = cf[:, i, 2:].sum(axis=1)
+            fe_b = fm[:, b["f1"]] + cf[:, i, 1] - cr
+            fe_a = fm[:, b["f0"]] + fm[:, b["r0"]] + fm[:, b["r1"]] + cf[:, i, 0] + cr
+            F[:, i] = fm[:, b["arm"]] + fe_a + fe_b
+            A = geo.R * geo.e[i]
+            k = b["arm"]
+            H = np.einsum("tij,tj->ti", Iw[:, k], alpha[:, k]) + np.cross(w0[:, k], np.einsum(
+                "tij,tj->ti", Iw[:, k], w0[:, k]))
+            Mj[:, i] = H + np.cross(com[:, k] - A, fm[:, k]) \
+                + np.cross(joint[:, b["f0"]] - A, fe_a) + np.cross(joint[:, b["f1"]] - A, fe_b)
+        return F, Mj
+
+    def _trajectory(self, scenario, t, out, diag):
+        pos, R, vel, omg = self._bodies(out["raw"])
         z = np.zeros_like(vel)
         bs = kinematics.BodyStates(pos, R, vel, omg, z, z)
         kin, pot = mechanics.energy(bs, self.description)
         tau = out["tau"]
         if isinstance(scenario.drive, Kinematic):
             tau = tau + joint_torque(self.description.effects, out["qd"], np.zeros_like(out["qd"]))
-        diag.update({"integrator": "semi-implicit Euler (pybullet)", "step_s": self.step,
+        diag.update({"integrator": "semi-implicit Euler (pybullet)", "inner_iterations": self.inner_iterations,
                      "solver_iterations": self.iterations, "solver_residual": self.residual})
         geo = self.description.geometry
-        if not isinstance(scenario.drive, Kinematic):
-            # under TORQUE_CONTROL the joint sensors disagree with every other engine by up to
-            # 177 N (free swing): not understood yet, so not reported rather than wrong
-            diag["not_reported"] = ["motor_force", "base_wrench"]
-            return Trajectory(engine=self.name, scenario=scenario.describe(), t=t, q=out["q"], qd=out["qd"],
-                              tau=tau, platform=pos[:, PLATFORM], platform_velocity=vel[:, PLATFORM],
-                              body_position=pos, body_rotation=R, body_velocity=vel, body_angular_velocity=omg,
-                              energy=kin + pot, diagnostics=diag)
-        F = out["reaction"][:, :, :3]  # base -> arm, world (calibrated against the fast path)
-        Mj = out["reaction"][:, :, 3:] + out["tau"][:, :, None] * geo.u[None]  # + the motor torque
+        if "cforce" in out:
+            F, Mj = self._newton_euler(out, diag["step_s"])
+            diag["reactions"] = "Newton-Euler on the bodies with the constraint forces"
+        else:
+            F = out["reaction"][:, :, :3]  # base -> arm, world (calibrated against the fast path)
+            Mj = out["reaction"][:, :, 3:] + out["tau"][:, :, None] * geo.u[None]  # + the motor torque
+            diag["reactions"] = "joint force sensors"
         a = geo.R * geo.e
         base = -np.concatenate([F.sum(axis=1), (np.cross(a[None], F) + Mj).sum(axis=1)], axis=1)
         normal = np.stack([np.einsum("tij,ij->ti", Mj, geo.e), Mj[..., 2]], -1)

@@ -17,7 +17,10 @@ BOUNDS = {
     "fastpath": (1e-9, 1e-6, 1e-13),  # exact; Simpson on the power: 1.8e-9 J; 2.5e-16 m
     "reference": (1e-9, 1e-6, 1e-12),  # DOP853 + projection: 1.8e-9 J; 2.0e-15 m
     "exudyn": (5e-5, 1e-5, 1e-10),  # Newton 1e-10, gen-alpha: 9e-8 J; 9e-13 m
-    "pybullet": (1e-5, 5e-3, 1e-6),  # semi-implicit Euler, iterative solver: 5.4e-4 J; 3e-7 m
+    # semi-implicit Euler at 1 ms, iterative solver at 1 x 70 passes (the settings that meet the
+    # speed target): solver residual 1.7e-5 N m; 4.1e-3 J (first order: 5.4e-4 J at 0.1 ms);
+    # closure drift 1.9e-6 m (3e-7 m at 0.1 ms and 200 passes)
+    "pybullet": (5e-5, 1e-2, 5e-6),
 }
 
 

@@ -1,8 +1,9 @@
 """pybullet engine against the fast path (exact), shortened scenarios.
 
 Known error (docs/engines.md): semi-implicit Euler with an iterative constraint solver
-(200 iterations, residual 1e-12, step 0.1 ms): loop closure ~1e-8 m, a platform error of
-~6e-6 m over 0.5 s of the paper path, first order in the step for torque-driven motion.
+(1 x 70 passes, erp 0.3, step 1 ms): a constraint drift growing linearly in time (platform
+6.7e-6 m after the 3 s paper path, ~1.1e-6 m after 0.5 s), first order in the step for
+torque-driven motion.
 """
 
 import numpy as np
@@ -26,25 +27,60 @@ def pybullet_engine(paper_desc):
 
 def test_holding_torque_equals_virtual_work(pybullet_engine, paper_desc):
     tr = pybullet_engine.run(HOLD)
-    # after the solver's start-up (first ms) the held torque is the static one
-    assert np.abs(tr.tau[-1] - checks.virtual_work_torque(paper_desc)).max() < 1e-5
+    # the iterative solver's residual at 70 passes per step leaves 1.7e-5 N m on 19.85 N m
+    # (measured; 140 passes: 4.9e-6); every sample, the solver being warm-started at build
+    assert np.abs(tr.tau - checks.virtual_work_torque(paper_desc)).max() < 5e-5
 
 
 def test_paper_scenario_within_pybullet_error(pybullet_engine, fastpath):
     sc = S.paper_scenario(0.5)
     c = compare(fastpath.run(sc), pybullet_engine.run(sc))
-    assert c["platform_position_m"]["max"] <= 1e-5  # issue #4 bound; measured 5.8e-6
-    assert c["motor_torque_Nm"]["rms"] <= 0.05  # measured 9e-4
-    assert c["body_position_m"]["max"] <= 2e-5  # measured 9.7e-6
-    assert c["motor_force_N"]["max"] <= 0.5  # issue bound; measured 0.051
-    assert c["base_moment_Nm"]["max"] <= 0.1  # measured 0.022 (sensor moments + motor torques)
+    assert c["platform_position_m"]["max"] <= 1e-5  # issue #4 bound; measured 2.4e-6 (drift, see top)
+    assert c["motor_torque_Nm"]["rms"] <= 0.05  # issue bound; measured 1.1e-3
+    assert c["body_position_m"]["max"] <= 1e-5  # measured 2.4e-6
+    assert c["motor_force_N"]["max"] <= 0.5  # issue bound; measured 0.043
+    assert c["base_moment_Nm"]["max"] <= 0.1  # measured 0.019 (sensor moments + motor torques)
 
 
-def test_pd_drive_within_pybullet_error(pybullet_engine, fastpath):
+def test_newton_euler_reactions_match_the_joint_sensors(paper_desc, fastpath):
+    """The reactions of torque runs come from the bodies' accelerations and the constraint
+    forces (the joint sensors are wrong there); on a kinematic run, where the sensors are
+    right, both must give the reference's motor forces and base wrench."""
+    from deltabench.engines.pybullet_engine import PybulletEngine
+
+    sc = S.paper_scenario(0.3)
+    ref = fastpath.run(sc)
+    eng = PybulletEngine(paper_desc, step=2.5e-4)
+    sensors = compare(ref, eng.run(sc))
+    eng.kinematic_reactions = "newton_euler"
+    ne = compare(ref, eng.run(sc))
+    for k in ("motor_force_N", "base_force_N", "base_moment_Nm"):
+        assert ne[k]["max"] <= 0.05, (k, ne[k], sensors[k])  # measured 0.023 / 0.018 / 0.016
+        assert abs(ne[k]["max"] - sensors[k]["max"]) <= 0.02
+
+
+def test_pd_drive_within_pybullet_error(paper_desc, fastpath):
+    """Under a held torque semi-implicit Euler is first order in the step (the free swing
+    test): at 1 ms the platform is 2.1e-5 m off after 0.5 s, at 0.25 ms 5.3e-6 m (measured),
+    so this check runs at 0.25 ms."""
+    from deltabench.engines.pybullet_engine import PybulletEngine
+
     sc = S.paper_pd_scenario(0.5)
-    c = compare(fastpath.run(sc), pybullet_engine.run(sc))
-    assert c["platform_position_m"]["max"] <= 1e-5  # measured 2.3e-6
-    assert c["motor_torque_Nm"]["rms"] <= 0.05  # measured 0.014 (kp 4000 on a 6e-6 rad error)
+    c = compare(fastpath.run(sc), PybulletEngine(paper_desc, step=2.5e-4).run(sc))
+    assert c["platform_position_m"]["max"] <= 1e-5  # measured 5.3e-6
+    assert c["motor_torque_Nm"]["rms"] <= 0.05  # measured 0.012 (kp 4000 on the angle error)
+    # reactions by Newton-Euler, first order like the state: 2.35 N at 1 ms, 0.60 N at 0.25 ms
+    assert c["motor_force_N"]["max"] <= 1.0
+    assert c["base_force_N"]["max"] <= 3.0  # measured 1.8 N (7.0 N at 1 ms)
+
+
+def test_torque_run_reactions_converge_first_order(paper_desc):
+    from deltabench.engines.pybullet_engine import PybulletEngine
+
+    sc = S.free_swing(0.2)
+    exact = FastPath(paper_desc, integrator="DOP853", rtol=1e-13, atol=1e-14).run(sc)
+    e = [compare(exact, PybulletEngine(paper_desc, step=h).run(sc))["motor_force_N"]["rms"] for h in (1e-3, 5e-4)]
+    assert 1.5 < e[0] / e[1] < 2.6, e  # the sensors were 177 N off here; now first order
 
 
 def test_free_swing_first_order(paper_desc):
@@ -65,7 +101,7 @@ def test_parameter_change_equals_rebuild(paper_desc):
     eng.set_description(new)
     a, b = eng.run(HOLD), PybulletEngine(new).run(HOLD)
     assert np.abs(a.tau - b.tau).max() < 1e-9
-    assert np.abs(a.tau[-1] - checks.virtual_work_torque(new)).max() < 1e-5
+    assert np.abs(a.tau[-1] - checks.virtual_work_torque(new)).max() < 5e-5  # solver residual (above)
 
 
 def test_cad_inertias_with_near_equal_moments():
