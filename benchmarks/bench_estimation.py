@@ -66,8 +66,10 @@ def baseline_exudyn_minimize(engine, meas, maxiter=400):
     import exudyn.processing as xp
 
     fun, p0 = _baseline_fun(engine, meas)
+    calls = [0]
 
     def objective(pd):
+        calls[0] += 1
         r = fun([pd[n] for n in MASSES])
         return float(r @ r)
 
@@ -75,7 +77,7 @@ def baseline_exudyn_minimize(engine, meas, maxiter=400):
     pars, val, _, _ = xp.Minimize(objective, {n: (0.5 * v, 2.0 * v) for n, v in zip(MASSES, p0)},
                                   initialGuess=list(p0), method="Nelder-Mead", tol=1e-6,
                                   options={"maxiter": maxiter}, showProgress=False)
-    return time.perf_counter() - t0, [pars[n] for n in MASSES], None
+    return time.perf_counter() - t0, [pars[n] for n in MASSES], calls[0]
 
 
 def main(argv=None):

@@ -84,6 +84,17 @@ class SerialExecutor:
         pass
 
 
+def _one_thread_per_worker():
+    """Pool initializer: the workers already use every core; numba's parallel kernels and BLAS
+    in each would oversubscribe them (a diagnosis task took 4.3-7.9 s on 2 workers, 0.9-1.4 s
+    with one thread each, measured)."""
+    import numba
+    from threadpoolctl import threadpool_limits
+
+    numba.set_num_threads(1)
+    threadpool_limits(1)
+
+
 class ProcessExecutor:
     name = "process"
 
@@ -92,12 +103,17 @@ class ProcessExecutor:
         # spawn, not fork: a parent that has run numba's parallel kernels holds a GNU OpenMP
         # runtime, and forking it kills the children ("fork() called from a process already
         # using GNU OpenMP")
-        self.pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"))
+        self.pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                        initializer=_one_thread_per_worker)
 
     def map(self, fn, tasks):
         futs = {self.pool.submit(fn, t): t for t in tasks}
-        for f in as_completed(futs):
-            yield futs[f], f.result()
+        try:
+            for f in as_completed(futs):
+                yield futs[f], f.result()
+        finally:  # an interrupted campaign leaves no queued work behind to wait for
+            for f in futs:
+                f.cancel()
 
     def close(self):
         self.pool.shutdown(cancel_futures=True)
@@ -130,8 +146,11 @@ class DaskExecutor:
         for t in tasks:
             f = self.client.submit(fn, t, key=f"deltabench-{task_key(t)}", pure=False)
             futs[f.key] = (f, t)
-        for f in dask_completed([v[0] for v in futs.values()]):
-            yield futs[f.key][1], f.result()
+        try:
+            for f in dask_completed([v[0] for v in futs.values()]):
+                yield futs[f.key][1], f.result()
+        finally:
+            self.client.cancel([v[0] for v in futs.values()])
 
     def close(self):
         self.client.close()
@@ -177,8 +196,9 @@ def run_campaign(tasks, out, executor=None, progress=None, stop_after: int | Non
     ex = executor or ProcessExecutor()
     done = 0
     t0 = time.perf_counter()
+    results_of = ex.map(run_task, todo)
     try:
-        for t, r in ex.map(run_task, todo):
+        for t, r in results_of:
             atomic_write_json(cache / f"{task_key(t)}.json", r)
             results[task_key(t)] = r
             done += 1
@@ -187,6 +207,7 @@ def run_campaign(tasks, out, executor=None, progress=None, stop_after: int | Non
             if stop_after is not None and done >= stop_after:
                 raise Interrupted(f"stopped after {done} new tasks (simulated interruption)")
     finally:
+        results_of.close()
         if executor is None:
             ex.close()
     ordered = [results[task_key(t)] for t in tasks]

@@ -245,7 +245,7 @@ def _stage_campaign(ctx):
     """A small campaign on the process pool: a Monte Carlo of the estimators over seeds and a
     sweep of hidden effects, interrupted half way and resumed from its cache; a few tasks are
     then rerun from scratch and must match the resumed results bit for bit."""
-    import json
+    from deltabench.engines.model.files import canonical_json
 
     from . import campaign
 
@@ -277,7 +277,7 @@ def _stage_campaign(ctx):
 
     def same(a, b):
         strip = lambda r: {k: v for k, v in r.items() if k != "wall_s"}  # noqa: E731
-        return json.dumps(strip(a), sort_keys=True) == json.dumps(strip(b), sort_keys=True)
+        return canonical_json(strip(a)) == canonical_json(strip(b))
 
     identical = all(same(f, rec["results"][key[campaign.task_key(t)]]) for t, f in zip(check, fresh))
     fig = campaign.plot(rec, out)

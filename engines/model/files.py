@@ -44,6 +44,11 @@ def _jsonable(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
+def canonical_json(obj) -> str:
+    """The JSON text atomic_write_json would write, keys sorted: compares results exactly."""
+    return json.dumps(obj, sort_keys=True, default=_jsonable, allow_nan=False)
+
+
 def atomic_write_json(path, obj) -> Path:
     return atomic_write_text(path, json.dumps(obj, indent=2, default=_jsonable, allow_nan=False) + "\n")
 
