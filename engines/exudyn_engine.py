@@ -36,7 +36,7 @@ from exudyn.advancedUtilities import CreateSymbolicUserFunction
 
 from .model import kernels, kinematics, mechanics
 from .model.description import RobotDescription
-from .model.engine import EngineError, require_same_geometry
+from .model.engine import EngineError, check_drift, require_same_geometry
 from .model.effects import friction_at, has_friction, joint_array, joint_torque
 from .model.geometry import N_BODIES, PLATFORM
 from .model.mechanics import body_inertias
@@ -61,6 +61,8 @@ class ExudynEngine:
     DEFAULT_SPECTRAL_RADIUS = 0.8
 
     JOINT_SETS = ("non_redundant", "paper")
+    # closure gap past which a run fails: Newton at 1e-10 holds the joints to ~1e-12 m
+    DRIFT_LIMIT = 1e-6
 
     def __init__(self, description: RobotDescription | None = None, step: float = 1e-3,
                  newton_tolerance: float = 1e-10, spectral_radius: float = DEFAULT_SPECTRAL_RADIUS,
@@ -350,6 +352,7 @@ class ExudynEngine:
         if not ok:
             raise EngineError(self.name, float(traj.t[-1]) if traj is not None and traj.n else 0.0,
                               "solver did not converge" + msg, partial=traj)
+        check_drift(self.name, traj, self.description.geometry, self.DRIFT_LIMIT)
         return traj
 
     def _stored(self, sensors, n):

@@ -35,7 +35,7 @@ from scipy.spatial.transform import Rotation
 
 from .model import kernels, kinematics, mechanics
 from .model.description import RobotDescription
-from .model.engine import EngineError, require_same_geometry
+from .model.engine import EngineError, check_drift, require_same_geometry
 from .model.effects import friction_at, has_friction, joint_array, joint_torque
 from .model.geometry import N_BODIES, PLATFORM
 from .model.mechanics import body_inertias
@@ -120,6 +120,10 @@ class PybulletEngine:
     # Motor reactions of kinematic runs: "sensors" (joint force sensors) or "newton_euler"
     # (from body accelerations and the loop-closure constraint forces, as torque runs always are)
     kinematic_reactions = "sensors"
+
+    # closure gap (checks.closure_residual) past which a run fails: 500x the drift of the
+    # default settings over the 3 s paper path (2e-6 m)
+    DRIFT_LIMIT = 1e-3
 
     def __init__(self, description: RobotDescription | None = None, step: float = 1e-3,
                  iterations: int = 1, inner_iterations: int = 70, residual: float = 1e-12,
@@ -390,7 +394,9 @@ class PybulletEngine:
                         out["cforce"][n] = [pb.getConstraintState(c, physicsClientId=cl) for c in self.constraints]
             if progress is not None and n % 100 == 0:
                 progress(n / N)
-        return self._trajectory(scenario, t, out, {"wall_time_s": time.perf_counter() - wall0, "step_s": h})
+        traj = self._trajectory(scenario, t, out, {"wall_time_s": time.perf_counter() - wall0, "step_s": h})
+        check_drift(self.name, traj, self.description.geometry, self.DRIFT_LIMIT)
+        return traj
 
     def _fail(self, scenario, t, n, out, wall0, h, what):
         traj = self._trajectory(scenario, t[:n], {k: v[:n] for k, v in out.items()},

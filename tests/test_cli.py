@@ -81,5 +81,8 @@ def test_run_quick_end_to_end(tmp_path):
     assert abs(paper["reference"]["energy_balance"]["error_J"]) < 1e-6
     assert paper["fastpath"]["vs_reference"]["motor_torque_Nm"]["max"] < 1e-8
     html = (out / "index.html").read_text()
-    assert "data:image/png;base64," in html and "not yet available" in html
+    assert "data:image/png;base64," in html
+    assert "not yet available" not in html  # every stage has landed: none is pending
+    camp = res["campaign"]  # interrupted, resumed, and two tasks rerun from scratch match
+    assert camp["from_cache"] > 0 and camp["run_now"] > 0 and camp["rerun_identical"] is True
     assert (out / "summary.md").exists()

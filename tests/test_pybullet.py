@@ -114,3 +114,17 @@ def test_cad_inertias_with_near_equal_moments():
     cad = RobotDescription.default()
     tr = PybulletEngine(cad).run(S.Scenario("hold", 0.005, S.Kinematic(S.Hold())))
     assert np.abs(tr.tau - checks.virtual_work_torque(cad)).max() < 2e-2  # measured 8.4e-3 (first ms)
+
+
+def test_constraint_drift_past_the_bound_fails_naming_it(paper_desc):
+    """Without Baumgarte correction (erp 0) and 5 solver passes the loops open by 2.6e-3 m in
+    0.5 s (measured); the run must fail naming the engine, the time and the gap, and keep the
+    trajectory up to there."""
+    from deltabench.engines.model.engine import EngineError
+    from deltabench.engines.pybullet_engine import PybulletEngine
+
+    with pytest.raises(EngineError) as err:
+        PybulletEngine(paper_desc, erp=0.0, inner_iterations=5).run(S.paper_scenario(0.5))
+    e = err.value
+    assert e.engine == "pybullet" and "drift" in str(e) and e.residual > PybulletEngine.DRIFT_LIMIT
+    assert 0 < e.t < 0.5 and e.partial is not None and e.partial.t[-1] < e.t

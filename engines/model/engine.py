@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
 
+import numpy as np
+
 from .description import RobotDescription
 from .scenario import Scenario
 from .trajectory import Trajectory
@@ -17,6 +19,19 @@ class EngineError(RuntimeError):
         self.engine, self.t, self.what, self.residual, self.partial = engine, t, what, residual, partial
         res = "" if residual is None else f" (residual {residual:.3g})"
         super().__init__(f"engine {engine} failed at t = {t:.6g} s: {what}{res}")
+
+
+def check_drift(engine: str, traj: Trajectory, geometry, limit: float) -> None:
+    """Raise EngineError at the first sample whose joint closure gap (checks.closure_residual,
+    from the body poses alone) exceeds ``limit``; the trajectory up to there is kept."""
+    from .checks import closure_residual
+
+    gap = closure_residual(traj, geometry)
+    if gap is None or not (gap > limit).any():
+        return
+    n = int(np.argmax(gap > limit))
+    raise EngineError(engine, float(traj.t[n]), f"constraint drift past the bound {limit:g} m", float(gap[n]),
+                      partial=traj.slice(slice(0, n)))
 
 
 @runtime_checkable
