@@ -17,8 +17,25 @@ from pathlib import Path
 
 from deltabench.engines.model.files import atomic_write_json, atomic_write_text
 
-PACKAGES = ("deltabench", "numpy", "scipy", "numba", "matplotlib", "exudyn", "pybullet",
+PACKAGES = ("deltabench", "numpy", "scipy", "numba", "statsmodels", "matplotlib", "exudyn", "pybullet",
             "cadquery", "trimesh", "dask", "distributed")
+
+
+def _source_commit() -> str | None:
+    """The git commit the installed package runs from (with '+changes' if the tree differs)."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, timeout=5)
+        if head.returncode != 0:
+            return None
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+        return head.stdout.strip() + ("+changes" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return None
 
 
 def provenance() -> dict:
@@ -37,7 +54,8 @@ def provenance() -> dict:
     except OSError:
         pass
     return {"date": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "python": platform.python_version(),
-            "platform": platform.platform(), "cpu": cpu, "cores": os.cpu_count(), "versions": versions}
+            "platform": platform.platform(), "cpu": cpu, "cores": os.cpu_count(), "versions": versions,
+            "source_commit": _source_commit()}
 
 
 @dataclass
@@ -67,7 +85,8 @@ def _fmt(x) -> str:
 
 def to_markdown(title: str, sections: list[Section], prov: dict, base: Path) -> str:
     out = [f"# {title}", "", f"Produced {prov['date']} on {prov['cpu']} ({prov['cores']} cores), "
-           f"Python {prov['python']}; " + ", ".join(f"{k} {v}" for k, v in prov["versions"].items() if v), ""]
+           f"Python {prov['python']}; " + ", ".join(f"{k} {v}" for k, v in prov["versions"].items() if v)
+           + (f"; source commit {prov['source_commit']}" if prov.get("source_commit") else ""), ""]
     for s in sections:
         mark = {"ok": "", "failed": " (FAILED)", "pending": " (not yet available)"}[s.status]
         out += [f"## {s.title}{mark}", ""]
@@ -97,7 +116,8 @@ def to_html(title: str, sections: list[Section], prov: dict) -> str:
              "caption{caption-side:top;font-style:italic;text-align:left}</style></head><body>",
              f"<h1>{e(title)}</h1>",
              f"<p>Produced {e(prov['date'])} on {e(str(prov['cpu']))} ({prov['cores']} cores), Python "
-             f"{e(prov['python'])}; " + e(", ".join(f"{k} {v}" for k, v in prov["versions"].items() if v)) + "</p>"]
+             f"{e(prov['python'])}; " + e(", ".join(f"{k} {v}" for k, v in prov["versions"].items() if v))
+             + (f"; source commit {e(prov['source_commit'])}" if prov.get("source_commit") else "") + "</p>"]
     for s in sections:
         mark = {"ok": "", "failed": " (FAILED)", "pending": " (not yet available)"}[s.status]
         parts.append(f"<h2 class='{s.status}'>{e(s.title)}{mark}</h2>")
