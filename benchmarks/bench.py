@@ -86,13 +86,17 @@ def _scaling(quick, prog):
 
 
 def _workers(quick, out_dir, prog):
+    """A campaign of diagnosis tasks (~1 s each) against the pool's workers; the pool is
+    started and warmed (imports, compiled kernels) before the clock starts."""
     from . import campaign
 
-    tasks = campaign.tasks_of(range(4 if quick else 8), methods=["idim"], duration=2.0)
+    tasks = campaign.tasks_of(range(4 if quick else 8), methods=["diagnose"], effects=["viscous_friction"],
+                              duration=2.0)
     res = {}
     for w in (1, 2):
         ex = campaign.ProcessExecutor(w)
         try:
+            list(ex.map(campaign.run_task, campaign.tasks_of(range(100, 100 + w), duration=1.0)))  # warm-up
             with prog.task(f"campaign, {w} worker(s)") as cb:
                 t0 = time.perf_counter()
                 campaign.run_campaign(tasks, Path(out_dir) / f"campaign_w{w}", ex, progress=cb)
@@ -101,7 +105,7 @@ def _workers(quick, out_dir, prog):
             ex.close()
         for p in (Path(out_dir) / f"campaign_w{w}" / "cache").glob("*.json"):
             p.unlink()  # a cache would time nothing the next time
-    return {"tasks": len(tasks), "wall_s": res}
+    return {"tasks": len(tasks), "kind": "diagnosis of 2 s of data", "wall_s": res}
 
 
 def baselines(engine: str = "fastpath", window_s: float = 1.0, minimize_iter: int = 150, settings=None) -> dict:
@@ -175,7 +179,7 @@ def run_bench(out, quick: bool = False) -> int:
         Section("Engines: wall time and real-time factor", [], [Table(
             ["engine", "simulated s", "kinematic wall s", "RTF", "PD wall s", "RTF"], erows)]),
         Section("Estimation and diagnosis cost (fast path, four masses)", [
-            f"Campaign of {wk['tasks']} IDIM tasks on a process pool: "
+            f"Campaign of {wk['tasks']} tasks ({wk['kind']}) on a warmed process pool: "
             + ", ".join(f"{w} worker(s) {s:.1f} s" for w, s in wk["wall_s"].items()) + "."],
             [Table(["data", "IDIM s", "output error s", "diagnosis s"], rows),
              Table(["parameters", "IDIM s", "output error s"], [[k, *sc["params"][k].values()] for k in K]),

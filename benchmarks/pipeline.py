@@ -326,8 +326,8 @@ def _stage_performance(ctx):
               [[r["method"], r["wall_s"], r["nfev"], r["ratio"]] for r in base["rows"]],
               "ratio = wall time / deltabench output error on the same window"),
     ]
-    text = [f"Campaign of {wk['tasks']} IDIM tasks: " + ", ".join(
-        f"{w} worker(s) {t:.1f} s" for w, t in wk["wall_s"].items()) + " (process start-up included).",
+    text = [f"Campaign of {wk['tasks']} tasks ({wk['kind']}) on a warmed process pool: " + ", ".join(
+        f"{w} worker(s) {t:.1f} s" for w, t in wk["wall_s"].items()) + ".",
         "Baselines: scipy least_squares with 2-point finite differences around engine.run, and "
         "exudyn.processing.Minimize (Nelder-Mead) on the same cost; `deltabench bench` and "
         "benchmarks/bench_estimation.py run them on the other engines."]
