@@ -183,7 +183,7 @@ def _stage_estimation(ctx):
         "Table 2 (the data cannot separate an arm's mass from its centre of mass: see assumptions).",
         "Output error on Exudyn and pybullet replays the drive at 1 ms and 0.5 ms steps and "
         "extrapolates (Richardson): both engines are first order under a held torque, and the "
-        "extrapolation takes their replay error from 5e-5 to 3e-7 rad (tests/test_estimation_engines.py). "
+        "extrapolation takes their replay error from 5e-5 to 3e-7 rad (Exudyn) and 1e-6 rad (pybullet; tests/test_estimation_engines.py). "
         "The reference DAE supplies an IDIM design on a 1 s window only (11 s of wall time per "
         "simulated second); its output error is not run here. Shorter windows are stated per row."]
     cal = res.get("calibration")

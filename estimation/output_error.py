@@ -95,7 +95,8 @@ class _Replay:
         eng = engine or self.engine
         if self.half is not None and eng is self.engine:
             # first-order engine: 2 y(h/2) - y(h) cancels the leading error term (measured:
-            # replay angle error 5e-5 -> 3e-7 rad rms on Exudyn and pybullet at 0.5 ms)
+            # replay angle error 5e-5 -> 3e-7 rad rms on Exudyn, 1e-6 on pybullet (its iterative
+            # solver error at 70 passes is not a power of h), at 0.5 ms)
             self.half.set_description(eng.description)
             return 2.0 * self._simulate(self.half) - self._simulate(eng)
         return self._simulate(eng)

@@ -5,7 +5,7 @@ engines are first order in their step -- generalized-alpha carries the previous 
 acceleration across each torque jump, pybullet's semi-implicit Euler is first order -- with
 replay angle errors of 5.1e-5 rad rms at 0.5 ms against the fast path's exact
 zero-order-hold integration; output error therefore extrapolates replays at h and h/2
-(Richardson), which leaves 3e-7 rad. An engine's estimate must then differ from the fast path's by
+(Richardson), which leaves 3e-7 rad on Exudyn, 1e-6 rad on pybullet at its 70 solver passes. An engine's estimate must then differ from the fast path's by
 what that known error predicts: the engine's replay error at the fast-path solution,
 propagated through the fit's Jacobian and weights (output_error.propagated_deviation).
 """
