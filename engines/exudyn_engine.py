@@ -373,24 +373,37 @@ class ExudynEngine:
         F = -np.einsum("ijk,tik->tij", A, FL)  # base -> arm, world
         # reaction moment on the arm in the joint frame: (-T0, +T1, +T2) of TorqueLocal (the raw
         # multipliers carry per-axis signs, engine-notes.md); calibrated by the base moment,
-        # which is determinate, against the fast path with both joint sets (tests/test_exudyn.py)
-        Mj = np.einsum("ijk,tik->tij", A, TL * TORQUE_LOCAL_SIGNS)
+        # which is determinate, against the fast path with both joint sets (tests/test_exudyn.py).
+        # The rotation constraints act along the axes of the arm's frame, which turns with the
+        # arm about u (the prescribed offset frame, or marker 1's frame when the axis is free):
+        # the forces are in the fixed frame, the moments in that turned one. Read in the fixed
+        # frame the base moment drifted with the arm angle: 1.41 N m off after 3 s of the paper
+        # path (0.76 rad), 0.42 N m after 0.3 s of free swing.
+        turned = np.einsum("tikl,ijl,ijm->tikm", R[:, :3], self._home_R[:3], A)  # R(t) R(0)^T A
+        Mj = np.einsum("tijk,tik->tij", turned, TL * TORQUE_LOCAL_SIGNS)
         q = self._arm_angles(R[:, :3])
         qd = np.einsum("tij,ij->ti", omg[:, :3], g.u)
         qdd = np.einsum("tij,ij->ti", alp[:, :3], g.u)
+        bs = kinematics.BodyStates(pos, R, vel, omg, acc, alp)
+        a = g.R * g.e
         if kinematic:
             # the rotor is part of the arm body (mechanics.body_inertias): friction only here
             tau = TL[:, :, 1] + joint_torque(self.description.effects, qd, np.zeros_like(qdd))
+            base = -np.concatenate([F.sum(axis=1), (np.cross(a[None], F) + Mj).sum(axis=1)], axis=1)
+            normal = np.stack([np.einsum("tij,ij->ti", Mj, g.e), Mj[..., 2]], -1)
         else:
             tau = self._tau_log[:n].copy()
-            Mj = Mj + tau[:, :, None] * g.u[None]
-        a = g.R * g.e
-        base = -np.concatenate([F.sum(axis=1), (np.cross(a[None], F) + Mj).sum(axis=1)], axis=1)
-        bs = kinematics.BodyStates(pos, R, vel, omg, acc, alp)
+            # With the rotation about u free, TorqueLocal does not resolve the moments normal to
+            # the axis in either frame (free swing, where they must cancel in the base moment:
+            # 0.42 N m off read in the fixed frame, 1.32 N m in the turned one). The base wrench
+            # is then the momentum balance of Exudyn's own body motions, and the (indeterminate)
+            # normal moments are not reported.
+            base = mechanics.base_wrench(bs, self.description)
+            normal = None
+            diag["not_reported"] = ["motor_moment_normal"]
+            diag["base_wrench"] = "momentum balance of the bodies' motion"
         kin, pot = mechanics.energy(bs, self.description)
         return Trajectory(engine=self.name, scenario=scenario.describe(), t=t, q=q, qd=qd, qdd=qdd, tau=tau,
                           platform=pos[:, PLATFORM], platform_velocity=vel[:, PLATFORM], body_position=pos,
                           body_rotation=R, body_velocity=vel, body_angular_velocity=omg, motor_force=F,
-                          base_wrench=base,
-                          motor_moment_normal=np.stack([np.einsum("tij,ij->ti", Mj, g.e), Mj[..., 2]], -1),
-                          energy=kin + pot, diagnostics=diag)
+                          base_wrench=base, motor_moment_normal=normal, energy=kin + pot, diagnostics=diag)

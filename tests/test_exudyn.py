@@ -16,6 +16,7 @@ import pytest
 pytest.importorskip("exudyn")
 
 from deltabench.benchmarks.harness import compare  # noqa: E402
+from deltabench.engines.fastpath import FastPath  # noqa: E402
 from deltabench.engines.model import checks, kinematics, scenario as S  # noqa: E402
 
 warnings.filterwarnings("ignore", category=DeprecationWarning)
@@ -126,3 +127,16 @@ def test_paper_joint_set_redundant_but_determinate_outputs_agree(paper_desc, exu
     assert c["base_moment_Nm"]["max"] < 0.3
     with pytest.raises(ValueError, match="joint_set must be one of"):
         ExudynEngine(paper_desc, joint_set="other")
+
+
+@pytest.mark.parametrize("sc, bound", [(S.paper_scenario(3.0), 0.02), (S.free_swing(0.3), 1e-3)])
+def test_base_moment_as_the_arms_turn(paper_desc, sc, bound):
+    """The determinate base moment while the arms turn far from home (0.76 rad over the 3 s
+    paper path, 1.3 rad in the free swing). Read in the fixed joint frame, TorqueLocal put it
+    1.41 / 0.42 N m off: the rotation constraints act along the turning arm's axes, and with
+    the axis free their multipliers do not resolve the normal moments at all (torque runs now
+    take the base wrench from the momentum balance). Measured 5.7e-3 / 4.2e-5 N m."""
+    from deltabench.engines.exudyn_engine import ExudynEngine
+
+    c = compare(FastPath(paper_desc).run(sc), ExudynEngine(paper_desc).run(sc))
+    assert c["base_moment_Nm"]["max"] <= bound
