@@ -137,6 +137,23 @@ def baselines(engine: str = "fastpath", window_s: float = 1.0, minimize_iter: in
     return {"engine": engine, "window_s": window_s, "minimize_iter": minimize_iter, "rows": rows}
 
 
+def baselines_figure(base, out):
+    """Wall time of ours and of each baseline on the same data, with the ratio on each bar."""
+    rows = [r for r in base["rows"] if r.get("wall_s")]
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    ax.barh(range(len(rows)), [r["wall_s"] for r in rows], color=["C0"] + ["C3"] * (len(rows) - 1))
+    for k, r in enumerate(rows):
+        ax.text(r["wall_s"], k, f"  {r['wall_s']:.2f} s ({r['ratio']:.1f}x, {r['nfev'] or '?'} runs)", va="center",
+                fontsize=8)
+    ax.set_yticks(range(len(rows)), [r["method"] for r in rows], fontsize=8)
+    ax.set_xscale("log")
+    ax.set_xlim(right=max(r["wall_s"] for r in rows) * 20)
+    ax.invert_yaxis()
+    ax.set(xlabel="wall s (log)", title=f"output error vs baselines: {base['window_s']:g} s of data on {base['engine']}")
+    ax.grid(alpha=0.3, axis="x")
+    return _save(fig, out, "baselines.png")
+
+
 def scaling_figure(sc, wk, out):
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
     L = sorted(sc["length"])
@@ -188,7 +205,8 @@ def run_bench(out, quick: bool = False) -> int:
         Section("Baselines", ["The same output-error problem solved the ways a user would otherwise "
                               "write it; ratio = their wall time / ours on the same data."],
                 [Table(["method", "wall s", "engine runs", "x deltabench"],
-                       [[r["method"], r["wall_s"], r["nfev"], r["ratio"]] for r in base["rows"]])]),
+                       [[r["method"], r["wall_s"], r["nfev"], r["ratio"]] for r in base["rows"]])],
+                [baselines_figure(base, out)]),
     ]
     write_report(out, "deltabench bench", sections, {"engines": eres, "scaling": sc, "workers": wk,
                                                       "baselines": base, "quick": quick})

@@ -316,6 +316,7 @@ def _stage_performance(ctx):
         base = bench.baselines("fastpath", window_s=1.0, minimize_iter=150)
         cb(1.0)
     fig = bench.scaling_figure(sc, wk, out)
+    fig_base = bench.baselines_figure(base, out)
     L, K, N = sorted(sc["length"]), sorted(sc["params"]), sorted(sc["experiments"])
     tables = [
         Table(["data s", "IDIM s", "output error s", "diagnosis s"],
@@ -331,7 +332,7 @@ def _stage_performance(ctx):
         "Baselines: scipy least_squares with 2-point finite differences around engine.run, and "
         "exudyn.processing.Minimize (Nelder-Mead) on the same cost; `deltabench bench` and "
         "benchmarks/bench_estimation.py run them on the other engines."]
-    return Section("Performance: estimation cost and baselines", text, tables, [fig]), \
+    return Section("Performance: estimation cost and baselines", text, tables, [fig, fig_base]), \
         {"scaling": sc, "workers": wk, "baselines": base}
 
 
