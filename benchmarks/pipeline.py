@@ -119,8 +119,9 @@ def _scenario_stage(title, scenario, ctx, text):
     for tr in trajs:
         eb = checks.energy_balance(tr, ctx['engine'][tr.engine].description)
         tr.save(out)
-        closure = checks.closure_residual(tr, ctx["engine"][tr.engine].description.geometry)
-        tr.diagnostics.setdefault("closure_residual_max_m", None if closure is None else float(closure.max()))
+        if "closure_residual_max_m" not in tr.diagnostics:  # engines with a drift guard record it
+            closure = checks.closure_residual(tr, ctx["engine"][tr.engine].description.geometry)
+            tr.diagnostics["closure_residual_max_m"] = None if closure is None else float(closure.max())
         entry = {"energy_balance": eb, "wall_time_s": tr.diagnostics.get("wall_time_s"),
                  "diagnostics": tr.diagnostics, "final_platform_m": tr.platform[-1].tolist()}
         if tr is not ref:
@@ -315,24 +316,13 @@ def _stage_performance(ctx):
     with ctx["progress"].task("performance: baselines (1 s window)") as cb:
         base = bench.baselines("fastpath", window_s=1.0, minimize_iter=150)
         cb(1.0)
-    fig = bench.scaling_figure(sc, wk, out)
-    fig_base = bench.baselines_figure(base, out)
-    L, K, N = sorted(sc["length"]), sorted(sc["params"]), sorted(sc["experiments"])
-    tables = [
-        Table(["data s", "IDIM s", "output error s", "diagnosis s"],
-              [[x, *[sc["length"][x][k] for k in ("idim", "output_error", "diagnosis")]] for x in L]),
-        Table(["parameters", "IDIM s", "output error s"], [[k, *sc["params"][k].values()] for k in K]),
-        Table(["experiments", "IDIM s", "output error s"], [[n, *sc["experiments"][n].values()] for n in N]),
-        Table(["method (1 s window, fast path, four masses)", "wall s", "engine runs", "x deltabench"],
-              [[r["method"], r["wall_s"], r["nfev"], r["ratio"]] for r in base["rows"]],
-              "ratio = wall time / deltabench output error on the same window"),
-    ]
-    text = [f"Campaign of {wk['tasks']} tasks ({wk['kind']}) on a warmed process pool: " + ", ".join(
-        f"{w} worker(s) {t:.1f} s" for w, t in wk["wall_s"].items()) + ".",
-        "Baselines: scipy least_squares with 2-point finite differences around engine.run, and "
-        "exudyn.processing.Minimize (Nelder-Mead) on the same cost; `deltabench bench` and "
-        "benchmarks/bench_estimation.py run them on the other engines."]
-    return Section("Performance: estimation cost and baselines", text, tables, [fig, fig_base]), \
+    text = [bench.workers_text(wk),
+            "Baselines: scipy least_squares with 2-point finite differences around engine.run, and "
+            "exudyn.processing.Minimize (Nelder-Mead) on the same cost; `deltabench bench` and "
+            "benchmarks/bench_estimation.py run them on the other engines."]
+    tables = bench.scaling_tables(sc) + [bench.baselines_table(base)]
+    figs = [bench.scaling_figure(sc, wk, out), bench.baselines_figure(base, out)]
+    return Section("Performance: estimation cost and baselines", text, tables, figs), \
         {"scaling": sc, "workers": wk, "baselines": base}
 
 

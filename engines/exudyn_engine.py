@@ -98,7 +98,6 @@ class ExudynEngine:
         self._nodes = [mbs.GetObject(b)["nodeNumber"] for b in self.bodies]
         self._motor_frames = [np.column_stack([g.e[i], g.u[i], [0.0, 0.0, 1.0]]) for i in range(3)]
         self._tau_hold = np.zeros(3)
-        self._kinematic = True
         self._joint = joint_array(desc.effects)
         # Symbolic user functions (evaluated in C++, no Python call per Newton iteration: the
         # Python callbacks were ~80 % of a kinematic run). The prescribed angle is one cubic
@@ -249,7 +248,6 @@ class ExudynEngine:
         nsub = max(1, int(round(Ts / self.step)))
         h = Ts / nsub
         kinematic = isinstance(drive, Kinematic)
-        self._kinematic = kinematic
         self._hold(np.zeros(3))
         self._ref_h = h
         if kinematic:
@@ -385,10 +383,10 @@ class ExudynEngine:
         qd = np.einsum("tij,ij->ti", omg[:, :3], g.u)
         qdd = np.einsum("tij,ij->ti", alp[:, :3], g.u)
         bs = kinematics.BodyStates(pos, R, vel, omg, acc, alp)
-        a = g.R * g.e
         if kinematic:
             # the rotor is part of the arm body (mechanics.body_inertias): friction only here
             tau = TL[:, :, 1] + joint_torque(self.description.effects, qd, np.zeros_like(qdd))
+            a = g.R * g.e
             base = -np.concatenate([F.sum(axis=1), (np.cross(a[None], F) + Mj).sum(axis=1)], axis=1)
             normal = np.stack([np.einsum("tij,ij->ti", Mj, g.e), Mj[..., 2]], -1)
         else:

@@ -249,7 +249,10 @@ class PybulletEngine:
             pb.changeConstraint(cid, maxForce=1e9, physicsClientId=cl)
         for uid in self.uids:
             pb.enableJointForceTorqueSensor(uid, 0, True, physicsClientId=cl)
-        self._origin_in_link = [{name: ch.origin_in_link(name, pos) for name in LINKS} for ch in self.chains]
+        self._origin_in_link = np.zeros((N_BODIES, 3))  # body origin in its link's URDF frame
+        for ch in self.chains:
+            for name in LINKS:
+                self._origin_in_link[ch.body[name]] = ch.origin_in_link(name, pos)
         self._link_ids = [[idx[name] for name in LINKS] for idx in self.link_index]
         # The iterative solver warm-starts each step from the last one's impulses; from a cold
         # start the first step's motor force was 0.33 N off (25 x 4 passes). Holding home for a
@@ -257,8 +260,7 @@ class PybulletEngine:
         # The held state stays within 5e-9 rad of home (measured).
         for _ in range(self.SETTLE_STEPS):
             for uid in self.uids:
-                pb.setJointMotorControl2(uid, 0, pb.POSITION_CONTROL, targetPosition=0.0, targetVelocity=0.0,
-                                         positionGain=1, velocityGain=1, force=1e9, physicsClientId=cl)
+                self._position_target(uid, 0.0)
             pb.stepSimulation(physicsClientId=cl)
         self._state0 = pb.saveState(physicsClientId=cl)
 
@@ -271,6 +273,15 @@ class PybulletEngine:
         self._build()
 
     # -- runs ----------------------------------------------------------------------------------
+    def _position_target(self, uid, angle):
+        """The motor joint of chain ``uid`` to reach ``angle`` (from home) at the end of the next
+        step. POSITION_CONTROL with unit gains asks v_n+1 = (target - q_n) / h + target
+        velocity, so a zero target velocity lands on the target exactly (semi-implicit Euler then
+        makes the velocity the backward difference); a nonzero one overshoots by h qd: 2.7e-4
+        rad at h = 1 ms (measured)."""
+        pb.setJointMotorControl2(uid, 0, pb.POSITION_CONTROL, targetPosition=angle, targetVelocity=0.0,
+                                 positionGain=1, velocityGain=1, force=1e9, physicsClientId=self.client)
+
     def _read_joints(self):
         return [pb.getJointState(uid, 0, physicsClientId=self.client) for uid in self.uids]
 
@@ -305,17 +316,13 @@ class PybulletEngine:
         v_com[:, PLATFORM], omg[:, PLATFORM] = base[:, 7:10], base[:, 10:13]
         return com, frame, quat, v_com, omg
 
-    def _bodies(self, raw):
-        """Body origins, rotations, velocities of N samples from the raw link and base states."""
-        com, frame, quat, v_com, omg = self._fields(raw)
-        oil = np.zeros((N_BODIES, 3))
-        for ch, o in zip(self.chains, self._origin_in_link):
-            for name in LINKS:
-                oil[ch.body[name]] = o[name]
-        R = Rotation.from_quat(quat.reshape(-1, 4)).as_matrix().reshape(len(raw), N_BODIES, 3, 3)
+    def _bodies(self, fields):
+        """Body origins, rotations, velocities of N samples from their _fields."""
+        com, frame, quat, v_com, omg = fields
+        R = Rotation.from_quat(quat.reshape(-1, 4)).as_matrix().reshape(len(com), N_BODIES, 3, 3)
         # the base pose pybullet reports is that of its centre-of-mass frame (principal axes)
         R[:, PLATFORM] = R[:, PLATFORM] @ self._plat_axes.T
-        pos = frame + np.einsum("tbij,bj->tbi", R, oil)
+        pos = frame + np.einsum("tbij,bj->tbi", R, self._origin_in_link)
         pos[:, PLATFORM] = com[:, PLATFORM] - R[:, PLATFORM] @ self._c_plat
         vel = v_com + np.cross(omg, pos - com)
         return pos, R, vel, omg
@@ -344,10 +351,7 @@ class PybulletEngine:
             out["raw1"] = np.zeros_like(out["raw"])
             out["cforce"] = np.zeros((N, len(self.constraints), 3))
         if kinematic:
-            # POSITION_CONTROL with unit gains asks v_n+1 = (target - q_n) / h + target velocity, so
-            # a zero target velocity lands each step on the target (semi-implicit Euler then
-            # makes the velocity the backward difference); a nonzero one overshoots by
-            # h qd: 2.7e-4 rad at h = 1 ms (measured)
+            # the motor lands each step on the next step's angle (_position_target)
             fine = np.arange(N * nsub + 1) * h
             qr = drive.motion.evaluate(fine + h)[0] - self._th0
         else:
@@ -372,9 +376,7 @@ class PybulletEngine:
             for k in range(nsub if n < N - 1 else 1):
                 for i, uid in enumerate(self.uids):
                     if kinematic:
-                        pb.setJointMotorControl2(uid, 0, pb.POSITION_CONTROL, targetPosition=qr[n * nsub + k, i],
-                                                 targetVelocity=0.0, positionGain=1, velocityGain=1, force=1e9,
-                                                 physicsClientId=cl)
+                        self._position_target(uid, qr[n * nsub + k, i])
                     else:
                         tau_i = tau_hold[i]
                         if friction:  # explicit, at the velocity of this substep
@@ -403,9 +405,10 @@ class PybulletEngine:
                                 {"wall_time_s": time.perf_counter() - wall0, "step_s": h})
         raise EngineError(self.name, float(t[n]), what, partial=traj)
 
-    def _newton_euler(self, out, h):
+    def _newton_euler(self, out, h, fields, R0):
         """Motor revolute force F (base -> arm, world) and moment Mj (about the joint, with the
-        motor torque) per sample, from the bodies' motion over the step after t_n and the
+        motor torque) per sample, from the bodies' motion over the step after t_n (``fields`` and
+        rotations ``R0`` at t_n, as _trajectory converted them; out["raw1"] after it) and the
         point-to-point constraint forces of that step. pybullet's joint force sensors are wrong
         without a motor constraint (bulletphysics/bullet3#4451: a passive pendulum reads ~1.6x
         the reaction; here up to 177 N off in the free swing), so torque runs do not use them.
@@ -420,8 +423,7 @@ class PybulletEngine:
         """
         m, c, I = body_inertias(self.description)
         g = self.description.gravity_vector()
-        _, R0, _, _ = self._bodies(out["raw"])
-        com, joint, _, vc0, w0 = self._fields(out["raw"])
+        com, joint, _, vc0, w0 = fields
         _, _, _, vc1, w1 = self._fields(out["raw1"])
         # the difference of the centre-of-mass velocities over the step is its acceleration
         acc, alpha = (vc1 - vc0) / h, (w1 - w0) / h
@@ -445,7 +447,8 @@ class PybulletEngine:
         return F, Mj
 
     def _trajectory(self, scenario, t, out, diag):
-        pos, R, vel, omg = self._bodies(out["raw"])
+        fields = self._fields(out["raw"])
+        pos, R, vel, omg = self._bodies(fields)
         z = np.zeros_like(vel)
         bs = kinematics.BodyStates(pos, R, vel, omg, z, z)
         kin, pot = mechanics.energy(bs, self.description)
@@ -456,7 +459,7 @@ class PybulletEngine:
                      "solver_iterations": self.iterations, "solver_residual": self.residual})
         geo = self.description.geometry
         if "cforce" in out:
-            F, Mj = self._newton_euler(out, diag["step_s"])
+            F, Mj = self._newton_euler(out, diag["step_s"], fields, R)
             diag["reactions"] = "Newton-Euler on the bodies with the constraint forces"
         else:
             F = out["reaction"][:, :, :3]  # base -> arm, world (calibrated against the fast path)

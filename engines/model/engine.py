@@ -23,11 +23,15 @@ class EngineError(RuntimeError):
 
 def check_drift(engine: str, traj: Trajectory, geometry, limit: float) -> None:
     """Raise EngineError at the first sample whose joint closure gap (checks.closure_residual,
-    from the body poses alone) exceeds ``limit``; the trajectory up to there is kept."""
+    from the body poses alone) exceeds ``limit``; the trajectory up to there is kept. The
+    largest gap goes into the trajectory's diagnostics."""
     from .checks import closure_residual
 
     gap = closure_residual(traj, geometry)
-    if gap is None or not (gap > limit).any():
+    if gap is None:
+        return
+    traj.diagnostics["closure_residual_max_m"] = float(gap.max())  # reports read it from here
+    if not (gap > limit).any():
         return
     n = int(np.argmax(gap > limit))
     raise EngineError(engine, float(traj.t[n]), f"constraint drift past the bound {limit:g} m", float(gap[n]),
