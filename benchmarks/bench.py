@@ -154,6 +154,26 @@ def baselines_figure(base, out):
     return _save(fig, out, "baselines.png")
 
 
+def scaling_tables(sc) -> list:
+    L, K, N = sorted(sc["length"]), sorted(sc["params"]), sorted(sc["experiments"])
+    return [Table(["data s", "IDIM s", "output error s", "diagnosis s"],
+                  [[x, *[sc["length"][x][k] for k in ("idim", "output_error", "diagnosis")]] for x in L]),
+            Table(["parameters", "IDIM s", "output error s"], [[k, *sc["params"][k].values()] for k in K]),
+            Table(["experiments", "IDIM s", "output error s"], [[n, *sc["experiments"][n].values()] for n in N])]
+
+
+def workers_text(wk) -> str:
+    return (f"Campaign of {wk['tasks']} tasks ({wk['kind']}) on a warmed process pool: "
+            + ", ".join(f"{w} worker(s) {t:.1f} s" for w, t in wk["wall_s"].items()) + ".")
+
+
+def baselines_table(base) -> Table:
+    return Table(["method", "wall s", "engine runs", "x deltabench"],
+                 [[r["method"], r["wall_s"], r["nfev"], r["ratio"]] for r in base["rows"]],
+                 f"{base['window_s']:g} s of data on {base['engine']}, four masses; "
+                 "ratio = wall time / deltabench output error on the same data")
+
+
 def scaling_figure(sc, wk, out):
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
     L = sorted(sc["length"])
@@ -187,26 +207,13 @@ def run_bench(out, quick: bool = False) -> int:
     with prog.task("baselines (fast path, 1 s window)") as cb:
         base = baselines("fastpath", 1.0, 150 if quick else 300)
         cb(1.0)
-    figp = scaling_figure(sc, wk, out)
-    L = sorted(sc["length"])
-    K = sorted(sc["params"])
-    N = sorted(sc["experiments"])
-    rows = [[f"{L:g} s", *[sc["length"][L][k] for k in ("idim", "output_error", "diagnosis")]] for L in L]
     sections = [
         Section("Engines: wall time and real-time factor", [], [Table(
             ["engine", "simulated s", "kinematic wall s", "RTF", "PD wall s", "RTF"], erows)]),
-        Section("Estimation and diagnosis cost (fast path, four masses)", [
-            f"Campaign of {wk['tasks']} tasks ({wk['kind']}) on a warmed process pool: "
-            + ", ".join(f"{w} worker(s) {s:.1f} s" for w, s in wk["wall_s"].items()) + "."],
-            [Table(["data", "IDIM s", "output error s", "diagnosis s"], rows),
-             Table(["parameters", "IDIM s", "output error s"], [[k, *sc["params"][k].values()] for k in K]),
-             Table(["experiments", "IDIM s", "output error s"], [[n, *sc["experiments"][n].values()] for n in N])],
-            [figp]),
+        Section("Estimation and diagnosis cost (fast path, four masses)", [workers_text(wk)], scaling_tables(sc),
+                [scaling_figure(sc, wk, out)]),
         Section("Baselines", ["The same output-error problem solved the ways a user would otherwise "
-                              "write it; ratio = their wall time / ours on the same data."],
-                [Table(["method", "wall s", "engine runs", "x deltabench"],
-                       [[r["method"], r["wall_s"], r["nfev"], r["ratio"]] for r in base["rows"]])],
-                [baselines_figure(base, out)]),
+                              "write it."], [baselines_table(base)], [baselines_figure(base, out)]),
     ]
     write_report(out, "deltabench bench", sections, {"engines": eres, "scaling": sc, "workers": wk,
                                                       "baselines": base, "quick": quick})

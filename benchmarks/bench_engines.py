@@ -37,9 +37,9 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         eng = create(name, desc)
         build = time.perf_counter() - t0
+        eng.run(S.paper_scenario(0.01))  # warm-up (compiled kernels, caches), once per engine
+        eng.run(S.paper_pd_scenario(0.01))
         for sc in (S.paper_scenario(args.duration), S.paper_pd_scenario(args.duration)):
-            eng.run(S.paper_scenario(0.01))  # warm-up (compiled kernels, caches)
-            eng.run(S.paper_pd_scenario(0.01))
             t0 = time.perf_counter()
             tr = eng.run(sc)
             wall = time.perf_counter() - t0
