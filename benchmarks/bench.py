@@ -12,7 +12,7 @@ from pathlib import Path
 from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.model.scenario import paper_pd_scenario, paper_scenario
 from deltabench.engines.registry import create
-from deltabench.reports.plots import _save, plt
+from deltabench.reports.plots import save, plt
 from deltabench.reports.report import Section, Table, write_report
 
 
@@ -151,7 +151,7 @@ def baselines_figure(base, out):
     ax.invert_yaxis()
     ax.set(xlabel="wall s (log)", title=f"output error vs baselines: {base['window_s']:g} s of data on {base['engine']}")
     ax.grid(alpha=0.3, axis="x")
-    return _save(fig, out, "baselines.png")
+    return save(fig, out, "baselines.png")
 
 
 def scaling_tables(sc) -> list:
@@ -193,7 +193,7 @@ def scaling_figure(sc, wk, out):
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    return _save(fig, out, "bench_scaling.png")
+    return save(fig, out, "bench_scaling.png")
 
 
 def run_bench(out, quick: bool = False) -> int:

@@ -32,6 +32,9 @@ def task_key(task: dict) -> str:
     return hashlib.sha256(json.dumps(task, sort_keys=True).encode()).hexdigest()[:20]
 
 
+BASELINE_SEED_OFFSET = 10_000  # seed of a diagnosis task's clean baseline run
+
+
 def run_task(task: dict) -> dict:
     """One virtual experiment and its estimation or diagnosis; plain data in and out (so
     any executor can ship it)."""
@@ -51,7 +54,14 @@ def run_task(task: dict) -> dict:
     nominal = RobotDescription.paper()
     out = {"task": task, "key": task_key(task)}
     if task["method"] == "diagnose":
-        r = Diagnosis(description=nominal).fit([meas])
+        # the workflow a user runs: a baseline estimated on a clean run of the same robot
+        # (another seed), then the run with the hidden effects diagnosed against it
+        clean = hidden_effect_experiment([], engine=task["data_engine"], duration=task["duration"],
+                                         seed=task["seed"] + BASELINE_SEED_OFFSET, masses_differ=True)
+        cmeas, _ = clean.run()
+        cmeas.path = f"seed{task['seed'] + BASELINE_SEED_OFFSET} (clean baseline)"
+        baseline = make_estimator("idim", None, task["engine"], nominal).fit([cmeas]).model()
+        r = Diagnosis(description=baseline, rigid="held", nominal={"kind": "baseline", "source": cmeas.path}).fit([meas])
         out["found"] = [e["id"] for e in r["effects"]]
         out["parameters"] = {e["id"]: e["parameters"] for e in r["effects"]}
         out["gap"] = r["gap"]
@@ -242,7 +252,7 @@ def summarise(results) -> dict:
 
 
 def plot(record, out):
-    from deltabench.reports.plots import _save, plt
+    from deltabench.reports.plots import save, plt
 
     fig, ax = plt.subplots(figsize=(7, 3.6))
     k = 0
@@ -256,4 +266,4 @@ def plot(record, out):
     ax.axhline(0.95, color="k", ls="--", lw=1, label="nominal 95 %")
     ax.set(ylim=(0, 1.05), ylabel="fraction of runs inside the 95 % interval", title="calibration of the intervals")
     ax.legend(fontsize=7)
-    return _save(fig, out, "campaign_coverage.png")
+    return save(fig, out, "campaign_coverage.png")

@@ -179,55 +179,107 @@ def cmd_experiment(args) -> int:
     return 0
 
 
+def _names(text: str, verb: str, option: str) -> list[str]:
+    """Comma-separated parameter names, each known to the registry."""
+    from deltabench.engines.model import parameters as registry
+
+    names = [p.strip() for p in (text or "").split(",") if p.strip()]
+    try:
+        return registry.check_names(names, option)
+    except (KeyError, ValueError) as exc:
+        raise SystemExit(f"deltabench {verb}: {option}: {exc.args[0]}")
+
+
+def _prior(args, verb):
+    from deltabench.estimation.prior import PriorUncertainty
+
+    try:
+        return PriorUncertainty(args.prior_mass, args.prior_com, args.prior_inertia)
+    except ValueError as exc:
+        raise SystemExit(f"deltabench {verb}: {exc}")
+
+
+def _add_prior_options(p) -> None:
+    from deltabench.estimation.prior import PriorUncertainty
+
+    d = PriorUncertainty()
+    p.add_argument("--prior-mass", type=float, default=d.mass,
+                   help=f"one-sigma uncertainty of the prior's masses, relative (default {d.mass:g})")
+    p.add_argument("--prior-com", type=float, default=d.com,
+                   help=f"one-sigma uncertainty of the prior's centres of mass, fraction of the body's length "
+                        f"(default {d.com:g})")
+    p.add_argument("--prior-inertia", type=float, default=d.inertia,
+                   help=f"one-sigma uncertainty of the prior's inertias, relative (default {d.inertia:g})")
+
+
 def cmd_estimate(args) -> int:
-    from deltabench.estimation.estimate import EstimationError
+    from deltabench.engines.model import parameters as registry
     from deltabench.estimation.measurement import MeasurementError, load_many
     from deltabench.estimation.workflow import METHODS, estimate
+    from deltabench.reports.estimation_report import write_estimate
 
     from .progress import Progress
 
     engine = _engine_name(args.engine, "estimate")
     if args.method not in METHODS:
         raise SystemExit(f"deltabench estimate: unknown method {args.method!r}; available: {', '.join(METHODS)}")
-    params = [p.strip() for p in args.params.split(",") if p.strip()]
+    params = _names(args.params, "estimate", "--params") or None
+    derive = _names(args.derive, "estimate", "--derive")
     desc = _description(args)
-    try:
-        from deltabench.engines.model.description import ParameterView
+    if params:
+        try:
+            from deltabench.engines.model.description import ParameterView
 
-        ParameterView(params).get(desc)
-    except KeyError as exc:
-        raise SystemExit(f"deltabench estimate: --params: {exc}")
+            ParameterView(params).get(desc)
+        except KeyError as exc:
+            raise SystemExit(f"deltabench estimate: --params: {exc.args[0]}")
     try:
         meas = load_many(args.files)
     except MeasurementError as exc:
         raise SystemExit(f"deltabench estimate: {exc}")
     out = _out_dir(args.out)
     prog = Progress()
-    try:
-        with prog.task(f"{args.method} on {engine}") as cb:
-            rec = estimate(meas, engine, args.method, params, desc, out, progress=cb)
-    except EstimationError as exc:
-        print(f"deltabench estimate: {exc}; what it reached is in {out / 'estimate.json'}", file=sys.stderr)
+    options = {"prior": _prior(args, "estimate"), "derive": derive}
+    if args.method == "output_error":
+        options["start"] = args.start
+    with prog.task(f"{args.method} on {engine}" + (" (base parameters)" if params is None else "")) as cb:
+        est, failure = estimate(meas, engine, args.method, params, desc, progress=cb, **options)
+    rec = est.to_json()
+    write_estimate(rec, est.model(), out)
+    if failure is not None:
+        print(f"deltabench estimate: {failure}; what it reached is in {out / 'estimate.json'}", file=sys.stderr)
         return 2
+    if rec.get("mode") == "base_parameters":
+        bp = rec["base_parameters"]
+        prog.note(f"{bp['count']} base parameters (combinations the data determine):")
+        for it in bp["items"]:
+            std = "not identifiable" if it["std"] is None else f"+- {it['std']:.3g}"
+            prog.note(f"  {it['name'][:52]:52s} {it['initial']:10.5g} -> {it['value']:10.5g} {std} {it['unit']}")
+        prog.note("derived (data and prior together):")
     for n, r in rec["parameters"].items():
         std = "not identifiable" if r["std"] is None else f"+- {r['std']:.3g}"
-        prog.note(f"{n:12s} {r['initial']:10.5g} -> {r['value']:10.5g} {std} {r['unit']}  ({r['verdict']})")
+        prog.note(f"  {n:12s} {r['initial']:10.5g} -> {r['value']:10.5g} {std} {r['unit']}  ({r['verdict']})")
+    for note in rec.get("notes", []):
+        prog.note(f"note: {note}")
     prog.note(f"fit {rec['fit']['initial']:.4g} -> {rec['fit']['final']:.4g} ({rec['fit']['metric']}); "
               f"{rec['wall_time_s']:.2f} s")
     print(out / "estimate.json")
+    print(out / "model.json")
     return 0
 
 
 def cmd_validate(args) -> int:
     from deltabench.estimation.measurement import MeasurementError
     from deltabench.estimation.workflow import validate
+    from deltabench.reports.estimation_report import write_validation
 
     engine = _engine_name(args.engine, "validate")
     out = _out_dir(args.out)
     try:
-        rec = validate(args.model, args.files, engine, out)
+        rec = validate(args.model, args.files, engine)
     except (MeasurementError, ValueError) as exc:
         raise SystemExit(f"deltabench validate: {exc}")
+    write_validation(rec, out)
     for f in rec["files"]:
         lp = (f"; low-passed {f['rms_torque_residual_lowpass_initial_Nm']:.4g} -> "
               f"{f['rms_torque_residual_lowpass_Nm']:.4g} N m; angles {f['rms_angle_residual_initial_rad']:.3g} -> "
@@ -238,11 +290,31 @@ def cmd_validate(args) -> int:
     return 0
 
 
+def _nominal(args, verb):
+    """The nominal model of a diagnosis: the baseline's estimated model (rigid body held), a
+    mass-properties file or the CAD (rigid-body base parameters re-identified)."""
+    from deltabench.estimation.estimate import model_from_json
+    from deltabench.estimation.workflow import read_estimate
+
+    if args.baseline:
+        if args.mass_properties:
+            raise SystemExit(f"deltabench {verb}: give --baseline or --mass-properties, not both")
+        try:
+            rec = read_estimate(args.baseline)
+            desc = model_from_json(rec, args.baseline)
+        except ValueError as exc:
+            raise SystemExit(f"deltabench {verb}: --baseline: {exc}")
+        return desc, "held", {"kind": "baseline", "source": str(args.baseline)}
+    desc = _description(args)
+    return desc, "base", {"kind": "file" if args.mass_properties else "cad", "source": desc.source or desc.name}
+
+
 def cmd_diagnose(args) -> int:
     from deltabench.engines.model.effects import EFFECTS
     from deltabench.engines.registry import create
     from deltabench.estimation.diagnosis import diagnose
     from deltabench.estimation.measurement import MeasurementError, load_many
+    from deltabench.reports.diagnosis_plots import write_diagnosis
 
     from .progress import Progress
 
@@ -251,18 +323,28 @@ def cmd_diagnose(args) -> int:
     bad = [c for c in cands if c not in EFFECTS]
     if bad:
         raise SystemExit(f"deltabench diagnose: unknown effect(s) {bad}; known: {', '.join(EFFECTS)}")
-    params = [p.strip() for p in args.params.split(",") if p.strip()]
-    desc = _description(args)
+    desc, rigid, nominal = _nominal(args, "diagnose")
     try:
         meas = load_many(args.files)
     except MeasurementError as exc:
         raise SystemExit(f"deltabench diagnose: {exc}")
     out = _out_dir(args.out)
     prog = Progress()
-    verify = None if engine == "fastpath" else create(engine, desc)
+    from deltabench.engines.model.engine import InverseDynamics
+
+    verify = create(engine, desc)
+    if isinstance(verify, InverseDynamics):
+        verify = None  # the search already ran on the regressor's physics: nothing new to verify
     with prog.task("diagnosis") as cb:
-        res = diagnose(meas, desc, out, progress=cb, verify_engine=verify, base_names=params, candidates=cands)
+        res = diagnose(meas, desc, progress=cb, verify_engine=verify, candidates=cands, rigid=rigid, nominal=nominal,
+                       prior=_prior(args, "diagnose"))
+    write_diagnosis(res, out)
     g = res["gap"]
+    prog.note(f"nominal: {nominal['kind']} ({nominal['source']}); rigid-body parameters "
+              + ("held" if rigid == "held" else "re-identified"))
+    for c in res["rigid_body_changes"]:
+        prog.note(f"rigid-body change: {c['name']} {c['nominal']:.4g} -> {c['value']:.4g} +- {c['std']:.2g} {c['unit']}"
+                  + (f" (could also be: {', '.join(c['could_also_be'])})" if c["could_also_be"] else ""))
     for e in res["effects"]:
         prog.note(f"found {e['id']} on joints {e['joints'] or '-'}: " +
                   ", ".join(f"{n} = {v:.4g} {e['units'][n]}" for n, v in e["parameters"].items()))
@@ -427,9 +509,17 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("files", nargs="+", help="measurement CSV files")
     e.add_argument("--engine", default="fastpath", help="engine (default fastpath)")
     e.add_argument("--method", default="idim", help="idim or output_error (default idim)")
-    e.add_argument("--params", default="m_arm,m_forearm,m_rod,m_platform",
-                   help="comma-separated parameter names (default the four masses)")
-    e.add_argument("--mass-properties", default=None, help="initial description (default built-in)")
+    e.add_argument("--params", default="",
+                   help="comma-separated parameter names to fit with everything else held at the prior "
+                        "(e.g. m_arm,m_forearm,m_rod,m_platform; their std then includes what the held "
+                        "parameters' prior uncertainty can move them by); default: the base parameters")
+    e.add_argument("--derive", default="m_arm,m_forearm,m_rod,m_platform",
+                   help="parameters reported from the base parameters and the prior (default the four masses)")
+    _add_prior_options(e)
+    e.add_argument("--start", choices=["idim", "prior"], default="idim",
+                   help="output error: start from the IDIM estimate (default) or from the prior")
+    e.add_argument("--mass-properties", default=None,
+                   help="prior description (default built-in CAD); a model.json of an earlier estimate works too")
     e.add_argument("--out", default="estimate-out", help="output folder (default estimate-out)")
     e.set_defaults(func=cmd_estimate)
 
@@ -448,12 +538,15 @@ def build_parser() -> argparse.ArgumentParser:
                                    "significant; writes diagnosis.json, figures and a report to --out.")
     d.add_argument("files", nargs="+", help="measurement CSV files")
     d.add_argument("--engine", default="fastpath",
-                   help="engine on which the final model is verified (the search runs on the fast path)")
-    d.add_argument("--params", default="m_arm,m_forearm,m_rod",
-                   help="base parameters estimated with the effects (default the arm, forearm and rod "
-                        "masses; the platform's mass is held, a payload then shows as payload_mass)")
+                   help="engine on which the final model is verified (the search runs on the regressor)")
+    d.add_argument("--baseline", default=None, metavar="ESTIMATE_JSON",
+                   help="an estimate.json of this robot (deltabench estimate on a clean run): its rigid-body "
+                        "parameters are held, so a payload, rotor inertia ... are named as effects with their size")
     d.add_argument("--candidates", default=None, help="comma-separated effect ids (default the whole library)")
-    d.add_argument("--mass-properties", default=None, help="nominal description (default built-in)")
+    d.add_argument("--mass-properties", default=None,
+                   help="nominal description (default the built-in CAD); its rigid-body base parameters are "
+                        "re-identified first and their moves reported as rigid_body_changes")
+    _add_prior_options(d)
     d.add_argument("--out", default="diagnose-out", help="output folder (default diagnose-out)")
     d.set_defaults(func=cmd_diagnose)
 

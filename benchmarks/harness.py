@@ -37,6 +37,7 @@ def compare(ref, other) -> dict:
             continue
         d = np.abs(np.asarray(b[:n]) - np.asarray(a[:n])).reshape(n, -1)
         per = d.max(axis=1)
-        out[name] = {"max": float(per.max()), "rms": float(np.sqrt(np.mean(per**2)))}
+        out[name] = {"max": float(per.max()), "rms": float(np.sqrt(np.mean(per**2))),
+                     "scale": float(np.abs(np.asarray(a[:n])).max())}  # relative errors are max / scale
     out["samples"] = int(n)
     return out

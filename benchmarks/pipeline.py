@@ -206,40 +206,119 @@ def _stage_estimation(ctx):
     return sec, res
 
 
+def _stage_identifiability(ctx):
+    """A robot whose CAD is off: base parameters against the truth's, derived masses with
+    their data and prior parts, and the four-mass fit that hides the assumption."""
+    from deltabench.estimation import table3
+    from deltabench.estimation.virtual import MISMATCH_COM
+    from deltabench.reports import estimation_plots
+
+    mode = "quick" if ctx["quick"] else "full"
+    engine = "reference" if "reference" in ctx["engines"] else "fastpath"
+    dur = table3.MISMATCH_PLAN[mode]["data_s"]
+    with ctx["progress"].task(f"mismatched-prior data on {engine} ({dur:g} s)") as cb:
+        res = table3.mismatched_prior(dur, ctx["seed"], engine, task=ctx["progress"].task)
+        cb(1.0)
+    out = ctx["out"] / "identifiability"
+    out.mkdir(parents=True, exist_ok=True)
+    beta_true = res["truth"]["base_parameters"]
+    runs = [r for r in res["runs"] if r.get("estimate")]
+    base_runs = [r for r in runs if r["estimate"].get("mode") == "base_parameters"]
+    head = ["base parameter", "truth"] + [f"{r['method']}" for r in base_runs]
+    rows, worst = [], 0.0
+    for k, bt in enumerate(beta_true):
+        row = [base_runs[0]["estimate"]["base_parameters"]["items"][k]["name"] if base_runs else k, bt]
+        for r in base_runs:
+            it = r["estimate"]["base_parameters"]["items"][k]
+            z = (it["value"] - bt) / it["std"] if it["std"] else None
+            worst = max(worst, abs(z or 0.0))
+            row.append(f"{it['value']:.5g} +- {it['std']:.2g} ({z:+.2f} sigma)" if z is not None else f"{it['value']:.5g}")
+        rows.append(row)
+    mrows = []
+    for n, t in res["truth"]["masses"].items():
+        row = [n, t]
+        for r in runs:
+            p = r["estimate"]["parameters"][n]
+            row.append(f"{p['value']:.4g} +- {p['std']:.2g} ({(p['value'] - t) / p['std']:+.1f} sigma; data alone "
+                       f"+- {p['std_data']:.2g})")
+        mrows.append(row)
+    figs = []
+    for r in base_runs:
+        sub = out / r["method"]
+        sub.mkdir(exist_ok=True)
+        figs += [f for f in estimation_plots.estimate_figures(r["estimate"], sub) if f.name.startswith("derived")]
+    sec = Section("Identifiability: a robot whose CAD is off", [
+        f"Virtual data from the {engine} engine ({dur:g} s, PD drive, quantised encoder, torque noise, seed "
+        f"{res['seed']}) of a robot with Table 3's masses, every centre of mass moved by {100 * MISMATCH_COM:.0f} % "
+        "of its body's length and inertias 30 % off; every fit starts from the CAD and runs on the fast path.",
+        f"Base parameters (what the torques depend on): the largest deviation from the truth's is {worst:.2f} sigma.",
+        "Masses: derived values carry the prior's part of the uncertainty; the four-mass fit with the CAD's "
+        "centres of mass and inertias held shows the data-only std a user used to get, beside the honest one."],
+        [Table(head, rows, "base parameters: estimate +- one sigma (deviation from the truth's)"),
+         Table(["mass", "truth"] + [f"{r['method']} ({'base' if r['estimate'].get('mode') == 'base_parameters' else 'four masses'})"
+                                    for r in runs], mrows, "masses: estimate +- std (data and prior)")], figs,
+        status="ok" if worst <= 3.0 and len(base_runs) == sum(1 for r in res["runs"] if r.get("mode") == "base_parameters")
+        else "failed")
+    res["worst_base_sigma"] = worst
+    return sec, res
+
+
 def _stage_diagnosis(ctx):
     from deltabench.engines.model.effects import Effect
+    from deltabench.engines.model.scenario import FourierMotion
     from deltabench.estimation.diagnosis import diagnose
+    from deltabench.estimation.idim import IDIM
     from deltabench.estimation.virtual import VirtualExperiment
     from deltabench.reports import diagnosis_plots
-
-    from deltabench.engines.model.scenario import FourierMotion
 
     # hidden from the workflow: viscous friction on all joints and a payload
     hidden = (Effect("viscous_friction", {"b1": 2.0, "b2": 2.2, "b3": 1.8}), Effect("payload_mass", {"m_payload": 0.3}))
     nominal = RobotDescription.paper()
-    truth = nominal.with_params(m_arm=3.19, m_forearm=1.36, m_rod=0.3).with_effects(*hidden)
+    robot = nominal.with_params(m_arm=3.19, m_forearm=1.36, m_rod=0.3)
     engine = "reference" if "reference" in ctx["engines"] else "fastpath"
     dur = 1.0 if ctx["quick"] else 2.0
-    exp = VirtualExperiment(truth, motion=FourierMotion.random(ctx["seed"] + 11, amplitude=0.15, harmonics=4),
-                            duration=dur, engine=engine, seed=ctx["seed"], name="hidden_effects")
     out = ctx["out"] / "diagnosis"
-    with ctx["progress"].task(f"virtual data with hidden effects on {engine} ({dur:g} s)") as cb:
-        files = exp.write(out, progress=cb)
-    with ctx["progress"].task("diagnosis") as cb:
-        res = diagnose([files["measurement"]], nominal, out, progress=cb)
-    figs = diagnosis_plots.figures(res, out)
-    sec = diagnosis_plots.section(res, figs, "Diagnosis: a hidden effect found and fixed")
-    found = {e["id"] for e in res["effects"]}
-    want = {e.id for e in hidden}
-    sec.text.insert(0, f"Virtual data from the {engine} engine ({dur:g} s, PD drive, quantised encoder, torque "
-                    "noise) with hidden viscous friction (2.0, 2.2, 1.8 N m s/rad) and a 0.3 kg payload, "
-                    "diagnosed on the fast path without being told. "
-                    + ("Both named." if want <= found else f"MISSED: {sorted(want - found)}.")
-                    + (f" Also named: {sorted(found - want)}." if found - want else ""))
-    if not want <= found:
-        sec.status = "failed"
-    res["hidden"] = [e.to_dict() for e in hidden]
-    return sec, res
+
+    def experiment(truth, seed, name):
+        exp = VirtualExperiment(truth, motion=FourierMotion.random(seed + 11, amplitude=0.15, harmonics=4),
+                                duration=dur, engine=engine, seed=seed, name=name)
+        with ctx["progress"].task(f"virtual data '{name}' on {engine} ({dur:g} s)") as cb:
+            return exp.write(out, progress=cb)["measurement"]
+
+    hidden_meas = experiment(robot.with_effects(*hidden), ctx["seed"], "hidden_effects")
+    clean_meas = experiment(robot, ctx["seed"] + 1, "clean_baseline_run")
+    with ctx["progress"].task("diagnosis against the nominal description") as cb:
+        cad = diagnose([hidden_meas], nominal, progress=cb, nominal={"kind": "file", "source": nominal.source})
+    baseline = IDIM(description=nominal).fit([clean_meas])
+    with ctx["progress"].task("diagnosis against a baseline estimated on a clean run") as cb:
+        base = diagnose([hidden_meas], baseline.model(), progress=cb, rigid="held",
+                        nominal={"kind": "baseline", "source": clean_meas.path})
+    secs = []
+    for res, sub, title in ((cad, "against_nominal", "Diagnosis against the nominal description"),
+                            (base, "against_baseline", "Diagnosis against a baseline of this robot")):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+        secs.append(diagnosis_plots.section(res, diagnosis_plots.figures(res, out / sub), title))
+    found_cad = {e["id"] for e in cad["effects"]}
+    found_base = {e["id"] for e in base["effects"]}
+    platform_change = [c for c in cad["rigid_body_changes"] if "payload_mass" in c["could_also_be"]]
+    ok_cad = found_cad == {"viscous_friction"} and bool(platform_change)
+    ok_base = found_base == {e.id for e in hidden}
+    text = [f"Virtual data from the {engine} engine ({dur:g} s, PD drive, quantised encoder, torque noise) of a robot "
+            "with the paper's estimated masses, hidden viscous friction (2.0, 2.2, 1.8 N m s/rad) and a 0.3 kg payload.",
+            "Against the nominal description (Table 2) the rigid-body base parameters are re-identified first: the "
+            "friction is named as an effect; the payload cannot be told from the platform-end mass, so it shows as that "
+            "rigid-body change with payload_mass in 'could also be' "
+            + ("(as found)." if ok_cad else f"(FOUND: effects {sorted(found_cad)}, payload-like change "
+                                            f"{'yes' if platform_change else 'no'})."),
+            "Against a baseline estimated (IDIM, base parameters) on a clean run of the same robot, the rigid body is "
+            "held and both are named with their size " + ("(as found)." if ok_base else f"(FOUND: {sorted(found_base)})."),
+            ]
+    sec = Section("Diagnosis: hidden effects, against the nominal model and against a baseline", text,
+                  [t for s_ in secs for t in s_.tables], [f for s_ in secs for f in s_.figures],
+                  status="ok" if ok_cad and ok_base else "failed")
+    sec.text += [f"{s_.title}: {p}" for s_ in secs for p in s_.text[:3]]
+    return sec, {"against_nominal": cad, "against_baseline": base, "hidden": [e.to_dict() for e in hidden],
+                 "wall_time_s": cad["wall_time_s"] + base["wall_time_s"]}
 
 
 def _stage_campaign(ctx):
@@ -343,6 +422,64 @@ def _timing_section(results) -> Section:
                    [Table(["step", "engine", "wall s", "real-time factor"], rows)])
 
 
+def _pct(x) -> str:
+    return f"{100 * x:.3g} %"
+
+
+def _headline(key: str, res: dict) -> str:
+    """One line of figures per stage, read from its results (relative differences in %)."""
+    if "error" in res:
+        return res["error"][:160]
+    if key == "cad":
+        return "committed files match a fresh regeneration" if not res["check_problems"] else \
+            f"{len(res['check_problems'])} mismatches"
+    if key == "model":
+        return f"home angle {res['home_angle_deg']:.6f} deg; IK -> FK round trip {res['ik_fk_roundtrip_max_m']:.1e} m"
+    if key == "statics":
+        worst = max(abs(t - v) / abs(v) for d in res.values() for eng, tau in d.items() if eng != "virtual_work_Nm"
+                    for t, v in zip(tau, d["virtual_work_Nm"]))
+        return f"holding torque against virtual work: largest difference {_pct(worst)}"
+    if key in ("paper", "paper_pd", "free_swing"):
+        parts = []
+        for eng, e in res["engines"].items():
+            c = next((v for k, v in e.items() if k.startswith("vs_")), None)
+            if c:
+                t = c.get("motor_torque_Nm", {})
+                parts.append(f"{eng} torque {t.get('max', 0):.2g} N m ({_pct(t.get('max', 0) / max(t.get('scale', 1e-300), 1e-300))})"
+                             if "scale" in t else f"{eng} torque {t.get('max', 0):.2g} N m")
+        return "largest difference to the first engine: " + ", ".join(parts)
+    if key == "estimation":
+        worst = 0.0
+        for r in res["runs"]:
+            est = r.get("estimate")
+            if est:
+                worst = max(worst, max(abs(est["parameters"][n]["value"] - t) / t for n, t in res["truth"].items()))
+        return f"Table 3 masses on every engine and method within {_pct(worst)} of the truth"
+    if key == "identifiability":
+        return (f"CAD off by 16 % (centres of mass) and 30 % (inertias): base parameters within "
+                f"{res['worst_base_sigma']:.2f} sigma of the truth's")
+    if key == "diagnosis":
+        a = sorted(e["id"] for e in res["against_nominal"]["effects"])
+        b = sorted(e["id"] for e in res["against_baseline"]["effects"])
+        g = res["against_baseline"]["gap"]
+        return (f"against the nominal: effects {a}, rigid-body changes {len(res['against_nominal']['rigid_body_changes'])}; "
+                f"against a baseline: {b}, gap {g['before']:.3g} -> {g['after']:.3g} N m (floor {g['noise_floor']:.3g})")
+    if key == "campaign":
+        return (f"{res['tasks']} tasks, {res['from_cache']} from the cache after the interruption; rerun identical: "
+                f"{res['rerun_identical']}")
+    if key == "performance":
+        rows = [r for r in res.get("baselines", {}).get("rows", []) if r.get("ratio") and r["ratio"] != 1.0]
+        return "baselines on the same data: " + "; ".join(f"{r['method']} {r['ratio']:.2g} x ours" for r in rows)
+    return ""
+
+
+def _summary(stages, sections, results) -> Section:
+    rows = [[sec.title, sec.status, _headline(key, results.get(key, {}))] for (key, _), sec in zip(stages, sections)]
+    n_bad = sum(r[1] != "ok" for r in rows)
+    return Section("Summary", [f"{len(rows) - n_bad} of {len(rows)} stages ok; each stage's figures below."],
+                   [Table(["stage", "verdict", "headline"], rows)])
+
+
 DEFAULT_ENGINES = ("reference", "fastpath", "exudyn", "pybullet")
 
 
@@ -380,6 +517,7 @@ def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINE
             "Zero-torque free swing from home (0.3 s)", free_swing(0.3), ctx,
             ["No drive torque: total mechanical energy must stay constant."])),
         ("estimation", lambda: _stage_estimation(ctx)),
+        ("identifiability", lambda: _stage_identifiability(ctx)),
         ("diagnosis", lambda: _stage_diagnosis(ctx)),
         ("campaign", lambda: _stage_campaign(ctx)),
     ]
@@ -397,7 +535,9 @@ def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINE
             res = {"error": f"{type(exc).__name__}: {exc}"}
         sections.append(sec)
         results[key] = res
+    summary = _summary(stages, sections, results)
     sections.append(_timing_section(results))
+    sections.insert(0, summary)
     for title, issue in PENDING:
         sections.append(Section(title, [f"Arrives with issue #{issue}."], status="pending"))
     results["wall_time_s"] = time.perf_counter() - t_start

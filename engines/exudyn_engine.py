@@ -215,6 +215,11 @@ class ExudynEngine:
         for i in range(3):
             self._tau_sym[i].SetValue(float(tau[i]))
 
+    def refined(self, factor: int = 2) -> "ExudynEngine":
+        """The same engine and description at step / factor (Richardson extrapolation)."""
+        return ExudynEngine(self.description, step=self.step / factor, newton_tolerance=self.newton_tolerance,
+                            spectral_radius=self.spectral_radius, joint_set=self.joint_set)
+
     def set_description(self, description: RobotDescription) -> None:
         require_same_geometry(self.name, self.description, description)
         if not np.allclose(description.gravity_vector(), self.description.gravity_vector()):

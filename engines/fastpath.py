@@ -15,8 +15,8 @@ from scipy.integrate import solve_ivp
 
 from .model import kernels, kinematics, mechanics
 from .model.description import RobotDescription
-from .model.effects import joint_torque
-from .model.engine import EngineError, require_same_geometry
+from .model.effects import friction
+from .model.engine import DynamicParameters, EngineError, require_same_geometry
 from .model.kinematics import KinematicsError
 from .model.scenario import PD, DriveSampler, Kinematic, Scenario, TorqueTable, ZeroTorque
 from .model.trajectory import Trajectory
@@ -46,9 +46,24 @@ class FastPath:
     def set_description(self, description: RobotDescription) -> None:
         require_same_geometry(self.name, self.description, description)
         self.description = description
-        self._pi = description.standard_parameters()
-        self._g = description.gravity_vector()
-        self._joint = description.joint_effects()
+        self._set(DynamicParameters.of(description))
+        self._bare = False
+
+    def set_parameters(self, parameters: DynamicParameters) -> None:
+        """Standard parameters that need not be physical (a base-parameter realisation): the
+        reduced dynamics depend on the base parameters only. Runs and inverse dynamics use
+        them until the next set_description; effects of the description other than the
+        joint array and gravity (none of the reduced dynamics) are unchanged."""
+        self._set(parameters)
+        self._bare = True  # energy and base wrench need bodies: runs leave them out
+
+    def _set(self, dp: DynamicParameters) -> None:
+        pi = np.ascontiguousarray(dp.pi, dtype=float)
+        if pi.shape != (kernels.N_KIND * kernels.PARAMS_PER_KIND,) or not np.isfinite(pi).all():
+            raise ValueError(f"fastpath: standard parameters must be 40 finite values, got shape {pi.shape}")
+        self._pi = pi
+        self._g = np.asarray(dp.gravity, float)
+        self._joint = np.asarray(dp.joint, float)
 
     # -- inverse dynamics ------------------------------------------------------------------
     def _check(self, status, q, t, what):
@@ -74,7 +89,8 @@ class FastPath:
     def inverse_dynamics(self, q, qd, qdd, t=None) -> np.ndarray:
         """Drive torques (T, 3) that produce the motion, joint effects included."""
         tau = self.generalized_forces(q, qd, qdd, t, reactions=False)
-        return tau + joint_torque(self.description.effects, np.atleast_2d(qd), np.atleast_2d(qdd))
+        qd, qdd = np.atleast_2d(qd), np.atleast_2d(qdd)
+        return tau + self._joint[0:3] * qdd + friction(self._joint, qd)
 
     def regressor(self, q, qd, qdd, t=None, reactions: bool = False) -> np.ndarray:
         """Y (T, 3 [+9], 40) with generalised forces = Y @ standard_parameters()."""
@@ -151,16 +167,21 @@ class FastPath:
                               kinematics.STATUS_TEXT.get(int(status), "failed"))
         return t, q, qd, tau
 
-    def simulate_drive_batch(self, scenario: Scenario, descriptions) -> tuple:
-        """(t, q (K, N, 3), tau (K, N, 3)) for K descriptions of this geometry, in parallel
-        threads: the columns of a finite-difference Jacobian in one call."""
+    def simulate_drive_batch(self, scenario: Scenario, parameter_sets) -> tuple:
+        """(t, q (K, N, 3), tau (K, N, 3)) for K parameter sets (DynamicParameters, or
+        descriptions of this geometry) in parallel threads: the columns of a
+        finite-difference Jacobian in one call."""
         if isinstance(scenario.drive, Kinematic) or self.integrator != "rk4":
             raise ValueError("fastpath: batched runs need a sampled drive and the rk4 integrator")
-        for d in descriptions:
-            require_same_geometry(self.name, self.description, d)
-        G = np.array([d.gravity_vector() for d in descriptions])
-        PI = np.array([d.standard_parameters() for d in descriptions])
-        JO = np.array([d.joint_effects() for d in descriptions])
+        sets = []
+        for d in parameter_sets:
+            if isinstance(d, RobotDescription):
+                require_same_geometry(self.name, self.description, d)
+                d = DynamicParameters.of(d)
+            sets.append(d)
+        G = np.array([d.gravity for d in sets], float)
+        PI = np.array([d.pi for d in sets], float)
+        JO = np.array([d.joint for d in sets], float)
         t, head, ext = self._drive_args(scenario)
         q, tau, st, nd = kernels.pd_forward_batch(*head, G, PI, JO, ext)
         bad = np.flatnonzero(st)
@@ -217,9 +238,9 @@ class FastPath:
 
     def _trajectory(self, scenario, t, q, qd, qdd, diag) -> Trajectory:
         gf = self.generalized_forces(q, qd, qdd, t)
-        tau = gf[:, :3] + joint_torque(self.description.effects, qd, qdd)
+        tau = gf[:, :3] + self._joint[0:3] * qdd + friction(self._joint, qd)
         bs = kinematics.body_states(q, qd, qdd, self.description.geometry, t)
-        kin, pot = mechanics.energy(bs, self.description)
+        kin, pot = mechanics.energy(bs, self.description) if not self._bare else (None, None)
         diag["constraint_residual_max"] = 0.0  # closed-form kinematics: closure holds exactly
         return Trajectory(
             engine=self.name, scenario=scenario.describe(), t=t, q=q, qd=qd, qdd=qdd, tau=tau,
@@ -227,5 +248,5 @@ class FastPath:
             body_position=bs.position, body_rotation=bs.rotation, body_velocity=bs.velocity,
             body_angular_velocity=bs.angular_velocity,
             motor_force=gf[:, 3:].reshape(-1, 3, 3),
-            base_wrench=mechanics.base_wrench(bs, self.description),
-            energy=kin + pot, diagnostics=diag)
+            base_wrench=None if self._bare else mechanics.base_wrench(bs, self.description),
+            energy=None if self._bare else kin + pot, diagnostics=diag)

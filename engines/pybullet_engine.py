@@ -264,6 +264,11 @@ class PybulletEngine:
             pb.stepSimulation(physicsClientId=cl)
         self._state0 = pb.saveState(physicsClientId=cl)
 
+    def refined(self, factor: int = 2) -> "PybulletEngine":
+        """The same engine and description at step / factor (Richardson extrapolation)."""
+        return PybulletEngine(self.description, step=self.step / factor, iterations=self.iterations,
+                              inner_iterations=self.inner_iterations, residual=self.residual, erp=self.erp)
+
     def set_description(self, description: RobotDescription) -> None:
         """pybullet's restoreState does not restore masses and changeDynamics(mass=) keeps the
         old inertia (engine-notes.md): the model is rebuilt on this engine's own connection

@@ -3,61 +3,60 @@ add it, show the gap shrink.
 
 Model: inverse dynamics along the filtered measured motion (the IDIM processing of
 estimation/idim.py: parallel low-pass, half-sample shift of a held torque, decimation to the
-filter's Nyquist rate), with the base parameters (default: the four masses) and any effects
-of the library, each through its hook:
-    joint     viscous_friction, coulomb_friction, rotor_inertia  -> the fast path's joint terms
-    inertial  payload_mass                                         -> the platform's inertia
-    gravity   gravity_tilt                                         -> the gravity vector
+filter's Nyquist rate), from the engine-agnostic regressor, plus effects of the library,
+each through its hook:
+    joint     viscous_friction, coulomb_friction, rotor_inertia
+    inertial  payload_mass (a point mass at the platform centre)
+    gravity   gravity_tilt
     sensor    encoder_offset (true angle = reading - dq), torque_gain (applied = k x logged),
               time_delay (logged torque = applied torque d earlier)
-Fits are nonlinear least squares (scipy) weighted per motor by the residual noise.
 
-Loop: score every candidate not yet in the model by refitting with it; its evidence is a
-Wald test with the autocorrelation-robust (HAC) covariance of uncertainty.analyse, valid
-with coloured residuals, plus the change of BIC. The best candidate is added when both are
-decisive (p below ``alpha`` / number of candidates, BIC lower by ``min_dbic``); per-joint
-effects keep the subset of joints with the lowest BIC. Repeat until no candidate is
-significant or the gap reaches the noise floor. The noise floor is the residual that
-remains with the whole library free at once (what no effect can explain). Two candidates
-whose fits the BIC cannot tell apart are reported together as not separable.
+Two nominal models (spec/measurement-format.md, "nominal"):
+* a description (the CAD, or a mass-properties file): the identifiable rigid-body base
+  parameters are re-identified first, and their moves are reported as
+  ``rigid_body_changes``; an effect the data cannot tell apart from them -- a payload from
+  the platform-end mass, a rotor inertia on all three joints from the arm's inertia about
+  its axis, a torque gain on all three from a common scale -- is named in their
+  ``could_also_be``, never in ``effects``;
+* a baseline (a model estimated earlier on this robot): its rigid-body parameters are
+  held, so the same discrepancies are named as effects with their size.
+
+Separability is the rank test of uncertainty.analyse on the fit's own design: an effect (on
+a set of joints) is a candidate only when its linearised torque columns add rank to the
+rigid-body columns at the tolerance RCOND.
+
+Fits are nonlinear least squares (scipy) weighted per motor by the residual noise. Loop:
+score every candidate not yet in the model by refitting with it; its evidence is a Wald test
+with the autocorrelation-robust (HAC) covariance of uncertainty.analyse, plus the change of
+BIC. The best candidate is added when both are decisive (p below ``alpha`` / number of
+candidates, BIC lower by ``min_dbic``); per-joint effects keep the separable subset of
+joints with the lowest BIC. Repeat until no candidate is significant or the gap reaches the
+noise floor (the residual with the whole library free at once). Two candidates whose fits
+the BIC cannot tell apart are reported together as not separable.
 """
 
 from __future__ import annotations
 
+import itertools
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import optimize, signal, stats
 
-from deltabench.engines.fastpath import FastPath
-from deltabench.engines.model.description import ParameterView, RobotDescription
-from deltabench.engines.model.effects import EFFECTS, Effect
+from deltabench.engines.model import parameters as registry
+from deltabench.engines.model import regressor
+from deltabench.engines.model.description import RobotDescription
+from deltabench.engines.model.effects import EFFECTS, Effect, gravity_with
 
+from .base_model import BaseParameterModel
 from .idim import DEFAULT_CUTOFF_HZ, Prepared, engine_torques, torque_timing
 from .measurement import Measurement
-from .uncertainty import analyse
-from .virtual import MASSES
+from .uncertainty import RCOND, analyse
 
-SENSOR = ("encoder_offset", "torque_gain", "time_delay")
-# terms the model computes itself rather than through the description: the sensor hooks, and
-# Coulomb friction, whose sign(velocity) must be low-passed *after* the nonlinearity
-# (filtering the torque's square wave is not the sign of the filtered velocity)
-OWN = SENSOR + ("coulomb_friction",)
-SIGN_VELOCITY_CUTOFF_HZ = 100.0  # velocity whose sign is taken: above the motion, below the jitter
 ALPHA = 1e-3  # family-wise false-alarm level of one step (Bonferroni over the candidates)
 MIN_DBIC = 10.0  # "very strong" evidence on the Kass-Raftery scale
 FLOOR_STOP = 1.05  # stop once the gap is within 5 % of the noise floor
-# parameter scales for the finite-difference Jacobian and the starting point
-SCALE = {"b": 1.0, "fc": 1.0, "J": 0.01, "m_payload": 0.1, "tilt_x": 0.01, "tilt_y": 0.01,
-         "dq": 0.01, "k": 0.05, "delay": 1e-3}
-
-
-def _scale(name: str) -> float:
-    if name in SCALE:
-        return SCALE[name]
-    head = name.rstrip("123")
-    return SCALE.get(head, 0.1)
 
 
 @dataclass(frozen=True)
@@ -69,71 +68,123 @@ class Term:
 
     @property
     def per_joint(self) -> bool:
-        return EFFECTS[self.id][2]
+        return EFFECTS[self.id].per_joint
 
     def names(self) -> list[str]:
-        units = EFFECTS[self.id][1]
+        units = EFFECTS[self.id].units
         if not self.per_joint:
             return list(units)
         return [n for n in units if int(n[-1]) in self.joints]
 
 
 class Model:
-    """Predicted (filtered, decimated) torques for base parameters + effect terms."""
+    """Predicted (filtered, decimated) torques at the fit samples: the rigid bodies (their
+    base parameters free, or the nominal's held) plus effect terms."""
 
-    def __init__(self, preps: list[Prepared], description: RobotDescription, base_names, terms):
-        self.preps, self.base_names, self.terms = preps, list(base_names), list(terms)
-        dyn = [Effect(t.id) for t in self.terms if t.id not in OWN]
-        self.desc = description.with_effects(*dyn)
-        self.fp = FastPath(self.desc)
-        self.dyn_names = [n for t in self.terms if t.id not in OWN for n in t.names()]
-        self.sensor_names = [n for t in self.terms if t.id in OWN for n in t.names()]
-        if any(t.id == "coulomb_friction" for t in self.terms):
-            self.signs = [filtered_sign(pr) for pr in preps]
-        self.view = ParameterView(self.base_names + self.dyn_names)
-        self.names = self.base_names + self.dyn_names + self.sensor_names
+    def __init__(self, preps: list[Prepared], bm: BaseParameterModel, rigid_free: bool, terms):
+        self.preps, self.bm, self.rigid_free, self.terms = preps, bm, rigid_free, list(terms)
+        self.nominal = bm.prior
+        self.rigid_names = list(bm.names) if rigid_free else []
+        self.effect_names = [n for t in self.terms for n in t.names()]
+        self.names = self.rigid_names + self.effect_names
+        self._platform = bm.columns.index("m_platform")
 
-    def initial(self, base_values=None) -> np.ndarray:
-        p = self.view.get(self.desc)
-        if base_values is not None:
-            p[: len(self.base_names)] = base_values
-        s = [1.0 if n[0] == "k" else 0.0 for n in self.sensor_names]
-        return np.concatenate([p, s])
+    def initial(self, rigid_values=None) -> np.ndarray:
+        rig = (self.bm.beta0 if rigid_values is None else np.asarray(rigid_values, float)) if self.rigid_free else []
+        return np.concatenate([rig, [registry.neutral(n) for n in self.effect_names]])
+
+    def scales(self, x) -> np.ndarray:
+        rig = np.sqrt(np.einsum("ki,ij,kj->k", self.bm.basis.K, self.bm.cov0, self.bm.basis.K)) \
+            if self.rigid_free else np.zeros(0)
+        return np.concatenate([rig, [registry.scale(n) for n in self.effect_names]])
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        nr = len(self.rigid_names)
+        lo, hi = registry.bounds(self.effect_names)
+        return np.concatenate([np.full(nr, -np.inf), lo]), np.concatenate([np.full(nr, np.inf), hi])
+
+    def _columns(self, pr: Prepared, q, qd, qdd, g, moved: bool) -> np.ndarray:
+        if not moved:
+            return pr.columns(self.bm.columns, self.nominal.geometry, g)
+        Y = regressor.regressor(self.bm.columns, q, qd, qdd, self.nominal.geometry, g)
+        for j, n in enumerate(self.bm.columns):  # Coulomb columns from the filtered sign, as in Prepared
+            if n.startswith("fc"):
+                i = registry.parameter(n).slot
+                Y[:, :, j] = 0.0
+                Y[:, i, j] = pr.coulomb_sign()[:, i]
+        return Y
 
     def predict(self, x) -> np.ndarray:
-        nb = len(self.base_names) + len(self.dyn_names)
-        desc = self.view.set(self.desc, x[:nb])
-        self.fp.set_description(desc)  # gravity (a tilt) included
-        sens = dict(zip(self.sensor_names, x[nb:]))
-        dq = np.array([sens.get(f"dq{i}", 0.0) for i in (1, 2, 3)])
-        k = np.array([sens.get(f"k{i}", 1.0) for i in (1, 2, 3)])
-        d = sens.get("delay", 0.0)
-        fc = np.array([sens.get(f"fc{i}", 0.0) for i in (1, 2, 3)])
+        nr = len(self.rigid_names)
+        beta = x[:nr]
+        e = dict(zip(self.effect_names, x[nr:]))
+        dq = np.array([e.get(f"dq{i}", 0.0) for i in (1, 2, 3)])
+        k = np.array([e.get(f"k{i}", 1.0) for i in (1, 2, 3)])
+        d = e.get("delay", 0.0)
+        tilt = [Effect("gravity_tilt", {"tilt_x": e["tilt_x"], "tilt_y": e["tilt_y"]})] if "tilt_x" in e else []
+        g = gravity_with(self.nominal.gravity_vector(), tilt)
+        J = np.array([e.get(f"J{i}", 0.0) for i in (1, 2, 3)])
+        b = np.array([e.get(f"b{i}", 0.0) for i in (1, 2, 3)])
+        fc = np.array([e.get(f"fc{i}", 0.0) for i in (1, 2, 3)])
+        mp = e.get("m_payload", 0.0)
         out = []
-        for j, pr in enumerate(self.preps):
-            if d:
-                q, qd, qdd = pr.motion.evaluate(pr.t_fit - d)
-            else:
-                q, qd, qdd = pr.q, pr.qd, pr.qdd
-            tau = self.fp.inverse_dynamics(q - dq, qd, qdd)
+        for pr in self.preps:
+            q, qd, qdd = pr.motion.evaluate(pr.t_fit - d) if d else (pr.q, pr.qd, pr.qdd)
+            Y = self._columns(pr, q - dq, qd, qdd, g, moved=bool(d) or bool(dq.any()))
+            tau = self.bm.basis.design(Y) @ beta if self.rigid_free else Y @ self.bm.pi0
+            if mp:
+                tau = tau + mp * Y[:, :, self._platform]
+            tau = tau + J * qdd + b * qd
             if fc.any():
-                tau = tau + fc * self.signs[j]
+                tau = tau + fc * pr.coulomb_sign()
             out.append(tau / k)
         return np.concatenate(out)
 
+    def gravity_load(self, pr: Prepared) -> np.ndarray:
+        """The nominal's static torque along the motion: a feature of the residual analysis."""
+        z = np.zeros_like(pr.qd)
+        Y = regressor.regressor(self.bm.columns, pr.q, z, z, self.nominal.geometry, self.nominal.gravity_vector())
+        return Y @ self.bm.pi0
 
-def filtered_sign(pr: Prepared) -> np.ndarray:
-    """tanh(qd / scale) of the measured velocity, through the same zero-phase filter as the
-    torque, at the fit samples (the held-torque shift included)."""
-    from deltabench.engines.model.effects import COULOMB_VELOCITY_SCALE
+    def description(self, x) -> RobotDescription:
+        """A physical description of x for another engine: the consistent model of the base
+        parameters (or the nominal) with the dynamic effects found."""
+        nr = len(self.rigid_names)
+        desc = self.bm.realise(x[:nr]).description if self.rigid_free else self.nominal
+        e = dict(zip(self.effect_names, x[nr:]))
+        effs = [Effect(t.id, {n: e[n] for n in t.names()}, t.joints) for t in self.terms
+                if EFFECTS[t.id].hook != "sensor"]
+        return desc.with_effects(*effs)
 
-    m = pr.meas
-    sos_v = signal.butter(2, SIGN_VELOCITY_CUTOFF_HZ, fs=pr.rate, output="sos")
-    qd = np.gradient(signal.sosfiltfilt(sos_v, m.q, axis=0), pr.t, axis=0)
-    sgn = np.tanh(qd / COULOMB_VELOCITY_SCALE)
-    sos = signal.butter(4, pr.cutoff_hz, fs=pr.rate, output="sos")
-    sf = signal.sosfiltfilt(sos, sgn, axis=0)
-    return np.column_stack([np.interp(pr.t_fit + pr.shift, pr.t, sf[:, i]) for i in range(3)])
+
+def separable(preps, bm, rigid_free: bool, term: Term, y=None) -> tuple[bool, list]:
+    """Whether the term's linearised torque columns add their full rank to the rigid-body
+    columns (RCOND, as uncertainty.analyse), and for each direction they do not add, the
+    base parameters it moves with (by weight in the null vector)."""
+    m = Model(preps, bm, rigid_free, [term])
+    x0 = m.initial()
+    nr = len(m.rigid_names)
+    base = m.predict(x0)
+    cols = []
+    for j in range(len(m.names)):
+        h = 1e-6 * max(m.scales(x0)[j], 1e-9)
+        xp = x0.copy()
+        xp[j] += h
+        cols.append(((m.predict(xp) - base).ravel()) / h)
+    A = np.array(cols).T
+    norms = np.linalg.norm(A, axis=0)
+    if np.any(norms[nr:] == 0):
+        return False, []
+    An = A / np.where(norms > 0, norms, 1.0)
+    _, s, Vt = np.linalg.svd(An, full_matrices=False)
+    null = Vt[s < RCOND * s[0]]
+    alike = []
+    for v in null:
+        w = np.abs(v[:nr])
+        if w.size and w.max() > 0:
+            alike += [bm.names[k] for k in np.flatnonzero(w > 0.1 * w.max())]
+    ok = not any(np.linalg.norm(v[nr:]) > 1e-3 for v in null)
+    return ok, sorted(set(alike), key=bm.names.index)
 
 
 @dataclass
@@ -159,19 +210,13 @@ class Fit:
     def wald(self, names) -> tuple[float, int, float]:
         idx = [self.model.names.index(n) for n in names]
         cov = np.asarray(self.analysis["cov"])[np.ix_(idx, idx)]
-        ref = np.array([1.0 if n[0] == "k" else 0.0 for n in names])
+        ref = np.array([registry.neutral(n) for n in names])
         th = self.values[idx] - ref
         try:
             W = float(th @ np.linalg.solve(cov, th))
         except np.linalg.LinAlgError:
             W = float(th @ np.linalg.pinv(cov) @ th)
         return W, len(idx), float(stats.chi2.sf(W, len(idx)))
-
-    def z(self, name) -> float:
-        k = self.model.names.index(name)
-        std = self.analysis["std"][k]
-        ref = 1.0 if name[0] == "k" else 0.0
-        return float((self.values[k] - ref) / std) if std else 0.0
 
 
 def fit(model: Model, y: np.ndarray, x0: np.ndarray, weights=None) -> Fit:
@@ -180,17 +225,19 @@ def fit(model: Model, y: np.ndarray, x0: np.ndarray, weights=None) -> Fit:
         w = 1.0 / np.maximum(np.sqrt(np.mean(r**2, axis=0)), 1e-9)
         rw = (r * w[None, :]).ravel()
         return Fit(model, x0, r, w, {"std": [], "cov": [], "verdict": {}}, float(rw @ rw), rw.size)
-    scale = np.array([abs(v) if (n in model.base_names and v) else _scale(n) for n, v in zip(model.names, x0)])
+    scale = model.scales(x0)
     w = np.ones(3) if weights is None else weights.copy()
 
     def res(xs, w):
         return ((y - model.predict(xs * scale)) * w[None, :]).ravel()
 
-    lo, hi = _bounds(model, x0)
+    lo, hi = model.bounds()
     # start a tenth of a scale inside a bound: trf's Coleman-Li scaling barely moves a
     # variable that starts on its bound (a payload started at 0 kg stayed there)
     inside = 0.1 * scale
-    x0 = np.where(x0 - lo < inside, np.minimum(lo + inside, 0.5 * (lo + hi)), x0)
+    near = np.isfinite(lo) & (x0 - lo < inside)
+    x0 = x0.copy()
+    x0[near] = np.minimum(lo[near] + inside[near], 0.5 * (lo[near] + hi[near]))
     xs = x0 / scale
     for _ in range(2):  # per-motor weights from the residual noise
         sol = optimize.least_squares(res, xs, args=(w,), method="trf", x_scale=1.0, diff_step=1e-6,
@@ -205,26 +252,6 @@ def fit(model: Model, y: np.ndarray, x0: np.ndarray, weights=None) -> Fit:
     Jw = _jacobian(model, x, scale, w)
     ana = analyse(Jw, rw, model.names, x, len(y))
     return Fit(model, x, r, w, ana, float(rw @ rw), rw.size)
-
-
-# bounds that keep a fit physical: friction dissipates, inertia and payload are not
-# negative, a gain stays near one (a negative rotor inertia once stood in for a payload on
-# 1.5 s of data)
-BOUNDS = {"b": (0.0, 50.0), "fc": (0.0, 50.0), "J": (0.0, 1.0), "m_payload": (0.0, 10.0),
-          "tilt_x": (-0.2, 0.2), "tilt_y": (-0.2, 0.2), "dq": (-0.2, 0.2), "k": (0.5, 2.0), "delay": (-0.02, 0.02)}
-
-
-def _bounds(model, x0):
-    lo, hi = [], []
-    for n, v in zip(model.names, x0):
-        if n in model.base_names:
-            lo.append(1e-3 * abs(v) if n.startswith("m_") else -np.inf)
-            hi.append(np.inf)
-        else:
-            a, b = BOUNDS.get(n, BOUNDS.get(n.rstrip("123"), (-np.inf, np.inf)))
-            lo.append(a)
-            hi.append(b)
-    return np.array(lo), np.array(hi)
 
 
 def _jacobian(model, x, scale, w):
@@ -248,8 +275,7 @@ def residual_analysis(fit_: Fit, floor: float) -> dict:
     r = fit_.residual[:n0]
     t = pr.t_fit
     fs = 1.0 / np.median(np.diff(t))
-    fp = FastPath(fit_.model.view.set(fit_.model.desc, fit_.values[: len(fit_.model.view.names)]))
-    grav = fp.inverse_dynamics(pr.q, np.zeros_like(pr.qd), np.zeros_like(pr.qdd))
+    grav = fit_.model.gravity_load(pr)
     feats = {"velocity": pr.qd, "velocity sign": np.sign(pr.qd), "acceleration": pr.qdd,
              "gravity load": grav, "position": pr.q - pr.q.mean(axis=0)}
     out = {"motors": []}
@@ -285,19 +311,52 @@ def residual_analysis(fit_: Fit, floor: float) -> dict:
 
 @dataclass
 class Diagnosis:
-    """``fit(measurements)`` runs the loop; ``result_`` is the JSON of the contract."""
+    """``fit(measurements)`` runs the loop and returns the JSON of the contract.
 
-    # The platform only translates, so to the torques a payload at its centre and a heavier
-    # platform are the same parameter: the platform's mass is held at the description's
-    # value and a difference shows as payload_mass (estimating both would leave them
-    # inseparable by construction).
-    base_names: list = field(default_factory=lambda: [n for n in MASSES if n != "m_platform"])
+    ``description``: the nominal model; ``rigid``: "base" re-identifies its rigid-body base
+    parameters first (a CAD or file nominal), "held" holds them (a baseline identified on
+    this robot); ``nominal``: what the JSON records of it ({"kind", "source"})."""
+
     description: RobotDescription | None = None
+    rigid: str = "base"
+    nominal: dict | None = None
     candidates: tuple = tuple(EFFECTS)
     cutoff_hz: float = DEFAULT_CUTOFF_HZ
     alpha: float = ALPHA
     min_dbic: float = MIN_DBIC
     max_effects: int = 4
+    prior: object = None  # PriorUncertainty of the rigid-body scales (default estimation/prior.py)
+
+    def __post_init__(self) -> None:
+        if self.rigid not in ("base", "held"):
+            raise ValueError(f"rigid must be 'base' or 'held', got {self.rigid!r}")
+        unknown = set(self.candidates) - set(EFFECTS)
+        if unknown:
+            raise ValueError(f"unknown effect ids {sorted(unknown)}; known: {sorted(EFFECTS)}")
+
+    def _terms(self, preps, bm, rigid_free):
+        """Per candidate: the separable joint subsets (largest first) and, for what is not
+        separable, the base parameters it moves with."""
+        allowed, alike = {}, {}
+        for c in self.candidates:
+            spec = EFFECTS[c]
+            if spec.per_joint:
+                subsets = [j for r in (3, 2, 1) for j in itertools.combinations((1, 2, 3), r)]
+            else:
+                subsets = [(1, 2, 3)]
+            ok = []
+            for js in subsets:
+                sep, like = separable(preps, bm, rigid_free, Term(c, js))
+                if sep:
+                    ok.append(js)
+                elif like and c not in alike:
+                    alike[c] = like
+                if sep and len(js) == 3:
+                    break  # the whole term is separable: so is every subset
+            if ok and len(ok[0]) == 3 and spec.per_joint:
+                ok = subsets
+            allowed[c] = ok
+        return allowed, alike
 
     def fit(self, measurements, progress=None, verify_engine=None) -> dict:
         t0 = time.perf_counter()
@@ -305,10 +364,10 @@ class Diagnosis:
         desc = self.description or RobotDescription.default()
         preps = [Prepared(m, self.cutoff_hz, torque_timing(m, "auto"), None) for m in meas]
         y = np.concatenate([p.tau for p in preps])
-        unknown = set(self.candidates) - set(EFFECTS)
-        if unknown:
-            raise ValueError(f"unknown effect ids {sorted(unknown)}; known: {sorted(EFFECTS)}")
-        steps_total = 2 + len(self.candidates) * (self.max_effects + 1)
+        bm = BaseParameterModel(desc, self.prior)
+        rigid_free = self.rigid == "base"
+        nr = bm.count if rigid_free else 0
+        steps_total = 3 + len(self.candidates) * (self.max_effects + 1)
         done = [0]
 
         def tick():
@@ -316,31 +375,39 @@ class Diagnosis:
             if progress is not None:
                 progress(min(0.99, done[0] / steps_total))
 
-        nominal = fit(Model(preps, desc, self.base_names, []), y, Model(preps, desc, self.base_names, []).initial())
+        allowed, alike = self._terms(preps, bm, rigid_free)
         tick()
-        full_model = Model(preps, desc, self.base_names, [Term(c) for c in self.candidates])
-        full = fit(full_model, y, full_model.initial(nominal.values))
+        cands = [c for c in self.candidates if allowed[c]]
+        first = {c: Term(c, allowed[c][0]) for c in cands}
+
+        def model(terms):
+            return Model(preps, bm, rigid_free, terms)
+
+        nominal = fit(model([]), y, model([]).initial())
+        tick()
+        full_model = model([first[c] for c in cands])
+        full = fit(full_model, y, full_model.initial(nominal.values[:nr] if nr else None))
         tick()
         dof = max(full.residual.size - len(full.values), 1)
         floor = float(np.sqrt(np.sum(full.residual**2) / dof))
         where = residual_analysis(nominal, floor)
         terms, current, steps = [], nominal, []
-        n_cand = max(len(self.candidates), 1)
+        n_cand = max(len(cands), 1)
+        rig = lambda f: f.values[:nr] if nr else None  # noqa: E731
         while len(terms) < self.max_effects:
             if current.gap <= FLOOR_STOP * floor:
                 steps.append({"stop": f"gap {current.gap:.4g} N m within {FLOOR_STOP} x the noise floor {floor:.4g} N m"})
                 break
             scored = []
-            for c in self.candidates:
+            for c in cands:
                 if any(t.id == c for t in terms):
                     continue
-                term = Term(c)
-                m = Model(preps, desc, self.base_names, terms + [term])
-                f = fit(m, y, m.initial(current.values[: len(self.base_names)]))
+                term = first[c]
+                m = model(terms + [term])
+                f = fit(m, y, m.initial(rig(current)))
                 W, df, p = f.wald(term.names())
                 scored.append({"id": c, "fit": f, "term": term, "W": W, "df": df, "p": p,
-                               "logp": _log_p(W, df),
-                               "dbic": f.bic() - current.bic(), "gap": f.gap})
+                               "logp": _log_p(W, df), "dbic": f.bic() - current.bic(), "gap": f.gap})
                 tick()
             if not scored:
                 break
@@ -356,14 +423,16 @@ class Diagnosis:
                 break
             term = best["term"]
             if term.per_joint:
-                # keep the joints the data demand: the subset with the lowest BIC (a gain on all
-                # three joints, for one, trades against the masses; on the joint that has it,
-                # it does not)
-                options = [(best["fit"].bic(), 3, term, best["fit"])]
-                for joints in ((1,), (2,), (3,), (1, 2), (1, 3), (2, 3)):
+                # keep the joints the data demand: the separable subset with the lowest BIC (a
+                # gain on all three joints, for one, trades against the rigid-body parameters;
+                # on the joint that has it, it does not)
+                options = [(best["fit"].bic(), len(term.joints), term, best["fit"])]
+                for joints in allowed[term.id]:
+                    if joints == term.joints:
+                        continue
                     t_ = Term(term.id, joints)
-                    m = Model(preps, desc, self.base_names, terms + [t_])
-                    f_ = fit(m, y, m.initial(current.values[: len(self.base_names)]))
+                    m = model(terms + [t_])
+                    f_ = fit(m, y, m.initial(rig(current)))
                     options.append((f_.bic(), len(joints), t_, f_))
                 options.sort(key=lambda o: (o[0], o[1]))
                 _, _, term, best["fit"] = options[0]
@@ -388,8 +457,8 @@ class Diagnosis:
                 W_o, df_o, p_o = current.wald(old.names())
                 if p_o >= self.alpha / n_cand:
                     rest = [t for t in terms if t is not old]
-                    m = Model(preps, desc, self.base_names, rest)
-                    f_ = fit(m, y, m.initial(current.values[: len(self.base_names)]))
+                    m = model(rest)
+                    f_ = fit(m, y, m.initial(rig(current)))
                     if f_.bic() <= current.bic():
                         terms, current = rest, f_
                         step["removed"].append({"id": old.id, "p": p_o, "reason": f"no longer significant with {term.id}"})
@@ -405,26 +474,29 @@ class Diagnosis:
             effects.append({"id": term.id, "joints": list(term.joints) if term.per_joint else [],
                             "parameters": {n: v["value"] for n, v in pars.items()},
                             "std": {n: v["std"] for n, v in pars.items()},
-                            "units": {n: EFFECTS[term.id][1][n] for n in pars},
+                            "units": {n: EFFECTS[term.id].units[n] for n in pars},
                             "evidence": (f"step {k + 1}: rms gap {step['gap_before']:.4g} -> {step['gap_after']:.4g} N m; "
                                          f"HAC Wald {step['W']:.3g} on {step['df']} dof (p = {step['p']:.2g}); "
                                          f"dBIC {step['dbic']:.3g}")
                             + ("; NOT SEPARABLE from " + ", ".join(a["id"] for a in step["not_separable_from"])
                                if step["not_separable_from"] else ""),
                             "not_separable_from": step["not_separable_from"]})
-        base = {n: {"value": float(current.values[k]), "std": current.analysis["std"][k],
-                    "initial": float(ParameterView(self.base_names).get(desc)[k])}
-                for k, n in enumerate(self.base_names)}
+        rigid = self._rigid(bm, current, nr, alike)
         result = {
-            "format": "deltabench.diagnosis/1", "data": [m.path for m in meas], "engine": "fastpath",
-            "effects": effects,
+            "format": "deltabench.diagnosis/1", "data": [m.path for m in meas], "engine": "regressor",
+            "nominal": self.nominal or {"kind": "cad" if rigid_free else "file", "source": desc.source or desc.name},
+            "effects": effects, "rigid_body_changes": rigid["changes"],
             "gap": {"metric": f"rms torque residual (low-passed at {self.cutoff_hz:g} Hz), N m",
                     "before": nominal.gap, "after": current.gap, "noise_floor": floor,
                     "after_over_floor": current.gap / floor if floor > 0 else None},
-            "steps": steps, "base_parameters": base, "where": where,
+            "steps": steps, "base_parameters": rigid["base_parameters"], "where": where,
+            "not_separable_from_rigid_body": {c: {"base_parameters": alike.get(c, []),
+                                                  "separable_joints": [list(j) for j in allowed[c]]}
+                                              for c in self.candidates if len(allowed[c]) == 0 or c in alike},
             "final_residual": current.residual[: len(preps[0].idx)].tolist(),
-            "settings": {"alpha": self.alpha, "min_dbic": self.min_dbic, "joints": "subset with the lowest BIC",
-                         "candidates": list(self.candidates), "cutoff_hz": self.cutoff_hz,
+            "settings": {"alpha": self.alpha, "min_dbic": self.min_dbic, "rigid": self.rigid,
+                         "joints": "separable subset with the lowest BIC", "candidates": list(self.candidates),
+                         "cutoff_hz": self.cutoff_hz, "separability": f"rank test at RCOND {RCOND:g}",
                          "noise_floor": "rms residual with the whole library free (dof-corrected)"},
             "wall_time_s": None,
         }
@@ -434,6 +506,26 @@ class Diagnosis:
         if progress is not None:
             progress(1.0)
         return result
+
+    def _rigid(self, bm, current: Fit, nr: int, alike: dict) -> dict:
+        """The base parameters (re-identified or held) and the significant moves among them,
+        each with the effects it could also be."""
+        items, changes = [], []
+        z_crit = stats.norm.isf(0.5 * self.alpha / max(bm.count, 1))  # Bonferroni, two-sided
+        for k in range(bm.count):
+            comb = bm.basis.combination(k)
+            unit = bm.basis.units()[k]
+            if nr:
+                v, sd = float(current.values[k]), current.analysis["std"][k]
+            else:
+                v, sd = float(bm.beta0[k]), None
+            items.append({"name": bm.names[k], "combination": comb, "nominal": float(bm.beta0[k]), "value": v,
+                          "std": sd, "unit": unit, "held": not nr})
+            if nr and sd and abs(v - bm.beta0[k]) > z_crit * sd:
+                changes.append({"name": bm.names[k], "combination": comb, "nominal": float(bm.beta0[k]), "value": v,
+                                "std": sd, "unit": unit, "z": float((v - bm.beta0[k]) / sd),
+                                "could_also_be": sorted(c for c, like in alike.items() if bm.names[k] in like)})
+        return {"base_parameters": {"count": bm.count, "items": items, "held": not nr}, "changes": changes}
 
 
 def _log_p(W: float, df: int) -> float:
@@ -458,33 +550,19 @@ def verify(engine, preps, final: Fit, y) -> dict:
     """The final model's gap predicted on another engine (kinematically driven along the
     filtered motion; the sensor terms applied as in the fit)."""
     m = final.model
-    nb = len(m.base_names) + len(m.dyn_names)
-    engine.set_description(m.view.set(m.desc, final.values[:nb]))
-    sens = dict(zip(m.sensor_names, final.values[nb:]))
+    engine.set_description(m.description(final.values))
+    sens = dict(zip(m.names, final.values))
     if sens.get("delay") or any(sens.get(f"dq{i}") for i in (1, 2, 3)):
         return {"engine": engine.name, "skipped": "encoder offset / time delay are applied to the motion; "
                 "verified on the fast path only"}
     k = np.array([sens.get(f"k{i}", 1.0) for i in (1, 2, 3)])
     r = y - np.concatenate([engine_torques(engine, pr) / k for pr in preps])
-    return {"engine": engine.name, "gap_Nm": float(np.sqrt(np.mean(r**2))), "fastpath_gap_Nm": final.gap}
+    return {"engine": engine.name, "gap_Nm": float(np.sqrt(np.mean(r**2))), "regressor_gap_Nm": final.gap}
 
 
-def diagnose(files, description=None, out=None, progress=None, verify_engine=None, **options) -> dict:
-    """`deltabench diagnose`: load, run the loop, write diagnosis.json and a report."""
-    from deltabench.engines.model.files import atomic_write_json
-    from deltabench.reports import diagnosis_plots
-    from deltabench.reports.report import write_report
-
+def diagnose(files, description=None, progress=None, verify_engine=None, **options) -> dict:
+    """Load (or take loaded measurements) and run the loop; the verbs write the results."""
     from .measurement import load_many
 
     meas = files if files and isinstance(files[0], Measurement) else load_many(files)
-    res = Diagnosis(description=description, **options).fit(meas, progress=progress, verify_engine=verify_engine)
-    if out is not None:
-        from pathlib import Path
-
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(out / "diagnosis.json", res)
-        figs = diagnosis_plots.figures(res, out)
-        write_report(out, "deltabench diagnose", [diagnosis_plots.section(res, figs)], {"diagnosis": res})
-    return res
+    return Diagnosis(description=description, **options).fit(meas, progress=progress, verify_engine=verify_engine)

@@ -1,8 +1,17 @@
 """The result of an estimation, and the model it defines.
 
 ``Estimate.to_json()`` holds the keys of spec/measurement-format.md ("What an estimation
-writes") plus the evidence a user needs to trust it: uncertainty with the covariance
-method, identifiability verdicts, iteration history, the assumptions the numbers rest on.
+writes", "Identifiability contract") plus the evidence a user needs to trust it:
+uncertainty with the covariance method, identifiability verdicts, iteration history, the
+assumptions the numbers rest on.
+
+Two modes. *Base parameters* (the default): the fit's own parameters are the base
+parameters (``names`` are their words, ``values`` their estimates); ``parameters`` in the
+JSON are derived values (default the four masses) whose std includes what the prior can
+move them by, and the model is a physically consistent full model reproducing them.
+*Direct* (named parameters, the others held at the description): ``parameters`` are the
+fitted values, with a std that adds to the data's the spread the held parameters' prior
+uncertainty would cause (a consider covariance).
 """
 
 from __future__ import annotations
@@ -11,10 +20,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from deltabench.engines.model import parameters as registry
 from deltabench.engines.model.description import ParameterView, RobotDescription
-from deltabench.engines.model.effects import EFFECTS
 
-UNITS = {"m": "kg", "c": "m", "I": "kg m^2"}
+FORMAT = "deltabench.estimate/1"
 
 
 class EstimationError(RuntimeError):
@@ -25,30 +34,20 @@ class EstimationError(RuntimeError):
         self.partial = partial
 
 
-def unit_of(name: str) -> str:
-    head = name.split("_")[0]
-    if head in UNITS and len(name.split("_")) >= 2:
-        return UNITS[head]
-    for _, (_, units, _) in EFFECTS.items():
-        if name in units:
-            return units[name]
-    return ""
-
-
 def assumptions_for(names, description: RobotDescription) -> list[str]:
     """What every estimated number rests on (the physics the data cannot see)."""
     out = []
-    kinds_m = [n.split("_")[1] for n in names if n.startswith("m_")]
-    for kind in kinds_m:
-        has_c = any(n.startswith(f"c_{kind}_") for n in names)
-        has_I = any(n.startswith(f"I_{kind}_") for n in names)
-        what = []
-        if not has_c:
-            what.append("centre of mass")
-        if not has_I:
-            what.append("inertia about the centre of mass")
-        if what:
-            out.append(f"m_{kind} is estimated with the {' and '.join(what)} of the {kind} fixed at "
+    params = [registry.parameter(n) for n in names]
+    for kind in registry.kinds_of(names):
+        fams = {p.family for p in params if p.kind == kind}
+        if "m" not in fams:
+            continue
+        if fams & {"mc", "Io"}:
+            held = [w for f, w in (("mc", "first moment"), ("Io", "inertia about the origin")) if f not in fams]
+        else:
+            held = [w for f, w in (("c", "centre of mass"), ("I", "inertia about the centre of mass")) if f not in fams]
+        if held:
+            out.append(f"m_{kind} is estimated with the {' and '.join(held)} of the {kind} fixed at "
                        f"the values of the description {description.name!r}.")
     if "m_arm" in names:
         out.append("The arm turns about the fixed motor axis, so the torques see only its first "
@@ -58,6 +57,19 @@ def assumptions_for(names, description: RobotDescription) -> list[str]:
     out.append("Effects in the model: " + (", ".join(fixed) if fixed else "none (rigid bodies, "
                "ideal joints, no friction)") + ".")
     return out
+
+
+def base_assumptions(base: dict, description: RobotDescription) -> list[str]:
+    pr = base["prior"]["uncertainty"]
+    fixed = [e.id for e in description.effects]
+    return [f"Base parameters: {base['base_parameters']['count']} combinations of the standard parameters "
+            "are in the data (engines/model/base_parameters.py); they are estimated, nothing else.",
+            f"Derived values rest on the prior {base['prior']['source']} with one-sigma uncertainty: mass "
+            f"{100 * pr['mass_relative']:.0f} %, centre of mass {100 * pr['com_fraction_of_body_length']:.0f} % of "
+            f"the body's length, inertia {100 * pr['inertia_relative']:.0f} %; each std includes the prior's part.",
+            f"Model: {base['consistency']}.",
+            "Effects in the model: " + (", ".join(fixed) if fixed else "none (rigid bodies, ideal joints, "
+                                        "no friction)") + "."]
 
 
 @dataclass
@@ -79,44 +91,82 @@ class Estimate:
     settings: dict = field(default_factory=dict)
     series: dict = field(default_factory=dict)  # residual/fit time series for the report
     workspace: dict = field(default_factory=dict, repr=False)  # arrays for callers, not saved
+    base: dict | None = None  # base-parameter mode: BaseParameterModel.finish()
+    prior_std: list | None = None  # direct mode: the held parameters' part of each std
+    notes: list = field(default_factory=list)  # one-line notes: bounds hit, constraints
+
+    @property
+    def mode(self) -> str:
+        return "base_parameters" if self.base is not None else "direct"
 
     @property
     def std(self):
+        """One sigma of each fitted value from the data (the HAC analysis)."""
         return self.analysis.get("std", [None] * len(self.names))
 
+    @property
+    def std_total(self):
+        """Direct mode: the data's std with the held parameters' prior part added."""
+        if self.prior_std is None:
+            return self.std
+        return [None if s is None else float(np.hypot(s, p)) for s, p in zip(self.std, self.prior_std)]
+
     def model(self) -> RobotDescription:
+        if self.base is not None:
+            return self.base["model"]
         return ParameterView(self.names).set(self.description, self.values)
 
     def parameter_table(self) -> dict:
+        if self.base is not None:
+            return {n: dict(v) for n, v in self.base["parameters"].items()}
         out = {}
+        tot = self.std_total
         for k, n in enumerate(self.names):
-            out[n] = {"value": float(self.values[k]), "std": self.std[k], "initial": float(self.initial[k]),
-                      "unit": unit_of(n), "verdict": self.analysis.get("verdict", {}).get(n)}
+            ps = None if self.prior_std is None else self.prior_std[k]
+            v = self.analysis.get("verdict", {}).get(n)
+            if ps is not None and self.std[k] is not None and ps > self.std[k]:
+                v = (f"rests on the prior: the held parameters' uncertainty moves it by +-{ps:.3g}, more "
+                     f"than the data's +-{self.std[k]:.3g}")
+            out[n] = {"value": float(self.values[k]), "std": tot[k], "std_data": self.std[k], "std_prior": ps,
+                      "initial": float(self.initial[k]), "unit": registry.unit(n), "verdict": v}
         return out
 
     def to_json(self) -> dict:
-        return {
-            "format": "deltabench.estimate/1",
+        rec = {
+            "format": FORMAT, "mode": self.mode,
             "data": list(self.data), "engine": self.engine, "method": self.method,
             "parameters": self.parameter_table(), "fit": self.fit,
             "wall_time_s": self.wall_time_s, "converged": self.converged, "message": self.message,
+            "notes": list(self.notes),
             "identifiability": {k: v for k, v in self.analysis.items() if k not in ("std",)},
             "history": self.history, "assumptions": self.assumptions, "settings": self.settings,
             "model": self.model().to_dict(), "series": self.series,
         }
+        if self.base is not None:
+            rec["base_parameters"] = self.base["base_parameters"]
+            rec["prior"] = self.base["prior"]
+            rec["consistency"] = self.base["consistency"]
+        return rec
 
 
-def model_from_json(record: dict, base: RobotDescription | None = None) -> RobotDescription:
-    """The estimated model of an estimate JSON: its stored description, or ``base`` with
-    the estimated parameter values."""
-    if base is None:
-        model = record.get("model")
-        if not model:
-            raise ValueError("estimate JSON has no 'model'; give the base description")
-        base = RobotDescription.from_dict(model)
-    names = list(record["parameters"])
-    vals = [record["parameters"][n]["value"] for n in names]
+def model_from_json(record: dict, where: str = "estimate") -> RobotDescription:
+    """The estimated model of an estimate JSON (its stored, physically consistent model)."""
+    model = record.get("model")
+    if not isinstance(model, dict):
+        raise ValueError(f"{where}: field 'model' missing: not an estimate written by deltabench estimate")
+    return RobotDescription.from_dict(model, f"{where}: field 'model'")
+
+
+def initial_from_json(record: dict, model: RobotDescription, where: str = "estimate") -> RobotDescription:
+    """The model the estimation started from: the stored prior values of the parameters."""
+    params = record.get("parameters") or {}
+    if record.get("mode") == "base_parameters":
+        prior = (record.get("prior") or {}).get("description")
+        if not isinstance(prior, dict):
+            raise ValueError(f"{where}: field 'prior.description' missing")
+        return RobotDescription.from_dict(prior, f"{where}: field 'prior.description'")
+    names = list(params)
     try:
-        return ParameterView(names).set(base, np.asarray(vals, float))
-    except KeyError:
-        return base
+        return ParameterView(names).set(model, np.array([params[n]["initial"] for n in names], float))
+    except (KeyError, ValueError, TypeError) as exc:
+        raise ValueError(f"{where}: field 'parameters': {exc}") from None

@@ -48,7 +48,7 @@ def design(fp: FastPath, view: ParameterView, desc: RobotDescription, motion, t)
     q, qd, qdd = motion.evaluate(t)
     Y = fp.regressor(q, qd, qdd)
     p = view.get(desc)
-    A = (Y @ standard_parameter_jacobian(view, desc, p)[0]) * p[None, None, :]
+    A = (Y @ standard_parameter_jacobian(view, desc, p)) * p[None, None, :]
     tau = Y @ desc.standard_parameters()
     return A.reshape(-1, len(p)), tau
 

@@ -29,18 +29,27 @@ import time
 import numpy as np
 from scipy import optimize, signal
 
+from deltabench.engines.model import parameters as registry
+from deltabench.engines.model import regressor
 from deltabench.engines.model.description import ParameterView, RobotDescription
-from deltabench.engines.model.effects import joint_torque
+from deltabench.engines.model.effects import COULOMB_VELOCITY_SCALE
+from deltabench.engines.model.engine import DynamicParameters, InverseDynamics, Regressor
+from deltabench.engines.model.geometry import KINDS
+from deltabench.engines.model.inertia import PARAMS_PER_BODY, consistency_margin
 from deltabench.engines.model.scenario import Kinematic, SampledMotion, Scenario
 from deltabench.engines.registry import create
 
-from .estimate import Estimate, EstimationError, assumptions_for
+from .base_model import DEFAULT_DERIVED, BaseParameterModel
+from .consistent import MARGIN
+from .estimate import Estimate, EstimationError, assumptions_for, base_assumptions
 from .measurement import Measurement
+from .prior import PriorUncertainty
 from .uncertainty import RCOND, analyse
 
 DEFAULT_CUTOFF_HZ = 20.0
 FILTER_ORDER = 4
 STEP_VS_STD = 1e-3  # a Gauss-Newton step below this fraction of the std ends the iteration
+SIGN_VELOCITY_CUTOFF_HZ = 100.0  # velocity whose sign is taken: above the motion, below the jitter
 
 
 def torque_timing(meas: Measurement, setting: str) -> str:
@@ -61,7 +70,7 @@ class Prepared:
             raise ValueError(f"{meas.path}: cutoff {cutoff_hz} Hz is not below the Nyquist rate "
                              f"{0.5 * rate} Hz of the data")
         Ts = 1.0 / rate
-        sos = signal.butter(FILTER_ORDER, cutoff_hz, fs=rate, output="sos")
+        self.sos = sos = signal.butter(FILTER_ORDER, cutoff_hz, fs=rate, output="sos")
         qf = signal.sosfiltfilt(sos, meas.q, axis=0)
         tf = signal.sosfiltfilt(sos, meas.tau, axis=0)
         self.shift = 0.5 * Ts if timing == "zoh" else 0.0
@@ -79,57 +88,76 @@ class Prepared:
         self.q, self.qd, self.qdd = self.motion.evaluate(self.t_fit)
         self.tau = tf[self.idx]
         self.rate, self.timing, self.step, self.cutoff_hz = rate, timing, step, cutoff_hz
+        self._sign, self._Y = None, {}
 
 
-def standard_parameter_jacobian(view: ParameterView, desc: RobotDescription, p) -> tuple[np.ndarray, list]:
-    """d pi / d p (40, P) of the standard parameters, and per parameter the pair of
-    descriptions at p -/+ h: pi(p) is at most quadratic, so a central difference is exact up
-    to rounding."""
-    cols, pairs = [], []
+    def coulomb_sign(self) -> np.ndarray:
+        """tanh(qd / scale) of the measured velocity through the same zero-phase filter as the
+        torque, at the fit samples (held-torque shift included): the Coulomb column. The sign
+        is taken before filtering (a filtered square wave is not the sign of the filtered
+        velocity: without this a 1.5 N m Coulomb friction left 0.27 N m where the floor is 0.03)."""
+        if self._sign is None:
+            m = self.meas
+            sos_v = signal.butter(2, SIGN_VELOCITY_CUTOFF_HZ, fs=self.rate, output="sos")
+            qd = np.gradient(signal.sosfiltfilt(sos_v, m.q, axis=0), self.t, axis=0)
+            sf = signal.sosfiltfilt(self.sos, np.tanh(qd / COULOMB_VELOCITY_SCALE), axis=0)
+            self._sign = np.column_stack([np.interp(self.t_fit + self.shift, self.t, sf[:, i]) for i in range(3)])
+        return self._sign
+
+    def standard_regressor(self, geometry, gravity) -> np.ndarray:
+        """Y (S, 3, 40) at the fit samples (cached per gravity)."""
+        key = tuple(np.round(np.asarray(gravity, float), 15))
+        if key not in self._Y:
+            self._Y[key] = regressor.standard_regressor(self.q, self.qd, self.qdd, geometry, gravity)
+        return self._Y[key]
+
+    def columns(self, names, geometry, gravity) -> np.ndarray:
+        """(S, 3, n) regressor over standard and linear joint-effect parameter names, the
+        Coulomb columns from the filtered sign."""
+        std = registry.standard_names()
+        Y = self.standard_regressor(geometry, gravity)
+        out = []
+        for n in names:
+            if n in std:
+                out.append(Y[:, :, std.index(n)])
+            elif n.startswith("fc"):
+                col = np.zeros_like(self.qd)
+                j = registry.parameter(n).slot
+                col[:, j] = self.coulomb_sign()[:, j]
+                out.append(col)
+            else:
+                out.append(regressor.joint_effect_column(n, self.qd, self.qdd))
+        return np.stack(out, axis=-1)
+
+    def torques(self, dp: DynamicParameters, geometry) -> np.ndarray:
+        """Drive torques (S, 3) of dynamic parameters at the fit samples: the model side of
+        tau = Y(q) p, the joint effects with the filtered Coulomb sign."""
+        J, visc, fc = dp.joint[0:3], dp.joint[3:6], dp.joint[6:9]
+        tau = self.standard_regressor(geometry, dp.gravity) @ dp.pi + J * self.qdd + visc * self.qd
+        return tau + fc * self.coulomb_sign() if np.any(fc) else tau
+
+
+def standard_parameter_jacobian(view: ParameterView, desc: RobotDescription, p) -> np.ndarray:
+    """d pi / d p (40, P) of the standard parameters: pi(p) is at most quadratic, so a central
+    difference is exact up to rounding. Any values (a negative mass included)."""
+    cols = []
     for k in range(len(p)):
         h = 1e-4 * max(1.0, abs(p[k]))
         pp, pm = np.array(p, float), np.array(p, float)
         pp[k] += h
         pm[k] -= h
-        dp_, dm_ = view.set(desc, pp), view.set(desc, pm)
-        cols.append((dp_.standard_parameters() - dm_.standard_parameters()) / (2 * h))
-        pairs.append((dm_, dp_, h))
-    return np.stack(cols, -1), pairs
+        cols.append((view.dynamic(desc, pp).pi - view.dynamic(desc, pm).pi) / (2 * h))
+    return np.stack(cols, -1)
 
 
 def engine_torques(engine, prep: Prepared) -> np.ndarray:
     """Drive torques (S, 3) of the engine's current description along the prepared (filtered)
     motion at the fit samples: vectorised inverse dynamics where the engine has it, else a
     kinematically driven run."""
-    if hasattr(engine, "inverse_dynamics"):
+    if isinstance(engine, InverseDynamics):
         return engine.inverse_dynamics(prep.q, prep.qd, prep.qdd)
     sc = Scenario("along_measured_motion", float(prep.t[-1]), Kinematic(prep.motion), output_rate_hz=prep.rate)
     return engine.run(sc).tau[prep.idx]
-
-
-def _model_torques(engine, desc, view, p, prep: Prepared, analytic: bool):
-    """tau(p) (S, 3) and d tau / dp (S, 3, P) at the fit samples."""
-    P = len(p)
-    d = view.set(desc, p)
-    engine.set_description(d)
-    if analytic:
-        Y = engine.regressor(prep.q, prep.qd, prep.qdd)  # (S, 3, 40)
-        tau0 = Y @ d.standard_parameters() + joint_torque(d.effects, prep.qd, prep.qdd)
-        dpi, pairs = standard_parameter_jacobian(view, desc, p)
-        A = Y @ dpi
-        for k, (dm_, dp_, h) in enumerate(pairs):  # the joint effects are linear too
-            A[..., k] += (joint_torque(dp_.effects, prep.qd, prep.qdd) - joint_torque(dm_.effects, prep.qd, prep.qdd)) / (2 * h)
-        return tau0, A
-    # any engine: kinematically driven runs along the filtered motion, one per parameter
-    tau0 = engine_torques(engine, prep)
-    A = np.empty(tau0.shape + (P,))
-    for k in range(P):
-        h = 0.05 * max(abs(p[k]), 1e-3)
-        pp = p.copy()
-        pp[k] += h
-        engine.set_description(view.set(desc, pp))
-        A[..., k] = (engine_torques(engine, prep) - tau0) / h
-    return tau0, A
 
 
 def _weighted_step(A, res, weights):
@@ -148,151 +176,286 @@ def _weighted_step(A, res, weights):
     return dp, std
 
 
-def linear_in_torque(names) -> bool:
-    """True when the torque is affine in these parameters, so one linear solve is exact:
-    a mass with its centre of mass and inertia about it held (m c and I_origin are then
-    linear in m), inertia alone, joint effects, payload. A centre of mass (I_origin holds
-    m |c|^2), a mass with its own inertia, or a gravity tilt needs Gauss-Newton."""
-    kinds = {}
-    for n in names:
-        parts = n.split("_")
-        if parts[0] in ("m", "c", "I") and len(parts) >= 2:
-            kinds.setdefault(parts[1], set()).add(parts[0])
-        elif n.startswith("tilt"):
-            return False
-    return all(v in ({"m"}, {"I"}) for v in kinds.values())
+def _reweighted_step(A, res, weights):
+    """Two passes: the step, then per-motor weights from the residual noise of each motor."""
+    for _ in range(2):
+        dp, std_iid = _weighted_step(A, res, weights)
+        sig = np.sqrt(np.mean((res - A @ dp) ** 2, axis=0))
+        weights = 1.0 / np.maximum(sig, 1e-12)
+    return dp, std_iid, weights
 
 
-def _consistency_margins(view, desc, p):
-    d = view.set(desc, p)
+def consistency_margins(view: ParameterView, desc: RobotDescription, p, prior_margins=None) -> np.ndarray:
+    """Per kind the view touches: the pseudo-inertia's smallest eigenvalue (relative) minus
+    MARGIN x the prior's; per effect parameter its distance inside the registry bounds.
+    All >= 0 for a physically consistent, admissible estimate; continuous in p (no body is
+    built), so a constrained solver can use it at any trial point."""
+    dp = view.dynamic(desc, p)
     out = []
-    kinds = {n.split("_")[1] for n in view.names if n.split("_")[0] in ("m", "c", "I") and "_" in n}
-    for k in sorted(kinds):
-        b = d.bodies[k]
-        ev = np.linalg.eigvalsh(b.inertia_matrix)
-        out += [b.mass, ev[0], ev[0] + ev[1] - ev[2]]
+    for k in registry.kinds_of(view.names):
+        i = KINDS.index(k) * PARAMS_PER_BODY
+        m = consistency_margin(dp.pi[i:i + PARAMS_PER_BODY])
+        ref = consistency_margin(desc.standard_parameters()[i:i + PARAMS_PER_BODY]) if prior_margins is None \
+            else prior_margins[k]
+        out.append(m - MARGIN * ref)
+    for n, v in zip(view.names, p):
+        pr = registry.parameter(n)
+        if pr.family == "effect":
+            out += [v - pr.lower if np.isfinite(pr.lower) else 1.0, pr.upper - v if np.isfinite(pr.upper) else 1.0]
     return np.array(out)
+
+
+def analytic_design(view: ParameterView, desc: RobotDescription, p, preps):
+    """tau(p) (S, 3) and d tau / dp (S, 3, P) over all files from the regressor, for any p
+    (central differences: exact for the at most quadratic inertial map)."""
+    geo = desc.geometry
+    taus, As = [], []
+    for pr in preps:
+        tau0 = pr.torques(view.dynamic(desc, p), geo)
+        A = np.empty(tau0.shape + (len(p),))
+        for k in range(len(p)):
+            h = 1e-4 * max(1.0, abs(p[k]))
+            pp, pm = np.array(p, float), np.array(p, float)
+            pp[k] += h
+            pm[k] -= h
+            A[..., k] = (pr.torques(view.dynamic(desc, pp), geo) - pr.torques(view.dynamic(desc, pm), geo)) / (2 * h)
+        taus.append(tau0)
+        As.append(A)
+    return np.concatenate(taus), np.concatenate(As)
+
+
+def held_prior_std(view: ParameterView, desc: RobotDescription, prior: PriorUncertainty, p, data,
+                   weights=None) -> list:
+    """What the prior uncertainty of the held parameters moves each fitted value by (a
+    consider covariance): the fitted values absorb a change of the held standard parameters
+    through the weighted least-squares map Aw^+ Y_w along the measured motion. ``data``:
+    Prepared files or measurements; ``weights`` per motor (default: from the residuals)."""
+    preps = [d if isinstance(d, Prepared) else Prepared(d, DEFAULT_CUTOFF_HZ, torque_timing(d, "auto"), None)
+             for d in data]
+    tau, A = analytic_design(view, desc, p, preps)
+    if weights is None:
+        y = np.concatenate([pr.tau for pr in preps])
+        weights = 1.0 / np.maximum(np.sqrt(np.mean((y - tau) ** 2, axis=0)), 1e-12)
+    cols = registry.standard_names()
+    S_h = prior.covariance(desc, cols, known=view.names)
+    Y = np.concatenate([pr.standard_regressor(desc.geometry, desc.gravity_vector()) for pr in preps])
+    Aw = (A * weights[None, :, None]).reshape(-1, len(p))
+    Yw = (Y * weights[None, :, None]).reshape(-1, len(cols))
+    B = np.linalg.lstsq(Aw, Yw, rcond=None)[0]  # (P, 40)
+    return np.sqrt(np.clip(np.diag(B @ S_h @ B.T), 0, None)).tolist()
 
 
 class IDIM:
     """Inverse-dynamics least squares on any engine.
 
-    Parameters: ``params`` (names of the parameter view), ``engine`` (name or a built
-    engine), ``cutoff_hz`` of the parallel filter, ``timing`` of the torque ("auto": held
-    when the sidecar names a sampled PD drive, else instantaneous), ``consistency``.
-    After :meth:`fit`: ``estimate_`` (an :class:`Estimate`)."""
+    ``params``: None (default) estimates the base parameters of the description's geometry
+    and reports ``derive`` (default the four masses) as derived values resting on the prior
+    ``prior`` (estimation/prior.py); a list of names estimates exactly those, the rest held
+    at the description (their prior uncertainty is added to the std). ``engine``: name or a
+    built engine; ``cutoff_hz`` of the parallel filter; ``timing`` of the torque ("auto":
+    held when the sidecar names a sampled PD drive, else instantaneous); ``consistency``
+    (direct mode) enforces physical bodies. :meth:`fit` returns an :class:`Estimate`."""
 
     method = "idim"
 
-    def __init__(self, params, engine="fastpath", description: RobotDescription | None = None,
+    def __init__(self, params=None, engine="fastpath", description: RobotDescription | None = None,
                  cutoff_hz: float = DEFAULT_CUTOFF_HZ, timing: str = "auto", trim_s: float | None = None,
-                 consistency: bool = True, max_iter: int = 10, tol: float = 1e-8, engine_settings=None):
+                 consistency: bool = True, max_iter: int = 10, tol: float = 1e-8, engine_settings=None,
+                 prior: PriorUncertainty | None = None, derive=DEFAULT_DERIVED):
         if timing not in ("auto", "zoh", "instant"):
             raise ValueError(f"timing must be 'auto', 'zoh' or 'instant', got {timing!r}")
-        self.view = ParameterView(params)
-        self.engine, self.engine_settings = engine, dict(engine_settings or {})
         self.description = description or RobotDescription.default()
-        self.view.get(self.description)  # refuse parameters the description lacks now
+        self.params = None if params is None else registry.check_names(params, "IDIM parameters")
+        self.view = None if params is None else ParameterView(self.params)
+        if self.view is not None:
+            self.view.get(self.description)  # refuse parameters the description lacks now
+        self.engine, self.engine_settings = engine, dict(engine_settings or {})
         self.cutoff_hz, self.timing, self.trim_s = float(cutoff_hz), timing, trim_s
         self.consistency, self.max_iter, self.tol = consistency, int(max_iter), tol
+        self.prior = prior or PriorUncertainty()
+        self.derive = tuple(derive)
 
     def _engine(self):
         if isinstance(self.engine, str):
             return create(self.engine, self.description, **self.engine_settings)
         return self.engine
 
+    def prepare(self, measurements) -> list[Prepared]:
+        meas = list(measurements) if isinstance(measurements, (list, tuple)) else [measurements]
+        return [Prepared(m, self.cutoff_hz, torque_timing(m, self.timing), self.trim_s) for m in meas]
+
     def fit(self, measurements, progress=None) -> Estimate:
         t0 = time.perf_counter()
-        meas = list(measurements) if isinstance(measurements, (list, tuple)) else [measurements]
-        preps = [Prepared(m, self.cutoff_hz, torque_timing(m, self.timing), self.trim_s) for m in meas]
+        preps = self.prepare(measurements)
         eng = self._engine()
-        analytic = hasattr(eng, "regressor")
+        if self.params is None:
+            est = self._fit_base(eng, preps, progress)
+        else:
+            est = self._fit_direct(eng, preps, progress)
+        est.wall_time_s = time.perf_counter() - t0
+        if progress is not None:
+            progress(1.0)
+        if not est.converged:
+            raise EstimationError(f"IDIM on {est.engine}: {est.message}", partial=est)
+        return est
+
+    def _common(self, preps, eng, fit: dict, settings: dict) -> dict:
+        return dict(engine=getattr(eng, "name", str(self.engine)), data=[pr.meas.path for pr in preps],
+                    description=self.description,
+                    fit={"metric": f"rms torque residual (low-passed at {self.cutoff_hz:g} Hz), N m", **fit},
+                    settings={"cutoff_hz": self.cutoff_hz, "timing": self.timing,
+                              "decimation": [pr.step for pr in preps], **settings})
+
+    def _timing_assumptions(self, preps) -> list[str]:
+        return ["Torque timing: " + ", ".join(sorted({pr.timing for pr in preps})) + " ('zoh': a held "
+                "torque is compared with the model half a sample later; 'instant': at its sample).",
+                f"Angles and torques low-passed at {self.cutoff_hz:g} Hz (Butterworth order {FILTER_ORDER}, "
+                "zero phase); residuals decimated to that rate."]
+
+    # -- base parameters ----------------------------------------------------------------------
+    def _fit_base(self, eng, preps, progress) -> Estimate:
+        bm = BaseParameterModel(self.description, self.prior, self.derive)
+        geo, g = self.description.geometry, self.description.gravity_vector()
+        analytic = isinstance(eng, Regressor)
+        if analytic:
+            A = np.concatenate([bm.design_from_regressor(pr.columns(bm.columns, geo, g)) for pr in preps])
+            base = A @ bm.beta0
+        else:
+            parts = []
+            for pr in preps:
+                def torques(d, pr=pr):
+                    eng.set_description(d)
+                    return engine_torques(eng, pr)
+                parts.append((torques(self.description), bm.design_from_runs(torques)))
+            base = np.concatenate([b for b, _ in parts])
+            A = np.concatenate([a for _, a in parts])
+            eng.set_description(self.description)
+        if progress is not None:
+            progress(0.5)
+        y = np.concatenate([pr.tau for pr in preps])
+        dbeta, _, weights = _reweighted_step(A, y - base, np.ones(3))
+        beta = bm.beta0 + dbeta
+        tau_fit = base + A @ dbeta
+        res = y - tau_fit
+        Aw = (A * weights[None, :, None]).reshape(-1, bm.count)
+        ana = analyse(Aw, (res * weights[None, :]).reshape(-1), bm.names, beta, len(y))
+        ana["noise_per_motor_Nm"] = (1.0 / weights).tolist()
+        fin = bm.finish(beta, np.asarray(ana["cov"]), ana)
+        first = len(preps[0].idx)
+        rms = lambda r: float(np.sqrt(np.mean(r ** 2)))  # noqa: E731
+        est = Estimate(
+            method=self.method, names=bm.names, initial=bm.beta0, values=beta, analysis=ana,
+            history=[{"iteration": 0, "values": bm.beta0.tolist(), "rms_torque_residual": rms(y - base)},
+                     {"iteration": 1, "values": beta.tolist(), "rms_torque_residual": rms(res)}],
+            converged=True, message="converged (linear least squares in the base parameters)",
+            assumptions=base_assumptions(fin, self.description) + self._timing_assumptions(preps),
+            series={"t": preps[0].t_fit.tolist(), "tau_measured_filtered": preps[0].tau.tolist(),
+                    "tau_model_final": tau_fit[:first].tolist(), "tau_model_initial": base[:first].tolist()},
+            base=fin, **self._common(preps, eng, {
+                "initial": rms(y - base), "final": rms(res), "per_motor_final": np.sqrt(np.mean(res**2, axis=0)).tolist(),
+                "samples_used": int(len(y)), "condition_number": ana["condition_number"]},
+                {"design": "analytic regressor" if analytic else "kinematically driven engine runs",
+                 "parameters": "base parameters"}))
+        if not fin["consistency_exact"]:
+            est.notes.append(fin["consistency"])
+        return est
+
+    # -- named parameters, the rest held ----------------------------------------------------------
+    def _design(self, eng, view, p, preps, analytic):
+        """tau(p) (S, 3) and d tau / dp (S, 3, P) over all files."""
+        desc = self.description
+        if analytic:
+            return analytic_design(view, desc, p, preps)
+        # any engine: kinematically driven runs along the filtered motion, one per parameter
+        try:
+            d0 = view.set(desc, p)
+        except ValueError as exc:
+            raise EstimationError(f"IDIM on {eng.name}: the parameters {dict(zip(view.names, np.round(p, 6)))} "
+                                  f"describe no physical robot ({exc}); the engine cannot run them") from None
+        taus, As = [], []
+        for pr in preps:
+            eng.set_description(d0)
+            tau0 = engine_torques(eng, pr)
+            A = np.empty(tau0.shape + (len(p),))
+            for k in range(len(p)):
+                h = 0.05 * max(abs(p[k]), 1e-3)
+                pp = p.copy()
+                pp[k] += h
+                eng.set_description(view.set(desc, pp))
+                A[..., k] = (engine_torques(eng, pr) - tau0) / h
+            taus.append(tau0)
+            As.append(A)
+        return np.concatenate(taus), np.concatenate(As)
+
+    def _fit_direct(self, eng, preps, progress) -> Estimate:
         desc, view = self.description, self.view
+        analytic = isinstance(eng, Regressor)
         p0 = view.get(desc)
         p = p0.copy()
-        affine = linear_in_torque(view.names)
+        affine = registry.affine(view.names)
         history, weights = [], np.ones(3)
-        y_all = np.concatenate([pr.tau for pr in preps])
-        n_samp = len(y_all)
-        converged, message = False, ""
-
-        def design(pv):
-            parts = [_model_torques(eng, desc, view, pv, pr, analytic) for pr in preps]
-            return np.concatenate([a for a, _ in parts]), np.concatenate([b for _, b in parts])
-
-        tau0, A = design(p)
+        y = np.concatenate([pr.tau for pr in preps])
+        converged, message, notes = False, "", []
+        tau0, A = self._design(eng, view, p, preps, analytic)
         tau_initial = tau0[:len(preps[0].idx)].copy()
-        cost0 = float(np.sqrt(np.mean((y_all - tau0) ** 2)))
+        cost0 = float(np.sqrt(np.mean((y - tau0) ** 2)))
         for it in range(self.max_iter):
-            res = y_all - tau0
+            res = y - tau0
             history.append({"iteration": it, "values": p.tolist(), "rms_torque_residual": float(np.sqrt(np.mean(res**2)))})
-            for _ in range(2):  # weights from the residual noise of each motor
-                dp, std_iid = _weighted_step(A, res, weights)
-                sig = np.sqrt(np.mean((res - A @ dp) ** 2, axis=0))
-                weights = 1.0 / np.maximum(sig, 1e-12)
+            dp, std_iid, weights = _reweighted_step(A, res, weights)
             p = p + dp
             if progress is not None:
-                progress(min(1.0, (it + 1) / 3))
+                progress(min(0.9, (it + 1) / 3))
             if affine:
                 # one linear solve is exact; the design holds at the solution (an engine's
                 # design carries solver noise, which re-linearising would only chase)
                 tau0 = tau0 + A @ dp
                 converged = True
                 break
-            tau0, A = design(p)
+            tau0, A = self._design(eng, view, p, preps, analytic)
             if np.max(np.abs(dp) / np.maximum(np.abs(p), 1e-9)) < self.tol or np.all(np.abs(dp) <= STEP_VS_STD * std_iid):
                 converged = True
                 break
         else:
             message = f"Gauss-Newton did not converge in {self.max_iter} iterations"
         consistency_note = "not needed"
-        if self.consistency:
-            margins = _consistency_margins(view, desc, p)
-            if margins.size and margins.min() < 0:
-                p, consistency_note = self._constrained(eng, desc, view, p, preps, analytic, y_all, weights)
-                tau0, A = design(p)
-        tau_fit = tau0
-        res = y_all - tau_fit
-        history.append({"iteration": len(history), "values": p.tolist(),
-                        "rms_torque_residual": float(np.sqrt(np.mean(res**2)))})
+        if self.consistency and consistency_margins(view, desc, p).min() < 0:
+            p, consistency_note, active = self._constrained(view, p, tau0, A, y, weights)
+            notes += active
+            tau0, A = self._design(eng, view, p, preps, analytic)
+        res = y - tau0
+        history.append({"iteration": len(history), "values": p.tolist(), "rms_torque_residual": float(np.sqrt(np.mean(res**2)))})
         Aw = (A * weights[None, :, None]).reshape(-1, len(p))
-        rw = (res * weights[None, :]).reshape(-1)
-        ana = analyse(Aw, rw, view.names, p, n_samp)
+        ana = analyse(Aw, (res * weights[None, :]).reshape(-1), view.names, p, len(y))
         ana["noise_per_motor_Nm"] = (1.0 / weights).tolist()
         ana["consistency"] = consistency_note
-        cond_design = ana["condition_number"]
+        prior_std = held_prior_std(view, desc, self.prior, p, preps, weights)
         first = preps[0]
-        series = {"t": first.t_fit.tolist(), "tau_measured_filtered": first.tau.tolist(),
-                  "tau_model_final": tau_fit[:len(first.idx)].tolist()}
-        series["tau_model_initial"] = tau_initial.tolist()
-        if progress is not None:
-            progress(1.0)
         est = Estimate(
-            method=self.method, engine=getattr(eng, "name", str(self.engine)), names=view.names,
-            initial=p0, values=p, analysis=ana, description=desc, data=[m.path for m in meas],
-            fit={"metric": f"rms torque residual (low-passed at {self.cutoff_hz:g} Hz), N m",
-                 "initial": cost0, "final": float(np.sqrt(np.mean(res**2))),
-                 "per_motor_final": np.sqrt(np.mean(res**2, axis=0)).tolist(),
-                 "samples_used": int(n_samp), "condition_number": cond_design},
-            history=history, converged=converged, message=message or "converged",
-            wall_time_s=time.perf_counter() - t0, assumptions=assumptions_for(view.names, desc) + [
-                "Torque timing: " + ", ".join(sorted({pr.timing for pr in preps})) + " ('zoh': a held "
-                "torque is compared with the model half a sample later; 'instant': at its sample).",
-                f"Angles and torques low-passed at {self.cutoff_hz:g} Hz (Butterworth order {FILTER_ORDER}, "
-                "zero phase); residuals decimated to that rate."],
-            settings={"cutoff_hz": self.cutoff_hz, "timing": self.timing, "design": "analytic regressor"
-                      if analytic else "kinematically driven engine runs", "decimation": [pr.step for pr in preps]},
-            series=series)
-        if not converged:
-            raise EstimationError(f"IDIM on {est.engine}: {message}", partial=est)
+            method=self.method, names=view.names, initial=p0, values=p, analysis=ana, history=history,
+            converged=converged, message=message or "converged", notes=notes, prior_std=prior_std,
+            assumptions=assumptions_for(view.names, desc) + [
+                "Each std adds to the data's the spread that the prior uncertainty of the held parameters "
+                "would cause (a consider covariance through the inverse-dynamics design)."] + self._timing_assumptions(preps),
+            series={"t": first.t_fit.tolist(), "tau_measured_filtered": first.tau.tolist(),
+                    "tau_model_final": tau0[:len(first.idx)].tolist(), "tau_model_initial": tau_initial.tolist()},
+            **self._common(preps, eng, {
+                "initial": cost0, "final": float(np.sqrt(np.mean(res**2))),
+                "per_motor_final": np.sqrt(np.mean(res**2, axis=0)).tolist(), "samples_used": int(len(y)),
+                "condition_number": ana["condition_number"]},
+                {"design": "analytic regressor" if analytic else "kinematically driven engine runs",
+                 "parameters": list(view.names)}))
         return est
 
-    def _constrained(self, eng, desc, view, p, preps, analytic, y_all, weights):
-        parts = [_model_torques(eng, desc, view, p, pr, analytic) for pr in preps]
-        tau0 = np.concatenate([a for a, _ in parts])
-        A = np.concatenate([b for _, b in parts])
+    def _constrained(self, view, p, tau0, A, y, weights):
+        """The physically consistent least-squares solution of the linearised problem (SLSQP,
+        margins of consistency_margins), and one-line notes of the active constraints."""
+        desc = self.description
         Aw = (A * weights[None, :, None]).reshape(-1, len(p))
-        yw = ((y_all - tau0) * weights[None, :]).reshape(-1)
+        yw = ((y - tau0) * weights[None, :]).reshape(-1)
+        prior_m = {k: consistency_margin(desc.standard_parameters()[KINDS.index(k) * PARAMS_PER_BODY:
+                                                                    (KINDS.index(k) + 1) * PARAMS_PER_BODY])
+                   for k in registry.kinds_of(view.names)}
 
         def obj(x):
             r = yw - Aw @ (x - p)
@@ -303,6 +466,10 @@ class IDIM:
 
         x0 = view.get(desc)
         sol = optimize.minimize(obj, x0, jac=grad, method="SLSQP",
-                                constraints=[{"type": "ineq", "fun": lambda x: _consistency_margins(view, desc, x)}])
-        active = int(np.sum(_consistency_margins(view, desc, sol.x) < 1e-9))
-        return sol.x, f"enforced (SLSQP, {active} active constraint(s)): the unconstrained fit was not physical"
+                                constraints=[{"type": "ineq", "fun": lambda x: consistency_margins(view, desc, x, prior_m)}])
+        margins = consistency_margins(view, desc, sol.x, prior_m)
+        kinds = registry.kinds_of(view.names)
+        active = [f"the {k} is held at the edge of physical consistency (the unconstrained fit gave a body "
+                  "that cannot exist)" for k, m in zip(kinds, margins) if m < 1e-9]
+        active += [note for n, v in zip(view.names, sol.x) if (note := registry.parameter(n).clip_note(v))]
+        return sol.x, f"enforced (SLSQP, {len(active)} active constraint(s)): the unconstrained fit was not physical", active

@@ -25,19 +25,31 @@ import numpy as np
 from scipy import optimize, signal
 
 from deltabench.engines.fastpath import FastPath
+from deltabench.engines.model import parameters as registry
 from deltabench.engines.model.description import ParameterView, RobotDescription
-from deltabench.engines.model.engine import EngineError
+from deltabench.engines.model.engine import DriveSimulator, EngineError, ParameterSetSimulator, Refinable
 from deltabench.engines.model.kinematics import KinematicsError
 from deltabench.engines.model.scenario import PD, SampledMotion, Scenario
 from deltabench.engines.registry import create
 
-from .estimate import Estimate, EstimationError, assumptions_for
+from .base_model import DEFAULT_DERIVED, BaseParameterModel
+from .consistent import ConsistencyError
+from .estimate import Estimate, EstimationError, assumptions_for, base_assumptions
+from .idim import IDIM, held_prior_std
 from .measurement import Measurement
+from .prior import PriorUncertainty
 from .uncertainty import analyse
 
 PAPER_TOL = 1e-6  # the paper's tolerance, used for ftol, xtol and gtol
 FD_STEP = 1e-6  # relative forward-difference step on the deterministic RK4 fast path
 HAC_WINDOW_S = 0.05  # autocorrelation window of the closed-loop angle residuals
+MASS_FLOOR = 1e-3  # a fitted mass stops at this fraction of its initial value (never zero)
+# A Jacobian is reused while the parameters stay within this many of their scales (for base
+# parameters a scale is the prior sigma) of where it was computed: the outputs are nearly
+# linear in the parameters over such a move (the Jacobian changes by ~1e-3 of itself), so
+# the optimum moves by ~1e-3 of its own sigma, while each reuse saves K + 1 replays.
+JAC_REUSE = 0.02
+REWEIGHT_CHANGE = 0.25  # refit when a channel's noise estimate moved by more than this (log ratio)
 
 
 def replay_scenario(meas: Measurement) -> Scenario:
@@ -68,7 +80,9 @@ def replay_scenario(meas: Measurement) -> Scenario:
                     initial_velocities=(0.0, 0.0, 0.0))
 
 
-def _a_priori_noise(meas: Measurement) -> np.ndarray:
+def a_priori_noise(meas: Measurement) -> np.ndarray:
+    """Noise of the six logged channels before any fit: the encoder's quantisation (or 1e-5
+    rad) and the high-frequency torque jitter (above a tenth of the sample rate)."""
     counts = meas.meta.get("encoder_counts_per_rev")
     sq = 2 * np.pi / counts / np.sqrt(12) if counts else 1e-5
     sos = signal.butter(4, 0.1 * meas.sample_rate_hz, fs=meas.sample_rate_hz, output="sos")
@@ -77,7 +91,7 @@ def _a_priori_noise(meas: Measurement) -> np.ndarray:
     return np.concatenate([[sq] * 3, st])
 
 
-class _Replay:
+class Replay:
     """Simulated outputs of one measurement on one engine."""
 
     def __init__(self, engine, meas: Measurement, half=None):
@@ -102,7 +116,7 @@ class _Replay:
         return self._simulate(eng)
 
     def _simulate(self, eng) -> np.ndarray:
-        if hasattr(eng, "simulate_drive"):
+        if isinstance(eng, DriveSimulator):
             _, q, _, tau = eng.simulate_drive(self.scenario)
         else:
             tr = eng.run(self.scenario)
@@ -113,72 +127,120 @@ class _Replay:
         return np.hstack([q[self.idx], tau[self.idx]])
 
 
+class _Direct:
+    """Named parameters, the rest of the description held."""
+
+    def __init__(self, view: ParameterView, desc: RobotDescription):
+        self.view, self.desc, self.names = view, desc, view.names
+        self.x0 = view.get(desc)
+        lo, hi = registry.bounds(view.names)
+        # never a zero mass: a mass stops at MASS_FLOOR of its prior value (and says so)
+        for k, n in enumerate(view.names):
+            if registry.parameter(n).family == "m":
+                lo[k] = MASS_FLOOR * self.x0[k]
+        self.bounds = (lo, hi)
+
+    def apply(self, engine, x) -> None:
+        if isinstance(engine, ParameterSetSimulator):
+            engine.set_parameters(self.view.dynamic(self.desc, x))
+        else:
+            engine.set_description(self.view.set(self.desc, x))
+
+    def parameter_set(self, x):
+        return self.view.dynamic(self.desc, x)
+
+
+class _Base:
+    """The base parameters of the description's geometry (estimation/base_model.py)."""
+
+    def __init__(self, bm: BaseParameterModel):
+        self.bm, self.names, self.x0 = bm, bm.names, bm.beta0.copy()
+        self.bounds = (np.full(bm.count, -np.inf), np.full(bm.count, np.inf))
+
+    def apply(self, engine, x) -> None:
+        self.bm.apply(engine, x)
+
+    def parameter_set(self, x):
+        return self.bm.dynamic_parameters(x)
+
+
 class OutputError:
     """Closed-loop output-error fit on any engine.
 
-    ``params``: names of the parameter view; ``engine``: name or built engine;
-    ``jacobian``: "auto" (the engine's own differences if it is the fast path, else the fast
-    path's), "fastpath" or "fd"; ``outputs``: which logged signals enter ("q", "tau").
-    After :meth:`fit`: an :class:`Estimate`."""
+    ``params``: None (default) fits the base parameters (started from the fast IDIM estimate
+    when ``start`` is "idim") and reports ``derive`` as derived values; a list of names fits
+    exactly those, the rest held at the description. ``engine``: name or built engine;
+    ``jacobian``: "auto" (the engine's own differences if it simulates parameter sets, else
+    the fast path's), "fastpath" or "fd"; ``outputs``: which logged signals enter ("q", "tau").
+    :meth:`fit` returns an :class:`Estimate`."""
 
     method = "output_error"
 
-    def __init__(self, params, engine="fastpath", description: RobotDescription | None = None,
+    def __init__(self, params=None, engine="fastpath", description: RobotDescription | None = None,
                  jacobian: str = "auto", outputs=("q", "tau"), tol: float = PAPER_TOL, max_nfev: int = 40,
-                 reweight: bool = True, richardson: bool = True, engine_settings=None):
+                 reweight: bool = True, richardson: bool = True, engine_settings=None,
+                 prior: PriorUncertainty | None = None, derive=DEFAULT_DERIVED, start: str = "idim"):
         if jacobian not in ("auto", "fastpath", "fd"):
             raise ValueError(f"jacobian must be 'auto', 'fastpath' or 'fd', got {jacobian!r}")
         bad = set(outputs) - {"q", "tau"}
         if bad or not outputs:
             raise ValueError(f"outputs must be some of 'q', 'tau', got {outputs!r}")
-        self.view = ParameterView(params)
+        if start not in ("idim", "prior"):
+            raise ValueError(f"start must be 'idim' or 'prior', got {start!r}")
         self.description = description or RobotDescription.default()
-        self.view.get(self.description)
+        self.params = None if params is None else registry.check_names(params, "output-error parameters")
+        self.view = None if params is None else ParameterView(self.params)
+        if self.view is not None:
+            self.view.get(self.description)
         self.engine, self.engine_settings = engine, dict(engine_settings or {})
         self.jacobian, self.outputs, self.tol, self.max_nfev = jacobian, tuple(outputs), tol, int(max_nfev)
         self.reweight, self.richardson = reweight, richardson
-
-    def _bounds(self):
-        lo = []
-        for n in self.view.names:
-            head = n.split("_")
-            positive = head[0] == "m" or (head[0] == "I" and len(head) == 3 and head[2] in ("xx", "yy", "zz")) \
-                or n[:1] in ("J", "b") and n[1:].isdigit() or n.startswith("fc") or n == "m_payload"
-            lo.append(0.0 if positive else -np.inf)
-        return np.array(lo), np.full(len(lo), np.inf)
+        self.prior, self.derive, self.start = prior or PriorUncertainty(), tuple(derive), start
 
     def fit(self, measurements, progress=None) -> Estimate:
         t_start = time.perf_counter()
         meas = list(measurements) if isinstance(measurements, (list, tuple)) else [measurements]
         eng = create(self.engine, self.description, **self.engine_settings) if isinstance(self.engine, str) else self.engine
-        own_fd = hasattr(eng, "simulate_drive")
+        desc = self.description
+        bm = BaseParameterModel(desc, self.prior, self.derive) if self.params is None else None
+        par = _Base(bm) if bm is not None else _Direct(self.view, desc)
+        own_fd = isinstance(eng, ParameterSetSimulator)
         half = None
-        if self.richardson and getattr(eng, "sampled_drive_order", None) == 1 and hasattr(eng, "step"):
-            half = create(eng.name, self.description, **{**self.engine_settings, "step": eng.step / 2})
+        if self.richardson and isinstance(eng, Refinable) and eng.sampled_drive_order == 1:
+            half = eng.refined(2)
         extrapolated = half is not None
         mode = self.jacobian if self.jacobian != "auto" else ("fd" if own_fd else "fastpath")
-        jac_eng = eng if mode == "fd" else FastPath(self.description)
-        replays = [_Replay(eng, m, half) for m in meas]
-        jac_replays = [_Replay(jac_eng, m) for m in meas] if jac_eng is not eng else replays
+        jac_eng = eng if mode == "fd" else FastPath(desc)
+        replays = [Replay(eng, m, half) for m in meas]
+        jac_replays = [Replay(jac_eng, m) for m in meas] if jac_eng is not eng else replays
         cols = ([0, 1, 2] if "q" in self.outputs else []) + ([3, 4, 5] if "tau" in self.outputs else [])
-        sigma = [(_a_priori_noise(m))[cols] for m in meas]
-        desc, view = self.description, self.view
-        p0 = view.get(desc)
-        lo, hi = self._bounds()
-        scale = np.maximum(np.abs(p0), 1e-3)
+        sigma = [(a_priori_noise(m))[cols] for m in meas]
+        p0 = par.x0.copy()
+        x_start = p0.copy()
+        start_note = "the prior"
+        if bm is not None and self.start == "idim":
+            try:  # the fast, linear IDIM estimate of the same base parameters as the starting point
+                x_start = IDIM(description=desc, prior=self.prior, derive=self.derive).fit(meas).values
+                start_note = "the IDIM estimate (fast path)"
+            except (EstimationError, ValueError, KinematicsError) as exc:
+                start_note = f"the prior (IDIM could not start it: {str(exc)[:120]})"
+        lo, hi = par.bounds
+        scale = np.array([max(abs(v), registry.scale(n, v) if n in registry.REGISTRY else 0.0, 1e-3)
+                          for n, v in zip(par.names, p0)]) if bm is None else \
+            np.maximum(np.sqrt(np.einsum("ki,ij,kj->k", bm.basis.K, bm.cov0, bm.basis.K)), 1e-6)
         history, state = [], {"nfev": 0, "last": None, "last_good": p0.copy(), "failed_trials": []}
 
         def outputs(p, engine, reps):
-            engine.set_description(view.set(desc, p))
+            par.apply(engine, p)
             return [r.outputs() for r in reps]
 
         def resid(x, sig):
             p = x * scale
             try:
                 out = outputs(p, eng, replays)
-            except (EngineError, KinematicsError) as exc:
+            except (EngineError, KinematicsError, ConsistencyError, ValueError) as exc:
                 if state["last"] is None:  # the starting point itself cannot be replayed
-                    raise _Stop(p, f"replay failed at {dict(zip(view.names, p.round(6)))}: {exc}") from None
+                    raise _Stop(p, f"replay failed at {dict(zip(par.names, p.round(6)))}: {exc}") from None
                 # a trial point the engine cannot simulate: a cost far above the last one,
                 # so the trust region rejects the step and shrinks
                 state["failed_trials"].append({"values": p.tolist(), "error": str(exc)[:200]})
@@ -193,14 +255,18 @@ class OutputError:
             return r
 
         def jac(x, sig):
+            held = state.get("J")
+            if held is not None and held[2] is sig and np.max(np.abs(x - held[0])) < JAC_REUSE:
+                state["jac_reused"] = state.get("jac_reused", 0) + 1
+                return held[1]
             p = x * scale
             steps = FD_STEP * scale
             points = [p] + [p + steps[k] * np.eye(len(p))[k] for k in range(len(p))]
-            if hasattr(jac_eng, "simulate_drive_batch"):  # all columns in one parallel call
-                descs = [view.set(desc, pk) for pk in points]
+            if isinstance(jac_eng, ParameterSetSimulator):  # all columns in one parallel call
+                sets = [par.parameter_set(pk) for pk in points]
                 runs = []
                 for rp in jac_replays:
-                    _, q, tau = jac_eng.simulate_drive_batch(rp.scenario, descs)
+                    _, q, tau = jac_eng.simulate_drive_batch(rp.scenario, sets)
                     runs.append(np.concatenate([q[:, rp.idx], tau[:, rp.idx]], axis=2))
                 outs = [[run[k] for run in runs] for k in range(len(points))]
             else:
@@ -211,30 +277,44 @@ class OutputError:
             last = state["last"]
             cost = last[1] if last is not None and np.array_equal(last[0], x) else None
             history.append({"iteration": len(history), "values": p.tolist(), "cost": cost})
+            state["J"] = (x.copy(), J, sig)
             return J
 
-        passes = 2 if self.reweight else 1
-        x = p0 / scale
+        x = np.clip(x_start, lo, hi) / scale
         sol, message, converged = None, "", True
+        Jw_final = None
+
+        def noise_at(xs):
+            out = outputs(xs * scale, eng, replays)
+            return [np.maximum(np.sqrt(np.mean(((o - r.y)[:, cols]) ** 2, axis=0)), 1e-12) for o, r in zip(out, replays)]
+
         try:
-            for ps in range(passes):
+            if self.reweight and start_note.startswith("the IDIM"):
+                # a start this close to the optimum already shows each channel's noise
+                sigma = noise_at(x)
+            for ps in range(2 if self.reweight else 1):
                 sig = sigma
                 sol = optimize.least_squares(resid, x, jac=jac, bounds=(lo / scale, hi / scale), args=(sig,),
                                              method="trf", ftol=self.tol, xtol=self.tol, gtol=self.tol,
                                              max_nfev=self.max_nfev)
                 x = sol.x
+                Jw_final = sol.jac
                 if not sol.success or sol.status == 0:
                     converged, message = False, f"least_squares stopped: {sol.message}"
                     break
-                if ps + 1 < passes:  # noise per channel from the residuals of this fit
-                    out = outputs(x * scale, eng, replays)
-                    sigma = [np.maximum(np.sqrt(np.mean(((o - r.y)[:, cols]) ** 2, axis=0)), 1e-12)
-                             for o, r in zip(out, replays)]
+                if not self.reweight:
+                    break
+                new = noise_at(x)  # noise per channel from the residuals of this fit
+                changed = max(float(np.max(np.abs(np.log(a / b)))) for a, b in zip(new, sigma))
+                sigma = new
+                if changed < REWEIGHT_CHANGE:
+                    break  # the weights hold: refitting would not move the estimate
+                Jw_final = None
         except _Stop as stop:
             converged, message = False, stop.message
             x = stop.p / scale
         p = x * scale
-        if state["failed_trials"] and np.allclose(p, p0):
+        if state["failed_trials"] and np.allclose(p, x_start):
             converged = False
             message = (f"every trial step failed to replay on {getattr(eng, 'name', eng)} "
                        f"({len(state['failed_trials'])} failures, first: {state['failed_trials'][0]['error']})")
@@ -242,17 +322,24 @@ class OutputError:
         try:
             out = outputs(p, eng, replays)
             out0 = outputs(p0, eng, replays)
-        except (EngineError, KinematicsError) as exc:
+        except (EngineError, KinematicsError, ConsistencyError, ValueError) as exc:
             out = out0 = None
             message += f"; final replay failed: {exc}"
         ana, fit, series = {}, {}, {}
         if out is not None:
             r = np.concatenate([((o - rp.y)[:, cols] / s).ravel() for o, rp, s in zip(out, replays, sigma)])
-            Jw = jac(x, sigma) / scale[None, :]
-            history.pop()
+            if Jw_final is not None and sol is not None and np.array_equal(sol.x, x):
+                # least_squares' Jacobian at its solution (or within JAC_REUSE of it), with the
+                # last pass's weights
+                scale_sig = np.concatenate([np.tile(s_old / s_new, rp.n) for s_old, s_new, rp in
+                                            zip(sig, sigma, replays)])
+                Jw = np.asarray(Jw_final) * scale_sig[:, None] / scale[None, :]
+            else:
+                Jw = jac(x, sigma) / scale[None, :]
+                history.pop()
             n_samp = sum(rp.n for rp in replays)
             rate = replays[0].scenario.sample_rate_hz
-            ana = analyse(Jw, r, view.names, p, n_samp, nlags=max(int(np.ceil(HAC_WINDOW_S * rate)), 1))
+            ana = analyse(Jw, r, par.names, p, n_samp, nlags=max(int(np.ceil(HAC_WINDOW_S * rate)), 1))
             ana["noise_per_channel"] = [s.tolist() for s in sigma]
             tau_res = np.concatenate([(o - rp.y)[:, 3:] for o, rp in zip(out, replays)])
             tau_res0 = np.concatenate([(o - rp.y)[:, 3:] for o, rp in zip(out0, replays)])
@@ -263,6 +350,7 @@ class OutputError:
                    "angle_rms_initial_rad": float(np.sqrt(np.mean(q_res0**2))),
                    "angle_rms_final_rad": float(np.sqrt(np.mean(q_res**2))),
                    "weighted_cost_final": float(0.5 * r @ r), "nfev": state["nfev"],
+                   "jacobians": len([h for h in history if h is not None]), "jacobians_reused": state.get("jac_reused", 0),
                    "failed_trial_points": state["failed_trials"]}
             step = max(1, replays[0].n // 2000)
             rp = replays[0]
@@ -273,22 +361,41 @@ class OutputError:
                       "tau_model_initial": out0[0][::step, 3:].tolist()}
         history.append({"iteration": len(history), "values": p.tolist(),
                         "cost": fit.get("weighted_cost_final")})
+        notes = [note for n, v in zip(par.names, p) if n in registry.REGISTRY
+                 and (note := registry.parameter(n).clip_note(v))]
+        notes += [f"{n} = {v:.6g} stopped at its floor {lo[k]:.3g} ({MASS_FLOOR:g} x its initial value): the fit "
+                  "wanted less, which no physical body has" for k, (n, v) in enumerate(zip(par.names, p))
+                  if bm is None and registry.parameter(n).family == "m" and abs(v - lo[k]) <= 1e-9 * lo[k]]
+        base = prior_std = None
+        if bm is not None and ana:
+            base = bm.finish(p, np.asarray(ana["cov"]), ana)
+            if not base["consistency_exact"]:
+                notes.append(base["consistency"])
+            assumptions = base_assumptions(base, desc)
+        else:
+            assumptions = assumptions_for(par.names, desc)
+            if ana:
+                prior_std = held_prior_std(self.view, desc, self.prior, p, meas)
+                assumptions.append("Each std adds to the data's the spread that the prior uncertainty of the held "
+                                   "parameters would cause (a consider covariance, linearised through the "
+                                   "inverse-dynamics design along the measured motion).")
         est = Estimate(
-            method=self.method, engine=getattr(eng, "name", str(self.engine)), names=view.names, initial=p0,
+            method=self.method, engine=getattr(eng, "name", str(self.engine)), names=par.names, initial=p0,
             values=p, analysis=ana, description=desc, data=[m.path for m in meas], fit=fit, history=history,
             converged=converged, message=message or (sol.message if sol is not None else ""),
-            wall_time_s=time.perf_counter() - t_start,
-            assumptions=assumptions_for(view.names, desc) + [
+            wall_time_s=time.perf_counter() - t_start, base=base, prior_std=prior_std, notes=notes,
+            assumptions=assumptions + [
                 "Closed-loop replay of the sidecar's discrete PD drive (sampling, hold, filtered "
                 "backward-difference velocity) from the first logged angles at rest; simulated "
                 "encoder not quantised.",
                 f"Outputs fitted: {', '.join(self.outputs)}, each weighted by its noise estimated from "
-                "the residuals.",
+                "the residuals.", f"Started from {start_note}.",
                 *(["Engine replays extrapolated from steps h and h/2 (Richardson; the engine is first "
                    "order under a held torque)."] if extrapolated else []),
                 f"Jacobian: {'forward differences on ' + jac_eng.name if mode == 'fd' else 'fast path (same physics) at the same parameters'}."],
-            settings={"jacobian": mode, "richardson": extrapolated, "outputs": list(self.outputs), "tol": self.tol, "max_nfev": self.max_nfev,
-                      "reweight": self.reweight, "hac_window_s": HAC_WINDOW_S})
+            settings={"jacobian": mode, "richardson": extrapolated, "outputs": list(self.outputs), "tol": self.tol,
+                      "max_nfev": self.max_nfev, "reweight": self.reweight, "hac_window_s": HAC_WINDOW_S,
+                      "parameters": "base parameters" if bm is not None else list(par.names), "start": self.start})
         est.series = series
         if out is not None:
             est.workspace = {"jacobian_weighted": Jw, "sigma": sigma, "columns": cols}

@@ -21,6 +21,7 @@ from .virtual import MASSES, VirtualExperiment, table3_truth
 # DAE (11 s of wall time per simulated second) only supplies an IDIM design on a short
 # window; the first-order engines replay at 1 ms and 0.5 ms, extrapolated (Richardson; the
 # remaining error is propagated in tests/test_estimation_engines.py).
+MISMATCH_PLAN = {"full": {"data_s": 8.0}, "quick": {"data_s": 2.0}}
 PLAN = {
     "full": {"data_s": 8.0, "seeds": 20,
              "runs": [("fastpath", "idim", 8.0, {}), ("fastpath", "output_error", 8.0, {}),
@@ -100,3 +101,52 @@ def calibration(n_seeds: int, duration: float, seed0: int = 0) -> dict:
         hits += np.abs(z) <= 1.96
     return {"seeds": n_seeds, "first_seed": 1000 + seed0, "duration_s": duration,
             "inside_95": dict(zip(MASSES, hits.tolist())), "z": zs, "method": "idim", "engine": "fastpath"}
+
+
+def mismatched_prior(duration: float = 8.0, seed: int = 0, data_engine: str = "reference", engine_settings=None,
+                     methods=("idim", "output_error"), task=None) -> dict:
+    """A robot whose CAD is off (estimation.virtual.mismatched_truth: Table 3 masses, centres
+    of mass moved, inertias 30 % off), logged on ``data_engine``, estimated on the fast path
+    from the CAD prior: the base parameters against the truth's, the derived masses with
+    their data and prior parts, and the paper's four-mass fit with the CAD's centres of mass
+    and inertias held, whose data-only std hides the assumption."""
+    from deltabench.engines.model import base_parameters as bp
+
+    from .virtual import mismatched_truth
+
+    prior = RobotDescription.default()
+    truth = mismatched_truth(prior)
+    motion = FourierMotion.random(seed + 500, amplitude=0.15, harmonics=4)
+    exp = VirtualExperiment(truth, motion=motion, duration=duration, engine=data_engine, seed=seed,
+                            engine_settings=dict(engine_settings or {}), name=f"mismatch_seed{seed}")
+    t0 = time.perf_counter()
+    meas, _ = exp.run()
+    meas.path = f"{exp.name}.csv"
+    beta_true = bp.for_description(prior).values(truth.standard_parameters())
+    masses_true = dict(zip(MASSES, ParameterView(MASSES).get(truth).tolist()))
+    out = {"data_engine": data_engine, "data_s": duration, "seed": seed, "data_wall_s": time.perf_counter() - t0,
+           "truth": {"masses": masses_true, "base_parameters": beta_true.tolist(), "description": truth.to_dict()},
+           "prior": prior.source, "runs": []}
+    for method in methods:
+        rec = {"method": method, "mode": "base_parameters"}
+        t1 = time.perf_counter()
+        try:
+            est = METHOD[method](description=prior)
+            if task is not None:
+                with task(f"mismatched prior: {method} (base parameters)") as cb:
+                    e = est.fit([meas], progress=cb)
+            else:
+                e = est.fit([meas])
+            rec["estimate"] = e.to_json()
+        except EstimationError as exc:
+            rec["error"] = str(exc)
+        rec["wall_time_s"] = time.perf_counter() - t1
+        out["runs"].append(rec)
+    t1 = time.perf_counter()
+    try:  # the paper's question asked of this robot: four masses, the CAD's distribution held
+        e = IDIM(MASSES, description=prior).fit([meas])
+        out["runs"].append({"method": "idim", "mode": "four masses, CAD centres of mass and inertias held",
+                            "estimate": e.to_json(), "wall_time_s": time.perf_counter() - t1})
+    except EstimationError as exc:
+        out["runs"].append({"method": "idim", "mode": "four masses", "error": str(exc)})
+    return out

@@ -174,6 +174,35 @@ def table3_truth(base: RobotDescription | None = None) -> RobotDescription:
     return base.with_params({k: v[1] for k, v in PAPER_TABLE3.items()})
 
 
+# A robot whose mass distribution differs from its prior (the identifiability issue's
+# acceptance case): centres of mass moved by this fraction of each body's length, along the
+# body's own length, and inertias about them scaled (arm and rod up, forearm and platform
+# down), on the masses of Table 3.
+MISMATCH_COM = 0.16
+MISMATCH_INERTIA = {"arm": 1.3, "forearm": 0.7, "rod": 1.3, "platform": 0.7}
+MISMATCH_AXIS = {"arm": 0, "forearm": 1, "rod": 0, "platform": 0}  # each body's length axis
+
+
+def mismatched_truth(prior: RobotDescription | None = None) -> RobotDescription:
+    """The prior's geometry and frames with Table 3's masses, every centre of mass moved by
+    MISMATCH_COM of the body's length and every inertia about it scaled by MISMATCH_INERTIA
+    (a robot whose CAD is off the way real ones are)."""
+    from dataclasses import replace
+
+    from deltabench.engines.model.description import PAPER_TABLE3
+
+    prior = prior or RobotDescription.default()
+    bodies = {}
+    for k, b in prior.bodies.items():
+        c = b.com_vector.copy()
+        c[MISMATCH_AXIS[k]] += MISMATCH_COM * prior.geometry.body_length(k)
+        I = b.inertia_matrix * MISMATCH_INERTIA[k]
+        bodies[k] = replace(b, mass=PAPER_TABLE3[f"m_{k}"][1], com=tuple(c), inertia=tuple(map(tuple, I)),
+                            source=f"mismatched truth: Table 3 mass, centre of mass moved {MISMATCH_COM:.0%} of the "
+                                   f"length, inertia x {MISMATCH_INERTIA[k]}")
+    return replace(prior, bodies=bodies, name="mismatched truth", source="estimation.virtual.mismatched_truth")
+
+
 # Hidden-effect cases for the discrepancy workflow (sizes a user would care about: each
 # moves the torques by several times the noise floor of an 8 s log).
 HIDDEN_EFFECTS = {

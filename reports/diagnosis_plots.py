@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .plots import CHAIN_COLORS, _save, plt
+from .plots import CHAIN_COLORS, save, plt
 
 
 def gap_bars(res: dict, out, name="gap_shrink.png"):
@@ -19,7 +19,7 @@ def gap_bars(res: dict, out, name="gap_shrink.png"):
     ax.set(ylabel=res["gap"]["metric"], title="gap between model and data, effect by effect")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, axis="y")
-    return _save(fig, out, name)
+    return save(fig, out, name)
 
 
 def where(res: dict, out, name="where_residual.png"):
@@ -43,7 +43,7 @@ def where(res: dict, out, name="where_residual.png"):
         axes[i, 1].tick_params(labelsize=7)
     axes[0, 0].legend(fontsize=8)
     axes[-1, 0].set_xlabel("t, s (shaded: nominal residual above 2 x the noise floor)")
-    return _save(fig, out, name)
+    return save(fig, out, name)
 
 
 def steps(res: dict, out, name="residual_by_step.png"):
@@ -61,7 +61,7 @@ def steps(res: dict, out, name="residual_by_step.png"):
     axes[0].legend(fontsize=8, ncol=len(series))
     axes[-1].set_xlabel("t, s")
     fig.suptitle("residual after each step of the diagnosis")
-    return _save(fig, out, name)
+    return save(fig, out, name)
 
 
 def spectrum(res: dict, out, name="residual_spectrum.png"):
@@ -71,7 +71,7 @@ def spectrum(res: dict, out, name="residual_spectrum.png"):
     ax.set(xlabel="Hz", ylabel="PSD, (N m)^2/Hz", title="nominal residual spectrum")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, which="both")
-    return _save(fig, out, name)
+    return save(fig, out, name)
 
 
 def figures(res: dict, out) -> list:
@@ -82,7 +82,13 @@ def section(res: dict, figs, title="Diagnosis: where model and data disagree, an
     from .report import Section, Table
 
     g = res["gap"]
-    text = [f"Data: {', '.join(map(str, res['data']))}. Gap ({g['metric']}): {g['before']:.4g} -> {g['after']:.4g}; "
+    nom = res.get("nominal", {})
+    text = [f"Nominal model: {nom.get('kind', '?')} ({nom.get('source', '')}); rigid-body parameters "
+            + ("held at it (a baseline of this robot: what differs is named as an effect)."
+               if res["base_parameters"].get("held") else
+               "re-identified first (their moves are rigid-body changes; an effect they can absorb is "
+               "listed as what the change could also be, not as an effect)."),
+            f"Data: {', '.join(map(str, res['data']))}. Gap ({g['metric']}): {g['before']:.4g} -> {g['after']:.4g}; "
             f"noise floor {g['noise_floor']:.4g} ({res['settings']['noise_floor']}); final / floor "
             f"{g['after_over_floor']:.3g}. Wall time {res['wall_time_s']:.2f} s."]
     for m in res["where"]["motors"]:
@@ -102,8 +108,31 @@ def section(res: dict, figs, title="Diagnosis: where model and data disagree, an
             text.append(f"Stopped: {s['stop']}.")
     tables = [Table(["effect", "joints", "parameter", "value", "std", "unit", "evidence"], rows,
                     "effects in the order they were added")] if rows else []
+    ch = res.get("rigid_body_changes", [])
+    if ch:
+        tables.append(Table(["rigid-body change", "nominal", "value", "std", "unit", "z", "could also be"],
+                            [[c["name"], c["nominal"], c["value"], c["std"], c["unit"], c["z"],
+                              ", ".join(c["could_also_be"]) or "-"] for c in ch],
+                            "base parameters that moved significantly from the nominal model"))
     b = res["base_parameters"]
-    tables.append(Table(["parameter", "initial", "final", "std"],
-                        [[n, v["initial"], v["value"], v["std"]] for n, v in b.items()],
-                        "base parameters re-estimated with the effects found"))
+    if not b.get("held"):
+        tables.append(Table(["base parameter", "nominal", "final", "std", "unit"],
+                            [[it["name"], it["nominal"], it["value"], it["std"], it["unit"]] for it in b["items"]],
+                            "rigid-body base parameters re-identified with the effects found"))
     return Section(title, text, tables, list(figs))
+
+
+def write_diagnosis(res: dict, out, title: str = "deltabench diagnose") -> dict:
+    """diagnosis.json, its figures and the report into ``out``."""
+    from pathlib import Path
+
+    from deltabench.engines.model.files import atomic_write_json
+
+    from .report import write_report
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"diagnosis": atomic_write_json(out / "diagnosis.json", res)}
+    figs = figures(res, out)
+    paths.update(write_report(out, title, [section(res, figs)], {"diagnosis": res}))
+    return paths

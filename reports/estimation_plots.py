@@ -8,26 +8,41 @@ from __future__ import annotations
 
 import numpy as np
 
-from .plots import CHAIN_COLORS, _save, plt
+from .plots import CHAIN_COLORS, save, plt
+
+
+def fitted_names(est: dict) -> list[str]:
+    """Labels of the fitted values, in the order of the history: the base parameters'
+    representatives, or the named parameters."""
+    if est.get("mode") == "base_parameters":
+        return [it["representative"] for it in est["base_parameters"]["items"]]
+    return list(est["parameters"])
+
+
+def _initials(est: dict) -> list:
+    if est.get("mode") == "base_parameters":
+        return [it["initial"] for it in est["base_parameters"]["items"]]
+    return [est["parameters"][n]["initial"] for n in est["parameters"]]
 
 
 def convergence(est: dict, out, name="fig14_15_parameter_convergence.png"):
-    hist = est.get("history") or []
-    names = list(est["parameters"])
+    hist = [h for h in (est.get("history") or []) if h and h.get("values") is not None]
+    names = fitted_names(est)
     if not hist:
         return None
     vals = np.array([h["values"] for h in hist])
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    # relative to the initial value where it is not zero, else to the final value's size
+    ref = [v if abs(v) > 1e-12 else (abs(vals[-1, k]) or 1.0) for k, v in enumerate(_initials(est))]
     for k, n in enumerate(names):
         axes[0].plot(np.arange(len(vals)), vals[:, k], "o-", label=n)
-        init = est["parameters"][n]["initial"]
-        axes[1].plot(np.arange(len(vals)), vals[:, k] / init if init else vals[:, k], "o-", label=n)
+        axes[1].plot(np.arange(len(vals)), vals[:, k] / ref[k], "o-", label=n)
     axes[0].set(xlabel="iteration", ylabel="value (SI)", title=f"{est['method']} on {est['engine']}")
     axes[1].set(xlabel="iteration", ylabel="value / initial", title="relative to the initial values")
     for ax in axes:
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    return _save(fig, out, name)
+        ax.legend(fontsize=7, ncol=1 + len(names) // 8)
+    return save(fig, out, name)
 
 
 def fit_overlay(est: dict, out, name="fit_overlay.png"):
@@ -54,7 +69,7 @@ def fit_overlay(est: dict, out, name="fit_overlay.png"):
     axes[1, 0].legend(fontsize=8)
     fig.suptitle(f"{est['method']} on {est['engine']}: fit {est['fit'].get('initial', 0):.3g} -> "
                  f"{est['fit'].get('final', 0):.3g} ({est['fit'].get('metric', '')})")
-    return _save(fig, out, name)
+    return save(fig, out, name)
 
 
 def correlation(est: dict, out, name="correlation.png"):
@@ -62,8 +77,8 @@ def correlation(est: dict, out, name="correlation.png"):
     C = np.asarray(ident.get("corr") or [])
     if C.size == 0:
         return None
-    names = list(est["parameters"])
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    names = fitted_names(est)
+    fig, axes = plt.subplots(1, 2, figsize=(10 + 0.25 * max(0, len(names) - 6), 4))
     im = axes[0].imshow(C, vmin=-1, vmax=1, cmap="RdBu_r")
     axes[0].set_xticks(range(len(names)), names, rotation=45, ha="right", fontsize=8)
     axes[0].set_yticks(range(len(names)), names, fontsize=8)
@@ -78,8 +93,35 @@ def correlation(est: dict, out, name="correlation.png"):
         axes[1].set(xlabel="index", ylabel="singular value / largest",
                     title=f"identifiability (cond {ident.get('condition_number') or float('nan'):.3g})")
         axes[1].grid(alpha=0.3, which="both")
-    return _save(fig, out, name)
+    return save(fig, out, name)
+
+
+def derived(est: dict, out, name="derived_parameters.png"):
+    """Each derived value against its prior, with the std split into the data's part and
+    the prior's: what the data moved and what rests on the assumption."""
+    if est.get("mode") != "base_parameters" or not est.get("parameters"):
+        return None
+    names = list(est["parameters"])
+    P = est["parameters"]
+    fig, ax = plt.subplots(figsize=(1.6 + 1.3 * len(names), 3.6))
+    x = np.arange(len(names))
+    rel = lambda n, v: v / P[n]["initial"] if P[n]["initial"] else v  # noqa: E731
+    ax.errorbar(x - 0.1, [rel(n, P[n]["initial"]) for n in names],
+                yerr=[P[n]["prior_std"] / abs(P[n]["initial"] or 1) for n in names], fmt="s", color="0.5",
+                capsize=3, label="prior +- 1 sigma")
+    ax.errorbar(x + 0.1, [rel(n, P[n]["value"]) for n in names],
+                yerr=[P[n]["std"] / abs(P[n]["initial"] or 1) for n in names], fmt="o", color="tab:blue",
+                capsize=3, label="estimate +- 1 sigma (data and prior)")
+    ax.errorbar(x + 0.1, [rel(n, P[n]["value"]) for n in names],
+                yerr=[P[n]["std_data"] / abs(P[n]["initial"] or 1) for n in names], fmt="none", color="tab:red",
+                capsize=6, lw=2.5, label="the data's part of it")
+    ax.set_xticks(x, names, rotation=20, ha="right")
+    ax.set(ylabel="value / prior value", title="derived values: what the data moved, what rests on the prior")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    return save(fig, out, name)
 
 
 def estimate_figures(est: dict, out) -> list:
-    return [p for p in (fit_overlay(est, out), convergence(est, out), correlation(est, out)) if p is not None]
+    return [p for p in (fit_overlay(est, out), convergence(est, out), correlation(est, out), derived(est, out))
+            if p is not None]

@@ -24,7 +24,7 @@ def _label(tr):
     return tr.engine
 
 
-def _save(fig, out, name):
+def save(fig, out, name):
     path = Path(out) / name
     atomic_savefig(fig, path, dpi=110, bbox_inches="tight")
     plt.close(fig)
@@ -51,7 +51,7 @@ def platform_path(trajs, out, name="fig09_platform_path.png"):
     ax.set_title("Fig. 9: platform position")
     ax.legend(fontsize=7, ncol=2)
     ax.grid(alpha=0.3)
-    return _save(fig, out, name)
+    return save(fig, out, name)
 
 
 def motors(trajs, out, name="fig12_13_motors.png"):
@@ -74,7 +74,7 @@ def motors(trajs, out, name="fig12_13_motors.png"):
         a.grid(alpha=0.3)
     axs[0].legend(fontsize=7)
     fig.tight_layout()
-    return _save(fig, out, name)
+    return save(fig, out, name)
 
 
 def reactions(trajs, out, name="fig10_11_base_reactions.png"):
@@ -102,7 +102,7 @@ def reactions(trajs, out, name="fig10_11_base_reactions.png"):
         a.grid(alpha=0.3)
         a.legend(fontsize=6)
     fig.tight_layout()
-    return _save(fig, out, name)
+    return save(fig, out, name)
 
 
 def indeterminate(trajs, out, name="indeterminate_motor_moments.png"):
@@ -123,7 +123,7 @@ def indeterminate(trajs, out, name="indeterminate_motor_moments.png"):
     ax.set_ylabel("N m")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=6, ncol=2)
-    return _save(fig, out, name)
+    return save(fig, out, name)
 
 
 def errors(ref, others, out, name="errors_vs_time.png"):
@@ -146,7 +146,7 @@ def errors(ref, others, out, name="errors_vs_time.png"):
         a.grid(alpha=0.3, which="both")
         a.legend(fontsize=7)
     fig.tight_layout()
-    return _save(fig, out, name)
+    return save(fig, out, name)
 
 
 def trajectory_figures(trajs, out) -> list[Path]:

@@ -62,7 +62,7 @@ def test_bad_mass_property_files_named(tmp_path):
         RobotDescription.from_file(f)
     data["bodies"]["rod"]["mass"] = -1
     f.write_text(json.dumps(data))
-    with pytest.raises(ValueError, match=r"bodies.rod: mass must be positive"):
+    with pytest.raises(ValueError, match=r"bodies.rod: field 'mass' must be positive"):
         RobotDescription.from_file(f)
 
 

@@ -14,7 +14,7 @@ from deltabench.estimation.idim import IDIM
 from deltabench.estimation.measurement import load
 from deltabench.estimation.output_error import OutputError
 from deltabench.estimation.virtual import MASSES, VirtualExperiment, table3_truth
-from deltabench.estimation.workflow import estimate, validate
+from deltabench.estimation.workflow import estimate
 
 PAPER = RobotDescription.paper()
 TRUTH = table3_truth(PAPER)
@@ -153,7 +153,9 @@ def test_cli_experiment_estimate_validate(tmp_path):
         assert key in rec
     assert set(rec["parameters"]["m_arm"]) >= {"value", "std", "initial", "unit"}
     assert (out / "index.html").exists() and (out / "fig14_15_parameter_convergence.png").exists()
-    val = validate(out / "estimate.json", [exp / "held.csv"], out=tmp_path / "val")
+    assert rec["mode"] == "base_parameters" and rec["base_parameters"]["count"] == 13
+    assert main(["validate", str(out / "estimate.json"), str(exp / "held.csv"), "--out", str(tmp_path / "val")]) == 0
+    val = json.loads((tmp_path / "val" / "validation.json").read_text())
     f = val["files"][0]
     # held-out data: the estimated model predicts the angles and the low-passed torque far
     # better than the initial one (the raw torque is dominated by the drive's encoder jitter)
@@ -168,11 +170,10 @@ def test_bad_input_and_non_convergence(tmp_path):
         OutputError(MASSES, description=PAPER).fit([m])
     with pytest.raises(KeyError, match="m_wheel"):
         IDIM(["m_wheel"], description=PAPER)
-    # a fit stopped early says so and still writes what it reached
-    with pytest.raises(EstimationError, match="did not converge"):
-        estimate([data(2.0)], method="output_error", params=MASSES, description=PAPER, out=tmp_path,
-                 max_nfev=2)
-    rec = json.loads((tmp_path / "estimate.json").read_text())
+    # a fit stopped early says so and still returns what it reached
+    est, failure = estimate([data(2.0)], method="output_error", params=MASSES, description=PAPER, max_nfev=2)
+    assert failure is not None and "did not converge" in str(failure)
+    rec = est.to_json()
     assert rec["converged"] is False and rec["parameters"]["m_arm"]["value"] != 3.0
     # a file that breaks the contract is refused naming file, line and column
     bad = tmp_path / "bad.csv"

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from deltabench.engines.registry import create
-from deltabench.estimation.output_error import OutputError, _Replay, propagated_deviation
+from deltabench.estimation.output_error import OutputError, Replay, propagated_deviation
 
 from test_estimation import MASSES, PAPER, data
 
@@ -39,8 +39,8 @@ def test_output_error_on_engine_agrees_within_its_known_error(engine, measured, 
     # the engine's known error: its replay minus the exact one, at the fast-path solution
     assert est.settings["richardson"]
     model = fastpath_fit.model()
-    exact = _Replay(create("fastpath", model), measured).outputs()
-    delta = _Replay(create(engine, model, step=STEP), measured,
+    exact = Replay(create("fastpath", model), measured).outputs()
+    delta = Replay(create(engine, model, step=STEP), measured,
                     half=create(engine, model, step=STEP / 2)).outputs() - exact
     # propagated with the engine fit's own weights (its residual noise includes the error)
     predicted = propagated_deviation(est, [delta])
@@ -58,9 +58,9 @@ def test_richardson_is_what_makes_engine_replays_exact(engine, measured):
     """Single replays at h and h/2 are first order (error halves); their extrapolation is
     two orders of magnitude closer to the exact zero-order-hold replay."""
     model = PAPER
-    exact = _Replay(create("fastpath", model), measured).outputs()
-    e1 = _Replay(create(engine, model, step=STEP), measured).outputs() - exact
-    e2 = _Replay(create(engine, model, step=STEP / 2), measured).outputs() - exact
+    exact = Replay(create("fastpath", model), measured).outputs()
+    e1 = Replay(create(engine, model, step=STEP), measured).outputs() - exact
+    e2 = Replay(create(engine, model, step=STEP / 2), measured).outputs() - exact
     rms = [float(np.sqrt(np.mean(e[:, :3] ** 2))) for e in (e1, e2, 2 * e2 - e1)]
     assert 1.8 < rms[0] / rms[1] < 2.2  # first order
     assert rms[2] < 0.02 * rms[0]

@@ -1,15 +1,11 @@
 """The immutable robot description: geometry, inertial parameters with frames, effects.
 
 Parameters are reached by name only through :class:`ParameterView`, so an estimator never
-needs to know how a description stores them:
-
-    m_<kind>                      mass of one body of that kind, kg
-    c_<kind>_<x|y|z>              centre of mass in the body frame, m
-    I_<kind>_<xx|xy|xz|yy|yz|zz>  inertia about the centre of mass, body axes, kg m^2
-    <effect parameter>            e.g. b1 of viscous_friction (see effects.EFFECTS)
-
-with kind in arm, forearm, rod, platform (spec/measurement-format.md). Body frames are
-those of :mod:`deltabench.engines.model.kernels`.
+needs to know how a description stores them; the names, units, bounds and families are
+those of the registry (:mod:`deltabench.engines.model.parameters`): physical m_, c_, I_
+(inertia about the centre of mass), standard mc_, Io_ (first moment, inertia about the body
+origin) and effect parameters. Body frames are those of
+:mod:`deltabench.engines.model.kernels`.
 """
 
 from __future__ import annotations
@@ -21,11 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
+from . import parameters as registry
 from .effects import Effect, apply_inertial_effects, gravity_with, joint_array
 from .geometry import D3S800, GRAVITY, KINDS, Geometry
+from .inertia import PARAMS_PER_BODY, TENSOR_INDEX, BodyInertia, steiner
 
 MASS_PROPERTIES_FORMAT = "deltabench.mass_properties/1"
-TENSOR_INDEX = {"xx": (0, 0), "xy": (0, 1), "xz": (0, 2), "yy": (1, 1), "yz": (1, 2), "zz": (2, 2)}
 
 # Paper Table 3: mass estimation, initial -> estimated (kg).
 PAPER_TABLE3 = {
@@ -46,63 +43,6 @@ def default_mass_properties_file() -> Path:
     return cad_file if cad_file.exists() else PAPER_TABLE2_FILE
 
 
-@dataclass(frozen=True)
-class BodyInertia:
-    """Inertial parameters of one body kind: mass (kg), centre of mass (m) and inertia about
-    the centre of mass (kg m^2), both in the body frame of the kernels."""
-
-    mass: float
-    com: tuple[float, float, float]
-    inertia: tuple[tuple[float, float, float], ...]
-    source: str = ""
-
-    def __post_init__(self) -> None:
-        I = self.inertia_matrix
-        if not np.isfinite(self.mass) or self.mass <= 0:
-            raise ValueError(f"mass must be positive and finite, got {self.mass!r} ({self.source})")
-        if not np.all(np.isfinite(self.com_vector)) or not np.all(np.isfinite(I)):
-            raise ValueError(f"non-finite centre of mass or inertia ({self.source})")
-        if not np.allclose(I, I.T, atol=1e-15, rtol=1e-12):
-            raise ValueError(f"inertia tensor is not symmetric ({self.source})")
-
-    @property
-    def com_vector(self) -> np.ndarray:
-        return np.asarray(self.com, dtype=float)
-
-    @property
-    def inertia_matrix(self) -> np.ndarray:
-        return np.asarray(self.inertia, dtype=float)
-
-    def physically_consistent(self) -> bool:
-        """Positive mass and a positive-definite inertia that obeys the triangle inequality."""
-        ev = np.linalg.eigvalsh(self.inertia_matrix)
-        return bool(self.mass > 0 and ev.min() > 0 and 2 * ev.max() <= ev.sum() * (1 + 1e-12))
-
-    def inertia_about(self, point) -> np.ndarray:
-        """Inertia about a body-frame point (parallel-axis theorem)."""
-        d = self.com_vector - np.asarray(point, dtype=float)
-        return self.inertia_matrix + self.mass * (d @ d * np.eye(3) - np.outer(d, d))
-
-    def standard(self) -> np.ndarray:
-        """[m, m c (3), I_origin (xx xy xz yy yz zz)]: the parameters torques are linear in."""
-        Io = self.inertia_about(np.zeros(3))
-        return np.array([self.mass, *(self.mass * self.com_vector),
-                         Io[0, 0], Io[0, 1], Io[0, 2], Io[1, 1], Io[1, 2], Io[2, 2]])
-
-    @classmethod
-    def from_standard(cls, p, source: str = "") -> "BodyInertia":
-        m = float(p[0])
-        c = np.asarray(p[1:4], dtype=float) / m
-        Io = np.array([[p[4], p[5], p[6]], [p[5], p[7], p[8]], [p[6], p[8], p[9]]], dtype=float)
-        Ic = Io - m * (c @ c * np.eye(3) - np.outer(c, c))
-        return cls(m, tuple(c), tuple(map(tuple, Ic)), source)
-
-    def to_dict(self) -> dict:
-        return {"mass": self.mass, "com": list(self.com),
-                "inertia": [list(r) for r in self.inertia], "inertia_about": "com",
-                "source": self.source}
-
-
 def _body_from_record(rec: dict, where: str) -> BodyInertia:
     for key in ("mass", "com", "inertia"):
         if key not in rec:
@@ -112,16 +52,24 @@ def _body_from_record(rec: dict, where: str) -> BodyInertia:
     I = np.asarray(rec["inertia"], dtype=float)
     if com.shape != (3,) or I.shape != (3, 3):
         raise ValueError(f"{where}: 'com' must have 3 values and 'inertia' be 3x3")
-    mass = float(rec["mass"])
+    try:
+        mass = float(rec["mass"])
+    except (TypeError, ValueError):
+        raise ValueError(f"{where}: field 'mass' must be a number, got {rec['mass']!r}") from None
+    if not (np.isfinite(mass) and mass > 0):
+        raise ValueError(f"{where}: field 'mass' must be positive and finite, got {rec['mass']!r}")
     if about == "origin":
-        # I_com = I_origin - m (|c|^2 1 - c c^T)
-        I = I - mass * (com @ com * np.eye(3) - np.outer(com, com))
+        I = I - steiner(mass, com)  # I_com = I_origin - m (|c|^2 1 - c c^T)
     elif about != "com":
         raise ValueError(f"{where}: 'inertia_about' must be 'com' or 'origin', got {about!r}")
     try:
-        return BodyInertia(mass, tuple(com), tuple(map(tuple, I)), rec.get("source", ""))
+        body = BodyInertia(mass, tuple(com), tuple(map(tuple, I)), rec.get("source", ""))
     except ValueError as exc:
         raise ValueError(f"{where}: {exc}") from None
+    why = body.inconsistency()
+    if why:
+        raise ValueError(f"{where}: field 'inertia': {why}")
+    return body
 
 
 @dataclass(frozen=True)
@@ -214,12 +162,49 @@ class RobotDescription:
         eff = self.effective_bodies()
         return np.concatenate([eff[k].standard() for k in KINDS])
 
+    def with_standard_parameters(self, pi, source: str = "") -> "RobotDescription":
+        """The bodies of standard parameters pi (40,) (effects kept; inertial effects are
+        not subtracted, so pass a pi without them). Refuses a body with no positive mass."""
+        pi = np.asarray(pi, float)
+        bodies = {}
+        for i, k in enumerate(KINDS):
+            try:
+                bodies[k] = BodyInertia.from_standard(pi[PARAMS_PER_BODY * i:PARAMS_PER_BODY * (i + 1)],
+                                                      source or self.bodies[k].source)
+            except ValueError as exc:
+                raise ValueError(f"standard parameters of the {k}: {exc}") from None
+        return replace(self, bodies=bodies)
+
+    def to_mass_properties(self, name: str | None = None, source: str | None = None) -> dict:
+        """The file `--mass-properties` reads (MASS_PROPERTIES_FORMAT), inertias about the
+        centre of mass; effects are not part of it."""
+        bodies = {k: v.to_dict() for k, v in self.bodies.items()}
+        if self.base is not None:
+            bodies["base"] = self.base.to_dict()
+        return {"format": MASS_PROPERTIES_FORMAT, "name": name or self.name, "source": source or self.source,
+                "units": {"mass": "kg", "length": "m", "inertia": "kg m^2"},
+                "frames": "body frames of deltabench.engines.model.kernels (arm: origin at the motor joint, "
+                          "x toward the elbow, y = motor axis; forearm: origin mid-way, y along it; rod: "
+                          "origin mid-way, x along it; platform: origin at P, base axes)",
+                "bodies": bodies}
+
     def gravity_vector(self) -> np.ndarray:
         return gravity_with(np.asarray(self.gravity, dtype=float), self.effects)
 
     def joint_effects(self) -> np.ndarray:
         """[J_rotor(3), b_visc(3), f_coulomb(3), coulomb velocity scale] for the kernels."""
         return joint_array(self.effects)
+
+    def effect_value(self, name: str, default: float | None = None) -> float:
+        """The value of an effect parameter (b1, m_payload, ...); ``default`` when no effect
+        of the description has it (KeyError when default is None)."""
+        for e in self.effects:
+            if name in e.parameters:
+                return float(e.parameters[name])
+        if default is None:
+            raise KeyError(f"unknown parameter {name!r}: neither an inertial parameter nor one of the "
+                           f"description's effects ({[e.id for e in self.effects]})")
+        return float(default)
 
     def moving_mass(self) -> float:
         eff = self.effective_bodies()
@@ -233,36 +218,75 @@ class RobotDescription:
 
 
 class ParameterView:
-    """Maps a list of parameter names to a vector and back (see module docstring)."""
+    """Maps a list of parameter names (the registry's) to a vector and back.
+
+    A kind named through standard parameters (mc_, Io_) is set in standard coordinates: its
+    other standard parameters are held, so m_<kind> then moves the mass at fixed first
+    moment and inertia about the origin. Otherwise m_<kind> moves the mass at fixed centre
+    of mass and inertia about it."""
 
     def __init__(self, names):
-        self.names = list(names)
-        for n in self.names:
-            self._locate(n)
-
-    @staticmethod
-    def _locate(name: str):
-        parts = name.split("_")
-        if parts[0] in ("m", "c", "I") and len(parts) >= 2 and parts[1] in KINDS:
-            kind = parts[1]
-            if parts[0] == "m" and len(parts) == 2:
-                return ("m", kind, None)
-            if parts[0] == "c" and len(parts) == 3 and parts[2] in "xyz" and len(parts[2]) == 1:
-                return ("c", kind, "xyz".index(parts[2]))
-            if parts[0] == "I" and len(parts) == 3 and parts[2] in TENSOR_INDEX:
-                return ("I", kind, TENSOR_INDEX[parts[2]])
-        return ("effect", name, None)
+        self.names = registry.check_names(names, "ParameterView")
+        self.params = [registry.parameter(n) for n in self.names]
+        self.standard_kinds = {p.kind for p in self.params if p.family in ("mc", "Io")}
 
     def get(self, desc: RobotDescription) -> np.ndarray:
         out = []
-        for n in self.names:
-            what, key, idx = self._locate(n)
-            if what == "effect":
-                out.append(_effect_value(desc, key))
+        for p in self.params:
+            if p.family == "effect":
+                out.append(desc.effect_value(p.name))
                 continue
-            b = desc.bodies[key]
-            out.append(b.mass if what == "m" else b.com[idx] if what == "c" else b.inertia[idx[0]][idx[1]])
+            b = desc.bodies[p.kind]
+            if p.family == "m":
+                out.append(b.mass)
+            elif p.family == "c":
+                out.append(b.com[p.slot])
+            elif p.family == "I":
+                i, j = TENSOR_INDEX[p.name.rsplit("_", 1)[1]]
+                out.append(b.inertia[i][j])
+            else:
+                out.append(b.standard()[p.standard_index % PARAMS_PER_BODY])
         return np.array(out, dtype=float)
+
+    def dynamic(self, desc: RobotDescription, values):
+        """The DynamicParameters of ``desc`` with these values, for any values (a negative
+        mass included): what the reduced dynamics see, without building bodies. Inertial
+        effects (a payload at the platform origin) are applied, as standard_parameters does."""
+        from .engine import DynamicParameters
+        from .inertia import entries
+
+        values = np.asarray(values, dtype=float).ravel()
+        if values.shape != (len(self.names),):
+            raise ValueError(f"ParameterView: expected {len(self.names)} values, got {values.shape}")
+        phys = {k: [b.mass, b.com_vector.copy(), b.inertia_matrix.copy()] for k, b in desc.bodies.items()}
+        std = {k: desc.bodies[k].standard() for k in self.standard_kinds}
+        eff = {}
+        for p, v in zip(self.params, values):
+            if p.family == "effect":
+                eff[p.name] = v
+            elif p.kind in self.standard_kinds:
+                std[p.kind][p.standard_index % PARAMS_PER_BODY] = v
+            elif p.family == "m":
+                phys[p.kind][0] = v
+            elif p.family == "c":
+                phys[p.kind][1][p.slot] = v
+            else:
+                idx = TENSOR_INDEX[p.name.rsplit("_", 1)[1]]
+                phys[p.kind][2][idx] = phys[p.kind][2][idx[::-1]] = v
+        pi = []
+        for k in KINDS:
+            if k in std:
+                pi.append(std[k])
+            else:
+                m, c, Ic = phys[k]
+                pi.append(np.concatenate([[m], m * c, entries(Ic + steiner(m, c))]))
+        pi = np.concatenate(pi)
+        effects = list(desc.effects)
+        for n, v in eff.items():
+            effects = _set_effect_value(effects, n, float(v))
+        pi[KINDS.index("platform") * PARAMS_PER_BODY] += sum(e.parameters["m_payload"] for e in effects
+                                                             if e.id == "payload_mass")
+        return DynamicParameters(pi, gravity_with(np.asarray(desc.gravity, float), effects), joint_array(effects))
 
     def set(self, desc: RobotDescription, values) -> RobotDescription:
         values = np.asarray(values, dtype=float).ravel()
@@ -270,33 +294,35 @@ class ParameterView:
             raise ValueError(f"ParameterView: expected {len(self.names)} values, got {values.shape}")
         bodies = dict(desc.bodies)
         effects = list(desc.effects)
-        for n, v in zip(self.names, values):
+        std = {k: bodies[k].standard() for k in self.standard_kinds}
+        for p, v in zip(self.params, values):
             if not np.isfinite(v):
-                raise ValueError(f"parameter {n}: non-finite value {v!r}")
-            what, key, idx = self._locate(n)
-            if what == "effect":
-                effects = _set_effect_value(effects, key, float(v))
-                continue
-            b = bodies[key]
-            if what == "m":
-                bodies[key] = replace(b, mass=float(v))
-            elif what == "c":
-                c = list(b.com)
-                c[idx] = float(v)
-                bodies[key] = replace(b, com=tuple(c))
+                raise ValueError(f"parameter {p.name}: non-finite value {v!r}")
+            if p.family == "effect":
+                effects = _set_effect_value(effects, p.name, float(v))
+            elif p.kind in self.standard_kinds:
+                std[p.kind][p.standard_index % PARAMS_PER_BODY] = v
             else:
-                I = np.array(b.inertia)
-                I[idx] = I[idx[::-1]] = v
-                bodies[key] = replace(b, inertia=tuple(map(tuple, I)))
+                b = bodies[p.kind]
+                if p.family == "m":
+                    if not v > 0:
+                        raise ValueError(f"parameter {p.name}: a mass must be positive, got {v!r}")
+                    bodies[p.kind] = replace(b, mass=float(v))
+                elif p.family == "c":
+                    c = list(b.com)
+                    c[p.slot] = float(v)
+                    bodies[p.kind] = replace(b, com=tuple(c))
+                else:
+                    I = np.array(b.inertia)
+                    idx = TENSOR_INDEX[p.name.rsplit("_", 1)[1]]
+                    I[idx] = I[idx[::-1]] = v
+                    bodies[p.kind] = replace(b, inertia=tuple(map(tuple, I)))
+        for k, sp in std.items():
+            try:
+                bodies[k] = BodyInertia.from_standard(sp, bodies[k].source)
+            except ValueError as exc:
+                raise ValueError(f"standard parameters of the {k}: {exc}") from None
         return replace(desc, bodies=bodies, effects=tuple(effects))
-
-
-def _effect_value(desc, pname):
-    for e in desc.effects:
-        if pname in e.parameters:
-            return float(e.parameters[pname])
-    raise KeyError(f"unknown parameter {pname!r}: neither an inertial parameter nor one of the "
-                   f"description's effects ({[e.id for e in desc.effects]})")
 
 
 def _set_effect_value(effects, pname, value):

@@ -12,20 +12,40 @@ Each effect acts through exactly one hook:
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 
-# id -> (hook, {parameter: unit}, per_joint)
-EFFECTS: dict[str, tuple[str, dict[str, str], bool]] = {
-    "viscous_friction": ("joint", {f"b{i}": "N m s/rad" for i in (1, 2, 3)}, True),
-    "coulomb_friction": ("joint", {f"fc{i}": "N m" for i in (1, 2, 3)}, True),
-    "rotor_inertia": ("joint", {f"J{i}": "kg m^2" for i in (1, 2, 3)}, True),
-    "payload_mass": ("inertial", {"m_payload": "kg"}, False),
-    "gravity_tilt": ("gravity", {"tilt_x": "rad", "tilt_y": "rad"}, False),
-    "encoder_offset": ("sensor", {f"dq{i}": "rad" for i in (1, 2, 3)}, True),
-    "torque_gain": ("sensor", {f"k{i}": "1" for i in (1, 2, 3)}, True),
-    "time_delay": ("sensor", {"delay": "s"}, False),
+from .inertia import BodyInertia, steiner
+
+
+class EffectSpec(NamedTuple):
+    hook: str
+    units: dict[str, str]  # parameter -> unit
+    per_joint: bool
+    bounds: tuple[float, float]  # of every parameter of the effect
+    neutral: float  # the parameter value that means "absent"
+    linear: bool  # drive torques are linear in the parameters
+    scale: float  # typical size: finite-difference steps and starting points
+
+
+# Bounds keep a fit physical: friction dissipates, inertia and payload are not negative, a
+# gain stays near one (a negative rotor inertia once stood in for a payload on 1.5 s of
+# data); tilt, offset and delay are bounded well beyond any plausible robot.
+EFFECTS: dict[str, EffectSpec] = {
+    "viscous_friction": EffectSpec("joint", {f"b{i}": "N m s/rad" for i in (1, 2, 3)}, True, (0.0, 50.0), 0.0, True, 1.0),
+    "coulomb_friction": EffectSpec("joint", {f"fc{i}": "N m" for i in (1, 2, 3)}, True, (0.0, 50.0), 0.0, True, 1.0),
+    "rotor_inertia": EffectSpec("joint", {f"J{i}": "kg m^2" for i in (1, 2, 3)}, True, (0.0, 1.0), 0.0, True, 0.01),
+    "payload_mass": EffectSpec("inertial", {"m_payload": "kg"}, False, (0.0, 10.0), 0.0, True, 0.1),
+    "gravity_tilt": EffectSpec("gravity", {"tilt_x": "rad", "tilt_y": "rad"}, False, (-0.2, 0.2), 0.0, False, 0.01),
+    "encoder_offset": EffectSpec("sensor", {f"dq{i}": "rad" for i in (1, 2, 3)}, True, (-0.2, 0.2), 0.0, False, 0.01),
+    "torque_gain": EffectSpec("sensor", {f"k{i}": "1" for i in (1, 2, 3)}, True, (0.5, 2.0), 1.0, False, 0.05),
+    "time_delay": EffectSpec("sensor", {"delay": "s"}, False, (-0.02, 0.02), 0.0, False, 1e-3),
 }
+# Slots of the packed joint-effect array the kernels read (joint_array).
+JOINT_SLOTS = {"rotor_inertia": (slice(0, 3), "J"), "viscous_friction": (slice(3, 6), "b"),
+               "coulomb_friction": (slice(6, 9), "fc")}
+COULOMB_SCALE_SLOT = 9
 
 # Coulomb friction sign(qd) is regularised as tanh(qd / scale): a smooth law integrators
 # can follow; below the scale the joint behaves viscously (no true stick-slip).
@@ -41,14 +61,12 @@ class Effect:
     def __post_init__(self) -> None:
         if self.id not in EFFECTS:
             raise ValueError(f"unknown effect id {self.id!r}; known: {sorted(EFFECTS)}")
-        units = EFFECTS[self.id][1]
-        unknown = set(self.parameters) - set(units)
+        spec = EFFECTS[self.id]
+        unknown = set(self.parameters) - set(spec.units)
         if unknown:
             raise ValueError(f"effect {self.id}: unknown parameters {sorted(unknown)}; "
-                             f"expected some of {sorted(units)}")
-        full = {k: 0.0 for k in units}
-        if self.id == "torque_gain":
-            full = {k: 1.0 for k in units}
+                             f"expected some of {sorted(spec.units)}")
+        full = {k: spec.neutral for k in spec.units}
         for k, v in self.parameters.items():
             if not np.isfinite(float(v)):
                 raise ValueError(f"effect {self.id}: parameter {k} is not finite ({v!r})")
@@ -57,11 +75,11 @@ class Effect:
 
     @property
     def hook(self) -> str:
-        return EFFECTS[self.id][0]
+        return EFFECTS[self.id].hook
 
     @property
     def units(self) -> dict[str, str]:
-        return dict(EFFECTS[self.id][1])
+        return dict(EFFECTS[self.id].units)
 
     def to_dict(self) -> dict:
         return {"id": self.id, "joints": list(self.joints), "parameters": dict(self.parameters),
@@ -71,13 +89,11 @@ class Effect:
 def joint_array(effects) -> np.ndarray:
     """[J_rotor(3), b_visc(3), f_coulomb(3), coulomb velocity scale]."""
     out = np.zeros(10)
-    out[9] = COULOMB_VELOCITY_SCALE
-    slot = {"rotor_inertia": (0, "J"), "viscous_friction": (3, "b"), "coulomb_friction": (6, "fc")}
+    out[COULOMB_SCALE_SLOT] = COULOMB_VELOCITY_SCALE
     for e in effects:
-        if e.id in slot:
-            base, prefix = slot[e.id]
-            for i in range(3):
-                out[base + i] += e.parameters[f"{prefix}{i + 1}"]
+        if e.id in JOINT_SLOTS:
+            sl, prefix = JOINT_SLOTS[e.id]
+            out[sl] += [e.parameters[f"{prefix}{i + 1}"] for i in range(3)]
     return out
 
 
@@ -105,8 +121,6 @@ def friction_at(ja, joint: int, qd: float) -> float:
 
 
 def apply_inertial_effects(bodies: dict, effects) -> dict:
-    from .description import BodyInertia  # local: description imports this module
-
     for e in effects:
         if e.id == "payload_mass" and e.parameters["m_payload"] != 0.0:
             p = bodies["platform"]
@@ -114,8 +128,7 @@ def apply_inertial_effects(bodies: dict, effects) -> dict:
             # a point payload at the platform origin: centre of mass shifts, inertia grows
             c = p.com_vector * p.mass / m
             d = p.com_vector - c
-            I = p.inertia_matrix + p.mass * (d @ d * np.eye(3) - np.outer(d, d)) \
-                + e.parameters["m_payload"] * (c @ c * np.eye(3) - np.outer(c, c))
+            I = p.inertia_matrix + steiner(p.mass, d) + steiner(e.parameters["m_payload"], c)
             bodies["platform"] = replace(BodyInertia(m, tuple(c), tuple(map(tuple, I)), p.source))
     return bodies
 

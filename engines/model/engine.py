@@ -1,7 +1,9 @@
-"""The small protocol every engine implements, so callers never branch on engine names."""
+"""The small protocol every engine implements, so callers never branch on engine names, and
+the optional abilities an engine may declare (checked with ``isinstance``)."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -51,6 +53,65 @@ class Engine(Protocol):
     def run(self, scenario: Scenario, progress=None) -> Trajectory:
         """``progress``, if given, is called with the fraction done (0..1) as the run goes."""
         ...
+
+
+@dataclass(frozen=True)
+class DynamicParameters:
+    """What the dynamics read from a description: standard parameters pi (40,), gravity (3,)
+    and the packed joint-effect array (effects.joint_array). A pi need not belong to a
+    physical robot (a base-parameter realisation): engines that integrate the reduced
+    equations accept it, body-based engines need a description."""
+
+    pi: np.ndarray
+    gravity: np.ndarray
+    joint: np.ndarray
+
+    @classmethod
+    def of(cls, description: RobotDescription) -> "DynamicParameters":
+        return cls(description.standard_parameters(), description.gravity_vector(), description.joint_effects())
+
+
+@runtime_checkable
+class InverseDynamics(Protocol):
+    def inverse_dynamics(self, q, qd, qdd, t=None) -> np.ndarray:
+        """Drive torques (T, 3) along a motion, joint effects included."""
+        ...
+
+
+@runtime_checkable
+class Regressor(Protocol):
+    def regressor(self, q, qd, qdd, t=None, reactions: bool = False) -> np.ndarray:
+        """Y (T, 3, 40): rigid-body torques = Y @ standard parameters."""
+        ...
+
+
+@runtime_checkable
+class DriveSimulator(Protocol):
+    def simulate_drive(self, scenario: Scenario) -> tuple:
+        """(t, q, qd, tau) of a sampled-drive run at the samples, without body poses."""
+        ...
+
+
+@runtime_checkable
+class ParameterSetSimulator(Protocol):
+    def set_parameters(self, parameters: DynamicParameters) -> None:
+        """Dynamic parameters without a physical description (see DynamicParameters)."""
+        ...
+
+    def simulate_drive_batch(self, scenario: Scenario, parameter_sets) -> tuple:
+        """(t, q (K, N, 3), tau (K, N, 3)) for K DynamicParameters at once."""
+        ...
+
+
+@runtime_checkable
+class Refinable(Protocol):
+    """An engine whose error under a sampled drive is of order ``sampled_drive_order`` in its
+    step, and which can build a copy at a finer step (Richardson extrapolation)."""
+
+    sampled_drive_order: int
+    step: float
+
+    def refined(self, factor: int = 2) -> "Engine": ...
 
 
 def require_same_geometry(engine: str, old: RobotDescription, new: RobotDescription) -> None:

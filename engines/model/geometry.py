@@ -80,6 +80,11 @@ class Geometry:
     def motor_joints(self) -> np.ndarray:
         return self.R * self.e
 
+    def body_length(self, kind: str) -> float:
+        """The characteristic length of a body kind (m): what a centre-of-mass uncertainty is
+        stated against (the platform: its diameter through the lower joints)."""
+        return {"arm": self.L_arm, "forearm": self.L_forearm, "rod": self.w, "platform": 2 * self.r}[kind]
+
     def kernel_array(self) -> np.ndarray:
         """Packed scalars for the compiled kernels: [R, L_arm, L_forearm, w, r, s]."""
         return np.array([self.R, self.L_arm, self.L_forearm, self.w, self.r, self.s])

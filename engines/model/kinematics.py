@@ -65,6 +65,14 @@ def inverse(P, geometry: Geometry = D3S800, t=None) -> np.ndarray:
     return th[0] if single else th
 
 
+def inverse_reachable(P, geometry: Geometry = D3S800) -> tuple[np.ndarray, np.ndarray]:
+    """Motor angles for each platform position in P (T, 3) and a mask of the reachable
+    ones (angles of unreachable points are zero): sampling that skips rather than raises."""
+    P2, _ = as_samples(P, "platform position")
+    th, st = _kernels().ik_traj(P2, geometry.kernel_array(), geometry.e)
+    return th, st == 0
+
+
 def forward(theta, geometry: Geometry = D3S800, t=None) -> np.ndarray:
     """Platform centre (m) for motor angles theta (rad)."""
     th, single = as_samples(theta, "motor angles", t)

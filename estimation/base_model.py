@@ -1,0 +1,141 @@
+"""Estimation in base parameters: what IDIM and output error share.
+
+A :class:`BaseParameterModel` holds the prior (a description with its uncertainty), the base
+parameters of its geometry (engines/model/base_parameters.py) over the 40 standard
+parameters plus the linear joint effects the prior carries (J, b, fc), and turns an
+estimate of the base parameters into
+
+* the contract's ``base_parameters`` items (value, HAC std, combination, unit, verdict),
+* derived standard or physical parameters (default the four masses) with a std that
+  includes what the prior can move them by (estimation/prior.py),
+* a physically consistent full model reproducing them (estimation/consistent.py), written
+  as a mass-properties file.
+
+It also gives an engine the dynamics of any base-parameter vector: directly (a realisation
+that need not be physical) to engines that integrate the reduced equations
+(ParameterSetSimulator), through the consistent model to any other.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from deltabench.engines.model import base_parameters as bp
+from deltabench.engines.model import parameters as registry
+from deltabench.engines.model.effects import JOINT_SLOTS
+from deltabench.engines.model.engine import DynamicParameters, ParameterSetSimulator
+from deltabench.engines.model.description import RobotDescription
+
+from . import consistent
+from .prior import PriorUncertainty, posterior
+from .uncertainty import verdict as data_verdict
+
+DEFAULT_DERIVED = ("m_arm", "m_forearm", "m_rod", "m_platform")
+
+
+def joint_effect_columns(desc: RobotDescription) -> list[str]:
+    """The linear joint-effect parameters a description carries (they join the columns)."""
+    out = []
+    for e in desc.effects:
+        if e.id in JOINT_SLOTS:
+            out += [n for n in e.parameters if n not in out]
+    return out
+
+
+class BaseParameterModel:
+    def __init__(self, prior: RobotDescription, uncertainty: PriorUncertainty | None = None,
+                 derive=DEFAULT_DERIVED):
+        self.prior = prior
+        self.uncertainty = uncertainty or PriorUncertainty()
+        self.derive = registry.check_names(derive, "derived parameters")
+        self.effect_columns = joint_effect_columns(prior)
+        self.basis = bp.for_description(prior, self.effect_columns)
+        self.columns = list(self.basis.columns)
+        self.pi0 = np.concatenate([prior.standard_parameters(),
+                                   [prior.effect_value(n) for n in self.effect_columns]])
+        self.cov0 = self.uncertainty.covariance(prior, self.columns)
+        self.beta0 = self.basis.values(self.pi0)
+        self.names = list(self.basis.names)
+        self._last = None  # (beta, realisation) of the last consistent realisation
+
+    @property
+    def count(self) -> int:
+        return self.basis.count
+
+    # -- dynamics of a base-parameter vector ------------------------------------------------
+    def dynamic_parameters(self, beta) -> DynamicParameters:
+        """The reduced dynamics of beta: the prior with only the representatives moved."""
+        pi = self.basis.realise(beta, self.pi0)
+        joint = self.prior.joint_effects().copy()
+        for j, n in enumerate(self.effect_columns):
+            p = registry.parameter(n)
+            joint[JOINT_SLOTS[p.effect][0].start + p.slot] = pi[40 + j]
+        return DynamicParameters(pi[:40], self.prior.gravity_vector(), joint)
+
+    def apply(self, engine, beta, cov_beta=None) -> None:
+        """Give ``engine`` the dynamics of beta."""
+        if isinstance(engine, ParameterSetSimulator):
+            engine.set_parameters(self.dynamic_parameters(beta))
+            return
+        engine.set_description(self.realise(beta, cov_beta).description)
+
+    def realise(self, beta, cov_beta=None) -> consistent.Realisation:
+        beta = np.asarray(beta, float)
+        if self._last is not None and np.array_equal(self._last[0], beta):
+            return self._last[1]
+        cov = np.diag((1e-6 * np.maximum(np.abs(beta), 1e-9)) ** 2) if cov_beta is None else cov_beta
+        r = consistent.realise(self.basis, beta, cov, self.prior, self.pi0, self.cov0)
+        self._last = (beta.copy(), r)
+        return r
+
+    def design_from_regressor(self, Y_columns) -> np.ndarray:
+        """(S, 3, r) from a regressor over the columns (S, 3, n)."""
+        return self.basis.design(Y_columns)
+
+    def design_from_runs(self, torques) -> np.ndarray:
+        """(S, 3, r) column by column from an engine: ``torques(description)`` gives the drive
+        torques (S, 3) of a physical description. The torque is linear in the parameters, so
+        one step per base parameter is exact up to the engine's own error; each step is a
+        tenth of the base parameter's prior sigma, realised physically (a slender forearm
+        cannot take a change of one inertia entry alone)."""
+        base = torques(self.prior)
+        prior_std = np.sqrt(np.einsum("ki,ij,kj->k", self.basis.K, self.cov0, self.basis.K))
+        cols = []
+        for k in range(self.count):
+            h = 0.1 * prior_std[k]
+            beta = self.beta0.copy()
+            beta[k] += h
+            cols.append((torques(self.realise(beta).description) - base) / h)
+        return np.stack(cols, axis=-1)
+
+    # -- results ------------------------------------------------------------------------------
+    def finish(self, beta, cov_beta, analysis: dict) -> dict:
+        """Base-parameter items, derived parameters, the consistent model and its note."""
+        beta = np.asarray(beta, float)
+        cov_beta = np.asarray(cov_beta, float)
+        std = analysis.get("std") or [None] * self.count
+        verdicts = analysis.get("verdict", {})
+        # a base parameter the data did not identify enters with its prior variance only
+        cb = cov_beta.copy()
+        for k, s in enumerate(std):
+            if s is None:
+                cb[k, :] = cb[:, k] = 0.0
+                cb[k, k] = float(self.basis.K[k] @ self.cov0 @ self.basis.K[k]) * 1e6
+        post = posterior(self.pi0, self.cov0, self.basis.K, beta, cb, self.columns)
+        real = self.realise(beta, cb)
+        derived = {}
+        for n in self.derive:
+            d = post.derived(n, at=real.pi)
+            derived[n] = {"value": d["value"], "std": d["std"], "std_data": d["std_data"], "std_prior": d["std_prior"],
+                          "initial": d["prior_value"], "prior_std": d["prior_std"], "unit": registry.unit(n),
+                          "verdict": d["verdict"]}
+        items = self.basis.items(beta, std, extra={
+            "initial": self.beta0.tolist(),
+            "verdict": [verdicts.get(nm, data_verdict(None, False)) for nm in self.names]})
+        return {"base_parameters": {"count": self.count, "items": items, "tolerance": self.basis.tolerance,
+                                    "unidentifiable": self.basis.unidentifiable,
+                                    "method": self.basis.to_json()["method"]},
+                "parameters": derived, "model": real.description, "consistency": real.note,
+                "consistency_exact": real.exact, "posterior": post,
+                "prior": {"source": self.prior.source or self.prior.name, "uncertainty": self.uncertainty.to_dict(),
+                          "description": self.prior.to_dict()}}
