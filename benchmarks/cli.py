@@ -429,6 +429,19 @@ def cmd_info(args) -> int:
         print(f"{k:9s} m {b.mass:8.4f} kg  com {list(b.com)}  I_com diag "
               f"{[b.inertia[i][i] for i in range(3)]}")
     print(f"engines: {', '.join(available())}")
+    if args.base_parameters:
+        from deltabench.engines.model import base_parameters as bp
+
+        b = bp.for_description(desc)
+        print(f"{b.count} base parameters of the closed chain (pivoted QR of the regressor over {b.samples} random "
+              f"workspace samples, tolerance {b.tolerance:g}; QR diagonal gap {b.r_diagonal[b.count - 1]:.2e} -> "
+              f"{b.r_diagonal[b.count]:.2e}):")
+        for k in range(b.count):
+            terms = [("-" if c < 0 else "+", n if abs(abs(c) - 1) < 1e-9 else f"{abs(c):.6g} {n}")
+                     for n, c in b.combination(k).items()]
+            comb = " ".join(f"{s} {t}" for s, t in terms).removeprefix("+ ")
+            print(f"  {k + 1:2d}. {b.names[k]} [{b.units()[k]}] = {comb}")
+        print(f"not in the torques at all: {', '.join(b.unidentifiable)}")
     return 0
 
 
@@ -577,6 +590,9 @@ def build_parser() -> argparse.ArgumentParser:
     i = sub.add_parser("info", help="print the robot description and the engines",
                        description="Print the robot description, the home angle and the engines.")
     i.add_argument("--mass-properties", default=None)
+    i.add_argument("--base-parameters", action="store_true",
+                   help="also print the base parameters: the combinations of standard parameters the motor "
+                        "torques depend on (what any estimation can determine)")
     i.set_defaults(func=cmd_info)
     return p
 

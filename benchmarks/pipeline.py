@@ -445,8 +445,8 @@ def _headline(key: str, res: dict) -> str:
             c = next((v for k, v in e.items() if k.startswith("vs_")), None)
             if c:
                 t = c.get("motor_torque_Nm", {})
-                parts.append(f"{eng} torque {t.get('max', 0):.2g} N m ({_pct(t.get('max', 0) / max(t.get('scale', 1e-300), 1e-300))})"
-                             if "scale" in t else f"{eng} torque {t.get('max', 0):.2g} N m")
+                rel = f" ({_pct(t['max'] / t['scale'])})" if t.get("scale", 0) > 1e-9 else ""
+                parts.append(f"{eng} torque {t.get('max', 0):.2g} N m{rel}")
         return "largest difference to the first engine: " + ", ".join(parts)
     if key == "estimation":
         worst = 0.0

@@ -42,15 +42,21 @@ class ExcitationResult:
                 "evaluations": self.evaluations, "criterion": "cond(d tau/d p diag(p)) over one period"}
 
 
-def design(fp: FastPath, view: ParameterView, desc: RobotDescription, motion, t) -> tuple[np.ndarray, np.ndarray]:
+def design(fp: FastPath, view, desc: RobotDescription, motion, t) -> tuple[np.ndarray, np.ndarray]:
+    """The scaled design over a period: d tau / d p diag(p) for named parameters, or for the
+    base parameters (``view`` a BaseParameterModel) d tau / d beta diag(prior sigma of beta),
+    so that a change of every parameter by its own typical size counts the same."""
     from .idim import standard_parameter_jacobian
 
     q, qd, qdd = motion.evaluate(t)
     Y = fp.regressor(q, qd, qdd)
-    p = view.get(desc)
-    A = (Y @ standard_parameter_jacobian(view, desc, p)) * p[None, None, :]
     tau = Y @ desc.standard_parameters()
-    return A.reshape(-1, len(p)), tau
+    if isinstance(view, ParameterView):
+        p = view.get(desc)
+        A = (Y @ standard_parameter_jacobian(view, desc, p)) * p[None, None, :]
+    else:
+        A = view.basis.design(Y) * np.sqrt(np.einsum("ki,ij,kj->k", view.basis.K, view.cov0, view.basis.K))[None, None, :]
+    return A.reshape(-1, A.shape[-1]), tau
 
 
 def condition(fp, view, desc, motion, t) -> tuple[float, float]:
@@ -59,11 +65,17 @@ def condition(fp, view, desc, motion, t) -> tuple[float, float]:
     return float(s[0] / max(s[-1], 1e-300)), float(np.abs(tau).max())
 
 
-def optimise(params, description: RobotDescription | None = None, harmonics: int = 4,
+def optimise(params=None, description: RobotDescription | None = None, harmonics: int = 4,
              base_frequency: float = 0.8, amplitude: float = 0.15, seed: int = 0, starts: int = 4,
              maxiter: int = 400, progress=None) -> ExcitationResult:
+    """``params``: names, or None for the base parameters of the description (the default)."""
     desc = description or RobotDescription.default()
-    view = ParameterView(params)
+    if params is None:
+        from .base_model import BaseParameterModel
+
+        view = BaseParameterModel(desc)
+    else:
+        view = ParameterView(params)
     fp = FastPath(desc)
     period = 1.0 / base_frequency
     t = 1.0 + np.arange(0.0, period, 1.0 / GRID_HZ)  # after the fade-in

@@ -35,7 +35,7 @@ from deltabench.engines.model.description import ParameterView, RobotDescription
 from deltabench.engines.model.effects import COULOMB_VELOCITY_SCALE
 from deltabench.engines.model.engine import DynamicParameters, InverseDynamics, Regressor
 from deltabench.engines.model.geometry import KINDS
-from deltabench.engines.model.inertia import PARAMS_PER_BODY, consistency_margin
+from deltabench.engines.model.inertia import PARAMS_PER_BODY, pseudo_inertia
 from deltabench.engines.model.scenario import Kinematic, SampledMotion, Scenario
 from deltabench.engines.registry import create
 
@@ -185,24 +185,34 @@ def _reweighted_step(A, res, weights):
     return dp, std_iid, weights
 
 
-def consistency_margins(view: ParameterView, desc: RobotDescription, p, prior_margins=None) -> np.ndarray:
-    """Per kind the view touches: the pseudo-inertia's smallest eigenvalue (relative) minus
-    MARGIN x the prior's; per effect parameter its distance inside the registry bounds.
-    All >= 0 for a physically consistent, admissible estimate; continuous in p (no body is
-    built), so a constrained solver can use it at any trial point."""
+def consistency_margins(view: ParameterView, desc: RobotDescription, p, prior_factors=None) -> np.ndarray:
+    """Per kind the view touches: the smallest eigenvalue of its pseudo-inertia in units of
+    the prior's (L^-1 J(p) L^-T with J(prior) = L L^T, which is 1 at the prior and 0 at the
+    edge of physical consistency) minus MARGIN; per effect parameter its distance inside the
+    registry bounds. All >= 0 for a physically consistent, admissible estimate; continuous in
+    p (no body is built), so a constrained solver can use it at any trial point."""
     dp = view.dynamic(desc, p)
+    factors = prior_factors or prior_pseudo_factors(view, desc)
     out = []
-    for k in registry.kinds_of(view.names):
+    for k, Linv in factors.items():
         i = KINDS.index(k) * PARAMS_PER_BODY
-        m = consistency_margin(dp.pi[i:i + PARAMS_PER_BODY])
-        ref = consistency_margin(desc.standard_parameters()[i:i + PARAMS_PER_BODY]) if prior_margins is None \
-            else prior_margins[k]
-        out.append(m - MARGIN * ref)
+        J = pseudo_inertia(dp.pi[i:i + PARAMS_PER_BODY])
+        out.append(np.linalg.eigvalsh(Linv @ J @ Linv.T)[0] - MARGIN)
     for n, v in zip(view.names, p):
         pr = registry.parameter(n)
         if pr.family == "effect":
             out += [v - pr.lower if np.isfinite(pr.lower) else 1.0, pr.upper - v if np.isfinite(pr.upper) else 1.0]
     return np.array(out)
+
+
+def prior_pseudo_factors(view: ParameterView, desc: RobotDescription) -> dict:
+    """kind -> L^-1 of the prior's pseudo-inertia J = L L^T, for the kinds the view touches."""
+    out = {}
+    pi = desc.standard_parameters()
+    for k in registry.kinds_of(view.names):
+        i = KINDS.index(k) * PARAMS_PER_BODY
+        out[k] = np.linalg.inv(np.linalg.cholesky(pseudo_inertia(pi[i:i + PARAMS_PER_BODY])))
+    return out
 
 
 def analytic_design(view: ParameterView, desc: RobotDescription, p, preps):
@@ -453,9 +463,7 @@ class IDIM:
         desc = self.description
         Aw = (A * weights[None, :, None]).reshape(-1, len(p))
         yw = ((y - tau0) * weights[None, :]).reshape(-1)
-        prior_m = {k: consistency_margin(desc.standard_parameters()[KINDS.index(k) * PARAMS_PER_BODY:
-                                                                    (KINDS.index(k) + 1) * PARAMS_PER_BODY])
-                   for k in registry.kinds_of(view.names)}
+        factors = prior_pseudo_factors(view, desc)
 
         def obj(x):
             r = yw - Aw @ (x - p)
@@ -465,11 +473,15 @@ class IDIM:
             return -Aw.T @ (yw - Aw @ (x - p))
 
         x0 = view.get(desc)
-        sol = optimize.minimize(obj, x0, jac=grad, method="SLSQP",
-                                constraints=[{"type": "ineq", "fun": lambda x: consistency_margins(view, desc, x, prior_m)}])
-        margins = consistency_margins(view, desc, sol.x, prior_m)
-        kinds = registry.kinds_of(view.names)
-        active = [f"the {k} is held at the edge of physical consistency (the unconstrained fit gave a body "
-                  "that cannot exist)" for k, m in zip(kinds, margins) if m < 1e-9]
+        sol = optimize.minimize(obj, x0, jac=grad, method="SLSQP", options={"maxiter": 500},
+                                constraints=[{"type": "ineq", "fun": lambda x: consistency_margins(view, desc, x, factors)}])
+        margins = consistency_margins(view, desc, sol.x, factors)
+        if not sol.success or margins.min() < -1e-6:
+            raise EstimationError(f"IDIM: the fit is not physically consistent and the constrained solve failed "
+                                  f"({sol.message}); fit the base parameters instead (the default) or free the "
+                                  "centres of mass and inertias")
+        kinds = list(factors)
+        active = [f"the {k} is held at the edge of physical consistency (its pseudo-inertia at {MARGIN:g} of the "
+                  "prior's: the unconstrained fit gave a body that cannot exist)" for k, m in zip(kinds, margins) if m < 1e-6]
         active += [note for n, v in zip(view.names, sol.x) if (note := registry.parameter(n).clip_note(v))]
         return sol.x, f"enforced (SLSQP, {len(active)} active constraint(s)): the unconstrained fit was not physical", active

@@ -365,7 +365,7 @@ class OutputError:
                  and (note := registry.parameter(n).clip_note(v))]
         notes += [f"{n} = {v:.6g} stopped at its floor {lo[k]:.3g} ({MASS_FLOOR:g} x its initial value): the fit "
                   "wanted less, which no physical body has" for k, (n, v) in enumerate(zip(par.names, p))
-                  if bm is None and registry.parameter(n).family == "m" and abs(v - lo[k]) <= 1e-9 * lo[k]]
+                  if bm is None and registry.parameter(n).family == "m" and v <= lo[k] * (1 + 1e-4)]
         base = prior_std = None
         if bm is not None and ana:
             base = bm.finish(p, np.asarray(ana["cov"]), ana)

@@ -98,9 +98,20 @@ class RobotDescription:
             data = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError) as exc:
             raise ValueError(f"{path}: cannot read mass properties: {exc}") from None
-        if data.get("format") != MASS_PROPERTIES_FORMAT:
+        if not isinstance(data, dict) or data.get("format") != MASS_PROPERTIES_FORMAT:
             raise ValueError(f"{path}: field 'format' must be {MASS_PROPERTIES_FORMAT!r}")
+        geo = data.get("geometry")
+        if geo is not None and geo != geometry.to_dict():
+            diff = sorted(k for k in set(geo) | set(geometry.to_dict()) if geo.get(k) != geometry.to_dict().get(k)) \
+                if isinstance(geo, dict) else ["geometry"]
+            raise ValueError(f"{path}: field 'geometry' differs from the D3S-800's ({', '.join(diff)}); the "
+                             "mass properties of another robot cannot be used")
         recs = data.get("bodies", {})
+        if not isinstance(recs, dict):
+            raise ValueError(f"{path}: field 'bodies' must be an object of body kinds")
+        bad = [k for k in KINDS if k in recs and not isinstance(recs[k], dict)]
+        if bad:
+            raise ValueError(f"{path}: bodies.{bad[0]}: must be an object with mass, com and inertia")
         bodies = {k: _body_from_record(recs[k], f"{path}: bodies.{k}") if k in recs else None
                   for k in KINDS}
         missing = [k for k, v in bodies.items() if v is None]
