@@ -87,9 +87,163 @@ def gmat_many(P):
     return out
 
 
+@njit(cache=True, inline="always")
+def _rott(p0, p1, p2, p3):
+    """rot() as a row-major 9-tuple (scalars: no allocation in the assembly loops)."""
+    return (p0 * p0 + p1 * p1 - p2 * p2 - p3 * p3, 2 * (p1 * p2 - p0 * p3), 2 * (p1 * p3 + p0 * p2),
+            2 * (p1 * p2 + p0 * p3), p0 * p0 - p1 * p1 + p2 * p2 - p3 * p3, 2 * (p2 * p3 - p0 * p1),
+            2 * (p1 * p3 - p0 * p2), 2 * (p2 * p3 + p0 * p1), p0 * p0 - p1 * p1 - p2 * p2 + p3 * p3)
+
+
+@njit(cache=True, inline="always")
+def _mv(R, s0, s1, s2):
+    return (R[0] * s0 + R[1] * s1 + R[2] * s2, R[3] * s0 + R[4] * s1 + R[5] * s2, R[6] * s0 + R[7] * s1 + R[8] * s2)
+
+
+@njit(cache=True, inline="always")
+def _rjt(e0, e1, e2, e3, s0, s1, s2):
+    """rot_jac(p, s) as a row-major 12-tuple (3 rows of d/de0..de3)."""
+    es = e1 * s0 + e2 * s1 + e3 * s2
+    return (2 * e0 * s0 + 2 * (e2 * s2 - e3 * s1), 2 * es, -2 * s0 * e2 + 2 * e1 * s1 + 2 * e0 * s2,
+            -2 * s0 * e3 + 2 * e1 * s2 - 2 * e0 * s1,
+            2 * e0 * s1 + 2 * (e3 * s0 - e1 * s2), -2 * s1 * e1 + 2 * e2 * s0 - 2 * e0 * s2, 2 * es,
+            -2 * s1 * e3 + 2 * e2 * s2 + 2 * e0 * s0,
+            2 * e0 * s2 + 2 * (e1 * s1 - e2 * s0), -2 * s2 * e1 + 2 * e3 * s0 + 2 * e0 * s1,
+            -2 * s2 * e2 + 2 * e3 * s1 - 2 * e0 * s0, 2 * es)
+
+
 @njit(cache=True)
 def assemble(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, drive, ref, E):
     """Full (phi, Phi_q, gamma, Phi_t). Ground is body index -1 (then pt_sj / dt_f are world
+    vectors). ``drive``: append the driving rows (A_arm x') . n(theta_ref) = 0 with
+    ref = [[theta], [thetadot], [thetaddot]] (3, 3) of the reference motion.
+    Small vectors and matrices are scalars and tuples (the loops allocate nothing);
+    assemble_reference is the same algebra with arrays, kept as its check."""
+    npt = pt_i.shape[0]
+    ndt = dt_i.shape[0]
+    nrow = NB + 3 * npt + ndt + (3 if drive else 0)
+    phi = np.zeros(nrow)
+    J = np.zeros((nrow, NQ))
+    gam = np.zeros(nrow)
+    phit = np.zeros(nrow)
+    A = np.empty((NB, 9))
+    Ad = np.empty((NB, 9))
+    for b in range(NB):
+        o = 7 * b + 3
+        p0, p1, p2, p3 = q[o], q[o + 1], q[o + 2], q[o + 3]
+        d0, d1, d2, d3 = qd[o], qd[o + 1], qd[o + 2], qd[o + 3]
+        r = _rott(p0, p1, p2, p3)
+        rd = _rott(d0, d1, d2, d3)
+        for k in range(9):
+            A[b, k] = r[k]
+            Ad[b, k] = rd[k]
+        phi[b] = p0 * p0 + p1 * p1 + p2 * p2 + p3 * p3 - 1.0
+        gam[b] = -2.0 * (d0 * d0 + d1 * d1 + d2 * d2 + d3 * d3)
+        J[b, o] = 2.0 * p0
+        J[b, o + 1] = 2.0 * p1
+        J[b, o + 2] = 2.0 * p2
+        J[b, o + 3] = 2.0 * p3
+    for k in range(npt):
+        i = pt_i[k]
+        j = pt_j[k]
+        si0, si1, si2 = pt_si[k, 0], pt_si[k, 1], pt_si[k, 2]
+        sj0, sj1, sj2 = pt_sj[k, 0], pt_sj[k, 1], pt_sj[k, 2]
+        oi = 7 * i
+        Ji = _rjt(q[oi + 3], q[oi + 4], q[oi + 5], q[oi + 6], si0, si1, si2)
+        xi = _mv(A[i], si0, si1, si2)
+        qi = _mv(Ad[i], si0, si1, si2)
+        if j >= 0:
+            oj = 7 * j
+            Jj = _rjt(q[oj + 3], q[oj + 4], q[oj + 5], q[oj + 6], sj0, sj1, sj2)
+            xj = _mv(A[j], sj0, sj1, sj2)
+            qj = _mv(Ad[j], sj0, sj1, sj2)
+            xj = (q[oj] + xj[0], q[oj + 1] + xj[1], q[oj + 2] + xj[2])
+        else:
+            xj = (sj0, sj1, sj2)
+            qj = (0.0, 0.0, 0.0)
+        for c in range(3):
+            row = NB + 3 * k + c
+            phi[row] = q[oi + c] + xi[c] - xj[c]
+            gam[row] = -(2.0 * qi[c] - 2.0 * qj[c])
+            J[row, oi + c] = 1.0
+            for m in range(4):
+                J[row, oi + 3 + m] += Ji[4 * c + m]
+            if j >= 0:
+                J[row, 7 * j + c] -= 1.0
+                for m in range(4):
+                    J[row, 7 * j + 3 + m] -= Jj[4 * c + m]
+    base = NB + 3 * npt
+    for k in range(ndt):
+        i = dt_i[k]
+        j = dt_j[k]
+        h0, h1, h2 = dt_h[k, 0], dt_h[k, 1], dt_h[k, 2]
+        f0, f1, f2 = dt_f[k, 0], dt_f[k, 1], dt_f[k, 2]
+        oi = 7 * i
+        Ja = _rjt(q[oi + 3], q[oi + 4], q[oi + 5], q[oi + 6], h0, h1, h2)
+        a = _mv(A[i], h0, h1, h2)
+        pdi = (qd[oi + 3], qd[oi + 4], qd[oi + 5], qd[oi + 6])
+        ad = (Ja[0] * pdi[0] + Ja[1] * pdi[1] + Ja[2] * pdi[2] + Ja[3] * pdi[3],
+              Ja[4] * pdi[0] + Ja[5] * pdi[1] + Ja[6] * pdi[2] + Ja[7] * pdi[3],
+              Ja[8] * pdi[0] + Ja[9] * pdi[1] + Ja[10] * pdi[2] + Ja[11] * pdi[3])
+        add = _mv(Ad[i], h0, h1, h2)
+        add = (2.0 * add[0], 2.0 * add[1], 2.0 * add[2])
+        if j >= 0:
+            oj = 7 * j
+            Jb = _rjt(q[oj + 3], q[oj + 4], q[oj + 5], q[oj + 6], f0, f1, f2)
+            bv = _mv(A[j], f0, f1, f2)
+            pdj = (qd[oj + 3], qd[oj + 4], qd[oj + 5], qd[oj + 6])
+            bd = (Jb[0] * pdj[0] + Jb[1] * pdj[1] + Jb[2] * pdj[2] + Jb[3] * pdj[3],
+                  Jb[4] * pdj[0] + Jb[5] * pdj[1] + Jb[6] * pdj[2] + Jb[7] * pdj[3],
+                  Jb[8] * pdj[0] + Jb[9] * pdj[1] + Jb[10] * pdj[2] + Jb[11] * pdj[3])
+            bdd = _mv(Ad[j], f0, f1, f2)
+            bdd = (2.0 * bdd[0], 2.0 * bdd[1], 2.0 * bdd[2])
+        else:
+            bv = (f0, f1, f2)
+            bd = (0.0, 0.0, 0.0)
+            bdd = (0.0, 0.0, 0.0)
+        row = base + k
+        phi[row] = a[0] * bv[0] + a[1] * bv[1] + a[2] * bv[2]
+        gam[row] = -((add[0] * bv[0] + add[1] * bv[1] + add[2] * bv[2])
+                     + 2.0 * (ad[0] * bd[0] + ad[1] * bd[1] + ad[2] * bd[2])
+                     + (a[0] * bdd[0] + a[1] * bdd[1] + a[2] * bdd[2]))
+        for m in range(4):
+            J[row, oi + 3 + m] += bv[0] * Ja[m] + bv[1] * Ja[4 + m] + bv[2] * Ja[8 + m]
+        if j >= 0:
+            for m in range(4):
+                J[row, 7 * j + 3 + m] += a[0] * Jb[m] + a[1] * Jb[4 + m] + a[2] * Jb[8 + m]
+    if drive:
+        for i in range(3):
+            th, thd, thdd = ref[0, i], ref[1, i], ref[2, i]
+            s, c = np.sin(th), np.cos(th)
+            e0_, e1_, e2_ = E[i, 0], E[i, 1], E[i, 2]
+            n = (-s * e0_, -s * e1_, -s * e2_ - c)
+            dn = (-c * e0_, -c * e1_, -c * e2_ + s)
+            nd = (thd * dn[0], thd * dn[1], thd * dn[2])
+            ndd = (thdd * dn[0] + thd * thd * s * e0_, thdd * dn[1] + thd * thd * s * e1_,
+                   thdd * dn[2] + thd * thd * (s * e2_ + c))
+            oi = 7 * i
+            Jx = _rjt(q[oi + 3], q[oi + 4], q[oi + 5], q[oi + 6], 1.0, 0.0, 0.0)
+            ax = (A[i, 0], A[i, 3], A[i, 6])
+            pdi = (qd[oi + 3], qd[oi + 4], qd[oi + 5], qd[oi + 6])
+            axd = (Jx[0] * pdi[0] + Jx[1] * pdi[1] + Jx[2] * pdi[2] + Jx[3] * pdi[3],
+                   Jx[4] * pdi[0] + Jx[5] * pdi[1] + Jx[6] * pdi[2] + Jx[7] * pdi[3],
+                   Jx[8] * pdi[0] + Jx[9] * pdi[1] + Jx[10] * pdi[2] + Jx[11] * pdi[3])
+            adx = (Ad[i, 0], Ad[i, 3], Ad[i, 6])
+            row = base + ndt + i
+            for m in range(4):
+                J[row, oi + 3 + m] = n[0] * Jx[m] + n[1] * Jx[4 + m] + n[2] * Jx[8 + m]
+            phi[row] = ax[0] * n[0] + ax[1] * n[1] + ax[2] * n[2]
+            phit[row] = ax[0] * nd[0] + ax[1] * nd[1] + ax[2] * nd[2]
+            gam[row] = -(2.0 * (adx[0] * n[0] + adx[1] * n[1] + adx[2] * n[2])
+                         + 2.0 * (axd[0] * nd[0] + axd[1] * nd[1] + axd[2] * nd[2])
+                         + (ax[0] * ndd[0] + ax[1] * ndd[1] + ax[2] * ndd[2]))
+    return phi, J, gam, phit
+
+
+@njit(cache=True)
+def assemble_reference(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, drive, ref, E):
+    """assemble() written with arrays (the original implementation, kept as the check of the
+    scalar one: tests/test_reference.py). Ground is body index -1 (then pt_sj / dt_f are world
     vectors). ``drive``: append the driving rows (A_arm x') . n(theta_ref) = 0 with
     ref = [[theta], [thetadot], [thetaddot]] (3, 3) of the reference motion."""
     npt = pt_i.shape[0]

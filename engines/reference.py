@@ -38,7 +38,7 @@ import scipy.linalg as sla
 from scipy.integrate import solve_ivp
 from threadpoolctl import threadpool_limits
 
-from . import dae_kernels
+from . import dae_kernels, dae_step
 from .model import kernels, kinematics, mechanics
 from .model.description import RobotDescription
 from .model.effects import friction, joint_array
@@ -154,10 +154,14 @@ class ReferenceDAE:
     def __init__(self, description: RobotDescription | None = None, method: str = "DOP853",
                  rtol: float = 1e-10, atol: float = 1e-12, projection_tol: float = 1e-13,
                  multipliers: str = "independent_rows", max_step: float = np.inf,
-                 residual_limit: float = 1e-6, max_nfev_per_segment: int = 3000):
+                 residual_limit: float = 1e-6, max_nfev_per_segment: int = 3000, compiled: bool = True):
+        """``compiled``: the step loop in numba (engines/dae_step.py: the same equations,
+        scipy's DOP853 step for step); False runs scipy's solve_ivp with a Python right-hand
+        side (any ``method``), the implementation the compiled one is tested against."""
         if multipliers not in ("independent_rows", "minimum_norm"):
             raise ValueError("reference: multipliers must be 'independent_rows' or 'minimum_norm'")
         self.method, self.rtol, self.atol = method, rtol, atol
+        self.compiled = bool(compiled) and method == "DOP853" and np.isinf(max_step) and multipliers == "independent_rows"
         self.projection_tol, self.multipliers, self.max_step = projection_tol, multipliers, max_step
         self.residual_limit = residual_limit
         # Near the stretched-chain boundary the integrator's steps collapse; a bounded
@@ -388,18 +392,44 @@ class ReferenceDAE:
         sampler = None if mode == "kinematic" else DriveSampler(scenario)
         err = None
         n_done = 0
+        table = self._reference_table(t) if mode == "kinematic" else \
+            (np.zeros((2, 3)),) * 3 + (0.0, 1.0, np.zeros((0, dae_step.N_STAGES + 1, 3, 3)), 1.0)
+        nk = NQ + len(self._kept(mode)[0])
+        state = (np.zeros((nk, nk)), np.zeros(3), np.zeros((nk, nk)))  # inverse, [valid, rebuilds, iterations], K
+        if self.compiled:
+            rows, row_bodies = self._kept(mode)
+            tabs = self._tables()
+            mr = self._motor_rows_kept()
+            motor_rows = np.full((3, max(len(r) for r in mr)), -1, dtype=np.int64)
+            for i, r in enumerate(mr):
+                motor_rows[i, :len(r)] = r
+            c_arm = np.ascontiguousarray(self._c[:3])
         for n in range(N):
-            q, qd, res_pos[n], res_vel[n] = self._project(q, qd, t[n], mode)
-            th, thd = self._arm_rates(q, qd)
+            if self.compiled:
+                q, qd, res_pos[n], res_vel[n] = dae_step.project(q, qd, t[n], mode == "kinematic", *table, *tabs,
+                                                                 rows, self._E, self.projection_tol)
+                th, thd = dae_step.arm_rates(q, qd, self._E, self._U)
+            else:
+                q, qd, res_pos[n], res_vel[n] = self._project(q, qd, t[n], mode)
+                th, thd = self._arm_rates(q, qd)
             if sampler is None:
                 tau = None
             else:
                 if n == 0:
                     sampler.reset(th)
                 tau = sampler(n, th)
-            qdd, lam, Jm = self._solve(q, qd, t[n], mode, tau)
-            tau_out, F, Mom = self._reactions(q, qd, lam, Jm, mode, tau, thd)
-            self._record(out, n, q, qd, qdd, th, thd, tau_out, F, Mom)
+            if self.compiled:
+                qdd, th, thd, thdd, tau_out, F, Mom, P, Pd = dae_step.sample_outputs(
+                    q, qd, t[n], mode == "kinematic", np.zeros(3) if tau is None else np.asarray(tau, float), *table,
+                    *tabs, rows, row_bodies, motor_rows, self._m, self._J, self._g, self._U, self._E, self._joint_fx,
+                    c_arm, np.ascontiguousarray(self._c[PLATFORM]), state)
+                out["state"][n], out["stated"][n] = q, qd
+                out["q"][n], out["qd"][n], out["qdd"][n], out["tau"][n] = th, thd, thdd, tau_out
+                out["P"][n], out["Pd"][n], out["force"][n], out["moment"][n] = P, Pd, F, Mom
+            else:
+                qdd, lam, Jm = self._solve(q, qd, t[n], mode, tau)
+                tau_out, F, Mom = self._reactions(q, qd, lam, Jm, mode, tau, thd)
+                self._record(out, n, q, qd, qdd, th, thd, tau_out, F, Mom)
             n_done = n + 1
             if progress is not None:
                 progress(n_done / N)
@@ -408,6 +438,24 @@ class ReferenceDAE:
                 break
             if n == N - 1:
                 break
+
+            if self.compiled:
+                y1, nf, status = dae_step.dop853_segment(
+                    t[n], t[n + 1], np.concatenate([q, qd]), self.rtol, self.atol, self.max_nfev_per_segment,
+                    mode == "kinematic", np.zeros(3) if tau is None else np.asarray(tau, float), *table,
+                    *tabs, rows, row_bodies, self._m, self._J, self._g, self._U, self._E, self._joint_fx, state)
+                nfev += nf
+                if status == 2:
+                    err = EngineError(self.name, t[n], f"integrator stalled: more than "
+                                      f"{self.max_nfev_per_segment} evaluations between samples "
+                                      f"{t[n]:.6g} and {t[n + 1]:.6g} s (near a singular configuration?)", res_pos[n])
+                    break
+                if status or not np.isfinite(y1).all():
+                    err = EngineError(self.name, t[n], "integrator: required step size is less than spacing between numbers"
+                                      if status == 1 else "integrator: non-finite state (singular augmented matrix?)")
+                    break
+                q, qd = y1[:NQ], y1[NQ:]
+                continue
 
             count = [0]
 
@@ -436,7 +484,10 @@ class ReferenceDAE:
                 break
             q, qd = sol.y[:NQ, -1], sol.y[NQ:, -1]
         keep = slice(0, n_done)
-        diag = {"method": self.method, "rtol": self.rtol, "atol": self.atol,
+        if self.compiled:
+            self.last_solver_stats = {"inverse_rebuilds": int(state[1][1]), "refinement_iterations": int(state[1][2])}
+        diag = {"method": self.method + (" (compiled step loop)" if self.compiled else ""),
+                "rtol": self.rtol, "atol": self.atol,
                 "multipliers": self.multipliers, "redundant_constraints": self.n_redundant,
                 "dof": self.dof, "nfev": int(nfev),
                 "constraint_residual_max": float(res_pos[keep].max()),
@@ -447,6 +498,41 @@ class ReferenceDAE:
             err.partial = traj
             raise err
         return traj
+
+    def _kept(self, mode):
+        """The kept rows of a mode and the bodies each touches (-1: none): the compiled
+        loop fills only those columns of the augmented matrix."""
+        rows = self._keep_drive if mode == "kinematic" else self._keep
+        if not hasattr(self, "_row_bodies"):
+            nb = N_BODIES
+            rb = np.full((self.n_rows_full + 3, 2), -1, dtype=np.int64)
+            rb[:nb, 0] = np.arange(nb)
+            for k in range(self.n_point):
+                rb[nb + 3 * k:nb + 3 * k + 3] = (self._pi_[k], self._pbj[k])
+            for k in range(self.n_dot):
+                rb[nb + 3 * self.n_point + k] = (self._di[k], self._dbj[k])
+            rb[self.n_rows_full:, 0] = [arm_index(i) for i in range(3)]
+            self._row_bodies = rb
+        return rows, np.ascontiguousarray(self._row_bodies[rows])
+
+    def _tables(self):
+        """The joint tables dae_kernels.assemble reads (centre-of-mass frames)."""
+        return (self._pi_, self._ps_i, self._pbj, self._ps_j, self._di, self._dh, self._dbj, self._df)
+
+    def _reference_table(self, t):
+        """The prescribed motion (Python) for the compiled loop: exactly at the stage times of
+        one DOP853 step per sample, and at REF_SUBSAMPLES points per sample for its quintic
+        Hermite interpolation anywhere else."""
+        Ts = float(t[1] - t[0]) if len(t) > 1 else 1e-3
+        dt = Ts / dae_step.REF_SUBSAMPLES
+        grid = t[0] + dt * np.arange(int(round((t[-1] - t[0]) / dt)) + 2)
+        q, qd, qdd = self._motion.evaluate(grid)
+        frac = np.concatenate([dae_step.C, [1.0]])
+        st = (t[:, None] + Ts * frac[None, :]).ravel()
+        sq, sqd, sqdd = self._motion.evaluate(st)
+        stage = np.stack([sq, sqd, sqdd], axis=1).reshape(len(t), len(frac), 3, 3)
+        return (np.ascontiguousarray(q), np.ascontiguousarray(qd), np.ascontiguousarray(qdd), float(t[0]), float(dt),
+                np.ascontiguousarray(stage), Ts)
 
     def _reactions(self, q, qd, lam, Jm, mode, tau, thd):
         """Motor torque, base -> arm force and moment (about the motor joint) per chain."""
