@@ -13,13 +13,16 @@ Processing of each file, and why:
 * decimation to the filter's Nyquist rate, so residuals are close to white, then
   per-motor weights from the residual noise (two passes).
 
-The design matrix comes from the engine: an engine that offers ``regressor`` (the fast path)
-supplies it analytically; any other engine supplies it column by column from kinematically
-driven runs along the filtered motion (exact for parameters that enter linearly).
-Parameters that are not linear (a mass together with its centre of mass) are handled by
-Gauss-Newton iteration on the same design. Physical consistency (positive masses, inertia
-about the centre of mass positive semi-definite with the triangle inequality) is enforced
-by a constrained solve when the unconstrained one violates it.
+What is fitted: by default the base parameters of the closed chain (one weighted linear
+solve; estimation/base_model.py turns them into derived values resting on a stated prior and
+a physically consistent model); or named parameters with the rest held at the description.
+The design comes from the engine-agnostic regressor when the engine declares the Regressor
+ability (the fast path), else from any engine column by column (kinematically driven runs
+along the filtered motion, exact for parameters that enter linearly). Named parameters that
+are not linear (a mass together with its centre of mass) take Gauss-Newton on the same
+design; physical consistency (every touched body's pseudo-inertia inside the LMI margin of
+estimation/consistent.py) is enforced by a constrained solve when the unconstrained one
+violates it, with a note naming the body.
 """
 
 from __future__ import annotations
