@@ -16,27 +16,135 @@ from deltabench.reports.plots import save, plt
 from deltabench.reports.report import Section, Table, write_report
 
 
+# The issue's budgets, stated for a machine whose pybullet 3 s paper path (kinematic) takes
+# REFERENCE_PYBULLET_S; on another machine every budget scales with its own pybullet time.
+REFERENCE_PYBULLET_S = 2.85
+BUDGETS = {  # name -> (budget there, unit, what the bench measures it with, or None)
+    "deltabench run": (480.0, "s", None),
+    "deltabench run --quick": (90.0, "s", None),
+    "test suite (python -m pytest -q)": (600.0, "s", None),
+    "reference DAE, wall s per simulated s": (3.0, "s/s", "reference_s_per_s"),
+    "IDIM, base parameters, 8 s of data": (1.0, "s", "idim_base_8s"),
+    "output error, base parameters, 8 s of data": (15.0, "s", "output_error_base_8s"),
+}
+RATIO_TARGETS = {"pybullet": 50.0, "exudyn": 150.0}  # fast path at least this much faster
+
+
 def _engines(quick, prog):
+    """Each engine on the 3 s paper path (kinematic and PD): the first run of a fresh engine
+    (compilation, caches) timed apart from the steady-state run that the figures quote."""
     dur = 0.5 if quick else 3.0
     rows, res = [], {}
     desc = RobotDescription.default()
     for name in ("fastpath", "exudyn", "pybullet", "reference"):
         try:
+            t0 = time.perf_counter()
             eng = create(name, desc)
+            build = time.perf_counter() - t0
         except ImportError as exc:
-            rows.append([name, "-", "-", "-", "-", f"skipped: {exc}"])
+            rows.append([name, "-", "-", "-", "-", "-", "-", f"skipped: {exc}"])
             continue
-        rec = {}
-        eng.run(paper_scenario(0.01))  # warm-up: compiled kernels are not what is timed
+        rec = {"build_s": build}
+        t0 = time.perf_counter()
+        eng.run(paper_scenario(0.01))  # warm-up: compiled kernels and caches, timed apart
         eng.run(paper_pd_scenario(0.01))
+        rec["first_run_s"] = time.perf_counter() - t0
         for sc in (paper_scenario(dur), paper_pd_scenario(dur)):
             with prog.task(f"{sc.name} on {name}") as cb:
                 t0 = time.perf_counter()
                 eng.run(sc, progress=cb)
                 rec[sc.name] = time.perf_counter() - t0
         res[name] = rec
-        rows.append([name, dur, rec["paper"], dur / rec["paper"], rec["paper_pd"], dur / rec["paper_pd"]])
+        rows.append([name, dur, rec["build_s"], rec["first_run_s"], rec["paper"], dur / rec["paper"], rec["paper_pd"],
+                     dur / rec["paper_pd"]])
+    ratios = {}
+    fp = res.get("fastpath")
+    for other, target in RATIO_TARGETS.items():
+        if fp and other in res:
+            ratios[other] = {"paper": res[other]["paper"] / fp["paper"], "paper_pd": res[other]["paper_pd"] / fp["paper_pd"],
+                             "target": target}
+    res["ratios"] = ratios
+    if "reference" in res:
+        res["reference_s_per_s"] = {k: res["reference"][k] / dur for k in ("paper", "paper_pd")}
     return rows, res
+
+
+def _base_estimation(quick, prog):
+    """Base-parameter IDIM and output error on the fast path, 8 s of 1 kHz data of a robot
+    whose CAD is off (the first fit of a process timed apart: compilation)."""
+    from deltabench.engines.model.scenario import FourierMotion
+    from deltabench.estimation.idim import IDIM
+    from deltabench.estimation.output_error import OutputError
+    from deltabench.estimation.virtual import VirtualExperiment, mismatched_truth
+
+    dur = 2.0 if quick else 8.0
+    cad = RobotDescription.default()
+    meas, _ = VirtualExperiment(mismatched_truth(cad), motion=FourierMotion.random(500, amplitude=0.15, harmonics=4),
+                                duration=dur).run()
+    meas.path = f"mismatch_{dur:g}s"
+    out = {"data_s": dur}
+    t0 = time.perf_counter()
+    IDIM(description=cad).fit([meas])
+    out["idim_first_s"] = time.perf_counter() - t0
+    for label, cls in (("idim", IDIM), ("output_error", OutputError)):
+        with prog.task(f"{label}, base parameters, {dur:g} s") as cb:
+            t0 = time.perf_counter()
+            est = cls(description=cad).fit([meas], progress=cb)
+            out[f"{label}_base_{dur:g}s"] = time.perf_counter() - t0
+            out[f"{label}_evaluations"] = est.fit.get("nfev")
+    return out
+
+
+def _output_error_engines(quick, prog):
+    """Output error on Exudyn and pybullet, before and after the speed measures (warm start
+    from IDIM, replays reused, a Jacobian kept while the parameters barely move, a second
+    weighting pass only when the noise estimate moved), on the same data: four masses, the
+    Richardson pair at 1 and 0.5 ms as in the Table 3 stage."""
+    from deltabench.estimation.output_error import OutputError
+    from deltabench.estimation.table3 import experiment
+    from deltabench.estimation.virtual import MASSES
+
+    window = 0.6 if quick else 2.0
+    init = RobotDescription.paper()
+    meas = experiment(window, 0).run()[0]
+    meas.path = f"table3_{window:g}s"
+    out = {"data_s": window, "engines": {}}
+    before = {"start": "prior", "jacobian_reuse": 0.0, "reuse_replays": False, "reweight_always": True}
+    for name in ("exudyn", "pybullet"):
+        try:
+            create(name, init)
+        except ImportError as exc:
+            out["engines"][name] = {"skipped": str(exc)}
+            continue
+        rec = {}
+        for label, opts in (("before", before), ("after", {})):
+            with prog.task(f"output error on {name}, {label}") as cb:
+                t0 = time.perf_counter()
+                est = OutputError(MASSES, engine=name, description=init, engine_settings={"step": 1e-3},
+                                  **opts).fit([meas], progress=cb)
+                rec[label] = {"wall_s": time.perf_counter() - t0, "evaluations": est.fit.get("nfev"),
+                              "values": est.values.tolist(), "std": est.std}
+        rec["speedup"] = rec["before"]["wall_s"] / rec["after"]["wall_s"]
+        rec["largest_change_in_sigma"] = max(abs(a - b) / s for a, b, s in
+                                             zip(rec["after"]["values"], rec["before"]["values"], rec["before"]["std"]))
+        out["engines"][name] = rec
+    return out
+
+
+def budgets(eres: dict, base: dict, full: bool = True) -> dict:
+    """Each budget at the reference machine, scaled by this machine's pybullet time (the 3 s
+    paper path: full runs only), with what this run measured where the bench measures it."""
+    pb = eres.get("pybullet", {}).get("paper") if full else None
+    scale = None if pb is None else pb / REFERENCE_PYBULLET_S
+    measured = {"reference_s_per_s": max(eres.get("reference_s_per_s", {}).values(), default=None),
+                "idim_base_8s": base.get("idim_base_8s"), "output_error_base_8s": base.get("output_error_base_8s")}
+    rows = []
+    for name, (b, unit, key) in BUDGETS.items():
+        here = None if scale is None else b * scale
+        m = None if key is None else measured.get(key)
+        rows.append({"budget": name, "at_reference_machine": b, "unit": unit, "scaled_here": here, "measured": m,
+                     "met": None if m is None or here is None else m <= here})
+    return {"pybullet_paper_s": pb, "reference_pybullet_s": REFERENCE_PYBULLET_S, "scale": scale, "rows": rows}
 
 
 def _scaling(quick, prog):
@@ -202,20 +310,58 @@ def run_bench(out, quick: bool = False) -> int:
     out = Path(out)
     prog = Progress()
     erows, eres = _engines(quick, prog)
+    base = _base_estimation(quick, prog)
+    oe = _output_error_engines(quick, prog)
     sc = _scaling(quick, prog)
     wk = _workers(quick, out, prog)
     with prog.task("baselines (fast path, 1 s window)") as cb:
-        base = baselines("fastpath", 1.0, 150 if quick else 300)
+        base_lines = baselines("fastpath", 1.0, 150 if quick else 300)
         cb(1.0)
+    bud = budgets(eres, base, full=not quick)
+    ratio_rows = [[o, r["paper"], r["paper_pd"], r["target"], "met" if r["paper"] >= r["target"] else "MISSED"]
+                  for o, r in eres.get("ratios", {}).items()]
+    oe_rows = []
+    for name, r in oe["engines"].items():
+        if "skipped" in r:
+            oe_rows.append([name, "-", "-", "-", "-", "-", f"skipped: {r['skipped']}"])
+            continue
+        oe_rows.append([name, r["before"]["wall_s"], r["before"]["evaluations"], r["after"]["wall_s"],
+                        r["after"]["evaluations"], r["speedup"], f"{r['largest_change_in_sigma']:.2g} sigma"])
     sections = [
-        Section("Engines: wall time and real-time factor", [], [Table(
-            ["engine", "simulated s", "kinematic wall s", "RTF", "PD wall s", "RTF"], erows)]),
+        Section("Machine and budgets", [
+            f"This machine's pybullet 3 s paper path: {bud['pybullet_paper_s']} s (budgets are stated for "
+            f"{REFERENCE_PYBULLET_S} s; scale {bud['scale']}). Run and test-suite times are measured outside the "
+            "bench (README); the others below are measured in this run." if bud["scale"] else
+            "No pybullet time (quick mode or pybullet missing): budgets are not scaled."],
+            [Table(["budget", "there", "unit", "scaled here", "measured here", "met"],
+                   [[r["budget"], r["at_reference_machine"], r["unit"], r["scaled_here"], r["measured"], r["met"]]
+                    for r in bud["rows"]])]),
+        Section("Engines: wall time and real-time factor", [
+            "First run: a fresh engine's first two 10 ms runs (compiled kernels, caches), timed apart from the "
+            "steady-state runs."], [Table(
+            ["engine", "simulated s", "build s", "first run s", "kinematic wall s", "RTF", "PD wall s", "RTF"], erows),
+            Table(["engine", "fast path faster on the paper path (x)", "on the PD path (x)", "target (x)", ""], ratio_rows,
+                  "the fast path with all outputs (poses, reactions, energy, base wrench)")]),
+        Section("Estimation in base parameters (fast path)", [],
+                [Table(["quantity", "value"], [[k, v] for k, v in base.items()])]),
+        Section("Output error on Exudyn and pybullet: before and after", [
+            "Before: started from the prior, every replay recomputed, a fresh Jacobian at every step, two weighting "
+            "passes always. After: started from the fast IDIM estimate, the replay at a point reused, a Jacobian "
+            "kept within 0.1 of the parameters' scales, a second pass only when the noise estimate moved by 25 %."],
+            [Table(["engine", "before s", "evaluations", "after s", "evaluations", "speed-up", "estimates moved by"],
+                   oe_rows)]),
         Section("Estimation and diagnosis cost (fast path, four masses)", [workers_text(wk)], scaling_tables(sc),
                 [scaling_figure(sc, wk, out)]),
         Section("Baselines", ["The same output-error problem solved the ways a user would otherwise "
-                              "write it."], [baselines_table(base)], [baselines_figure(base, out)]),
+                              "write it."], [baselines_table(base_lines)], [baselines_figure(base_lines, out)]),
     ]
-    write_report(out, "deltabench bench", sections, {"engines": eres, "scaling": sc, "workers": wk,
-                                                      "baselines": base, "quick": quick})
+    write_report(out, "deltabench bench", sections, {"engines": eres, "base_estimation": base, "output_error_engines": oe,
+                                                      "budgets": bud, "scaling": sc, "workers": wk,
+                                                      "baselines": base_lines, "quick": quick})
+    prog.note(f"pybullet 3 s paper path {bud['pybullet_paper_s']} s -> budgets x {bud['scale']}")
+    for o, r in eres.get("ratios", {}).items():
+        prog.note(f"fast path {r['paper']:.0f}x faster than {o} on the paper path (target {r['target']:.0f}x)")
+    if "reference_s_per_s" in eres:
+        prog.note(f"reference DAE {max(eres['reference_s_per_s'].values()):.2f} s per simulated s")
     prog.note(f"bench: {out / 'index.html'}")
     return 0

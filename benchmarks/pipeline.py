@@ -55,7 +55,7 @@ def _stage_cad(desc, ctx):
 
     out = ctx["out"] / "cad"
     with ctx["progress"].task("CAD regeneration") as cb:
-        res = build.regenerate(out, progress=lambda m: None, pictures=True)
+        res = build.regenerate(out, progress=lambda m: None, pictures=not ctx["quick"])
         cb(1.0)
     problems = build.check(out)
     sec = Section("CAD model and mass properties", [
@@ -65,7 +65,8 @@ def _stage_cad(desc, ctx):
            if not problems else f"MISMATCH with the committed files: {problems[:5]}"),
         f"The engines in this run use: {desc.name} ({desc.source})."],
         build.tables(res["data"]),
-        [res["paths"]["assembly_png"]], status="ok" if not problems else "failed")
+        [res["paths"]["assembly_png"]] if "assembly_png" in res["paths"] else [],
+        status="ok" if not problems else "failed")
     if problems:
         raise RuntimeError(f"CAD check failed: {problems[:3]}")
     return sec, {"check_problems": problems, "table": build.table_rows(res["data"]),

@@ -116,20 +116,21 @@ class FastPath:
 
     # -- runs --------------------------------------------------------------------------------
     def run(self, scenario: Scenario, progress=None) -> Trajectory:
-        scenario.validate()
         t0 = time.perf_counter()
         t = scenario.times()
         drive = scenario.drive
         diag = {"integrator": None}
+        ref = scenario.reference(t) if isinstance(drive, (Kinematic, PD)) else None
+        scenario.validate(ref)
         if isinstance(drive, Kinematic):
-            q, qd, qdd = scenario.reference(t)
+            q, qd, qdd = ref
             diag["integrator"] = "none (closed-form kinematics)"
             status, n_done = 0, len(t)
         else:
             if not isinstance(drive, (PD, ZeroTorque, TorqueTable)):
                 raise TypeError(f"fastpath: unsupported drive {type(drive).__name__}")
             if self.integrator == "rk4":
-                _, head, ext = self._drive_args(scenario)
+                _, head, ext = self._drive_args(scenario, ref)
                 q, qd, qdd, _, status, n_done = kernels.pd_forward(*head, self._g, self._pi, self._joint, ext)
                 diag["integrator"] = f"rk4, {head[6]} steps of {head[5] / head[6]:.3g} s per sample"
             else:
@@ -191,14 +192,14 @@ class FastPath:
                               f"{kinematics.STATUS_TEXT.get(int(st[k]), 'failed')} (parameter set {k})")
         return t, q, tau
 
-    def _drive_args(self, scenario):
+    def _drive_args(self, scenario, reference=None):
         drive = scenario.drive
         t = scenario.times()
         N, Ts = len(t), 1.0 / scenario.sample_rate_hz
         q0, qd0 = scenario.initial_state()
         zeros = np.zeros((N, 3))
         if isinstance(drive, PD):
-            qref, qdref, _ = scenario.reference(t)
+            qref, qdref, _ = scenario.reference(t) if reference is None else reference
             ff = zeros if drive.feedforward is None else np.asarray(drive.feedforward(t), float)
             gains, ext = (*drive.gains, drive.filter_alpha, int(drive.counts_per_rev)), zeros
         else:
@@ -237,16 +238,20 @@ class FastPath:
         return Q, QD, QDD, TAU, 0, N
 
     def _trajectory(self, scenario, t, q, qd, qdd, diag) -> Trajectory:
-        gf = self.generalized_forces(q, qd, qdd, t)
+        """Poses, reactions, energy and base wrench in one compiled pass over the samples (the
+        same physics as mechanics.energy / base_wrench, which check it in the tests)."""
+        q, qd, qdd = (np.ascontiguousarray(a, float) for a in (q, qd, qdd))
+        m, c, I = mechanics.body_inertias(self.description)
+        pos, R, vel, omg, acc, alp, gf, kin, pot, wrench, st = kernels.trajectory_outputs(
+            q, qd, qdd, self._geo, self._E, self._U, self._g, self._pi, m, np.ascontiguousarray(c),
+            np.ascontiguousarray(I), kernels.N_VIRTUAL)
+        self._check(st, q, t, "trajectory")
         tau = gf[:, :3] + self._joint[0:3] * qdd + friction(self._joint, qd)
-        bs = kinematics.body_states(q, qd, qdd, self.description.geometry, t)
-        kin, pot = mechanics.energy(bs, self.description) if not self._bare else (None, None)
         diag["constraint_residual_max"] = 0.0  # closed-form kinematics: closure holds exactly
         return Trajectory(
             engine=self.name, scenario=scenario.describe(), t=t, q=q, qd=qd, qdd=qdd, tau=tau,
-            platform=bs.position[:, 15], platform_velocity=bs.velocity[:, 15],
-            body_position=bs.position, body_rotation=bs.rotation, body_velocity=bs.velocity,
-            body_angular_velocity=bs.angular_velocity,
+            platform=pos[:, 15], platform_velocity=vel[:, 15],
+            body_position=pos, body_rotation=R, body_velocity=vel, body_angular_velocity=omg,
             motor_force=gf[:, 3:].reshape(-1, 3, 3),
-            base_wrench=None if self._bare else mechanics.base_wrench(bs, self.description),
+            base_wrench=None if self._bare else wrench,
             energy=None if self._bare else kin + pot, diagnostics=diag)

@@ -468,16 +468,24 @@ class IDIM:
         yw = ((y - tau0) * weights[None, :]).reshape(-1)
         factors = prior_pseudo_factors(view, desc)
 
-        def obj(x):
-            r = yw - Aw @ (x - p)
+        # in variables scaled by the design's column norms (masses, inertias and friction
+        # differ by orders of magnitude; unscaled, SLSQP's line search fails)
+        norms = np.linalg.norm(Aw, axis=0)
+        norms[norms == 0] = 1.0
+        An = Aw / norms
+
+        def obj(z):
+            r = yw - An @ (z - p * norms)
             return 0.5 * r @ r
 
-        def grad(x):
-            return -Aw.T @ (yw - Aw @ (x - p))
+        def grad(z):
+            return -An.T @ (yw - An @ (z - p * norms))
 
-        x0 = view.get(desc)
-        sol = optimize.minimize(obj, x0, jac=grad, method="SLSQP", options={"maxiter": 500},
-                                constraints=[{"type": "ineq", "fun": lambda x: consistency_margins(view, desc, x, factors)}])
+        z0 = view.get(desc) * norms
+        sol = optimize.minimize(obj, z0, jac=grad, method="SLSQP", options={"maxiter": 500, "ftol": 1e-12},
+                                constraints=[{"type": "ineq", "fun": lambda z: consistency_margins(view, desc, z / norms,
+                                                                                                   factors)}])
+        sol.x = sol.x / norms
         margins = consistency_margins(view, desc, sol.x, factors)
         if not sol.success or margins.min() < -1e-6:
             raise EstimationError(f"IDIM: the fit is not physically consistent and the constrained solve failed "

@@ -179,7 +179,12 @@ class OutputError:
     def __init__(self, params=None, engine="fastpath", description: RobotDescription | None = None,
                  jacobian: str = "auto", outputs=("q", "tau"), tol: float = PAPER_TOL, max_nfev: int = 40,
                  reweight: bool = True, richardson: bool = True, engine_settings=None,
-                 prior: PriorUncertainty | None = None, derive=DEFAULT_DERIVED, start: str = "idim"):
+                 prior: PriorUncertainty | None = None, derive=DEFAULT_DERIVED, start: str = "idim",
+                 jacobian_reuse: float = None, reuse_replays: bool = True, reweight_always: bool = False):
+        """``start``, ``jacobian_reuse`` (default JAC_REUSE), ``reuse_replays`` and
+        ``reweight_always`` choose the speed measures; start="prior", jacobian_reuse=0,
+        reuse_replays=False, reweight_always=True is the algorithm before them (the
+        benchmark runs both)."""
         if jacobian not in ("auto", "fastpath", "fd"):
             raise ValueError(f"jacobian must be 'auto', 'fastpath' or 'fd', got {jacobian!r}")
         bad = set(outputs) - {"q", "tau"}
@@ -196,6 +201,8 @@ class OutputError:
         self.jacobian, self.outputs, self.tol, self.max_nfev = jacobian, tuple(outputs), tol, int(max_nfev)
         self.reweight, self.richardson = reweight, richardson
         self.prior, self.derive, self.start = prior or PriorUncertainty(), tuple(derive), start
+        self.jacobian_reuse = JAC_REUSE if jacobian_reuse is None else float(jacobian_reuse)
+        self.reuse_replays, self.reweight_always = bool(reuse_replays), bool(reweight_always)
 
     def fit(self, measurements, progress=None) -> Estimate:
         t_start = time.perf_counter()
@@ -218,9 +225,9 @@ class OutputError:
         p0 = par.x0.copy()
         x_start = p0.copy()
         start_note = "the prior"
-        if bm is not None and self.start == "idim":
-            try:  # the fast, linear IDIM estimate of the same base parameters as the starting point
-                x_start = IDIM(description=desc, prior=self.prior, derive=self.derive).fit(meas).values
+        if self.start == "idim":
+            try:  # the fast IDIM estimate of the same parameters (fast path) as the starting point
+                x_start = IDIM(self.params, description=desc, prior=self.prior, derive=self.derive).fit(meas).values
                 start_note = "the IDIM estimate (fast path)"
             except (EstimationError, ValueError, KinematicsError) as exc:
                 start_note = f"the prior (IDIM could not start it: {str(exc)[:120]})"
@@ -230,9 +237,19 @@ class OutputError:
             np.maximum(np.sqrt(np.einsum("ki,ij,kj->k", bm.basis.K, bm.cov0, bm.basis.K)), 1e-6)
         history, state = [], {"nfev": 0, "last": None, "last_good": p0.copy(), "failed_trials": []}
 
+        cache = {}  # the last replay of the engine, by parameter values: the residual at the
+        # solution, the noise estimate there and the final outputs are the same replay
+
         def outputs(p, engine, reps):
+            key = (id(engine), np.asarray(p, float).tobytes())
+            if key in cache:
+                return cache[key]
             par.apply(engine, p)
-            return [r.outputs() for r in reps]
+            out = [r.outputs() for r in reps]
+            if engine is eng and self.reuse_replays:
+                cache.clear()
+                cache[key] = out
+            return out
 
         def resid(x, sig):
             p = x * scale
@@ -256,7 +273,7 @@ class OutputError:
 
         def jac(x, sig):
             held = state.get("J")
-            if held is not None and held[2] is sig and np.max(np.abs(x - held[0])) < JAC_REUSE:
+            if held is not None and held[2] is sig and np.max(np.abs(x - held[0])) < self.jacobian_reuse:
                 state["jac_reused"] = state.get("jac_reused", 0) + 1
                 return held[1]
             p = x * scale
@@ -289,7 +306,7 @@ class OutputError:
             return [np.maximum(np.sqrt(np.mean(((o - r.y)[:, cols]) ** 2, axis=0)), 1e-12) for o, r in zip(out, replays)]
 
         try:
-            if self.reweight and start_note.startswith("the IDIM"):
+            if self.reweight and start_note.startswith("the IDIM") and not self.reweight_always:
                 # a start this close to the optimum already shows each channel's noise
                 sigma = noise_at(x)
             for ps in range(2 if self.reweight else 1):
@@ -307,7 +324,7 @@ class OutputError:
                 new = noise_at(x)  # noise per channel from the residuals of this fit
                 changed = max(float(np.max(np.abs(np.log(a / b)))) for a, b in zip(new, sigma))
                 sigma = new
-                if changed < REWEIGHT_CHANGE:
+                if changed < REWEIGHT_CHANGE and not self.reweight_always:
                     break  # the weights hold: refitting would not move the estimate
                 Jw_final = None
         except _Stop as stop:

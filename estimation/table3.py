@@ -21,7 +21,7 @@ from .virtual import MASSES, VirtualExperiment, table3_truth
 # DAE (11 s of wall time per simulated second) only supplies an IDIM design on a short
 # window; the first-order engines replay at 1 ms and 0.5 ms, extrapolated (Richardson; the
 # remaining error is propagated in tests/test_estimation_engines.py).
-MISMATCH_PLAN = {"full": {"data_s": 8.0}, "quick": {"data_s": 2.0}}
+MISMATCH_PLAN = {"full": {"data_s": 8.0}, "quick": {"data_s": 1.0}}
 PLAN = {
     "full": {"data_s": 8.0, "seeds": 20,
              "runs": [("fastpath", "idim", 8.0, {}), ("fastpath", "output_error", 8.0, {}),

@@ -138,3 +138,21 @@ def test_out_of_workspace_scenario_refused_before_work(reference):
 
     with pytest.raises(KinematicsError, match=r"out of reach .*t = 6\.1"):
         reference.run(S.paper_scenario(8.0))
+
+
+@pytest.mark.parametrize("make", [lambda: S.paper_scenario(0.06), lambda: S.paper_pd_scenario(0.06),
+                                  lambda: S.free_swing(0.06)], ids=["paper", "paper_pd", "free_swing"])
+def test_compiled_step_loop_agrees_with_the_python_one(make, paper_desc):
+    """The compiled loop (engines/dae_step.py) against solve_ivp with the Python right-hand
+    side it replaces: the same equations and steps, so only rounding may differ (the
+    augmented solves by refinement stop at 1e-13 of the solution: measured 1e-12 N m)."""
+    sc = make()
+    a = ReferenceDAE(paper_desc).run(sc)
+    b = ReferenceDAE(paper_desc, compiled=False).run(sc)
+    assert a.diagnostics["method"].endswith("(compiled step loop)") and "compiled" not in b.diagnostics["method"]
+    for name in ("q", "qd", "tau", "platform", "motor_force", "base_wrench"):
+        assert np.abs(getattr(a, name) - getattr(b, name)).max() < 1e-10, name
+    # the same steps, but for a prescribed motion the initial-step probe reads the Hermite
+    # table (1e-12 off the motion), which can tip a first step into a rejection: +16 % of
+    # evaluations over these 60 ms, +4 % over 0.3 s (measured)
+    assert abs(a.diagnostics["nfev"] - b.diagnostics["nfev"]) <= 0.2 * b.diagnostics["nfev"]

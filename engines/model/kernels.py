@@ -221,26 +221,20 @@ def _inv3(A):
 
 
 @njit(cache=True)
-def jet_multi(theta, THD, THDD, APD, APDD, P, geo, E, U):
+def jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg, acc, alp, Pd, Pdd, acc_rows):
     """Pose of all 16 bodies at motor angles theta, and their velocities and accelerations
     for K sets of input rates at once (the pose-dependent part is computed once).
 
     THD, THDD (K, 3): motor angle rates; APD, APDD (K, 3, 3): velocity and acceleration of
     the three motor pivots, zero for the real robot and unit vectors when a partial
     velocity for a pivot reaction is wanted; P: platform centre consistent with theta
-    (fk_sample). Returns (pos, Rm, vel, omg, acc, alp, Pd, Pdd, status) with pos (16, 3),
-    Rm (16, 3, 3) and the rates (K, 16, 3), Pd and Pdd (K, 3).
+    (fk_sample). Writes pos (16, 3), Rm (16, 3, 3), the rates (K, 16, 3), Pd and Pdd (K, 3)
+    -- every entry, so the outputs may be reused workspace -- and returns the status
+    (jet_multi allocates them). Accelerations are computed for the first ``acc_rows`` rate
+    sets only (zero for the others: a partial velocity needs none).
     """
     R, La, Lf, w, r, s = geo[0], geo[1], geo[2], geo[3], geo[4], geo[5]
     K = THD.shape[0]
-    pos = np.zeros((16, 3))
-    Rm = np.zeros((16, 3, 3))
-    vel = np.zeros((K, 16, 3))
-    omg = np.zeros((K, 16, 3))
-    acc = np.zeros((K, 16, 3))
-    alp = np.zeros((K, 16, 3))
-    Pd = np.zeros((K, 3))
-    Pdd = np.zeros((K, 3))
     zhat = (0.0, 0.0, 1.0)
     b = np.empty((3, 3))
     D = np.empty((3, 3))
@@ -263,10 +257,11 @@ def jet_multi(theta, THD, THDD, APD, APDD, P, geo, E, U):
         _put_frame(Rm, i, xa, u, za)
     Dinv, det = _inv3(D)
     if abs(det) < SINGULAR_TOL * Lf * Lf * Lf:
-        return pos, Rm, vel, omg, acc, alp, Pd, Pdd, 2
+        return 2
     _put(pos, 15, Pv)
     for k in range(3):
-        Rm[15, k, k] = 1.0
+        for k2 in range(3):
+            Rm[15, k, k2] = 1.0 if k == k2 else 0.0
     inv = 1.0 / Lf
     # pose-dependent forearm and rod frames
     V_ = np.empty((3, 3))
@@ -280,7 +275,7 @@ def jet_multi(theta, THD, THDD, APD, APDD, P, geo, E, U):
         m = _tcross(v, u)
         sm = np.sqrt(_dot(m, m))
         if sm < SINGULAR_TOL:
-            return pos, Rm, vel, omg, acc, alp, Pd, Pdd, 3
+            return 3
         n = _mul(1.0 / sm, m)
         x = _tcross(v, n)
         ny = _tcross(n, u)
@@ -302,26 +297,30 @@ def jet_multi(theta, THD, THDD, APD, APDD, P, geo, E, U):
     bd = np.empty((3, 3))
     bdd = np.empty((3, 3))
     rhs = np.empty(3)
+    z3 = (0.0, 0.0, 0.0)
     for kd in range(K):
         thd = THD[kd]
         thdd = THDD[kd]
+        second = kd < acc_rows  # accelerations wanted for this row (partial-velocity rows need none)
         for i in range(3):
             t1 = _v(T1[i])
             bdi = _axpy(thd[i], t1, _v(APD[kd, i]))
-            bddi = _axpy(thd[i] * thd[i], _v(T2[i]), _axpy(thdd[i], t1, _v(APDD[kd, i])))
+            bddi = _axpy(thd[i] * thd[i], _v(T2[i]), _axpy(thdd[i], t1, _v(APDD[kd, i]))) if second else z3
             _put(bd, i, bdi)
             _put(bdd, i, bddi)
             rhs[i] = _dot(D[i], bdi)
             u = _v(U[i])
             _put(vel[kd], i, _v(APD[kd, i]))
-            _put(acc[kd], i, _v(APDD[kd, i]))
+            _put(acc[kd], i, _v(APDD[kd, i]) if second else z3)
             _put(omg[kd], i, _mul(thd[i], u))
-            _put(alp[kd], i, _mul(thdd[i], u))
+            _put(alp[kd], i, _mul(thdd[i], u) if second else z3)
         Pdv = (_dot(Dinv[0], rhs), _dot(Dinv[1], rhs), _dot(Dinv[2], rhs))
-        for i in range(3):
-            rel = _sub(Pdv, _v(bd[i]))
-            rhs[i] = _dot(D[i], bdd[i]) - _dot(rel, rel)
-        Pddv = (_dot(Dinv[0], rhs), _dot(Dinv[1], rhs), _dot(Dinv[2], rhs))
+        Pddv = z3
+        if second:
+            for i in range(3):
+                rel = _sub(Pdv, _v(bd[i]))
+                rhs[i] = _dot(D[i], bdd[i]) - _dot(rel, rel)
+            Pddv = (_dot(Dinv[0], rhs), _dot(Dinv[1], rhs), _dot(Dinv[2], rhs))
         _put(Pd, kd, Pdv)
         _put(Pdd, kd, Pddv)
         _put(vel[kd], 15, Pdv)
@@ -331,19 +330,24 @@ def jet_multi(theta, THD, THDD, APD, APDD, P, geo, E, U):
             v, n, x, ny, sm = _v(V_[i]), _v(N_[i]), _v(X_[i]), _v(NY[i]), SM[i]
             bdi, bddi = _v(bd[i]), _v(bdd[i])
             vd = _mul(inv, _sub(Pdv, bdi))
-            vdd = _mul(inv, _sub(Pddv, bddi))
             md = _tcross(vd, u)
-            mdd = _tcross(vdd, u)
             # n = m / |m| differentiated twice (|m|' = n . m')
             sd = _dot(n, md)
             nd = _mul(1.0 / sm, _sub(md, _mul(sd, n)))
-            sdd = _dot(nd, md) + _dot(n, mdd)
-            ndd = _mul(1.0 / sm, _sub(_sub(mdd, _mul(2.0 * sd, nd)), _mul(sdd, n)))
             xd = _add(_tcross(vd, n), _tcross(v, nd))
-            xdd = _add(_add(_tcross(vdd, n), _mul(2.0, _tcross(vd, nd))), _tcross(v, ndd))
-            wf, af = _rates(x, v, n, xd, vd, nd, xdd, vdd, ndd)
-            z3 = (0.0, 0.0, 0.0)
-            wr, ar = _rates(u, ny, n, z3, _tcross(nd, u), nd, z3, _tcross(ndd, u), ndd)
+            if second:
+                vdd = _mul(inv, _sub(Pddv, bddi))
+                mdd = _tcross(vdd, u)
+                sdd = _dot(nd, md) + _dot(n, mdd)
+                ndd = _mul(1.0 / sm, _sub(_sub(mdd, _mul(2.0 * sd, nd)), _mul(sdd, n)))
+                xdd = _add(_add(_tcross(vdd, n), _mul(2.0, _tcross(vd, nd))), _tcross(v, ndd))
+                wf, af = _rates(x, v, n, xd, vd, nd, xdd, vdd, ndd)
+                wr, ar = _rates(u, ny, n, z3, _tcross(nd, u), nd, z3, _tcross(ndd, u), ndd)
+            else:
+                vdd = z3
+                wf = _mul(0.5, _add(_add(_tcross(x, xd), _tcross(v, vd)), _tcross(n, nd)))
+                wr = _mul(0.5, _add(_tcross(ny, _tcross(nd, u)), _tcross(n, nd)))
+                af = ar = z3
             for j in range(2):
                 f = 3 + 2 * i + j
                 _put(vel[kd], f, _axpy(0.5 * Lf, vd, bdi))
@@ -357,7 +361,25 @@ def jet_multi(theta, THD, THDD, APD, APDD, P, geo, E, U):
                 _put(acc[kd], rr, _axpy(ds, vdd, bddi))
                 _put(omg[kd], rr, wr)
                 _put(alp[kd], rr, ar)
-    return pos, Rm, vel, omg, acc, alp, Pd, Pdd, 0
+    return 0
+
+
+@njit(cache=True)
+def jet_multi(theta, THD, THDD, APD, APDD, P, geo, E, U):
+    """jet_multi_into with fresh outputs, accelerations of every rate set: (pos, Rm, vel,
+    omg, acc, alp, Pd, Pdd, status). (Skipping the partial rows' accelerations here made
+    mass_bias slower, 6.0 -> 8.5 us, measured; trajectory_outputs skips them: 15.7 -> 13.3 ms.)"""
+    K = THD.shape[0]
+    pos = np.zeros((16, 3))
+    Rm = np.zeros((16, 3, 3))
+    vel = np.zeros((K, 16, 3))
+    omg = np.zeros((K, 16, 3))
+    acc = np.zeros((K, 16, 3))
+    alp = np.zeros((K, 16, 3))
+    Pd = np.zeros((K, 3))
+    Pdd = np.zeros((K, 3))
+    st = jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg, acc, alp, Pd, Pdd, K)
+    return pos, Rm, vel, omg, acc, alp, Pd, Pdd, st
 
 
 @njit(cache=True)
@@ -494,6 +516,7 @@ def _motion_and_partials(theta, thd, thdd, geo, E, U, nvirt):
         z = np.zeros((nvirt + 1, 16, 3))
         return P, np.zeros((16, 3, 3)), z, z, z, z, st
     THD, THDD, APD, APDD = _inputs(thd, thdd, nvirt)
+    # the partial-velocity rows need no accelerations
     _, Rm, vel, omg, acc, alp, _, _, st = jet_multi(theta, THD, THDD, APD, APDD, P, geo, E, U)
     return P, Rm, vel, omg, acc, alp, st
 
@@ -538,6 +561,106 @@ def inverse_dynamics_traj(theta, thd, thdd, geo, E, U, g, pi, nvirt):
         if st == 0:
             out[n] = forces_from_motion(Rm, acc[0], alp[0], omg[0], g, vel[1:], omg[1:], pi)
     return out, status
+
+
+@njit(cache=True)
+def _body_mechanics(pos, Rm, vel, omg, acc, alp, g, m, c, I):
+    """Kinetic and potential energy and the wrench the moving bodies exert on the base
+    (mechanics.energy and mechanics.base_wrench for one sample; per body mass m, centre of
+    mass c in its frame, inertia I about it)."""
+    kin, pot = 0.0, 0.0
+    w = np.zeros(6)
+    for b in range(16):
+        Rb = Rm[b]
+        cb = (c[b, 0], c[b, 1], c[b, 2])
+        rc = (Rb[0, 0] * cb[0] + Rb[0, 1] * cb[1] + Rb[0, 2] * cb[2], Rb[1, 0] * cb[0] + Rb[1, 1] * cb[1] + Rb[1, 2] * cb[2],
+              Rb[2, 0] * cb[0] + Rb[2, 1] * cb[1] + Rb[2, 2] * cb[2])
+        om, al = _v(omg[b]), _v(alp[b])
+        pc = _add(_v(pos[b]), rc)
+        vc = _add(_v(vel[b]), _tcross(om, rc))
+        ac = _add(_add(_v(acc[b]), _tcross(al, rc)), _tcross(om, _tcross(om, rc)))
+        # world inertia applied to omega and alpha: R I R^T x
+        ob, ab = _tmul3(Rb, om), _tmul3(Rb, al)
+        Ib = I[b]
+        Iob = (Ib[0, 0] * ob[0] + Ib[0, 1] * ob[1] + Ib[0, 2] * ob[2], Ib[1, 0] * ob[0] + Ib[1, 1] * ob[1] + Ib[1, 2] * ob[2],
+               Ib[2, 0] * ob[0] + Ib[2, 1] * ob[1] + Ib[2, 2] * ob[2])
+        Iab = (Ib[0, 0] * ab[0] + Ib[0, 1] * ab[1] + Ib[0, 2] * ab[2], Ib[1, 0] * ab[0] + Ib[1, 1] * ab[1] + Ib[1, 2] * ab[2],
+               Ib[2, 0] * ab[0] + Ib[2, 1] * ab[1] + Ib[2, 2] * ab[2])
+        Io = (Rb[0, 0] * Iob[0] + Rb[0, 1] * Iob[1] + Rb[0, 2] * Iob[2], Rb[1, 0] * Iob[0] + Rb[1, 1] * Iob[1] + Rb[1, 2] * Iob[2],
+              Rb[2, 0] * Iob[0] + Rb[2, 1] * Iob[1] + Rb[2, 2] * Iob[2])
+        Ia = (Rb[0, 0] * Iab[0] + Rb[0, 1] * Iab[1] + Rb[0, 2] * Iab[2], Rb[1, 0] * Iab[0] + Rb[1, 1] * Iab[1] + Rb[1, 2] * Iab[2],
+              Rb[2, 0] * Iab[0] + Rb[2, 1] * Iab[1] + Rb[2, 2] * Iab[2])
+        kin += 0.5 * m[b] * _dot(vc, vc) + 0.5 * _dot(om, Io)
+        pot -= m[b] * _dot(pc, g)
+        f = _mul(m[b], _sub(g, ac))
+        hd = _add(Ia, _tcross(om, Io))
+        mo = _sub(_tcross(pc, f), hd)
+        for k in range(3):
+            w[k] += f[k]
+            w[3 + k] += mo[k]
+    return kin, pot, w
+
+
+@njit(cache=True, parallel=True)
+def body_mechanics_traj(pos, Rm, vel, omg, acc, alp, g, m, c, I):
+    """_body_mechanics along a trajectory of body states (any engine's): kin, pot (T,),
+    wrench (T, 6)."""
+    T = pos.shape[0]
+    kin = np.zeros(T)
+    pot = np.zeros(T)
+    wrench = np.zeros((T, 6))
+    for n in prange(T):
+        kin[n], pot[n], wrench[n] = _body_mechanics(pos[n], Rm[n], vel[n], omg[n], acc[n], alp[n], g, m, c, I)
+    return kin, pot, wrench
+
+
+TRAJECTORY_CHUNKS = 64  # work items of trajectory_outputs: a workspace each, reused by its samples
+
+
+@njit(cache=True, parallel=True)
+def trajectory_outputs(theta, thd, thdd, geo, E, U, g, pi, m, c, I, nvirt):
+    """Everything a run reports along a motion, one jet per sample: body poses and twists,
+    generalised forces (T, nvirt) (motor torques, then pivot forces), kinetic and potential
+    energy and the base wrench (T, 6); status per sample. Samples run in chunks, each with
+    its own workspace (allocating it per sample cost more than the physics)."""
+    T = theta.shape[0]
+    pos = np.zeros((T, 16, 3))
+    Rm = np.zeros((T, 16, 3, 3))
+    vel = np.zeros((T, 16, 3))
+    omg = np.zeros((T, 16, 3))
+    acc = np.zeros((T, 16, 3))
+    alp = np.zeros((T, 16, 3))
+    gf = np.zeros((T, nvirt))
+    kin = np.zeros(T)
+    pot = np.zeros(T)
+    wrench = np.zeros((T, 6))
+    status = np.zeros(T, dtype=np.int64)
+    nch = min(T, TRAJECTORY_CHUNKS)
+    for ch in prange(nch):
+        lo, hi = (ch * T) // nch, ((ch + 1) * T) // nch
+        THD, THDD, APD, APDD = _inputs(np.zeros(3), np.zeros(3), nvirt)
+        K = nvirt + 1
+        wv = np.zeros((K, 16, 3))
+        ww = np.zeros((K, 16, 3))
+        wa = np.zeros((K, 16, 3))
+        wl = np.zeros((K, 16, 3))
+        wPd = np.zeros((K, 3))
+        wPdd = np.zeros((K, 3))
+        for n in range(lo, hi):
+            P, st = fk_sample(theta[n], geo, E)
+            if st != 0:
+                status[n] = st
+                continue
+            THD[0] = thd[n]
+            THDD[0] = thdd[n]
+            st = jet_multi_into(theta[n], THD, THDD, APD, APDD, P, geo, E, U, pos[n], Rm[n], wv, ww, wa, wl, wPd, wPdd, 1)
+            status[n] = st
+            if st != 0:
+                continue
+            vel[n], omg[n], acc[n], alp[n] = wv[0], ww[0], wa[0], wl[0]
+            gf[n] = forces_from_motion(Rm[n], wa[0], wl[0], ww[0], g, wv[1:], ww[1:], pi)
+            kin[n], pot[n], wrench[n] = _body_mechanics(pos[n], Rm[n], wv[0], ww[0], wa[0], wl[0], g, m, c, I)
+    return pos, Rm, vel, omg, acc, alp, gf, kin, pot, wrench, status
 
 
 @njit(cache=True, parallel=True)

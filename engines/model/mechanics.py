@@ -32,35 +32,23 @@ def body_inertias(desc: RobotDescription):
     return m, c, I
 
 
-def com_motion(bs: BodyStates, desc: RobotDescription):
+def _mechanics(bs: BodyStates, desc: RobotDescription):
+    from . import kernels
+
     m, c, I = body_inertias(desc)
-    R = bs.rotation
-    rc = np.einsum("tbij,bj->tbi", R, c)
-    w, al = bs.angular_velocity, bs.angular_acceleration
-    pos = bs.position + rc
-    vel = bs.velocity + np.cross(w, rc)
-    acc = bs.acceleration + np.cross(al, rc) + np.cross(w, np.cross(w, rc))
-    Iw = np.einsum("tbij,bjk,tblk->tbil", R, I, R)
-    return m, pos, vel, acc, Iw
+    a = [np.ascontiguousarray(x, dtype=float) for x in (bs.position, bs.rotation, bs.velocity, bs.angular_velocity,
+                                                         bs.acceleration, bs.angular_acceleration)]
+    return kernels.body_mechanics_traj(*a, desc.gravity_vector(), m, np.ascontiguousarray(c), np.ascontiguousarray(I))
 
 
 def energy(bs: BodyStates, desc: RobotDescription) -> tuple[np.ndarray, np.ndarray]:
-    """Kinetic and potential energy (J) of the moving bodies; potential zero at z = 0."""
-    m, pos, vel, _, Iw = com_motion(bs, desc)
-    g = desc.gravity_vector()
-    w = bs.angular_velocity
-    kin = 0.5 * np.einsum("b,tbi,tbi->t", m, vel, vel) + 0.5 * np.einsum("tbi,tbij,tbj->t", w, Iw, w)
-    pot = -np.einsum("b,tbi,i->t", m, pos, g)
+    """Kinetic and potential energy (J) of the moving bodies; potential zero at z = 0
+    (compiled: kernels._body_mechanics)."""
+    kin, pot, _ = _mechanics(bs, desc)
     return kin, pot
 
 
 def base_wrench(bs: BodyStates, desc: RobotDescription) -> np.ndarray:
     """Total wrench (T, 6) the moving bodies exert on the base, moment about the base origin:
     gravity minus the rate of change of momentum (all joint and motor reactions summed)."""
-    m, pos, _, acc, Iw = com_motion(bs, desc)
-    g = desc.gravity_vector()
-    f = m[None, :, None] * (g[None, None, :] - acc)
-    w, al = bs.angular_velocity, bs.angular_acceleration
-    Hdot = np.einsum("tbij,tbj->tbi", Iw, al) + np.cross(w, np.einsum("tbij,tbj->tbi", Iw, w))
-    M = np.cross(pos, f) - Hdot
-    return np.concatenate([f.sum(axis=1), M.sum(axis=1)], axis=1)
+    return _mechanics(bs, desc)[2]

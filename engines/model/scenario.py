@@ -287,12 +287,13 @@ class Scenario:
         t = self.times() if t is None else t
         return self.drive.motion.evaluate(t)
 
-    def validate(self) -> None:
-        """Refuse a scenario whose reference leaves the workspace or nears a singularity."""
+    def validate(self, reference=None) -> None:
+        """Refuse a scenario whose reference leaves the workspace or nears a singularity.
+        ``reference``: the (q, qd, qdd) of reference() at times(), when the caller has it."""
         self.initial_state()
         if isinstance(self.drive, (Kinematic, PD)):
             t = self.times()
-            q, _, _ = self.reference(t)
+            q = (self.reference(t) if reference is None else reference)[0]
             kinematics.check_workspace(q, self.geometry, t=t)
         if isinstance(self.drive, TorqueTable):
             tau = np.asarray(self.drive.tau, float)
