@@ -597,10 +597,34 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _save_traceback(verb: str) -> Path:
+    """The full traceback of an unexpected error, for a bug report (the user sees one line)."""
+    import tempfile
+    import traceback
+
+    fd, path = tempfile.mkstemp(prefix=f"deltabench-{verb}-", suffix=".traceback.txt")
+    with os.fdopen(fd, "w") as f:
+        traceback.print_exc(file=f)
+    return Path(path)
+
+
 def main(argv=None) -> int:
     os.environ.setdefault("MPLBACKEND", "Agg")
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print(f"deltabench {args.verb}: interrupted; files already written are kept", file=sys.stderr)
+        return 130
+    except OSError as exc:  # a full disk, an unwritable file: the path and the reason
+        where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+        print(f"deltabench {args.verb}: cannot write or read{where}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
+    except Exception as exc:  # noqa: BLE001 - no traceback reaches a user
+        path = _save_traceback(args.verb)
+        print(f"deltabench {args.verb}: unexpected error: {type(exc).__name__}: {exc} (full traceback in {path}; "
+              "please report it)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -1,8 +1,8 @@
 """`deltabench run`: the main job on the built-in D3S-800 defaults.
 
 Stages run in order; each returns a report section and its results, a failing stage is
-marked failed and the others still run. Stages whose capability has not landed yet are
-listed as pending with the issue that brings them, never filled with placeholder numbers.
+marked failed and the others still run. The report is rewritten after every stage, so an
+interrupted run (Ctrl-C: exit 130) keeps what finished.
 """
 
 from __future__ import annotations
@@ -23,8 +23,6 @@ from deltabench.reports.report import Section, Table, write_report
 
 from .harness import compare
 from .progress import Progress
-
-PENDING: list[tuple[str, int]] = []  # (stage title, issue) of capabilities not landed yet
 
 
 def _stage_model(desc, ctx):
@@ -419,7 +417,10 @@ def _timing_section(results) -> Section:
     diag = results.get("diagnosis") or {}
     if diag.get("wall_time_s"):
         rows.append(["diagnosis (whole library)", "fastpath", diag["wall_time_s"], None])
-    return Section("Timing", ["Wall time of each step of this run on this machine (see the provenance below)."],
+    for eng, w in (results.get("warm_up_s") or {}).items():
+        rows.insert(0, ["build and first runs (compilation, caches; not in the rows below)", eng, w, None])
+    return Section("Timing", ["Wall time of each step of this run on this machine (see the provenance below); "
+                              "each engine's build and first runs are timed apart from the steady-state runs."],
                    [Table(["step", "engine", "wall s", "real-time factor"], rows)])
 
 
@@ -490,15 +491,22 @@ def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINE
     desc = RobotDescription.default()
     prog = Progress()
     ctx = {"out": out, "seed": seed, "engines": list(engines), "progress": prog, "quick": quick}
-    with prog.task("building engines") as cb:
+    warm = {}
+    with prog.task("building and warming the engines (compiled kernels, caches)") as cb:
         ctx["engine"] = {}
-        for n in engines:
+        for k, n in enumerate(engines):
+            t0 = time.perf_counter()
             try:
                 ctx["engine"][n] = create(n, desc)
             except ImportError as exc:  # an optional engine library is missing
                 prog.note(f"engine {n} skipped: {exc}")
+                continue
+            # the first runs compile and fill caches: timed here, apart from the stages' runs
+            ctx["engine"][n].run(paper_scenario(0.01))
+            ctx["engine"][n].run(paper_pd_scenario(0.01))
+            warm[n] = time.perf_counter() - t0
+            cb((k + 1) / len(engines))
         ctx["engines"] = list(ctx["engine"])
-        cb(1.0)
     dur = 0.5 if quick else 3.0
     pd_dur = 0.3 if quick else 1.0
     stages = [
@@ -525,10 +533,30 @@ def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINE
     if not quick:
         stages.append(("performance", lambda: _stage_performance(ctx)))
     sections, results, failed = [], {"quick": quick, "seed": seed}, []
-    for key, fn in stages:
+    interrupted = None
+
+    def report(done_stages):
+        summary = _summary(done_stages, sections, results)
+        secs = [summary, *sections, _timing_section(results)]
+        if interrupted:
+            secs.insert(1, Section("Interrupted", [f"The run was interrupted during stage {interrupted}; the "
+                                                   "stages above it finished and are reported."], status="failed"))
+        results["warm_up_s"] = warm
+        results["wall_time_s"] = time.perf_counter() - t_start
+        results["failed_stages"] = failed
+        results["engine_failures"] = ctx.get("engine_failures", [])
+        results["interrupted_in_stage"] = interrupted
+        return write_report(out, "deltabench: D3S-800 main job", secs, results)
+
+    for k, (key, fn) in enumerate(stages):
         prog.note(f"stage {key}")
         try:
             sec, res = fn()
+        except KeyboardInterrupt:
+            interrupted = key
+            paths = report(stages[:k])
+            prog.note(f"interrupted in stage {key}: the {k} finished stages are in {paths['index']}")
+            return 130
         except Exception as exc:  # a failed stage keeps the others' results
             failed.append(key)
             sec = Section(key, [f"{type(exc).__name__}: {exc}", traceback.format_exc(limit=3)],
@@ -536,15 +564,8 @@ def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINE
             res = {"error": f"{type(exc).__name__}: {exc}"}
         sections.append(sec)
         results[key] = res
-    summary = _summary(stages, sections, results)
-    sections.append(_timing_section(results))
-    sections.insert(0, summary)
-    for title, issue in PENDING:
-        sections.append(Section(title, [f"Arrives with issue #{issue}."], status="pending"))
-    results["wall_time_s"] = time.perf_counter() - t_start
-    results["failed_stages"] = failed
-    results["engine_failures"] = ctx.get("engine_failures", [])
-    paths = write_report(out, "deltabench: D3S-800 main job", sections, results)
+        report(stages[:k + 1])  # what has finished is on disk after every stage
+    paths = report(stages)
     prog.note(f"report: {paths['index']}  ({results['wall_time_s']:.1f} s)")
     return 1 if failed or ctx.get("engine_failures") else 0
 

@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit
 from scipy.integrate._ivp import dop853_coefficients as _dop
 
-from .dae_kernels import NB, NQ, assemble, gmat, rot
+from .dae_kernels import NB, NQ, assemble, gmat, mass_forces_into, rot
 
 REF_SUBSAMPLES = 16  # Hermite nodes per sample interval of a prescribed motion
 REFINE_TOL = 1e-13  # refinement stops when a correction is below this x |x| (rounding)
@@ -196,33 +196,6 @@ def _refined_solve(K, b, state, row_bodies):
 
 
 @njit(cache=True)
-def _mass_forces_into(K, F, q, qd, m, Jb, g, tau, U):
-    """dae_kernels.mass_forces written into the top-left block of K and into F (the block
-    pattern is fixed: entries outside it stay zero)."""
-    for b in range(NB):
-        o = 7 * b
-        p = q[o + 3:o + 7]
-        pd = qd[o + 3:o + 7]
-        G = gmat(p)
-        Gd = gmat(pd)
-        JG = Jb[b] @ G
-        for r in range(4):
-            for c in range(4):
-                K[o + 3 + r, o + 3 + c] = 4.0 * (G[0, r] * JG[0, c] + G[1, r] * JG[1, c] + G[2, r] * JG[2, c])
-        for c in range(3):
-            K[o + c, o + c] = m[b]
-            F[o + c] = m[b] * g[c]
-        w = Gd @ p
-        Jw = Jb[b] @ w
-        for r in range(4):
-            F[o + 3 + r] = 8.0 * (Gd[0, r] * Jw[0] + Gd[1, r] * Jw[1] + Gd[2, r] * Jw[2])
-        if b < 3:
-            nb = rot(p).T @ (tau[b] * U[b])
-            for r in range(4):
-                F[o + 3 + r] += 2.0 * (G[0, r] * nb[0] + G[1, r] * nb[1] + G[2, r] * nb[2])
-
-
-@njit(cache=True)
 def accelerations(q, qd, t, kinematic, tau, tab_q, tab_qd, tab_qdd, tab_t0, tab_dt, stage_q, Ts, pt_i, pt_si, pt_j,
                   pt_sj, dt_i, dt_h, dt_j, dt_f, rows, row_bodies, m, Jb, g, U, E, joint, state):
     """(qdd (NQ,), lambda) of the augmented system at (q, qd, t), as reference._solve.
@@ -241,7 +214,7 @@ def accelerations(q, qd, t, kinematic, tau, tab_q, tab_qd, tab_qdd, tab_t0, tab_
     nr = rows.shape[0]
     n = NQ + nr
     b = np.empty(n)
-    _mass_forces_into(K, b, q, qd, m, Jb, g, tm, U)
+    mass_forces_into(K, b, q, qd, m, Jb, g, tm, U)
     for r in range(nr):
         row = rows[r]
         for k in range(2):

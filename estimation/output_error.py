@@ -235,7 +235,9 @@ class OutputError:
         scale = np.array([max(abs(v), registry.scale(n, v) if n in registry.REGISTRY else 0.0, 1e-3)
                           for n, v in zip(par.names, p0)]) if bm is None else \
             np.maximum(np.sqrt(np.einsum("ki,ij,kj->k", bm.basis.K, bm.cov0, bm.basis.K)), 1e-6)
-        history, state = [], {"nfev": 0, "last": None, "last_good": p0.copy(), "failed_trials": []}
+        # the path starts at the prior (and, warm-started, the IDIM estimate is its next point)
+        history = [{"iteration": 0, "values": p0.tolist(), "cost": None, "point": "prior"}]
+        state = {"nfev": 0, "last": None, "last_good": p0.copy(), "failed_trials": []}
 
         cache = {}  # the last replay of the engine, by parameter values: the residual at the
         # solution, the noise estimate there and the final outputs are the same replay
@@ -295,6 +297,7 @@ class OutputError:
             cost = last[1] if last is not None and np.array_equal(last[0], x) else None
             history.append({"iteration": len(history), "values": p.tolist(), "cost": cost})
             state["J"] = (x.copy(), J, sig)
+            state["jacobians"] = state.get("jacobians", 0) + 1
             return J
 
         x = np.clip(x_start, lo, hi) / scale
@@ -367,7 +370,7 @@ class OutputError:
                    "angle_rms_initial_rad": float(np.sqrt(np.mean(q_res0**2))),
                    "angle_rms_final_rad": float(np.sqrt(np.mean(q_res**2))),
                    "weighted_cost_final": float(0.5 * r @ r), "nfev": state["nfev"],
-                   "jacobians": len([h for h in history if h is not None]), "jacobians_reused": state.get("jac_reused", 0),
+                   "jacobians": state.get("jacobians", 0), "jacobians_reused": state.get("jac_reused", 0),
                    "failed_trial_points": state["failed_trials"]}
             step = max(1, replays[0].n // 2000)
             rp = replays[0]

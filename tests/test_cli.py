@@ -82,7 +82,25 @@ def test_run_quick_end_to_end(tmp_path):
     assert paper["fastpath"]["vs_reference"]["motor_torque_Nm"]["max"] < 1e-8
     html = (out / "index.html").read_text()
     assert "data:image/png;base64," in html
-    assert "not yet available" not in html  # every stage has landed: none is pending
+    assert res["interrupted_in_stage"] is None and "Summary" in html
     camp = res["campaign"]  # interrupted, resumed, and two tasks rerun from scratch match
     assert camp["from_cache"] > 0 and camp["run_now"] > 0 and camp["rerun_identical"] is True
     assert (out / "summary.md").exists()
+
+
+def test_interrupted_run_keeps_the_finished_stages(tmp_path, monkeypatch):
+    """Ctrl-C inside a stage: exit 130, the stages before it are in the report."""
+    from deltabench.benchmarks import pipeline
+    from deltabench.reports.report import Section
+
+    monkeypatch.setattr(pipeline, "_stage_cad", lambda desc, ctx: (Section("CAD (stand-in)", ["ok"]), {"check_problems": []}))
+
+    def interrupt(desc, ctx):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pipeline, "_stage_model", interrupt)
+    out = tmp_path / "run"
+    assert pipeline.run_pipeline(out, quick=True, engines=("fastpath",)) == 130
+    res = json.loads((out / "results.json").read_text())
+    assert res["interrupted_in_stage"] == "model" and "cad" in res and "model" not in res
+    assert "Interrupted" in (out / "index.html").read_text()
