@@ -224,15 +224,22 @@ def _stage_identifiability(ctx):
     runs = [r for r in res["runs"] if r.get("estimate")]
     base_runs = [r for r in runs if r["estimate"].get("mode") == "base_parameters"]
     head = ["base parameter", "truth"] + [f"{r['method']}" for r in base_runs]
-    rows, worst = [], 0.0
+    rows, worst = [], {}
     for k, bt in enumerate(beta_true):
         row = [base_runs[0]["estimate"]["base_parameters"]["items"][k]["name"] if base_runs else k, bt]
         for r in base_runs:
             it = r["estimate"]["base_parameters"]["items"][k]
             z = (it["value"] - bt) / it["std"] if it["std"] else None
-            worst = max(worst, abs(z or 0.0))
+            worst[r["method"]] = max(worst.get(r["method"], 0.0), abs(z or 0.0))
             row.append(f"{it['value']:.5g} +- {it['std']:.2g} ({z:+.2f} sigma)" if z is not None else f"{it['value']:.5g}")
         rows.append(row)
+    # output error against IDIM: its unquantised replay leaves a ~1.2-sigma bias on three
+    # base parameters per 4 s (docs/estimation.md), so it is held to agreeing with IDIM
+    by = {r["method"]: r["estimate"]["base_parameters"]["items"] for r in base_runs}
+    agree = None
+    if "idim" in by and "output_error" in by:
+        agree = max(abs(a["value"] - b["value"]) / np.hypot(a["std"], b["std"])
+                    for a, b in zip(by["output_error"], by["idim"]))
     mrows = []
     for n, t in res["truth"]["masses"].items():
         row = [n, t]
@@ -250,15 +257,19 @@ def _stage_identifiability(ctx):
         f"Virtual data from the {engine} engine ({dur:g} s, PD drive, quantised encoder, torque noise, seed "
         f"{res['seed']}) of a robot with Table 3's masses, every centre of mass moved by {100 * MISMATCH_COM:.0f} % "
         "of its body's length and inertias 30 % off; every fit starts from the CAD and runs on the fast path.",
-        f"Base parameters (what the torques depend on): the largest deviation from the truth's is {worst:.2f} sigma.",
+        "Base parameters (what the torques depend on): largest deviation from the truth's " + ", ".join(
+            f"{m} {w:.2f} sigma" for m, w in worst.items()) + (f"; output error against IDIM at most {agree:.2f} combined "
+                                                                  "sigma (its known quantisation bias, docs/estimation.md)"
+                                                                  if agree is not None else "") + ".",
         "Masses: derived values carry the prior's part of the uncertainty; the four-mass fit with the CAD's "
         "centres of mass and inertias held shows the data-only std a user used to get, beside the honest one."],
         [Table(head, rows, "base parameters: estimate +- one sigma (deviation from the truth's)"),
          Table(["mass", "truth"] + [f"{r['method']} ({'base' if r['estimate'].get('mode') == 'base_parameters' else 'four masses'})"
                                     for r in runs], mrows, "masses: estimate +- std (data and prior)")], figs,
-        status="ok" if worst <= 3.0 and len(base_runs) == sum(1 for r in res["runs"] if r.get("mode") == "base_parameters")
-        else "failed")
+        status="ok" if worst.get("idim", np.inf) <= 3.0 and (agree is None or agree <= 3.0)
+        and len(base_runs) == sum(1 for r in res["runs"] if r.get("mode") == "base_parameters") else "failed")
     res["worst_base_sigma"] = worst
+    res["output_error_vs_idim_sigma"] = agree
     return sec, res
 
 
@@ -458,8 +469,10 @@ def _headline(key: str, res: dict) -> str:
                 worst = max(worst, max(abs(est["parameters"][n]["value"] - t) / t for n, t in res["truth"].items()))
         return f"Table 3 masses on every engine and method within {_pct(worst)} of the truth"
     if key == "identifiability":
-        return (f"CAD off by 16 % (centres of mass) and 30 % (inertias): base parameters within "
-                f"{res['worst_base_sigma']:.2f} sigma of the truth's")
+        w = res["worst_base_sigma"]
+        return (f"CAD off by 16 % (centres of mass) and 30 % (inertias): IDIM's base parameters within "
+                f"{w.get('idim', float('nan')):.2f} sigma of the truth's (output error {w.get('output_error', float('nan')):.2f}, "
+                f"{res.get('output_error_vs_idim_sigma') or float('nan'):.2f} sigma from IDIM's)")
     if key == "diagnosis":
         a = sorted(e["id"] for e in res["against_nominal"]["effects"])
         b = sorted(e["id"] for e in res["against_baseline"]["effects"])
@@ -566,8 +579,10 @@ def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINE
         results[key] = res
         report(stages[:k + 1])  # what has finished is on disk after every stage
     paths = report(stages)
-    prog.note(f"report: {paths['index']}  ({results['wall_time_s']:.1f} s)")
-    return 1 if failed or ctx.get("engine_failures") else 0
+    bad = [s_.title for s_ in sections if s_.status == "failed"]
+    prog.note(f"report: {paths['index']}  ({results['wall_time_s']:.1f} s)"
+              + (f"; FAILED: {', '.join(bad)}" if bad else ""))
+    return 1 if failed or bad or ctx.get("engine_failures") else 0
 
 
 def run_compare(out, engines, scenarios, duration=None) -> int:

@@ -395,10 +395,14 @@ class OutputError:
         else:
             assumptions = assumptions_for(par.names, desc)
             if ana:
-                prior_std = held_prior_std(self.view, desc, self.prior, p, meas)
-                assumptions.append("Each std adds to the data's the spread that the prior uncertainty of the held "
-                                   "parameters would cause (a consider covariance, linearised through the "
-                                   "inverse-dynamics design along the measured motion).")
+                try:
+                    prior_std = held_prior_std(self.view, desc, self.prior, p, meas)
+                    assumptions.append("Each std adds to the data's the spread that the prior uncertainty of the "
+                                       "held parameters would cause (a consider covariance, linearised through the "
+                                       "inverse-dynamics design along the measured motion).")
+                except ValueError as exc:  # too short for the filtered design
+                    notes.append(f"the held parameters' prior part of the std was not computed ({exc}): each std "
+                                 "is the data's alone and hides what the held parameters can move it by")
         est = Estimate(
             method=self.method, engine=getattr(eng, "name", str(self.engine)), names=par.names, initial=p0,
             values=p, analysis=ana, description=desc, data=[m.path for m in meas], fit=fit, history=history,

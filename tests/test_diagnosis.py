@@ -117,15 +117,6 @@ def test_clean_reference_data_names_nothing():
     assert res["effects"] == []
 
 
-def test_clean_data_false_alarms_over_ten_seeds():
-    """At most one false alarm in ten seeds (excitation and noise drawn from each seed)."""
-    named = 0
-    for seed in range(10):
-        res = run([], engine="fastpath", seed=200 + seed, duration=4.0, masses_differ=True)
-        named += len(res["effects"])
-    assert named <= 1
-
-
 def test_realistic_sampling_with_sticking_dry_friction():
     """Quantised encoder in the PD loop, torque held and logged at 1 kHz, and Coulomb friction
     large enough to hold the arms still through the 0.2 s start at rest and at every velocity

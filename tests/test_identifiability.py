@@ -136,8 +136,8 @@ def test_info_prints_the_base_parameters(capsys):
 # -- the acceptance case: a CAD that is off -----------------------------------------------------
 @pytest.fixture(scope="module")
 def reference_data():
-    """8 s of the mismatched robot from the reference DAE, and 4 s of another seed."""
-    return experiment(8.0, 0, engine="reference"), experiment(4.0, 1, engine="reference")
+    """8 s of the mismatched robot from the reference DAE, and 3 s of another seed."""
+    return experiment(8.0, 0, engine="reference"), experiment(3.0, 1, engine="reference")
 
 
 @pytest.fixture(scope="module")
@@ -200,9 +200,11 @@ def test_four_masses_with_the_cad_held_no_longer_hide_the_assumption(reference_d
 def test_no_traceback_from_the_verbs_on_mismatched_data(reference_data, tmp_path):
     from deltabench.benchmarks.cli import main
 
-    m, held = reference_data
-    m.save(tmp_path / "fit.csv")
-    held.save(tmp_path / "held.csv")
+    # the verbs fit the shorter file and predict the longer one (the fits on 8 s are the
+    # fixtures' and the tests above)
+    long, short = reference_data
+    short.save(tmp_path / "fit.csv")
+    long.save(tmp_path / "held.csv")
     for method in ("idim", "output_error"):
         out = tmp_path / method
         assert main(["estimate", str(tmp_path / "fit.csv"), "--method", method, "--out", str(out)]) == 0
@@ -212,7 +214,7 @@ def test_no_traceback_from_the_verbs_on_mismatched_data(reference_data, tmp_path
         assert f["rms_torque_residual_lowpass_Nm"] < 0.2 * f["rms_torque_residual_lowpass_initial_Nm"]
         # the model file is a mass-properties file the verbs accept
         assert RobotDescription.from_file(out / "model.json").bodies["rod"].mass > 0
-    assert main(["diagnose", str(tmp_path / "held.csv"), "--out", str(tmp_path / "diag")]) == 0
+    assert main(["diagnose", str(tmp_path / "fit.csv"), "--out", str(tmp_path / "diag")]) == 0
     res = json.loads((tmp_path / "diag" / "diagnosis.json").read_text())
     assert res["nominal"]["kind"] == "cad" and res["effects"] == [] and res["rigid_body_changes"]
 
@@ -252,7 +254,8 @@ def test_intervals_cover_the_truth_over_ten_seeds():
 
 def test_clean_data_mismatched_prior_no_false_alarm():
     """Against the CAD (the rigid body re-identified), clean data of the mismatched robot
-    names no effect: at most one false alarm over ten seeds."""
+    names no effect: at most one false alarm over ten seeds. (It replaces the clean-data test
+    of test_diagnosis.py, whose robot differed from its nominal in three masses only.)"""
     named = sum(len(diagnose([experiment(4.0, 200 + s)], CAD)["effects"]) for s in range(10))
     assert named <= 1
 
