@@ -27,7 +27,8 @@ from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.registry import create
 from deltabench.estimation.idim import IDIM
 from deltabench.estimation.measurement import load
-from deltabench.estimation.output_error import OutputError, a_priori_noise, replay_scenario
+from deltabench.estimation.measurement import channel_noise
+from deltabench.estimation.output_error import OutputError, replay_scenario
 from deltabench.estimation.table3 import experiment
 from deltabench.estimation.virtual import MASSES
 
@@ -39,7 +40,7 @@ SETTINGS = {"fastpath": {}, "exudyn": {"step": 1e-3}, "pybullet": {"step": 1e-3}
 def _baseline_fun(engine, meas):
     """The residual a user would write: replay via engine.run, compare q and tau."""
     sc = replay_scenario(meas)
-    sig = a_priori_noise(meas)
+    sig = channel_noise(meas)
     y = np.hstack([meas.q, meas.tau])
     init = RobotDescription.paper()
     from deltabench.engines.model.description import ParameterView

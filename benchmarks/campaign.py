@@ -28,6 +28,9 @@ from deltabench.engines.model.files import atomic_write_json
 TASK_FORMAT = "deltabench.campaign_task/1"
 
 
+SCHEDULER_TIMEOUT_S = 10.0  # an unreachable dask scheduler is reported after this long
+
+
 def task_key(task: dict) -> str:
     return hashlib.sha256(json.dumps(task, sort_keys=True).encode()).hexdigest()[:20]
 
@@ -83,6 +86,15 @@ def run_task(task: dict) -> dict:
     return out
 
 
+def run_task_safe(task: dict) -> dict:
+    """run_task, with a failure recorded as the task's result (the campaign goes on; a failed
+    task is not cached, so a rerun tries it again)."""
+    try:
+        return run_task(task)
+    except Exception as exc:  # noqa: BLE001 - one task's failure is that task's result
+        return {"task": task, "key": task_key(task), "error": f"{type(exc).__name__}: {exc}"}
+
+
 class SerialExecutor:
     name = "serial"
 
@@ -135,14 +147,19 @@ class DaskExecutor:
 
     name = "dask"
 
-    def __init__(self, address: str | None = None, workers: int = 2, processes: bool = False):
+    def __init__(self, address: str | None = None, workers: int = 2, processes: bool = False,
+                 timeout_s: float = SCHEDULER_TIMEOUT_S):
         try:
             from dask.distributed import Client, LocalCluster
         except ImportError as exc:  # an optional dependency
             raise ImportError(f"the dask executor needs dask[distributed] (pip install -e '.[scale]'): {exc}") from exc
         self._cluster = None
         if address:
-            self.client = Client(address)
+            try:
+                self.client = Client(address, timeout=timeout_s)
+            except (OSError, TimeoutError) as exc:
+                raise ConnectionError(f"dask scheduler {address} not reachable within {timeout_s:g} s "
+                                      f"(--scheduler-timeout): {exc}") from None
         else:
             self._cluster = LocalCluster(n_workers=1 if not processes else workers,
                                          threads_per_worker=workers if not processes else 1,
@@ -168,9 +185,10 @@ class DaskExecutor:
             self._cluster.close()
 
 
-def make_executor(kind: str = "process", address: str | None = None, workers: int | None = None):
+def make_executor(kind: str = "process", address: str | None = None, workers: int | None = None,
+                  timeout_s: float = None):
     if address or kind == "dask":
-        return DaskExecutor(address, workers or 2)
+        return DaskExecutor(address, workers or 2, timeout_s=SCHEDULER_TIMEOUT_S if timeout_s is None else timeout_s)
     if kind == "serial":
         return SerialExecutor()
     if kind == "process":
@@ -206,10 +224,14 @@ def run_campaign(tasks, out, executor=None, progress=None, stop_after: int | Non
     ex = executor or ProcessExecutor()
     done = 0
     t0 = time.perf_counter()
-    results_of = ex.map(run_task, todo)
+    results_of = ex.map(run_task_safe, todo)
+    failed = []
     try:
         for t, r in results_of:
-            atomic_write_json(cache / f"{task_key(t)}.json", r)
+            if "error" in r:
+                failed.append(r)
+            else:
+                atomic_write_json(cache / f"{task_key(t)}.json", r)
             results[task_key(t)] = r
             done += 1
             if progress is not None:
@@ -221,9 +243,10 @@ def run_campaign(tasks, out, executor=None, progress=None, stop_after: int | Non
         if executor is None:
             ex.close()
     ordered = [results[task_key(t)] for t in tasks]
-    summary = summarise(ordered)
+    summary = summarise([r for r in ordered if "error" not in r])
     record = {"format": "deltabench.campaign/1", "executor": ex.name, "tasks": len(tasks), "from_cache": n_cached,
-              "run_now": done, "wall_s": time.perf_counter() - t0, "summary": summary, "results": ordered}
+              "run_now": done, "failed": [{"key": r["key"], "task": r["task"], "error": r["error"]} for r in failed],
+              "wall_s": time.perf_counter() - t0, "summary": summary, "results": ordered}
     atomic_write_json(out / "campaign.json", record)
     return record
 

@@ -8,6 +8,8 @@ import os
 import sys
 from pathlib import Path
 
+import numpy as np
+
 DEFAULT_OUT = Path("reports") / "d3s800"
 
 
@@ -190,6 +192,40 @@ def _names(text: str, verb: str, option: str) -> list[str]:
         raise SystemExit(f"deltabench {verb}: {option}: {exc.args[0]}")
 
 
+def _add_data_options(p) -> None:
+    p.add_argument("--angle-unit", choices=["rad", "deg"], default="rad", help="unit of the q columns (default rad)")
+    p.add_argument("--torque-unit", choices=["Nm", "mNm", "kNm"], default="Nm", help="unit of the tau columns (default Nm)")
+    p.add_argument("--columns", default="", metavar="NAME=COLUMN,...",
+                   help="contract column names found under other names, e.g. q1=enc1,tau1=cmd1")
+    p.add_argument("--force", action="store_true",
+                   help="go on when a plausibility check fails (each failure is recorded in the outputs)")
+
+
+def _measurements(args, verb: str, method: str, description):
+    """Load the files with the user's units and column names, then the plausibility checks
+    (estimation/plausibility.py): refused with what was measured and the likely cause,
+    unless --force. Returns (measurements, warnings for the outputs)."""
+    from deltabench.estimation import plausibility
+    from deltabench.estimation.measurement import MeasurementError, load_many
+
+    columns = {}
+    for item in (c.strip() for c in (args.columns or "").split(",") if c.strip()):
+        name, _, col = item.partition("=")
+        if not (name and col):
+            raise SystemExit(f"deltabench {verb}: --columns: {item!r} is not NAME=COLUMN")
+        columns[name.strip()] = col.strip()
+    try:
+        meas = load_many(args.files, angle_unit=args.angle_unit, torque_unit=args.torque_unit, columns=columns)
+        warnings = plausibility.require(meas, description, method, force=args.force)
+    except MeasurementError as exc:
+        raise SystemExit(f"deltabench {verb}: {exc}")
+    if warnings:
+        print(f"deltabench {verb}: WARNING: going on with {sum(not w['ok'] for w in warnings)} failed plausibility "
+              f"check(s) (--force): " + "; ".join(f"{w['file']}: {w['check']}: {w['cause']}" for w in warnings
+                                                if not w["ok"]), file=sys.stderr)
+    return meas, warnings
+
+
 def _prior(args, verb):
     from deltabench.estimation.prior import PriorUncertainty
 
@@ -203,12 +239,12 @@ def _add_prior_options(p) -> None:
     from deltabench.estimation.prior import PriorUncertainty
 
     d = PriorUncertainty()
-    p.add_argument("--prior-mass", type=float, default=d.mass,
+    p.add_argument("--prior-mass", type=_positive(), default=d.mass,
                    help=f"one-sigma uncertainty of the prior's masses, relative (default {d.mass:g})")
-    p.add_argument("--prior-com", type=float, default=d.com,
+    p.add_argument("--prior-com", type=_positive(), default=d.com,
                    help=f"one-sigma uncertainty of the prior's centres of mass, fraction of the body's length "
                         f"(default {d.com:g})")
-    p.add_argument("--prior-inertia", type=float, default=d.inertia,
+    p.add_argument("--prior-inertia", type=_positive(), default=d.inertia,
                    help=f"one-sigma uncertainty of the prior's inertias, relative (default {d.inertia:g})")
 
 
@@ -233,10 +269,7 @@ def cmd_estimate(args) -> int:
             ParameterView(params).get(desc)
         except KeyError as exc:
             raise SystemExit(f"deltabench estimate: --params: {exc.args[0]}")
-    try:
-        meas = load_many(args.files)
-    except MeasurementError as exc:
-        raise SystemExit(f"deltabench estimate: {exc}")
+    meas, warnings = _measurements(args, "estimate", args.method, desc)
     out = _out_dir(args.out)
     prog = Progress()
     options = {"prior": _prior(args, "estimate"), "derive": derive}
@@ -244,6 +277,7 @@ def cmd_estimate(args) -> int:
         options["start"] = args.start
     with prog.task(f"{args.method} on {engine}" + (" (base parameters)" if params is None else "")) as cb:
         est, failure = estimate(meas, engine, args.method, params, desc, progress=cb, **options)
+    est.warnings = warnings
     rec = est.to_json()
     write_estimate(rec, est.model(), out)
     if failure is not None:
@@ -273,12 +307,16 @@ def cmd_validate(args) -> int:
     from deltabench.estimation.workflow import validate
     from deltabench.reports.estimation_report import write_validation
 
+    from deltabench.engines.model.description import RobotDescription
+
     engine = _engine_name(args.engine, "validate")
+    meas, warnings = _measurements(args, "validate", "validate", RobotDescription.default())
     out = _out_dir(args.out)
     try:
-        rec = validate(args.model, args.files, engine)
+        rec = validate(args.model, meas, engine)
     except (MeasurementError, ValueError) as exc:
         raise SystemExit(f"deltabench validate: {exc}")
+    rec["warnings"] = warnings
     write_validation(rec, out)
     for f in rec["files"]:
         lp = (f"; low-passed {f['rms_torque_residual_lowpass_initial_Nm']:.4g} -> "
@@ -324,10 +362,7 @@ def cmd_diagnose(args) -> int:
     if bad:
         raise SystemExit(f"deltabench diagnose: unknown effect(s) {bad}; known: {', '.join(EFFECTS)}")
     desc, rigid, nominal = _nominal(args, "diagnose")
-    try:
-        meas = load_many(args.files)
-    except MeasurementError as exc:
-        raise SystemExit(f"deltabench diagnose: {exc}")
+    meas, warnings = _measurements(args, "diagnose", "diagnose", desc)
     out = _out_dir(args.out)
     prog = Progress()
     from deltabench.engines.model.engine import InverseDynamics
@@ -338,6 +373,7 @@ def cmd_diagnose(args) -> int:
     with prog.task("diagnosis") as cb:
         res = diagnose(meas, desc, progress=cb, verify_engine=verify, candidates=cands, rigid=rigid, nominal=nominal,
                        prior=_prior(args, "diagnose"))
+    res["warnings"] = warnings
     write_diagnosis(res, out)
     g = res["gap"]
     prog.note(f"nominal: {nominal['kind']} ({nominal['source']}); rigid-body parameters "
@@ -350,23 +386,64 @@ def cmd_diagnose(args) -> int:
                   ", ".join(f"{n} = {v:.4g} {e['units'][n]}" for n, v in e["parameters"].items()))
         if e["not_separable_from"]:
             prog.note(f"  cannot be separated from: {', '.join(a['id'] for a in e['not_separable_from'])}")
-    if not res["effects"]:
+    if not res["effects"] and res["status"] == "explained":
         prog.note("no effect named: the model explains the data within its noise")
-    prog.note(f"gap {g['before']:.4g} -> {g['after']:.4g} N m (noise floor {g['noise_floor']:.4g}); "
-              f"{res['wall_time_s']:.1f} s")
+    prog.note(f"gap {g['before']:.4g} -> {g['after']:.4g} N m (noise floor {g['noise_floor']:.4g}, the sensors' "
+              f"{g['absolute_floor']:.4g}); {res['wall_time_s']:.1f} s")
     print(out / "diagnosis.json")
+    if res["status"] != "explained":
+        print(f"deltabench diagnose: {res['verdict']}", file=sys.stderr)
+        return 1
     return 0
 
 
 def _seeds(text: str) -> list[int]:
+    """Seeds as given by --seeds (0-19, 1,2,5): non-negative, ranges increasing, not empty."""
     out = []
-    for part in text.split(","):
+    for part in (p.strip() for p in text.split(",")):
         if "-" in part:
-            a, b = part.split("-")
-            out += list(range(int(a), int(b) + 1))
+            a, b = (int(x) for x in part.split("-"))
+            if b < a:
+                raise ValueError(f"range {part!r} runs backwards")
+            out += list(range(a, b + 1))
         elif part:
             out.append(int(part))
+    if not out or min(out) < 0:
+        raise ValueError("no seeds" if not out else "seeds must not be negative")
     return out
+
+
+def _positive(kind=float):
+    def parse(text):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not (np.isfinite(v) and v > 0):
+            raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+        return v
+    parse.__name__ = f"positive {kind.__name__}"
+    return parse
+
+
+def _non_negative(kind=float):
+    def parse(text):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not (np.isfinite(v) and v >= 0):
+            raise argparse.ArgumentTypeError(f"must not be negative, got {text}")
+        return v
+    parse.__name__ = f"non-negative {kind.__name__}"
+    return parse
+
+
+def _file_stem(text: str) -> str:
+    """A name that stays inside --out: no folders, no '..'."""
+    if not text or "/" in text or "\\" in text or text in (".", "..") or text.startswith("."):
+        raise argparse.ArgumentTypeError(f"{text!r}: a plain file name (no folders, not hidden) is needed")
+    return text
 
 
 def cmd_campaign(args) -> int:
@@ -386,12 +463,12 @@ def cmd_campaign(args) -> int:
         raise SystemExit(f"deltabench campaign: unknown engine, method or effect {bad}")
     try:
         seeds = _seeds(args.seeds)
-    except ValueError:
-        raise SystemExit(f"deltabench campaign: --seeds {args.seeds!r}: use e.g. 0-19 or 1,2,5")
+    except ValueError as exc:
+        raise SystemExit(f"deltabench campaign: --seeds {args.seeds!r}: {exc}; use e.g. 0-19 or 1,2,5")
     out = _out_dir(args.out)
     try:
-        ex = campaign.make_executor(args.executor, args.scheduler, args.workers)
-    except ImportError as exc:
+        ex = campaign.make_executor(args.executor, args.scheduler, args.workers, args.scheduler_timeout)
+    except (ImportError, ConnectionError) as exc:
         raise SystemExit(f"deltabench campaign: {exc}")
     tasks = campaign.tasks_of(seeds, engines, methods, effects, args.duration)
     prog = Progress()
@@ -408,6 +485,10 @@ def cmd_campaign(args) -> int:
         f"executor in {rec['wall_s']:.1f} s; seeds {args.seeds} (recorded per task)."],
         [Table(["study", "runs", "inside 95 % / named"], rows)], [fig])], {"campaign": rec})
     prog.note(f"campaign: {rec['tasks']} tasks, {rec['from_cache']} cached; {out / 'campaign.json'}")
+    if rec["failed"]:
+        print(f"deltabench campaign: {len(rec['failed'])} task(s) failed (recorded in campaign.json; a rerun retries "
+              f"them), first: {rec['failed'][0]['error'][:200]}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -447,6 +528,7 @@ def cmd_info(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from deltabench import __version__
+    from deltabench.estimation.virtual import DEFAULT_COUNTS, DEFAULT_TORQUE_NOISE
 
     p = argparse.ArgumentParser(prog="deltabench", description=__doc__ or "deltabench")
     p.add_argument("--version", action="version", version=f"deltabench {__version__}")
@@ -468,8 +550,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "and plots (paper Figs. 9-13) to --out.")
     s.add_argument("--scenario", choices=sorted(SCENARIOS), default="paper")
     s.add_argument("--engine", choices=available(), default="reference")
-    s.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's)")
-    s.add_argument("--rate", type=float, default=None, help="output rate, Hz (kinematic/zero-torque)")
+    s.add_argument("--duration", type=_positive(), default=None, help="seconds (default: the scenario's)")
+    s.add_argument("--rate", type=_positive(), default=None, help="output rate, Hz (kinematic/zero-torque)")
     s.add_argument("--mass-properties", default=None, help="mass-properties JSON (default: built-in)")
     s.add_argument("--out", default="simulate-out", help="output folder (default simulate-out)")
     s.set_defaults(func=cmd_simulate)
@@ -480,7 +562,7 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--engines", default="reference,fastpath,exudyn,pybullet",
                    help="comma-separated; the first is the reference (default reference,fastpath,exudyn,pybullet)")
     k.add_argument("--scenarios", default="paper,exciting,free_swing", help="comma-separated scenario names")
-    k.add_argument("--duration", type=float, default=None, help="seconds (default: each scenario's)")
+    k.add_argument("--duration", type=_positive(), default=None, help="seconds (default: each scenario's)")
     k.add_argument("--out", default="compare-out", help="output folder (default compare-out)")
     k.set_defaults(func=cmd_compare)
 
@@ -505,12 +587,14 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--truth", choices=["table3", "default"], default="table3",
                    help="true masses: the paper's Table 3 estimates (default) or the description's")
     x.add_argument("--set", nargs="*", metavar="NAME=VALUE", help="override true parameters, e.g. m_rod=0.31")
-    x.add_argument("--duration", type=float, default=8.0, help="seconds (default 8)")
-    x.add_argument("--counts", type=int, default=2**17, help="encoder counts per revolution (default 2^17)")
-    x.add_argument("--torque-noise", type=float, default=0.05, help="torque noise std, N m (default 0.05)")
+    x.add_argument("--duration", type=_positive(), default=8.0, help="seconds (default 8)")
+    x.add_argument("--counts", type=_non_negative(int), default=DEFAULT_COUNTS,
+                   help=f"encoder counts per revolution, 0 for an exact reading (default 2^{int(np.log2(DEFAULT_COUNTS))})")
+    x.add_argument("--torque-noise", type=_non_negative(), default=DEFAULT_TORQUE_NOISE,
+                   help=f"torque noise std, N m (default {DEFAULT_TORQUE_NOISE:g})")
     x.add_argument("--optimise", action="store_true", help="optimise the Fourier excitation first")
     x.add_argument("--seed", type=int, default=0, help="seed of the motion and the noise (recorded)")
-    x.add_argument("--name", default="virtual", help="file stem (default virtual)")
+    x.add_argument("--name", type=_file_stem, default="virtual", help="file stem inside --out (default virtual)")
     x.add_argument("--mass-properties", default=None, help="base description (default built-in)")
     x.add_argument("--out", default="experiment-out", help="output folder (default experiment-out)")
     x.set_defaults(func=cmd_experiment)
@@ -533,6 +617,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output error: start from the IDIM estimate (default) or from the prior")
     e.add_argument("--mass-properties", default=None,
                    help="prior description (default built-in CAD); a model.json of an earlier estimate works too")
+    _add_data_options(e)
     e.add_argument("--out", default="estimate-out", help="output folder (default estimate-out)")
     e.set_defaults(func=cmd_estimate)
 
@@ -542,6 +627,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("model", help="estimate.json written by deltabench estimate")
     v.add_argument("files", nargs="+", help="held-out measurement CSV files")
     v.add_argument("--engine", default="fastpath", help="engine (default fastpath)")
+    _add_data_options(v)
     v.add_argument("--out", default="validate-out", help="output folder (default validate-out)")
     v.set_defaults(func=cmd_validate)
 
@@ -560,6 +646,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="nominal description (default the built-in CAD); its rigid-body base parameters are "
                         "re-identified first and their moves reported as rigid_body_changes")
     _add_prior_options(d)
+    _add_data_options(d)
     d.add_argument("--out", default="diagnose-out", help="output folder (default diagnose-out)")
     d.set_defaults(func=cmd_diagnose)
 
@@ -572,10 +659,12 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--engines", default="fastpath", help="comma-separated estimation engines")
     g.add_argument("--methods", default="idim", help="comma-separated: idim, output_error, diagnose")
     g.add_argument("--effects", default="none", help="comma-separated hidden effects ('none' for clean data)")
-    g.add_argument("--duration", type=float, default=4.0, help="seconds per virtual experiment")
+    g.add_argument("--duration", type=_positive(), default=4.0, help="seconds per virtual experiment")
     g.add_argument("--executor", default="process", choices=["serial", "process", "dask"])
     g.add_argument("--scheduler", default=None, help="dask.distributed scheduler address (implies dask)")
-    g.add_argument("--workers", type=int, default=None, help="workers of the local pool or cluster")
+    g.add_argument("--workers", type=_positive(int), default=None, help="workers of the local pool or cluster")
+    g.add_argument("--scheduler-timeout", type=_positive(), default=None,
+                   help="seconds to reach a dask scheduler before giving up (default 10)")
     g.add_argument("--out", default="campaign-out", help="output folder (default campaign-out)")
     g.set_defaults(func=cmd_campaign)
 
@@ -616,6 +705,14 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print(f"deltabench {args.verb}: interrupted; files already written are kept", file=sys.stderr)
         return 130
+    except SystemError as exc:  # Ctrl-C inside a compiled kernel reaches Python as a SystemError
+        if isinstance(exc.__context__, KeyboardInterrupt) or isinstance(exc.__cause__, KeyboardInterrupt) \
+                or "KeyboardInterrupt" in str(exc):
+            print(f"deltabench {args.verb}: interrupted; files already written are kept", file=sys.stderr)
+            return 130
+        path = _save_traceback(args.verb)
+        print(f"deltabench {args.verb}: unexpected error: SystemError: {exc} (full traceback in {path})", file=sys.stderr)
+        return 1
     except OSError as exc:  # a full disk, an unwritable file: the path and the reason
         where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
         print(f"deltabench {args.verb}: cannot write or read{where}: {exc.strerror or exc}", file=sys.stderr)

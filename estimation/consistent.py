@@ -77,6 +77,8 @@ def _psd_blocks(x, pi0, columns, cp):
 
 def realise(basis, beta, cov_beta, prior_desc, prior_pi, prior_cov) -> Realisation:
     """The physical full model closest to the prior that has base parameters ``beta``."""
+    import warnings
+
     import cvxpy as cp
 
     cols = list(basis.columns)
@@ -92,7 +94,9 @@ def realise(basis, beta, cov_beta, prior_desc, prior_pi, prior_cov) -> Realisati
     exact = True
     try:
         prob = cp.Problem(cp.Minimize(prior_cost), cons + [Kb @ x == beta])
-        prob.solve(solver=SOLVER)
+        with warnings.catch_warnings():  # an inaccurate solve is said in the note instead
+            warnings.simplefilter("ignore", UserWarning)
+            prob.solve(solver=SOLVER)
     except cp.error.SolverError as exc:
         raise ConsistencyError(f"consistent model: {exc}") from None
     if prob.status not in ("optimal", "optimal_inaccurate") or x.value is None:
@@ -106,7 +110,9 @@ def realise(basis, beta, cov_beta, prior_desc, prior_pi, prior_cov) -> Realisati
         # directions only the prior fixes below the solver's tolerance)
         prob = cp.Problem(cp.Minimize(cp.sum_squares(Lb @ (Kb @ x - beta)) + prior_cost), cons)
         try:
-            prob.solve(solver=SOLVER)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)
+                prob.solve(solver=SOLVER)
         except cp.error.SolverError as exc:
             raise ConsistencyError(f"consistent model: {exc}") from None
         if prob.status not in ("optimal", "optimal_inaccurate") or x.value is None:
@@ -118,6 +124,7 @@ def realise(basis, beta, cov_beta, prior_desc, prior_pi, prior_cov) -> Realisati
               if consistency_margin(pi[[cols.index(nm) for nm in std[PARAMS_PER_BODY * i:PARAMS_PER_BODY * (i + 1)]]])
               < 2 * MARGIN * consistency_margin(prior_pi[[cols.index(nm) for nm in
                                                            std[PARAMS_PER_BODY * i:PARAMS_PER_BODY * (i + 1)]]])]
+    inaccurate = prob.status == "optimal_inaccurate"
     desc = description_of(prior_desc, pi, cols)
     if exact and not active:
         note = "physically consistent as identified (no constraint active)"
@@ -127,6 +134,8 @@ def realise(basis, beta, cov_beta, prior_desc, prior_pi, prior_cov) -> Realisati
     else:
         note = (f"no physical robot has the identified base parameters exactly: they were moved by up to "
                 f"{moved:.2g} sigma to the nearest physical ones")
+    if inaccurate:
+        note += " (the convex solver reports its solution as inaccurate)"
     return Realisation(pi, desc, exact, moved, note, active)
 
 

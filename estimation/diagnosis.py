@@ -51,12 +51,13 @@ from deltabench.engines.model.effects import EFFECTS, Effect, gravity_with
 
 from .base_model import BaseParameterModel
 from .idim import DEFAULT_CUTOFF_HZ, Prepared, engine_torques, torque_timing
-from .measurement import Measurement
+from .measurement import Measurement, lowpassed_noise_floor
 from .uncertainty import RCOND, analyse
 
 ALPHA = 1e-3  # family-wise false-alarm level of one step (Bonferroni over the candidates)
 MIN_DBIC = 10.0  # "very strong" evidence on the Kass-Raftery scale
 FLOOR_STOP = 1.05  # stop once the gap is within 5 % of the noise floor
+EXPLAINED_FACTOR = 3.0  # "explained" only within this many times the sensors' low-passed noise
 
 
 @dataclass(frozen=True)
@@ -482,13 +483,25 @@ class Diagnosis:
                                if step["not_separable_from"] else ""),
                             "not_separable_from": step["not_separable_from"]})
         rigid = self._rigid(bm, current, nr, alike)
+        # the absolute floor: what the sensors' noise leaves after the same low-pass (the
+        # data's own floor above is the residual with the whole library free, which garbage
+        # data also "reach")
+        absolute = float(np.sqrt(np.mean([lowpassed_noise_floor(m, self.cutoff_hz) ** 2 for m in meas])))
+        explained = current.gap <= EXPLAINED_FACTOR * absolute
         result = {
             "format": "deltabench.diagnosis/1", "data": [m.path for m in meas], "engine": "regressor",
             "nominal": self.nominal or {"kind": "cad" if rigid_free else "file", "source": desc.source or desc.name},
             "effects": effects, "rigid_body_changes": rigid["changes"],
             "gap": {"metric": f"rms torque residual (low-passed at {self.cutoff_hz:g} Hz), N m",
                     "before": nominal.gap, "after": current.gap, "noise_floor": floor,
-                    "after_over_floor": current.gap / floor if floor > 0 else None},
+                    "after_over_floor": current.gap / floor if floor > 0 else None,
+                    "absolute_floor": absolute, "after_over_absolute_floor": current.gap / absolute if absolute > 0 else None},
+            "status": "explained" if explained else "not explained",
+            "verdict": (f"the model{' with the effects found' if effects else ''} explains the data within the noise the "
+                        f"sensors imply (gap {current.gap:.3g} N m, absolute floor {absolute:.3g})" if explained else
+                        f"the model does not explain the data: the gap left ({current.gap:.3g} N m) is "
+                        f"{current.gap / absolute:.0f} x the noise the sensors imply ({absolute:.3g} N m); wrong units, "
+                        "another robot, or an effect outside the library"),
             "steps": steps, "base_parameters": rigid["base_parameters"], "where": where,
             "not_separable_from_rigid_body": {c: {"base_parameters": alike.get(c, []),
                                                   "separable_joints": [list(j) for j in allowed[c]]}

@@ -26,6 +26,21 @@ from deltabench.engines.model.description import ParameterView, RobotDescription
 FORMAT = "deltabench.estimate/1"
 
 
+FAIL_FACTOR = 10.0  # a final residual this many times the noise the data imply is not an answer
+
+
+def residual_failure(fit: dict, floors: dict) -> str | None:
+    """Why a fit is no answer, or None: its final residuals against the noise floors the data's
+    own high-frequency content implies (``floors``: fit key -> (what it is, floor))."""
+    for key, (label, floor) in floors.items():
+        v = fit.get(key)
+        if v is not None and floor > 0 and v > FAIL_FACTOR * floor:
+            return (f"the final {label} {v:.3g} is {v / floor:.0f} x the noise floor {floor:.3g} the data "
+                    f"imply (more than {FAIL_FACTOR:g} x): the model does not explain the data -- wrong units, a "
+                    "missing effect (deltabench diagnose) or another robot")
+    return None
+
+
 class EstimationError(RuntimeError):
     """Estimation that could not finish; ``partial`` holds what it reached (an Estimate)."""
 
@@ -94,6 +109,12 @@ class Estimate:
     base: dict | None = None  # base-parameter mode: BaseParameterModel.finish()
     prior_std: list | None = None  # direct mode: the held parameters' part of each std
     notes: list = field(default_factory=list)  # one-line notes: bounds hit, constraints
+    failure: str | None = None  # why the result is not an answer (residual far above the noise, ...)
+    warnings: list = field(default_factory=list)  # plausibility checks a forced run failed
+
+    @property
+    def status(self) -> str:
+        return "failed" if (self.failure or not self.converged) else "ok"
 
     @property
     def mode(self) -> str:
@@ -136,8 +157,9 @@ class Estimate:
             "format": FORMAT, "mode": self.mode,
             "data": list(self.data), "engine": self.engine, "method": self.method,
             "parameters": self.parameter_table(), "fit": self.fit,
-            "wall_time_s": self.wall_time_s, "converged": self.converged, "message": self.message,
-            "notes": list(self.notes),
+            "wall_time_s": self.wall_time_s, "status": self.status, "converged": self.converged,
+            "message": self.message, "failure": self.failure, "notes": list(self.notes),
+            "warnings": list(self.warnings),
             "identifiability": {k: v for k, v in self.analysis.items() if k not in ("std",)},
             "history": self.history, "assumptions": self.assumptions, "settings": self.settings,
             "model": self.model().to_dict(), "series": self.series,

@@ -44,8 +44,8 @@ from deltabench.engines.registry import create
 
 from .base_model import DEFAULT_DERIVED, BaseParameterModel
 from .consistent import MARGIN
-from .estimate import Estimate, EstimationError, assumptions_for, base_assumptions
-from .measurement import Measurement
+from .estimate import Estimate, EstimationError, assumptions_for, base_assumptions, residual_failure
+from .measurement import Measurement, lowpassed_noise_floor
 from .prior import PriorUncertainty
 from .uncertainty import RCOND, analyse
 
@@ -310,6 +310,11 @@ class IDIM:
             progress(1.0)
         if not est.converged:
             raise EstimationError(f"IDIM on {est.engine}: {est.message}", partial=est)
+        floor = float(np.sqrt(np.mean([lowpassed_noise_floor(pr.meas, self.cutoff_hz) ** 2 for pr in preps])))
+        est.fit["noise_floor"] = floor
+        est.failure = residual_failure(est.fit, {"final": ("low-passed rms torque residual (N m)", floor)})
+        if est.failure:
+            raise EstimationError(f"IDIM on {est.engine}: {est.failure}", partial=est)
         return est
 
     def _common(self, preps, eng, fit: dict, settings: dict) -> dict:

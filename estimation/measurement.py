@@ -40,6 +40,7 @@ class Measurement:
     xyz: np.ndarray | None = None
     extra: dict = field(default_factory=dict)  # other columns: kept, ignored
     meta: dict = field(default_factory=dict)  # the sidecar
+    notes: list = field(default_factory=list)  # what loading noticed or converted (recorded in outputs)
 
     @property
     def n(self) -> int:
@@ -97,51 +98,107 @@ def _fail(path, where, what):
     raise MeasurementError(f"{path}: {where}: {what}")
 
 
-def _read_sidecar(csv_path: Path) -> dict:
+MAX_GAIN = 1e7  # N m/rad or N m s/rad: a D3S-800 drive runs kp ~ 4e3; 1e7 would need a 1 us sample
+CONTROLLER_TYPES = ("pd",)  # what a replay (and the ZOH timing of IDIM) knows how to model
+FILTER_TYPES = ("lowpass1",)
+
+
+def _number(side, key, v, positive=True, integer=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        _fail(side, f"field '{key}'", f"must be a finite number, got {v!r}")
+    if integer and int(v) != v:
+        _fail(side, f"field '{key}'", f"must be a whole number, got {v!r}")
+    if positive and not v > 0:
+        _fail(side, f"field '{key}'", f"must be positive, got {v!r}")
+    return v
+
+
+def _read_sidecar(csv_path: Path, notes: list | None = None) -> dict:
+    """The JSON sidecar, validated field by field against measurement-format.md; an unknown
+    field is reported once in ``notes``, not refused."""
     side = csv_path.with_suffix(".json")
     if not side.exists():
         return {}
     try:
-        meta = json.loads(side.read_text())
+        meta = json.loads(side.read_text(encoding="utf-8-sig"))
     except json.JSONDecodeError as exc:
         _fail(side, f"line {exc.lineno}", f"not valid JSON ({exc.msg})")
+    except (OSError, UnicodeDecodeError) as exc:
+        _fail(side, "file", f"cannot read: {exc}")
     if not isinstance(meta, dict):
         _fail(side, "top level", "must be a JSON object")
-    for key in ("sample_rate_hz", "encoder_counts_per_rev", "payload_kg"):
-        v = meta.get(key)
-        if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            _fail(side, f"field '{key}'", f"must be a positive number, got {v!r}")
+    unknown = sorted(set(meta) - SIDECAR_KEYS)
+    if unknown and notes is not None:
+        notes.append(f"{side}: fields {unknown} are not in the contract and were ignored")
+    if meta.get("sample_rate_hz") is not None:
+        _number(side, "sample_rate_hz", meta["sample_rate_hz"])
+    if meta.get("encoder_counts_per_rev") is not None:
+        _number(side, "encoder_counts_per_rev", meta["encoder_counts_per_rev"], integer=True)
+    if meta.get("payload_kg") is not None:
+        _number(side, "payload_kg", meta["payload_kg"], positive=False)
+        if meta["payload_kg"] < 0:
+            _fail(side, "field 'payload_kg'", f"must not be negative, got {meta['payload_kg']!r}")
+    for key in ("robot", "notes"):
+        if meta.get(key) is not None and not isinstance(meta[key], str):
+            _fail(side, f"field '{key}'", f"must be text, got {meta[key]!r}")
     ctrl = meta.get("controller")
     if ctrl is not None:
         if not isinstance(ctrl, dict) or "type" not in ctrl:
             _fail(side, "field 'controller'", "must be an object with a 'type'")
-        if ctrl["type"] == "pd":
-            for key in ("kp", "kd"):
-                v = ctrl.get(key)
-                if not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float)) for x in v)):
-                    _fail(side, f"field 'controller.{key}'", f"must be a list of 3 numbers, got {v!r}")
-            vf = ctrl.get("velocity_filter")
-            if vf is not None:
-                if vf.get("type") != "lowpass1":
-                    _fail(side, "field 'controller.velocity_filter.type'",
-                          f"unknown filter {vf.get('type')!r} (known: 'lowpass1')")
-                c = vf.get("cutoff_hz")
-                if not (isinstance(c, (int, float)) and c > 0):
-                    _fail(side, "field 'controller.velocity_filter.cutoff_hz'", f"must be positive, got {c!r}")
-            if meta.get("sample_rate_hz") is None:
-                _fail(side, "field 'sample_rate_hz'", "a 'pd' controller needs the drive's sample rate")
+        if ctrl["type"] not in CONTROLLER_TYPES:
+            _fail(side, "field 'controller.type'", f"unknown controller {ctrl['type']!r} (known: "
+                  f"{', '.join(CONTROLLER_TYPES)}); a drive the replay cannot reproduce would bias the estimate")
+        for key in ("kp", "kd"):
+            v = ctrl.get(key)
+            if not (isinstance(v, list) and len(v) == 3):
+                _fail(side, f"field 'controller.{key}'", f"must be a list of 3 numbers, got {v!r}")
+            for k, x in enumerate(v):
+                _number(side, f"controller.{key}[{k}]", x, positive=key == "kp")
+                if x < 0:
+                    _fail(side, f"field 'controller.{key}[{k}]'", f"must not be negative, got {x!r}")
+                if x > MAX_GAIN:
+                    _fail(side, f"field 'controller.{key}[{k}]'", f"{x!r} is not a drive's gain (above {MAX_GAIN:g}: "
+                          "units of counts, or a typo?)")
+        if ctrl.get("rate_hz") is not None:
+            _number(side, "controller.rate_hz", ctrl["rate_hz"])
+        vf = ctrl.get("velocity_filter")
+        if vf is not None:
+            if not isinstance(vf, dict):
+                _fail(side, "field 'controller.velocity_filter'", f"must be an object with 'type' and 'cutoff_hz', "
+                      f"got {vf!r}")
+            if vf.get("type") not in FILTER_TYPES:
+                _fail(side, "field 'controller.velocity_filter.type'",
+                      f"unknown filter {vf.get('type')!r} (known: {', '.join(FILTER_TYPES)})")
+            _number(side, "controller.velocity_filter.cutoff_hz", vf.get("cutoff_hz"))
+        if meta.get("sample_rate_hz") is None:
+            _fail(side, "field 'sample_rate_hz'", "a 'pd' controller needs the drive's sample rate")
+        if vf is not None and not vf["cutoff_hz"] < 0.5 * float(ctrl.get("rate_hz") or meta["sample_rate_hz"]):
+            _fail(side, "field 'controller.velocity_filter.cutoff_hz'",
+                  f"{vf['cutoff_hz']} Hz is not below the drive's Nyquist rate")
     return meta
 
 
-def load(path) -> Measurement:
-    """Read and validate one measurement (CSV and its sidecar, if any)."""
+ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
+TORQUE_UNITS = {"Nm": 1.0, "mNm": 1e-3, "kNm": 1e3}
+
+
+def load(path, angle_unit: str = "rad", torque_unit: str = "Nm", columns: dict | None = None) -> Measurement:
+    """Read and validate one measurement (CSV and its sidecar, if any). A log in other units
+    or with other column names says so: ``angle_unit`` (rad, deg), ``torque_unit`` (Nm, mNm,
+    kNm) and ``columns`` {contract name: name in the file}; every conversion is recorded in
+    the measurement's notes."""
     path = Path(path)
     if path.suffix == ".json":
         path = path.with_suffix(".csv")
+    if angle_unit not in ANGLE_UNITS:
+        raise MeasurementError(f"angle unit {angle_unit!r}: use one of {', '.join(ANGLE_UNITS)}")
+    if torque_unit not in TORQUE_UNITS:
+        raise MeasurementError(f"torque unit {torque_unit!r}: use one of {', '.join(TORQUE_UNITS)}")
+    rename = {v: k for k, v in (columns or {}).items()}
     try:
-        text = path.read_text()
-    except OSError as exc:
-        raise MeasurementError(f"{path}: cannot read: {exc.strerror or exc}") from None
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is not part of the header
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MeasurementError(f"{path}: cannot read: {getattr(exc, 'strerror', None) or exc}") from None
     rows = []
     header, header_line = None, None
     for lineno, line in enumerate(text.splitlines(), start=1):
@@ -149,7 +206,7 @@ def load(path) -> Measurement:
             continue
         fields = next(csv.reader([line]))
         if header is None:
-            header = [h.strip() for h in fields]
+            header = [rename.get(h.strip(), h.strip()) for h in fields]
             header_line = lineno
             dup = {h for h in header if header.count(h) > 1}
             if dup:
@@ -183,7 +240,8 @@ def load(path) -> Measurement:
         k = int(bad[0]) + 1
         _fail(path, f"line {rows[k][0]}, column 't'",
               f"time not strictly increasing ({t[k - 1]!r} then {t[k]!r})")
-    meta = _read_sidecar(path)
+    notes = []
+    meta = _read_sidecar(path, notes)
     rate = meta.get("sample_rate_hz")
     if rate is not None and np.max(np.abs(dt * rate - 1.0)) > 1e-3:
         k = int(np.argmax(np.abs(dt * rate - 1.0))) + 1
@@ -197,14 +255,45 @@ def load(path) -> Measurement:
         groups[key] = np.column_stack([col[n] for n in names]) if present else None
     known = set(REQUIRED) | {n for names in OPTIONAL_GROUPS.values() for n in names}
     extra = {h: col[h] for h in header if h not in known}
-    return Measurement(path=str(path), t=t, q=np.column_stack([col[f"q{i}"] for i in (1, 2, 3)]),
-                       tau=np.column_stack([col[f"tau{i}"] for i in (1, 2, 3)]), extra=extra, meta=meta,
-                       **groups)
+    if rename:
+        notes.append(f"columns renamed: {', '.join(f'{v} -> {k}' for k, v in (columns or {}).items())}")
+    ka, kt = ANGLE_UNITS[angle_unit], TORQUE_UNITS[torque_unit]
+    if ka != 1.0:
+        for key in ("qd", "qref"):
+            if groups[key] is not None:
+                groups[key] = groups[key] * ka
+        notes.append(f"angles converted from {angle_unit} to rad (x {ka:.9g})")
+    if kt != 1.0:
+        notes.append(f"torques converted from {torque_unit} to N m (x {kt:g})")
+    return Measurement(path=str(path), t=t, q=np.column_stack([col[f"q{i}"] for i in (1, 2, 3)]) * ka,
+                       tau=np.column_stack([col[f"tau{i}"] for i in (1, 2, 3)]) * kt, extra=extra, meta=meta,
+                       notes=notes, **groups)
 
 
-def load_many(paths) -> list[Measurement]:
-    """Several files forming one estimation; each is validated on its own."""
-    out = [load(p) for p in paths]
+def channel_noise(meas: Measurement) -> np.ndarray:
+    """Noise of the six logged channels from the data alone: the encoder's quantisation
+    (count / sqrt 12, or 1e-5 rad without a count) and the torque's content above a tenth of
+    the sample rate (at least 1e-3 N m)."""
+    from scipy import signal
+
+    counts = meas.meta.get("encoder_counts_per_rev")
+    sq = 2 * np.pi / counts / np.sqrt(12) if counts else 1e-5
+    sos = signal.butter(4, 0.1 * meas.sample_rate_hz, fs=meas.sample_rate_hz, output="sos")
+    jitter = meas.tau - signal.sosfiltfilt(sos, meas.tau, axis=0)
+    st = np.maximum(np.sqrt(np.mean(jitter**2, axis=0)), 1e-3)
+    return np.concatenate([[sq] * 3, st])
+
+
+def lowpassed_noise_floor(meas: Measurement, cutoff_hz: float) -> float:
+    """The rms torque noise left after a low-pass at cutoff_hz, if the high-frequency torque
+    content were white: the floor of a low-passed residual the data themselves imply."""
+    st = channel_noise(meas)[3:]
+    return float(np.sqrt(np.mean(st**2)) * np.sqrt(min(1.0, 2.0 * cutoff_hz / meas.sample_rate_hz)))
+
+
+def load_many(paths, **options) -> list[Measurement]:
+    """Several files forming one estimation; each is validated on its own (options: load)."""
+    out = [load(p, **options) for p in paths]
     if not out:
         raise MeasurementError("no measurement files given")
     return out

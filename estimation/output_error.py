@@ -34,9 +34,9 @@ from deltabench.engines.registry import create
 
 from .base_model import DEFAULT_DERIVED, BaseParameterModel
 from .consistent import ConsistencyError
-from .estimate import Estimate, EstimationError, assumptions_for, base_assumptions
+from .estimate import Estimate, EstimationError, assumptions_for, base_assumptions, residual_failure
 from .idim import IDIM, held_prior_std
-from .measurement import Measurement
+from .measurement import Measurement, channel_noise as a_priori_noise
 from .prior import PriorUncertainty
 from .uncertainty import analyse
 
@@ -78,17 +78,6 @@ def replay_scenario(meas: Measurement) -> Scenario:
     q0 = meas.qref[0] if np.all(np.abs(meas.q[0] - meas.qref[0]) <= tol) else meas.q[0]
     return Scenario("replay", float(t[-1]), drive, initial_angles=tuple(map(float, q0)),
                     initial_velocities=(0.0, 0.0, 0.0))
-
-
-def a_priori_noise(meas: Measurement) -> np.ndarray:
-    """Noise of the six logged channels before any fit: the encoder's quantisation (or 1e-5
-    rad) and the high-frequency torque jitter (above a tenth of the sample rate)."""
-    counts = meas.meta.get("encoder_counts_per_rev")
-    sq = 2 * np.pi / counts / np.sqrt(12) if counts else 1e-5
-    sos = signal.butter(4, 0.1 * meas.sample_rate_hz, fs=meas.sample_rate_hz, output="sos")
-    jitter = meas.tau - signal.sosfiltfilt(sos, meas.tau, axis=0)
-    st = np.maximum(np.sqrt(np.mean(jitter**2, axis=0)), 1e-3)
-    return np.concatenate([[sq] * 3, st])
 
 
 class Replay:
@@ -427,6 +416,13 @@ class OutputError:
             progress(1.0)
         if not converged:
             raise EstimationError(f"output error on {est.engine} did not converge: {message}", partial=est)
+        if fit:
+            noise = np.array([a_priori_noise(m) for m in meas])
+            est.failure = residual_failure(fit, {
+                "final": ("rms torque residual (N m)", float(np.sqrt(np.mean(noise[:, 3:] ** 2)))),
+                "angle_rms_final_rad": ("rms angle residual (rad)", float(np.sqrt(np.mean(noise[:, :3] ** 2))))})
+            if est.failure:
+                raise EstimationError(f"output error on {est.engine}: {est.failure}", partial=est)
         return est
 
 

@@ -67,7 +67,7 @@ def validate(model_file, files, engine="fastpath", progress=None) -> dict:
     record = read_estimate(path)
     model = model_from_json(record, str(path))
     initial = initial_from_json(record, model, str(path))
-    meas = load_many(files)
+    meas = files if files and isinstance(files[0], Measurement) else load_many(files)
     eng = create(engine, model)
     per_file, series = [], {}
     for m in meas:

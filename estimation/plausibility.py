@@ -1,0 +1,192 @@
+"""Plausibility of measured data before any fit: the checks every verb that reads
+measurements runs, and what a refusal says.
+
+A file can be well formed (measurement.py) and still not be a D3S-800 log in the contract's
+units: angles in degrees, torques in mN m or with the wrong sign, a robot standing still, a
+few hundred samples. Fitting such a file gives numbers, not answers. Each check here states
+what it measured, the plausible range and the likely cause; a file that fails is refused
+unless the user forces it, and then the failures go into the outputs as warnings.
+
+Checks (per file):
+    sampling      uniform time steps (the filters and the drive model assume it)
+    samples       enough for the method (the zero-phase filter's trim at both ends and ten
+                  decimated samples between, or the replay's fade-in)
+    workspace     every sample's angles reach a platform position (forward kinematics) away
+                  from singularities, within ANGLE_RANGE of home
+    motion        every motor moves (std of its angle above MIN_MOTION): nothing is
+                  identifiable from a robot at rest
+    gravity       the static part of the torque has the sign and order of the gravity load
+                  the description predicts along the measured motion (the least-squares
+                  scale between them in GRAVITY_SCALE)
+    excitation    the base-parameter design along the motion is not rank deficient
+                  (condition number below MAX_CONDITION)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import signal
+
+from deltabench.engines.model import base_parameters as bp
+from deltabench.engines.model import kinematics, regressor
+
+from .measurement import Measurement, MeasurementError
+
+ANGLE_RANGE = 1.2  # rad from home: the arms' mechanical travel is well inside this
+MIN_MOTION = 2e-3  # rad, std of a motor angle: below it the log is a robot at rest
+GRAVITY_SCALE = (0.3, 3.0)  # logged static torque / the description's gravity load
+MAX_CONDITION = 1e10  # of the scaled base-parameter design (random excitations: 1e5-1e7)
+UNIFORM_SAMPLING = 1e-3  # largest relative deviation of a time step from the median
+LOWPASS_HZ = 2.0  # the "static part" of a torque: what is below this
+
+
+class ImplausibleData(MeasurementError):
+    """Data that fail a plausibility check: names the file, each check, its value, the
+    plausible range and the likely cause."""
+
+    def __init__(self, path, failed):
+        self.failed = failed
+        lines = "; ".join(c.line() for c in failed)
+        super().__init__(f"{path}: implausible data: {lines} (use --force to go on anyway; the warnings are "
+                         "recorded in the outputs)")
+
+
+@dataclass
+class Check:
+    name: str
+    value: str
+    plausible: str
+    ok: bool
+    cause: str = ""
+
+    def line(self) -> str:
+        return f"{self.name} {self.value} (plausible: {self.plausible})" + (f": {self.cause}" if self.cause else "")
+
+    def to_dict(self) -> dict:
+        return {"check": self.name, "value": self.value, "plausible": self.plausible, "ok": self.ok, "cause": self.cause}
+
+
+def min_samples(method: str, rate_hz: float, cutoff_hz: float = 20.0) -> int:
+    """Samples a method needs at this rate: the IDIM filter (idim.Prepared) trims
+    max(0.1 s, 3 / cutoff) at each end and fits at least ten decimated samples between; a
+    replay (output error) needs as much to be compared with the same noise model."""
+    trim = int(np.ceil(max(0.1, 3.0 / cutoff_hz) * rate_hz))
+    step = max(1, int(np.floor(rate_hz / (2.0 * cutoff_hz))))
+    return 2 * trim + 10 * step + 2
+
+
+def _static_torque_scale(meas: Measurement, description) -> tuple[float, float, float]:
+    """(k, |gravity load| rms, variation ratio): the least-squares scale k with tau_static ~
+    k g(q), both low-passed at LOWPASS_HZ, and how much the static torque varies along the
+    motion against how much the gravity load does (0 for a constant torque)."""
+    rate = meas.sample_rate_hz
+    sos = signal.butter(2, min(LOWPASS_HZ, 0.2 * rate), fs=rate, output="sos")
+    q = signal.sosfiltfilt(sos, meas.q, axis=0) if meas.n > 15 else meas.q
+    tau = signal.sosfiltfilt(sos, meas.tau, axis=0) if meas.n > 15 else meas.tau
+    z = np.zeros_like(q)
+    Y = regressor.standard_regressor(q, z, z, description.geometry, description.gravity_vector())
+    g = Y @ description.standard_parameters()
+    den = float(np.sum(g * g))
+    gv, tv = np.std(g, axis=0), np.std(tau, axis=0)
+    var = float(np.min(tv / np.maximum(gv, 1e-12)))
+    return (float(np.sum(tau * g)) / den if den > 0 else 0.0), float(np.sqrt(den / g.size)), var
+
+
+def check(meas: Measurement, description, method: str = "idim", cutoff_hz: float = 20.0) -> list[Check]:
+    """Every check of the module docstring on one file, in order; later checks are skipped
+    when an earlier one makes them meaningless (no angles in reach: no gravity load)."""
+    out = []
+    dt = np.diff(meas.t)
+    med = float(np.median(dt))
+    dev = float(np.max(np.abs(dt / med - 1.0))) if dt.size else 0.0
+    out.append(Check("sampling", f"time steps within {dev:.2g} of their median {med:.6g} s",
+                     f"uniform within {UNIFORM_SAMPLING:g}", dev <= UNIFORM_SAMPLING,
+                     "" if dev <= UNIFORM_SAMPLING else "irregular sampling: resample to a fixed rate first"))
+    need = min_samples(method, meas.sample_rate_hz, cutoff_hz)
+    out.append(Check("samples", f"{meas.n}", f">= {need} for {method} at {meas.sample_rate_hz:g} Hz",
+                     meas.n >= need, "" if meas.n >= need else
+                     f"too short: at least {need / meas.sample_rate_hz:.2f} s of data are needed"))
+    home = kinematics.home_angles(description.geometry)
+    far = float(np.max(np.abs(meas.q - home)))
+    in_reach = True
+    try:
+        tr, pl = kinematics.singularity_measures(meas.q, description.geometry)
+        worst = float(min(tr.min() / kinematics.MIN_TRANSMISSION, pl.min() / kinematics.MIN_PLATFORM_MEASURE))
+    except kinematics.KinematicsError:
+        in_reach, worst = False, 0.0
+    ok = in_reach and worst >= 1.0 and far <= ANGLE_RANGE
+    cause = ""
+    if not ok:
+        deg = meas.q * np.pi / 180.0
+        if np.max(np.abs(deg - home)) <= ANGLE_RANGE:
+            cause = (f"angles look like degrees (as radians they span {np.ptp(meas.q):.3g}; in degrees "
+                     f"{np.ptp(deg):.3g} rad): load with --angle-unit deg")
+        else:
+            cause = "angles outside the D3S-800's workspace: another robot, another zero or encoder counts?"
+    out.append(Check("workspace", f"largest |q - home| {far:.3g} rad, singularity margin {worst:.3g} x the limit"
+                     + ("" if in_reach else ", some samples out of reach"),
+                     f"within {ANGLE_RANGE} rad of home, margin >= 1", ok, cause))
+    if not ok:
+        return out
+    motion = float(np.min(np.std(meas.q, axis=0)))
+    moving = motion >= MIN_MOTION
+    out.append(Check("motion", f"smallest angle std {motion:.3g} rad", f">= {MIN_MOTION:g} rad on every motor", moving,
+                     "" if moving else "a motor does not move: nothing is identifiable from a robot at rest"))
+    k, g_rms, var = _static_torque_scale(meas, description)
+    lo, hi = GRAVITY_SCALE
+    ok = lo <= k <= hi and (not moving or var >= lo)
+    cause = ""
+    if not ok:
+        amp = float(np.sqrt(np.mean(meas.tau ** 2)))
+        if amp < 1e-3 * g_rms:
+            cause = "torques are (nearly) zero: the torque columns are not logged?"
+        elif -hi <= k <= -lo:
+            cause = "torques have the wrong sign: the contract's tau is the drive torque on the arm, positive down"
+        elif 300 <= k <= 3000:
+            cause = "torques look like mN m: load with --torque-unit mNm"
+        elif 3e-4 <= k <= 3e-3:
+            cause = "torques look like kN m: load with --torque-unit kNm"
+        elif abs(k) < lo or var < lo:
+            cause = "the torque does not follow the gravity load along the motion (constant, or another signal?)"
+        else:
+            cause = "the static torque is not of the gravity load's size: another robot or a gear ratio missing?"
+    out.append(Check("gravity", f"static torque = {k:.3g} x the description's gravity load ({g_rms:.3g} N m rms), "
+                     f"varying {var:.3g} x as much along the motion", f"{lo:g} to {hi:g}, and >= {lo:g}", ok, cause))
+    if moving and meas.n >= need:
+        sub = slice(None, None, max(1, meas.n // 400))
+        rate = meas.sample_rate_hz
+        sos = signal.butter(4, min(cutoff_hz, 0.4 * rate), fs=rate, output="sos")
+        qf = signal.sosfiltfilt(sos, meas.q, axis=0)
+        qd = np.gradient(qf, meas.t, axis=0)
+        qdd = np.gradient(qd, meas.t, axis=0)
+        basis = bp.for_description(description)
+        try:
+            Y = regressor.regressor(basis.columns, qf[sub], qd[sub], qdd[sub], description.geometry,
+                                    description.gravity_vector())
+            A = basis.design(Y).reshape(-1, basis.count)
+            A = A / np.maximum(np.linalg.norm(A, axis=0), 1e-300)
+            s = np.linalg.svd(A, compute_uv=False)
+            cond = float(s[0] / max(s[-1], 1e-300))
+        except kinematics.KinematicsError:
+            cond = np.inf
+        ok = cond <= MAX_CONDITION
+        out.append(Check("excitation", f"condition number {cond:.3g} of the base-parameter design",
+                         f"<= {MAX_CONDITION:g}", ok, "" if ok else
+                         "the motion does not excite every base parameter: a richer trajectory is needed"))
+    return out
+
+
+def require(measurements, description, method: str = "idim", force: bool = False, cutoff_hz: float = 20.0) -> list:
+    """Run the checks on every file; refuse (ImplausibleData) unless ``force``. Returns the
+    warnings to record in the outputs (empty when every check passed)."""
+    warnings = []
+    for m in measurements:
+        failed = [c for c in check(m, description, method, cutoff_hz) if not c.ok]
+        if failed and not force:
+            raise ImplausibleData(m.path, failed)
+        warnings += [{"file": m.path, **c.to_dict()} for c in failed]
+        warnings += [{"file": m.path, "check": "loading", "value": n, "plausible": "", "ok": True, "cause": ""}
+                     for n in m.notes]
+    return warnings
