@@ -313,6 +313,12 @@ class IDIM:
         floor = float(np.sqrt(np.mean([lowpassed_noise_floor(pr.meas, self.cutoff_hz) ** 2 for pr in preps])))
         est.fit["noise_floor"] = floor
         est.failure = residual_failure(est.fit, {"final": ("low-passed rms torque residual (N m)", floor)})
+        edge = [n for n in est.notes if "edge of physical consistency" in n]
+        if not est.failure and self.params is not None and edge:
+            # a body held at the edge of consistency: the data wanted one that cannot exist, so
+            # what is held is wrong (an effect at its bound, zero friction, is only a note)
+            est.failure = ("the fit sits on a bound: " + "; ".join(edge) + " -- fit the base parameters (the "
+                           "default) or free what is held")
         if est.failure:
             raise EstimationError(f"IDIM on {est.engine}: {est.failure}", partial=est)
         return est

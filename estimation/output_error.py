@@ -372,9 +372,12 @@ class OutputError:
                         "cost": fit.get("weighted_cost_final")})
         notes = [note for n, v in zip(par.names, p) if n in registry.REGISTRY
                  and (note := registry.parameter(n).clip_note(v))]
-        notes += [f"{n} = {v:.6g} stopped at its floor {lo[k]:.3g} ({MASS_FLOOR:g} x its initial value): the fit "
-                  "wanted less, which no physical body has" for k, (n, v) in enumerate(zip(par.names, p))
-                  if bm is None and registry.parameter(n).family == "m" and v <= lo[k] * (1 + 1e-4)]
+        # a body parameter on its bound is a body that cannot exist (a failure); an effect at
+        # its bound (zero friction) is only a note
+        bounds_hit = [f"{n} = {v:.6g} stopped at its floor {lo[k]:.3g} ({MASS_FLOOR:g} x its initial value): the "
+                       "fit wanted less, which no physical body has" for k, (n, v) in enumerate(zip(par.names, p))
+                       if bm is None and registry.parameter(n).family == "m" and v <= lo[k] * (1 + 1e-4)]
+        notes += bounds_hit
         base = prior_std = None
         if bm is not None and ana:
             base = bm.finish(p, np.asarray(ana["cov"]), ana)
@@ -421,6 +424,9 @@ class OutputError:
             est.failure = residual_failure(fit, {
                 "final": ("rms torque residual (N m)", float(np.sqrt(np.mean(noise[:, 3:] ** 2)))),
                 "angle_rms_final_rad": ("rms angle residual (rad)", float(np.sqrt(np.mean(noise[:, :3] ** 2))))})
+            if not est.failure and bounds_hit:
+                est.failure = ("the fit sits on a bound: " + "; ".join(bounds_hit) + " -- fit the base parameters (the "
+                               "default) or free what is held")
             if est.failure:
                 raise EstimationError(f"output error on {est.engine}: {est.failure}", partial=est)
         return est

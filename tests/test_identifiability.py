@@ -311,11 +311,20 @@ def test_bad_prior_files_refused_naming_file_body_and_field(edit, match, tmp_pat
 def test_estimate_on_a_bound_says_which_parameter_and_which_bound():
     """Four masses with a CAD whose forearm centre of mass sits 0.25 m toward the elbow (held):
     the fitted rod mass wants to be negative; output error stops at its floor and says so,
-    IDIM's constrained solve says which body sits at the edge of physical consistency."""
+    IDIM's constrained solve says which body sits at the edge of physical consistency; both
+    are failed results (status failed), never a zero mass."""
+    from deltabench.estimation.estimate import EstimationError
+
     heavy = CAD.with_params(c_forearm_y=-0.25)
     m = experiment(2.0, 7)
-    oe = OutputError(MASSES, description=heavy, start="prior").fit([m])
+    # (its residual is also far above the noise: either reason fails it)
+    with pytest.raises(EstimationError, match="on a bound|noise floor") as exc:
+        OutputError(MASSES, description=heavy, start="prior").fit([m])
+    oe = exc.value.partial
     assert any("m_rod" in n and "floor" in n for n in oe.notes), oe.notes
-    idim = IDIM(MASSES, description=heavy).fit([m])
+    assert oe.to_json()["status"] == "failed"
+    with pytest.raises(EstimationError, match="on a bound") as exc:
+        IDIM(MASSES, description=heavy).fit([m])
+    idim = exc.value.partial
     assert idim.notes and "rod" in " ".join(idim.notes)
     assert all(b.mass > 0 for b in idim.model().bodies.values())
