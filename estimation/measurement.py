@@ -239,7 +239,7 @@ def load(path, angle_unit: str = "rad", torque_unit: str = "Nm", columns: dict |
     if bad.size:
         k = int(bad[0]) + 1
         _fail(path, f"line {rows[k][0]}, column 't'",
-              f"time not strictly increasing ({t[k - 1]!r} then {t[k]!r})")
+              f"time not strictly increasing ({float(t[k - 1]):.9g} then {float(t[k]):.9g})")
     notes = []
     meta = _read_sidecar(path, notes)
     rate = meta.get("sample_rate_hz")

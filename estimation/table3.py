@@ -28,9 +28,11 @@ PLAN = {
                       ("exudyn", "idim", 8.0, {}), ("exudyn", "output_error", 2.0, {"step": 1e-3}),
                       ("pybullet", "idim", 3.0, {"step": 5e-4}), ("pybullet", "output_error", 2.0, {"step": 1e-3}),
                       ("reference", "idim", 1.0, {})]},
-    "quick": {"data_s": 2.0, "seeds": 0,  # a smoke run: every engine and method, short windows
+    # a smoke run: every engine, both methods, short windows; output error on one first-order
+    # engine (its Richardson pair on Exudyn alone cost 8 s of the quick run's ~60)
+    "quick": {"data_s": 2.0, "seeds": 0,
               "runs": [("fastpath", "idim", 2.0, {}), ("fastpath", "output_error", 2.0, {}),
-                       ("exudyn", "idim", 0.6, {}), ("exudyn", "output_error", 0.6, {"step": 1e-3}),
+                       ("exudyn", "idim", 0.6, {}),
                        ("pybullet", "idim", 0.6, {"step": 5e-4}), ("pybullet", "output_error", 0.6, {"step": 1e-3})]},
 }
 METHOD = {"idim": IDIM, "output_error": OutputError}

@@ -72,7 +72,7 @@ class BodyInertia:
     def __post_init__(self) -> None:
         I = self.inertia_matrix
         if not np.isfinite(self.mass) or self.mass <= 0:
-            raise ValueError(f"mass must be positive and finite, got {self.mass!r} ({self.source})")
+            raise ValueError(f"mass must be positive and finite, got {float(self.mass):.6g} ({self.source})")
         if not np.all(np.isfinite(self.com_vector)) or not np.all(np.isfinite(I)):
             raise ValueError(f"non-finite centre of mass or inertia ({self.source})")
         if not np.allclose(I, I.T, atol=1e-15, rtol=1e-12):
@@ -113,7 +113,7 @@ class BodyInertia:
     def from_standard(cls, p, source: str = "") -> "BodyInertia":
         m = float(p[0])
         if not np.isfinite(m) or m <= 0:
-            raise ValueError(f"mass must be positive and finite, got {m!r} ({source})")
+            raise ValueError(f"mass must be positive and finite, got {m:.6g} ({source})")
         c = np.asarray(p[1:4], dtype=float) / m
         Ic = tensor(p[4:10]) - steiner(m, c)
         return cls(m, tuple(map(float, c)), tuple(map(tuple, Ic)), source)
