@@ -249,8 +249,6 @@ def _add_prior_options(p) -> None:
 
 
 def cmd_estimate(args) -> int:
-    from deltabench.engines.model import parameters as registry
-    from deltabench.estimation.measurement import MeasurementError, load_many
     from deltabench.estimation.workflow import METHODS, estimate
     from deltabench.reports.estimation_report import write_estimate
 
@@ -275,8 +273,16 @@ def cmd_estimate(args) -> int:
     options = {"prior": _prior(args, "estimate"), "derive": derive}
     if args.method == "output_error":
         options["start"] = args.start
-    with prog.task(f"{args.method} on {engine}" + (" (base parameters)" if params is None else "")) as cb:
-        est, failure = estimate(meas, engine, args.method, params, desc, progress=cb, **options)
+    from deltabench.engines.model.engine import EngineError
+    from deltabench.engines.model.kinematics import KinematicsError
+    from deltabench.estimation.consistent import ConsistencyError
+    from deltabench.estimation.estimate import EstimationError
+
+    try:
+        with prog.task(f"{args.method} on {engine}" + (" (base parameters)" if params is None else "")) as cb:
+            est, failure = estimate(meas, engine, args.method, params, desc, progress=cb, **options)
+    except (EstimationError, ConsistencyError, EngineError, KinematicsError, ValueError) as exc:
+        raise SystemExit(f"deltabench estimate: {exc}")
     est.warnings = warnings
     rec = est.to_json()
     write_estimate(rec, est.model(), out)
@@ -342,6 +348,9 @@ def _nominal(args, verb):
             desc = model_from_json(rec, args.baseline)
         except ValueError as exc:
             raise SystemExit(f"deltabench {verb}: --baseline: {exc}")
+        if rec.get("status", "ok") != "ok":
+            raise SystemExit(f"deltabench {verb}: --baseline {args.baseline}: field 'status' is {rec.get('status')!r}: a "
+                             f"failed estimate is no baseline ({rec.get('failure') or rec.get('message')})")
         return desc, "held", {"kind": "baseline", "source": str(args.baseline)}
     desc = _description(args)
     return desc, "base", {"kind": "file" if args.mass_properties else "cad", "source": desc.source or desc.name}
@@ -351,7 +360,6 @@ def cmd_diagnose(args) -> int:
     from deltabench.engines.model.effects import EFFECTS
     from deltabench.engines.registry import create
     from deltabench.estimation.diagnosis import diagnose
-    from deltabench.estimation.measurement import MeasurementError, load_many
     from deltabench.reports.diagnosis_plots import write_diagnosis
 
     from .progress import Progress
@@ -370,9 +378,16 @@ def cmd_diagnose(args) -> int:
     verify = create(engine, desc)
     if isinstance(verify, InverseDynamics):
         verify = None  # the search already ran on the regressor's physics: nothing new to verify
-    with prog.task("diagnosis") as cb:
-        res = diagnose(meas, desc, progress=cb, verify_engine=verify, candidates=cands, rigid=rigid, nominal=nominal,
-                       prior=_prior(args, "diagnose"))
+    from deltabench.engines.model.engine import EngineError
+    from deltabench.engines.model.kinematics import KinematicsError
+    from deltabench.estimation.consistent import ConsistencyError
+
+    try:
+        with prog.task("diagnosis") as cb:
+            res = diagnose(meas, desc, progress=cb, verify_engine=verify, candidates=cands, rigid=rigid,
+                           nominal=nominal, prior=_prior(args, "diagnose"))
+    except (ConsistencyError, EngineError, KinematicsError, ValueError) as exc:
+        raise SystemExit(f"deltabench diagnose: {exc}")
     res["warnings"] = warnings
     write_diagnosis(res, out)
     g = res["gap"]

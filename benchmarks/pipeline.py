@@ -230,7 +230,8 @@ def _stage_identifiability(ctx):
         for r in base_runs:
             it = r["estimate"]["base_parameters"]["items"][k]
             z = (it["value"] - bt) / it["std"] if it["std"] else None
-            worst[r["method"]] = max(worst.get(r["method"], 0.0), abs(z or 0.0))
+            # a base parameter the data did not identify counts as missed, not as 0 sigma
+            worst[r["method"]] = max(worst.get(r["method"], 0.0), np.inf if z is None else abs(z))
             row.append(f"{it['value']:.5g} +- {it['std']:.2g} ({z:+.2f} sigma)" if z is not None else f"{it['value']:.5g}")
         rows.append(row)
     # output error against IDIM: its unquantised replay leaves a ~1.2-sigma bias on three
@@ -238,15 +239,18 @@ def _stage_identifiability(ctx):
     by = {r["method"]: r["estimate"]["base_parameters"]["items"] for r in base_runs}
     agree = None
     if "idim" in by and "output_error" in by:
-        agree = max(abs(a["value"] - b["value"]) / np.hypot(a["std"], b["std"])
+        agree = max((abs(a["value"] - b["value"]) / np.hypot(a["std"], b["std"]) if a["std"] and b["std"] else np.inf)
                     for a, b in zip(by["output_error"], by["idim"]))
     mrows = []
     for n, t in res["truth"]["masses"].items():
         row = [n, t]
         for r in runs:
             p = r["estimate"]["parameters"][n]
-            row.append(f"{p['value']:.4g} +- {p['std']:.2g} ({(p['value'] - t) / p['std']:+.1f} sigma; data alone "
-                       f"+- {p['std_data']:.2g})")
+            if p.get("std"):
+                row.append(f"{p['value']:.4g} +- {p['std']:.2g} ({(p['value'] - t) / p['std']:+.1f} sigma; data alone "
+                           f"+- {p['std_data']:.2g})")
+            else:
+                row.append(f"{p['value']:.4g} (no std)")
         mrows.append(row)
     figs = []
     for r in base_runs:
@@ -462,12 +466,12 @@ def _headline(key: str, res: dict) -> str:
                 parts.append(f"{eng} torque {t.get('max', 0):.2g} N m{rel}")
         return "largest difference to the first engine: " + ", ".join(parts)
     if key == "estimation":
-        worst = 0.0
-        for r in res["runs"]:
-            est = r.get("estimate")
-            if est:
-                worst = max(worst, max(abs(est["parameters"][n]["value"] - t) / t for n, t in res["truth"].items()))
-        return f"Table 3 masses on every engine and method within {_pct(worst)} of the truth"
+        errs = [max(abs(r["estimate"]["parameters"][n]["value"] - t) / t for n, t in res["truth"].items())
+                for r in res["runs"] if r.get("estimate")]
+        if not errs:
+            return "no estimate"
+        return (f"Table 3 masses within {_pct(max(errs))} of the truth on {len(errs)} of {len(res['runs'])} "
+                "engine-method runs")
     if key == "identifiability":
         w = res["worst_base_sigma"]
         return (f"CAD off by 16 % (centres of mass) and 30 % (inertias): IDIM's base parameters within "
@@ -515,8 +519,14 @@ def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINE
                 prog.note(f"engine {n} skipped: {exc}")
                 continue
             # the first runs compile and fill caches: timed here, apart from the stages' runs
-            ctx["engine"][n].run(paper_scenario(0.01))
-            ctx["engine"][n].run(paper_pd_scenario(0.01))
+            try:
+                ctx["engine"][n].run(paper_scenario(0.01))
+                ctx["engine"][n].run(paper_pd_scenario(0.01))
+            except Exception as exc:  # noqa: BLE001 - an engine that cannot run is left out, said
+                ctx.setdefault("engine_failures", []).append(f"warm-up on {n}: {type(exc).__name__}: {exc}")
+                prog.note(f"engine {n} left out: its first run failed: {exc}")
+                del ctx["engine"][n]
+                continue
             warm[n] = time.perf_counter() - t0
             cb((k + 1) / len(engines))
         ctx["engines"] = list(ctx["engine"])

@@ -51,6 +51,10 @@ class BaseParameterModel:
         self.effect_columns = joint_effect_columns(prior)
         self.basis = bp.for_description(prior, self.effect_columns)
         self.columns = list(self.basis.columns)
+        missing = [n for n in self.derive if registry.parameter(n).family == "effect" and n not in self.columns]
+        if missing:
+            raise ValueError(f"derived parameters {missing}: effect parameters the prior does not carry (its "
+                             f"effects: {[e.id for e in prior.effects] or 'none'})")
         self.pi0 = np.concatenate([prior.standard_parameters(),
                                    [prior.effect_value(n) for n in self.effect_columns]])
         self.cov0 = self.uncertainty.covariance(prior, self.columns)
@@ -81,11 +85,12 @@ class BaseParameterModel:
 
     def realise(self, beta, cov_beta=None) -> consistent.Realisation:
         beta = np.asarray(beta, float)
-        if self._last is not None and np.array_equal(self._last[0], beta):
+        key = (beta.tobytes(), None if cov_beta is None else np.asarray(cov_beta, float).tobytes())
+        if self._last is not None and self._last[0] == key:
             return self._last[1]
         cov = np.diag((1e-6 * np.maximum(np.abs(beta), 1e-9)) ** 2) if cov_beta is None else cov_beta
         r = consistent.realise(self.basis, beta, cov, self.prior, self.pi0, self.cov0)
-        self._last = (beta.copy(), r)
+        self._last = (key, r)
         return r
 
     def design_from_regressor(self, Y_columns) -> np.ndarray:
@@ -102,10 +107,16 @@ class BaseParameterModel:
         prior_std = np.sqrt(np.einsum("ki,ij,kj->k", self.basis.K, self.cov0, self.basis.K))
         cols = []
         for k in range(self.count):
-            h = 0.1 * prior_std[k]
-            beta = self.beta0.copy()
-            beta[k] += h
-            cols.append((torques(self.realise(beta).description) - base) / h)
+            for h in (0.1 * prior_std[k], -0.1 * prior_std[k], 0.01 * prior_std[k], -0.01 * prior_std[k]):
+                beta = self.beta0.copy()
+                beta[k] += h
+                r = self.realise(beta)
+                if r.exact:  # a column is only right where the step is a physical body's
+                    break
+            else:
+                raise consistent.ConsistencyError(f"design column of '{self.names[k]}': no physical body has the "
+                                                  "prior's base parameters moved along it")
+            cols.append((torques(r.description) - base) / h)
         return np.stack(cols, axis=-1)
 
     # -- results ------------------------------------------------------------------------------

@@ -29,7 +29,7 @@ import numpy as np
 
 from deltabench.engines.model import parameters as registry
 from deltabench.engines.model.geometry import KINDS
-from deltabench.engines.model.inertia import PARAMS_PER_BODY, consistency_margin, pseudo_inertia
+from deltabench.engines.model.inertia import PARAMS_PER_BODY, pseudo_inertia
 
 MARGIN = 1e-3
 SOLVER = "CLARABEL"
@@ -119,11 +119,7 @@ def realise(basis, beta, cov_beta, prior_desc, prior_pi, prior_cov) -> Realisati
             raise ConsistencyError(f"consistent model: solver status {prob.status}")
     pi = np.asarray(x.value, float)
     moved = 0.0 if exact else float(np.max(np.abs(Kb @ pi - beta) / sb))
-    std = registry.standard_names()
-    active = [k for i, k in enumerate(KINDS)
-              if consistency_margin(pi[[cols.index(nm) for nm in std[PARAMS_PER_BODY * i:PARAMS_PER_BODY * (i + 1)]]])
-              < 2 * MARGIN * consistency_margin(prior_pi[[cols.index(nm) for nm in
-                                                           std[PARAMS_PER_BODY * i:PARAMS_PER_BODY * (i + 1)]]])]
+    active = [k for k, m in lmi_margins(pi, prior_pi, cols).items() if m <= 2 * MARGIN]
     inaccurate = prob.status == "optimal_inaccurate"
     desc = description_of(prior_desc, pi, cols)
     if exact and not active:
@@ -137,6 +133,19 @@ def realise(basis, beta, cov_beta, prior_desc, prior_pi, prior_cov) -> Realisati
     if inaccurate:
         note += " (the convex solver reports its solution as inaccurate)"
     return Realisation(pi, desc, exact, moved, note, active)
+
+
+def lmi_margins(pi, prior_pi, columns) -> dict:
+    """kind -> smallest eigenvalue of L0^-1 J(pi) L0^-T (J(prior) = L0 L0^T): 1 at the prior,
+    MARGIN on the constraint J >= MARGIN J0, 0 at the edge of physical consistency."""
+    cols = list(columns)
+    std = registry.standard_names()
+    out = {}
+    for i, k in enumerate(KINDS):
+        idx = [cols.index(n) for n in std[PARAMS_PER_BODY * i:PARAMS_PER_BODY * (i + 1)]]
+        Linv = np.linalg.inv(np.linalg.cholesky(pseudo_inertia(np.asarray(prior_pi)[idx])))
+        out[k] = float(np.linalg.eigvalsh(Linv @ pseudo_inertia(np.asarray(pi)[idx]) @ Linv.T)[0])
+    return out
 
 
 def description_of(prior_desc, pi, columns):

@@ -105,15 +105,7 @@ class Model:
         return np.concatenate([np.full(nr, -np.inf), lo]), np.concatenate([np.full(nr, np.inf), hi])
 
     def _columns(self, pr: Prepared, q, qd, qdd, g, moved: bool) -> np.ndarray:
-        if not moved:
-            return pr.columns(self.bm.columns, self.nominal.geometry, g)
-        Y = regressor.regressor(self.bm.columns, q, qd, qdd, self.nominal.geometry, g)
-        for j, n in enumerate(self.bm.columns):  # Coulomb columns from the filtered sign, as in Prepared
-            if n.startswith("fc"):
-                i = registry.parameter(n).slot
-                Y[:, :, j] = 0.0
-                Y[:, i, j] = pr.coulomb_sign()[:, i]
-        return Y
+        return pr.columns(self.bm.columns, self.nominal.geometry, g, (q, qd, qdd) if moved else None)
 
     def predict(self, x) -> np.ndarray:
         nr = len(self.rigid_names)
@@ -155,7 +147,7 @@ class Model:
         e = dict(zip(self.effect_names, x[nr:]))
         effs = [Effect(t.id, {n: e[n] for n in t.names()}, t.joints) for t in self.terms
                 if EFFECTS[t.id].hook != "sensor"]
-        return desc.with_effects(*effs)
+        return desc.with_merged_effects(*effs)
 
 
 def separable(preps, bm, rigid_free: bool, term: Term, y=None) -> tuple[bool, list]:

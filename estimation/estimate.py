@@ -110,6 +110,7 @@ class Estimate:
     prior_std: list | None = None  # direct mode: the held parameters' part of each std
     notes: list = field(default_factory=list)  # one-line notes: bounds hit, constraints
     failure: str | None = None  # why the result is not an answer (residual far above the noise, ...)
+    base_mode: bool = False  # fitted the base parameters (``base`` is None when the fit stopped early)
     warnings: list = field(default_factory=list)  # plausibility checks a forced run failed
 
     @property
@@ -118,7 +119,7 @@ class Estimate:
 
     @property
     def mode(self) -> str:
-        return "base_parameters" if self.base is not None else "direct"
+        return "base_parameters" if (self.base is not None or self.base_mode) else "direct"
 
     @property
     def std(self):
@@ -135,11 +136,15 @@ class Estimate:
     def model(self) -> RobotDescription:
         if self.base is not None:
             return self.base["model"]
+        if self.base_mode:  # stopped before a model was formed: the prior is all there is
+            return self.description
         return ParameterView(self.names).set(self.description, self.values)
 
     def parameter_table(self) -> dict:
         if self.base is not None:
             return {n: dict(v) for n, v in self.base["parameters"].items()}
+        if self.base_mode:
+            return {}
         out = {}
         tot = self.std_total
         for k, n in enumerate(self.names):
@@ -168,6 +173,11 @@ class Estimate:
             rec["base_parameters"] = self.base["base_parameters"]
             rec["prior"] = self.base["prior"]
             rec["consistency"] = self.base["consistency"]
+        elif self.base_mode:
+            rec["base_parameters"] = {"count": len(self.names), "items": [
+                {"name": n, "value": float(v), "std": None, "unit": "", "combination": {}, "initial": float(i)}
+                for n, v, i in zip(self.names, self.values, self.initial)]}
+            rec["prior"] = {"source": self.description.source, "description": self.description.to_dict()}
         return rec
 
 

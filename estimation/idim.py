@@ -101,24 +101,33 @@ class Prepared:
         velocity: without this a 1.5 N m Coulomb friction left 0.27 N m where the floor is 0.03)."""
         if self._sign is None:
             m = self.meas
-            sos_v = signal.butter(2, SIGN_VELOCITY_CUTOFF_HZ, fs=self.rate, output="sos")
+            sos_v = signal.butter(2, min(SIGN_VELOCITY_CUTOFF_HZ, 0.4 * self.rate), fs=self.rate, output="sos")
             qd = np.gradient(signal.sosfiltfilt(sos_v, m.q, axis=0), self.t, axis=0)
             sf = signal.sosfiltfilt(self.sos, np.tanh(qd / COULOMB_VELOCITY_SCALE), axis=0)
             self._sign = np.column_stack([np.interp(self.t_fit + self.shift, self.t, sf[:, i]) for i in range(3)])
         return self._sign
 
     def standard_regressor(self, geometry, gravity) -> np.ndarray:
-        """Y (S, 3, 40) at the fit samples (cached per gravity)."""
+        """Y (S, 3, 40) at the fit samples (the last two gravity vectors cached: a diagnosis
+        fitting a tilt asks for a new one at every trial)."""
         key = tuple(np.round(np.asarray(gravity, float), 15))
         if key not in self._Y:
+            if len(self._Y) >= 2:
+                self._Y.pop(next(iter(self._Y)))
             self._Y[key] = regressor.standard_regressor(self.q, self.qd, self.qdd, geometry, gravity)
         return self._Y[key]
 
-    def columns(self, names, geometry, gravity) -> np.ndarray:
-        """(S, 3, n) regressor over standard and linear joint-effect parameter names, the
+    def columns(self, names, geometry, gravity, motion=None) -> np.ndarray:
+        """(S, 3, n) regressor over standard and linear joint-effect parameter names at the fit
+        samples, or along ``motion`` = (q, qd, qdd) there (an encoder offset, a delay), the
         Coulomb columns from the filtered sign."""
         std = registry.standard_names()
-        Y = self.standard_regressor(geometry, gravity)
+        if motion is None:
+            Y = self.standard_regressor(geometry, gravity)
+            qd, qdd = self.qd, self.qdd
+        else:
+            Y = regressor.standard_regressor(*motion, geometry, gravity)
+            qd, qdd = motion[1], motion[2]
         out = []
         for n in names:
             if n in std:
@@ -129,7 +138,7 @@ class Prepared:
                 col[:, j] = self.coulomb_sign()[:, j]
                 out.append(col)
             else:
-                out.append(regressor.joint_effect_column(n, self.qd, self.qdd))
+                out.append(regressor.joint_effect_column(n, qd, qdd))
         return np.stack(out, axis=-1)
 
     def torques(self, dp: DynamicParameters, geometry) -> np.ndarray:
@@ -375,7 +384,7 @@ class IDIM:
             assumptions=base_assumptions(fin, self.description) + self._timing_assumptions(preps),
             series={"t": preps[0].t_fit.tolist(), "tau_measured_filtered": preps[0].tau.tolist(),
                     "tau_model_final": tau_fit[:first].tolist(), "tau_model_initial": base[:first].tolist()},
-            base=fin, **self._common(preps, eng, {
+            base=fin, base_mode=True, **self._common(preps, eng, {
                 "initial": rms(y - base), "final": rms(res), "per_motor_final": np.sqrt(np.mean(res**2, axis=0)).tolist(),
                 "samples_used": int(len(y)), "condition_number": ana["condition_number"]},
                 {"design": "analytic regressor" if analytic else "kinematically driven engine runs",

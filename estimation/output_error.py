@@ -399,7 +399,8 @@ class OutputError:
             method=self.method, engine=getattr(eng, "name", str(self.engine)), names=par.names, initial=p0,
             values=p, analysis=ana, description=desc, data=[m.path for m in meas], fit=fit, history=history,
             converged=converged, message=message or (sol.message if sol is not None else ""),
-            wall_time_s=time.perf_counter() - t_start, base=base, prior_std=prior_std, notes=notes,
+            wall_time_s=time.perf_counter() - t_start, base=base, base_mode=bm is not None, prior_std=prior_std,
+            notes=notes,
             assumptions=assumptions + [
                 "Closed-loop replay of the sidecar's discrete PD drive (sampling, hold, filtered "
                 "backward-difference velocity) from the first logged angles at rest; simulated "

@@ -67,7 +67,9 @@ def write_estimate(record: dict, model, out) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"estimate": atomic_write_json(out / "estimate.json", record)}
-    paths["model"] = atomic_write_json(out / "model.json", model.to_mass_properties(
+    # a failed fit's model is kept for inspection under a name no verb picks up by accident
+    name = "model.json" if record.get("status", "ok") == "ok" else "model.failed.json"
+    paths["model"] = atomic_write_json(out / name, model.to_mass_properties(
         name=f"{record['method']} on {record['engine']}", source=f"deltabench estimate of {', '.join(map(str, record['data']))}"))
     figs = estimation_plots.estimate_figures(record, out)
     paths.update(write_report(out, f"deltabench estimate: {record['method']} on {record['engine']}",

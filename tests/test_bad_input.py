@@ -183,14 +183,19 @@ def test_full_disk_is_one_line_naming_the_path(good, capsys, tmp_path, monkeypat
 
 
 def test_ctrl_c_ends_a_verb_with_130_and_one_line(tmp_path):
+    """SIGINT while the run is in progress (the first progress line seen): exit 130, one line."""
     p = subprocess.Popen([sys.executable, "-m", "deltabench", "simulate", "--scenario", "paper", "--engine", "reference",
-                          "--duration", "2.5", "--out", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True)
-    time.sleep(4.0)  # imports and the first samples of the run
+                          "--duration", "3", "--rate", "4000", "--out", str(tmp_path)], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    seen = ""
+    t0 = time.perf_counter()
+    while "%" not in seen and time.perf_counter() - t0 < 120:
+        seen += p.stderr.readline()
     p.send_signal(signal.SIGINT)
     out, err = p.communicate(timeout=60)
     COUNT["probes"] += 1
-    assert p.returncode == 130, err[-2000:]
+    assert "%" in seen, "the run never reported progress"
+    assert p.returncode == 130, (seen + err)[-2000:]
     assert "Traceback" not in err and "interrupted" in err
 
 

@@ -159,6 +159,24 @@ class RobotDescription:
     def with_effects(self, *effects: Effect) -> "RobotDescription":
         return replace(self, effects=tuple(self.effects) + tuple(effects))
 
+    def with_merged_effects(self, *effects: Effect) -> "RobotDescription":
+        """with_effects, but an effect whose id the description already has is added into it
+        (parameters summed; a torque gain multiplied), so no id appears twice."""
+        current = list(self.effects)
+        for e in effects:
+            k = next((i for i, c in enumerate(current) if c.id == e.id), None)
+            if k is None:
+                current.append(e)
+                continue
+            old = current[k]
+            if e.id == "torque_gain":
+                pars = {n: old.parameters[n] * e.parameters[n] for n in old.parameters}
+            else:
+                pars = {n: old.parameters[n] + e.parameters[n] for n in old.parameters}
+            joints = tuple(sorted(set(old.joints) | set(e.joints)))
+            current[k] = Effect(e.id, pars, joints)
+        return replace(self, effects=tuple(current))
+
     def with_masses(self, masses: dict) -> "RobotDescription":
         """Change masses keeping each body's centre of mass and inertia about it."""
         return self.with_params({f"m_{k}": v for k, v in masses.items()})

@@ -52,13 +52,6 @@ def pseudo_inertia(p) -> np.ndarray:
     return J
 
 
-def consistency_margin(p) -> float:
-    """Smallest eigenvalue of the pseudo-inertia (>= 0 exactly for a realisable body), in
-    units of its largest: comparable across bodies and parameter sets."""
-    ev = np.linalg.eigvalsh(pseudo_inertia(p))
-    return float(ev[0] / max(abs(ev[-1]), 1e-300))
-
-
 @dataclass(frozen=True)
 class BodyInertia:
     """Inertial parameters of one body kind: mass (kg), centre of mass (m) and inertia about
