@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from deltabench.benchmarks import interrupt
 from deltabench.engines.model.files import atomic_write_json
 
 TASK_FORMAT = "deltabench.campaign_task/1"
@@ -92,6 +93,7 @@ def run_task_safe(task: dict) -> dict:
     try:
         return run_task(task)
     except Exception as exc:  # noqa: BLE001 - one task's failure is that task's result
+        interrupt.reraise_if_requested(exc)
         return {"task": task, "key": task_key(task), "error": f"{type(exc).__name__}: {exc}"}
 
 

@@ -713,30 +713,29 @@ def _save_traceback(verb: str) -> Path:
 
 
 def main(argv=None) -> int:
+    from deltabench.benchmarks import interrupt
+
     os.environ.setdefault("MPLBACKEND", "Agg")
     args = build_parser().parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        print(f"deltabench {args.verb}: interrupted; files already written are kept", file=sys.stderr)
-        return 130
-    except SystemError as exc:  # Ctrl-C inside a compiled kernel reaches Python as a SystemError
-        if isinstance(exc.__context__, KeyboardInterrupt) or isinstance(exc.__cause__, KeyboardInterrupt) \
-                or "KeyboardInterrupt" in str(exc):
-            print(f"deltabench {args.verb}: interrupted; files already written are kept", file=sys.stderr)
+    stopped = f"deltabench {args.verb}: interrupted; files already written are kept"
+    with interrupt.handling():
+        try:
+            return int(args.func(args) or 0)
+        except KeyboardInterrupt:
+            print(stopped, file=sys.stderr)
             return 130
-        path = _save_traceback(args.verb)
-        print(f"deltabench {args.verb}: unexpected error: SystemError: {exc} (full traceback in {path})", file=sys.stderr)
-        return 1
-    except OSError as exc:  # a full disk, an unwritable file: the path and the reason
-        where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
-        print(f"deltabench {args.verb}: cannot write or read{where}: {exc.strerror or exc}", file=sys.stderr)
-        return 1
-    except Exception as exc:  # noqa: BLE001 - no traceback reaches a user
-        path = _save_traceback(args.verb)
-        print(f"deltabench {args.verb}: unexpected error: {type(exc).__name__}: {exc} (full traceback in {path}; "
-              "please report it)", file=sys.stderr)
-        return 1
+        except Exception as exc:  # noqa: BLE001 - no traceback reaches a user
+            if interrupt.requested():  # e.g. the SystemError of a Ctrl-C inside a compiled kernel
+                print(stopped, file=sys.stderr)
+                return 130
+            if isinstance(exc, OSError):  # a full disk, an unwritable file: the path and the reason
+                where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+                print(f"deltabench {args.verb}: cannot write or read{where}: {exc.strerror or exc}", file=sys.stderr)
+                return 1
+            path = _save_traceback(args.verb)
+            print(f"deltabench {args.verb}: unexpected error: {type(exc).__name__}: {exc} (full traceback in {path}; "
+                  "please report it)", file=sys.stderr)
+            return 1
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ from deltabench.engines.registry import create
 from deltabench.reports import plots
 from deltabench.reports.report import Section, Table, write_report
 
+from . import interrupt
 from .harness import compare
 from .progress import Progress
 
@@ -102,6 +103,7 @@ def _run_all(scenario, ctx, label):
             with ctx["progress"].task(f"{label}: {name}") as cb:
                 trajs.append(ctx["engine"][name].run(scenario, progress=cb))
         except Exception as exc:  # one engine failing keeps the others' results
+            interrupt.reraise_if_requested(exc)
             ctx.setdefault("engine_failures", []).append(f"{label} on {name}: {type(exc).__name__}: {exc}")
             ctx["progress"].note(f"{label} on {name} FAILED: {exc}")
     if not trajs:
@@ -523,6 +525,7 @@ def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINE
                 ctx["engine"][n].run(paper_scenario(0.01))
                 ctx["engine"][n].run(paper_pd_scenario(0.01))
             except Exception as exc:  # noqa: BLE001 - an engine that cannot run is left out, said
+                interrupt.reraise_if_requested(exc)
                 ctx.setdefault("engine_failures", []).append(f"warm-up on {n}: {type(exc).__name__}: {exc}")
                 prog.note(f"engine {n} left out: its first run failed: {exc}")
                 del ctx["engine"][n]
@@ -575,12 +578,12 @@ def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINE
         prog.note(f"stage {key}")
         try:
             sec, res = fn()
-        except KeyboardInterrupt:
-            interrupted = key
-            paths = report(stages[:k])
-            prog.note(f"interrupted in stage {key}: the {k} finished stages are in {paths['index']}")
-            return 130
-        except Exception as exc:  # a failed stage keeps the others' results
+        except (KeyboardInterrupt, Exception) as exc:  # a failed stage keeps the others' results
+            if isinstance(exc, KeyboardInterrupt) or interrupt.requested():
+                interrupted = key
+                paths = report(stages[:k])
+                prog.note(f"interrupted in stage {key}: the {k} finished stages are in {paths['index']}")
+                return 130
             failed.append(key)
             sec = Section(key, [f"{type(exc).__name__}: {exc}", traceback.format_exc(limit=3)],
                           status="failed")
@@ -611,6 +614,7 @@ def run_compare(out, engines, scenarios, duration=None) -> int:
                 f"Errors against {engines[0]}; determinate quantities only (motor-revolute moments "
                 "normal to the axis are indeterminate and not compared)."])
         except Exception as exc:
+            interrupt.reraise_if_requested(exc)
             sec, res = Section(name, [f"{type(exc).__name__}: {exc}"], status="failed"), {"error": str(exc)}
         sections.append(sec)
         results[name] = res

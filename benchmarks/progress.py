@@ -9,6 +9,8 @@ from contextlib import contextmanager
 from rich.console import Console
 from rich.progress import BarColumn, Progress as _RichProgress, TextColumn, TimeElapsedColumn
 
+from deltabench.benchmarks import interrupt
+
 
 class Progress:
     def __init__(self, console: Console | None = None):
@@ -19,18 +21,25 @@ class Progress:
 
     @contextmanager
     def task(self, label: str):
-        """Yields a callback taking the fraction done; prints the wall time at the end."""
+        """Yields a callback taking the fraction done; prints the wall time at the end. Each
+        call is also where a pending Ctrl-C ends the operation (see ``interrupt``)."""
         t0 = time.perf_counter()
         if self.console.is_terminal:
             with _RichProgress(TextColumn("{task.description}"), BarColumn(),
                                TextColumn("{task.percentage:>5.1f}%"), TimeElapsedColumn(),
                                console=self.console, transient=True) as bar:
                 tid = bar.add_task(label, total=1.0)
-                yield lambda f: bar.update(tid, completed=f)
+
+                def tick(f):
+                    interrupt.check()
+                    bar.update(tid, completed=f)
+
+                yield tick
         else:
             last = [-1]
 
             def cb(f):
+                interrupt.check()
                 step = int(f * 10)
                 if step > last[0]:
                     last[0] = step

@@ -4,6 +4,7 @@ expected. The files are made here from one short virtual experiment."""
 
 import copy
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -182,8 +183,11 @@ def test_full_disk_is_one_line_naming_the_path(good, capsys, tmp_path, monkeypat
     assert code == 1 and "No space left on device" in err and str(tmp_path / "x") in err
 
 
-def test_ctrl_c_ends_a_verb_with_130_and_one_line(tmp_path):
-    """SIGINT while the run is in progress (the first progress line seen): exit 130, one line."""
+@pytest.mark.parametrize("delay", [0.0, 0.1, 0.2])
+def test_ctrl_c_ends_a_verb_with_130_and_one_line(tmp_path, delay):
+    """SIGINT while the run is in progress (after the first progress line, and a little later,
+    where it lands inside a compiled kernel's glue and Python turns it into a SystemError or
+    loses it: 3 of 20 did before interrupt.py): exit 130, one line."""
     p = subprocess.Popen([sys.executable, "-m", "deltabench", "simulate", "--scenario", "paper", "--engine", "reference",
                           "--duration", "3", "--rate", "4000", "--out", str(tmp_path)], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
@@ -191,12 +195,29 @@ def test_ctrl_c_ends_a_verb_with_130_and_one_line(tmp_path):
     t0 = time.perf_counter()
     while "%" not in seen and time.perf_counter() - t0 < 120:
         seen += p.stderr.readline()
+    time.sleep(delay)
     p.send_signal(signal.SIGINT)
     out, err = p.communicate(timeout=60)
     COUNT["probes"] += 1
     assert "%" in seen, "the run never reported progress"
     assert p.returncode == 130, (seen + err)[-2000:]
-    assert "Traceback" not in err and "interrupted" in err
+    assert "Traceback" not in err and "interrupted" in err and "unexpected" not in err
+
+
+def test_a_swallowed_ctrl_c_still_ends_the_operation_at_its_next_progress_tick():
+    from deltabench.benchmarks import interrupt
+    from deltabench.benchmarks.progress import Progress
+
+    with interrupt.handling():
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+        except KeyboardInterrupt:
+            pass  # what the C glue around a compiled kernel can do to it
+        with pytest.raises(KeyboardInterrupt):
+            with Progress().task("x") as tick:
+                tick(0.5)
+    assert not interrupt.requested() and signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
 def test_zz_counts(capsys):

@@ -1,0 +1,57 @@
+"""Ctrl-C that always ends a verb.
+
+Python's default SIGINT handler raises KeyboardInterrupt in whichever bytecode runs next. Under
+the compiled (numba) kernels that can be inside the glue that boxes a kernel's result, where it
+surfaces as a SystemError ("returned a result with an exception set"), or is cleared and lost:
+one in ten interrupts of `deltabench simulate --engine reference` were, measured. So the handler
+also records the request, and: every progress tick raises KeyboardInterrupt once one is pending
+(a lost interrupt still ends the run at the next tick), the except-blocks that keep a failed
+stage, engine or task going re-raise it instead of recording a failure, and main() reports any
+error that follows a request as the interruption it is.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from contextlib import contextmanager
+
+_requested = threading.Event()
+
+
+def _handler(signum, frame):
+    _requested.set()
+    raise KeyboardInterrupt
+
+
+@contextmanager
+def handling():
+    """Install the handler for the duration of a verb (main thread only; restored after, so
+    a caller that embeds main() keeps its own)."""
+    _requested.clear()
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, _handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        _requested.clear()
+
+
+def requested() -> bool:
+    return _requested.is_set()
+
+
+def check() -> None:
+    """Raise KeyboardInterrupt if Ctrl-C was pressed and its exception did not get through."""
+    if _requested.is_set():
+        raise KeyboardInterrupt
+
+
+def reraise_if_requested(exc: BaseException) -> None:
+    """In an except-block that would record ``exc`` as a failure: an exception raised because
+    of Ctrl-C is the interruption, not a failure."""
+    if _requested.is_set():
+        raise KeyboardInterrupt from exc
