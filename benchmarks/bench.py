@@ -109,7 +109,8 @@ def _output_error_engines(quick, prog):
     meas = experiment(window, 0).run()[0]
     meas.path = f"table3_{window:g}s"
     out = {"data_s": window, "engines": {}}
-    before = {"start": "prior", "jacobian_reuse": 0.0, "reuse_replays": False, "reweight_always": True}
+    before = {"start": "prior", "jacobian_reuse": 0.0, "reuse_replays": False, "reweight_always": True,
+              "step_tol_sigma": 0.0}
     for name in ("exudyn", "pybullet"):
         try:
             create(name, init)

@@ -346,7 +346,17 @@ class IDIM:
                 "zero phase); residuals decimated to that rate."]
 
     # -- base parameters ----------------------------------------------------------------------
-    def _fit_base(self, eng, preps, progress) -> Estimate:
+    def start(self, measurements) -> tuple[np.ndarray, np.ndarray]:
+        """Values and std (NaN where not identified) of the fit, without its consistent model,
+        derived parameters or failure checks: a warm start for output error (the consistent
+        model's convex program is most of a base-parameter fit's time)."""
+        if self.params is not None:
+            est = self.fit(measurements)
+            return est.values, np.array([np.nan if v is None else v for v in est.std], float)
+        sol = self._solve_base(self._engine(), self.prepare(measurements), None)
+        return sol["beta"], np.array([np.nan if v is None else v for v in sol["ana"]["std"]], float)
+
+    def _solve_base(self, eng, preps, progress) -> dict:
         bm = BaseParameterModel(self.description, self.prior, self.derive)
         geo, g = self.description.geometry, self.description.gravity_vector()
         analytic = isinstance(eng, Regressor)
@@ -373,6 +383,12 @@ class IDIM:
         Aw = (A * weights[None, :, None]).reshape(-1, bm.count)
         ana = analyse(Aw, (res * weights[None, :]).reshape(-1), bm.names, beta, len(y))
         ana["noise_per_motor_Nm"] = (1.0 / weights).tolist()
+        return dict(bm=bm, beta=beta, ana=ana, base=base, y=y, res=res, tau_fit=tau_fit, analytic=analytic)
+
+    def _fit_base(self, eng, preps, progress) -> Estimate:
+        sol = self._solve_base(eng, preps, progress)
+        bm, beta, ana, base, y, res, tau_fit = (sol[k] for k in ("bm", "beta", "ana", "base", "y", "res", "tau_fit"))
+        analytic = sol["analytic"]
         fin = bm.finish(beta, np.asarray(ana["cov"]), ana)
         first = len(preps[0].idx)
         rms = lambda r: float(np.sqrt(np.mean(r ** 2)))  # noqa: E731

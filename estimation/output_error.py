@@ -49,6 +49,11 @@ MASS_FLOOR = 1e-3  # a fitted mass stops at this fraction of its initial value (
 # linear in the parameters over such a move (the Jacobian changes by ~1e-3 of itself), so
 # the optimum moves by ~1e-3 of its own sigma, while each reuse saves K + 1 replays.
 JAC_REUSE = 0.02
+# Stop when the Gauss-Newton step left is below this many standard deviations in every
+# parameter: the estimate then moves by less than its noise would in one tenth of a repeat
+# (1 % of its variance), and the Jacobian (the dearest part: one replay per parameter) that
+# ftol alone would ask for next is saved.
+GN_STEP_TOL_SIGMA = 0.1
 REWEIGHT_CHANGE = 0.25  # refit when a channel's noise estimate moved by more than this (log ratio)
 
 
@@ -169,11 +174,13 @@ class OutputError:
                  jacobian: str = "auto", outputs=("q", "tau"), tol: float = PAPER_TOL, max_nfev: int = 40,
                  reweight: bool = True, richardson: bool = True, engine_settings=None,
                  prior: PriorUncertainty | None = None, derive=DEFAULT_DERIVED, start: str = "idim",
-                 jacobian_reuse: float = None, reuse_replays: bool = True, reweight_always: bool = False):
-        """``start``, ``jacobian_reuse`` (default JAC_REUSE), ``reuse_replays`` and
-        ``reweight_always`` choose the speed measures; start="prior", jacobian_reuse=0,
-        reuse_replays=False, reweight_always=True is the algorithm before them (the
-        benchmark runs both)."""
+                 jacobian_reuse: float = None, reuse_replays: bool = True, reweight_always: bool = False,
+                 step_tol_sigma: float = GN_STEP_TOL_SIGMA):
+        """``start``, ``jacobian_reuse`` (default JAC_REUSE), ``reuse_replays``,
+        ``reweight_always`` and ``step_tol_sigma`` (the Gauss-Newton stop; 0: ftol/xtol/gtol
+        alone) choose the speed measures; start="prior", jacobian_reuse=0, reuse_replays=False,
+        reweight_always=True, step_tol_sigma=0 is the algorithm before them (the benchmark
+        runs both)."""
         if jacobian not in ("auto", "fastpath", "fd"):
             raise ValueError(f"jacobian must be 'auto', 'fastpath' or 'fd', got {jacobian!r}")
         bad = set(outputs) - {"q", "tau"}
@@ -192,6 +199,9 @@ class OutputError:
         self.prior, self.derive, self.start = prior or PriorUncertainty(), tuple(derive), start
         self.jacobian_reuse = JAC_REUSE if jacobian_reuse is None else float(jacobian_reuse)
         self.reuse_replays, self.reweight_always = bool(reuse_replays), bool(reweight_always)
+        if not step_tol_sigma >= 0:
+            raise ValueError(f"step_tol_sigma must be >= 0, got {step_tol_sigma!r}")
+        self.step_tol_sigma = float(step_tol_sigma)
 
     def fit(self, measurements, progress=None) -> Estimate:
         t_start = time.perf_counter()
@@ -214,9 +224,11 @@ class OutputError:
         p0 = par.x0.copy()
         x_start = p0.copy()
         start_note = "the prior"
+        start_std = None
         if self.start == "idim":
             try:  # the fast IDIM estimate of the same parameters (fast path) as the starting point
-                x_start = IDIM(self.params, description=desc, prior=self.prior, derive=self.derive).fit(meas).values
+                x_start, start_std = IDIM(self.params, description=desc, prior=self.prior,
+                                          derive=self.derive).start(meas)
                 start_note = "the IDIM estimate (fast path)"
             except (EstimationError, ValueError, KinematicsError) as exc:
                 start_note = f"the prior (IDIM could not start it: {str(exc)[:120]})"
@@ -264,9 +276,11 @@ class OutputError:
 
         def jac(x, sig):
             held = state.get("J")
-            if held is not None and held[2] is sig and np.max(np.abs(x - held[0])) < self.jacobian_reuse:
-                state["jac_reused"] = state.get("jac_reused", 0) + 1
-                return held[1]
+            if held is not None and held[2] is sig and self.jacobian_reuse > 0:
+                if np.max(np.abs(x - held[0])) < self.jacobian_reuse:
+                    state["jac_reused"] = state.get("jac_reused", 0) + 1
+                    state["J_at"] = x.copy()
+                    return held[1]
             p = x * scale
             steps = FD_STEP * scale
             points = [p] + [p + steps[k] * np.eye(len(p))[k] for k in range(len(p))]
@@ -286,16 +300,51 @@ class OutputError:
             cost = last[1] if last is not None and np.array_equal(last[0], x) else None
             history.append({"iteration": len(history), "values": p.tolist(), "cost": cost})
             state["J"] = (x.copy(), J, sig)
+            state["J_at"] = x.copy()
             state["jacobians"] = state.get("jacobians", 0) + 1
             return J
 
         x = np.clip(x_start, lo, hi) / scale
+        # the trust region in units of the warm start's own std: its first radius then spans
+        # the distance to the optimum, instead of growing to it by doublings (one Jacobian each)
+        ls_scale = 1.0
+        if start_std is not None and np.all(np.isfinite(start_std)) and np.all(start_std > 0):
+            ls_scale = start_std / scale
         sol, message, converged = None, "", True
         Jw_final = None
+
+        def small_step(intermediate_result):
+            """least_squares' per-iteration callback (the Jacobian at the new point is already
+            computed): StopIteration once the Gauss-Newton step left is statistically nothing."""
+            held = state.get("J")
+            if self.step_tol_sigma == 0 or held is None or not np.array_equal(state["J_at"], intermediate_result.x):
+                return
+            u, sv, vt = np.linalg.svd(held[1], full_matrices=False)
+            keep = sv > sv[0] * 1e-12
+            step = -(vt[keep].T @ ((u[:, keep].T @ intermediate_result.fun) / sv[keep]))
+            std = np.sqrt(np.sum((vt[keep] / sv[keep, None]) ** 2, axis=0))
+            if np.all(np.abs(step) < self.step_tol_sigma * std):
+                raise StopIteration
 
         def noise_at(xs):
             out = outputs(xs * scale, eng, replays)
             return [np.maximum(np.sqrt(np.mean(((o - r.y)[:, cols]) ** 2, axis=0)), 1e-12) for o, r in zip(out, replays)]
+
+        prior_out = None
+        if isinstance(eng, ParameterSetSimulator) and half is None and self.reuse_replays \
+                and not np.array_equal(x * scale, p0):
+            # the start's replay (its residual sets the first weights) and the prior's (the
+            # "before" of the report) in one parallel call
+            try:
+                sets = [par.parameter_set(pk) for pk in (x * scale, p0)]
+                runs = []
+                for rp in replays:
+                    _, q, tau = eng.simulate_drive_batch(rp.scenario, sets)
+                    runs.append(np.concatenate([q[:, rp.idx], tau[:, rp.idx]], axis=2))
+                cache[(id(eng), (x * scale).tobytes())] = [run[0] for run in runs]
+                prior_out = [run[1] for run in runs]
+            except (EngineError, KinematicsError, ConsistencyError, ValueError):
+                pass  # each replayed alone below, where a failure is reported
 
         try:
             if self.reweight and start_note.startswith("the IDIM") and not self.reweight_always:
@@ -305,10 +354,12 @@ class OutputError:
                 sig = sigma
                 sol = optimize.least_squares(resid, x, jac=jac, bounds=(lo / scale, hi / scale), args=(sig,),
                                              method="trf", ftol=self.tol, xtol=self.tol, gtol=self.tol,
-                                             max_nfev=self.max_nfev)
+                                             max_nfev=self.max_nfev, x_scale=ls_scale, callback=small_step)
                 x = sol.x
                 Jw_final = sol.jac
-                if not sol.success or sol.status == 0:
+                state["termination"] = "Gauss-Newton step below {:g} sigma".format(self.step_tol_sigma) \
+                    if sol.status == -2 else sol.message
+                if sol.status == 0 or (not sol.success and sol.status != -2):
                     converged, message = False, f"least_squares stopped: {sol.message}"
                     break
                 if not self.reweight:
@@ -330,7 +381,7 @@ class OutputError:
         # final residuals and Jacobian (weighted, unscaled parameters) for the uncertainty
         try:
             out = outputs(p, eng, replays)
-            out0 = outputs(p0, eng, replays)
+            out0 = prior_out if prior_out is not None else outputs(p0, eng, replays)
         except (EngineError, KinematicsError, ConsistencyError, ValueError) as exc:
             out = out0 = None
             message += f"; final replay failed: {exc}"
@@ -360,6 +411,7 @@ class OutputError:
                    "angle_rms_final_rad": float(np.sqrt(np.mean(q_res**2))),
                    "weighted_cost_final": float(0.5 * r @ r), "nfev": state["nfev"],
                    "jacobians": state.get("jacobians", 0), "jacobians_reused": state.get("jac_reused", 0),
+                   "termination": state.get("termination"),
                    "failed_trial_points": state["failed_trials"]}
             step = max(1, replays[0].n // 2000)
             rp = replays[0]
@@ -411,7 +463,8 @@ class OutputError:
                    "order under a held torque)."] if extrapolated else []),
                 f"Jacobian: {'forward differences on ' + jac_eng.name if mode == 'fd' else 'fast path (same physics) at the same parameters'}."],
             settings={"jacobian": mode, "richardson": extrapolated, "outputs": list(self.outputs), "tol": self.tol,
-                      "max_nfev": self.max_nfev, "reweight": self.reweight, "hac_window_s": HAC_WINDOW_S,
+                      "max_nfev": self.max_nfev, "reweight": self.reweight, "step_tol_sigma": self.step_tol_sigma,
+                      "hac_window_s": HAC_WINDOW_S,
                       "parameters": "base parameters" if bm is not None else list(par.names), "start": self.start})
         est.series = series
         if out is not None:

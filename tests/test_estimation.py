@@ -170,8 +170,9 @@ def test_bad_input_and_non_convergence(tmp_path):
         OutputError(MASSES, description=PAPER).fit([m])
     with pytest.raises(KeyError, match="m_wheel"):
         IDIM(["m_wheel"], description=PAPER)
-    # a fit stopped early says so and still returns what it reached
-    est, failure = estimate([data(2.0)], method="output_error", params=MASSES, description=PAPER, max_nfev=2)
+    # a fit stopped early says so and still returns what it reached (one evaluation: from the
+    # IDIM start two can already meet the Gauss-Newton step test)
+    est, failure = estimate([data(2.0)], method="output_error", params=MASSES, description=PAPER, max_nfev=1)
     assert failure is not None and "did not converge" in str(failure)
     rec = est.to_json()
     assert rec["converged"] is False and rec["parameters"]["m_arm"]["value"] != 3.0

@@ -184,6 +184,22 @@ def test_output_error_base_parameters_of_a_mismatched_robot(reference_fits):
     assert all(b.physically_consistent() for b in reference_fits["output_error"].model().bodies.values())
 
 
+def test_output_error_stops_within_its_step_tolerance_of_the_converged_fit(reference_data, reference_fits):
+    """The Gauss-Newton stop (GN_STEP_TOL_SIGMA) saves Jacobians, not accuracy: against the
+    same fit driven to ftol = xtol = 1e-12 with a 1000x tighter step test, every base
+    parameter is within that tolerance of its std (measured: 0.015 and 0.021 sigma on two
+    8 s files), in fewer Jacobians."""
+    from deltabench.estimation import output_error
+
+    fast = reference_fits["output_error"]
+    tol = output_error.GN_STEP_TOL_SIGMA
+    tight = OutputError(description=CAD, tol=1e-12, step_tol_sigma=tol / 1000).fit([reference_data[0]])
+    std = np.array(tight.std, float)
+    assert np.max(np.abs(fast.values - tight.values) / std) < tol
+    assert fast.fit["termination"].startswith("Gauss-Newton step") and fast.converged
+    assert fast.fit["jacobians"] < tight.fit["jacobians"]
+
+
 def test_four_masses_with_the_cad_held_no_longer_hide_the_assumption(reference_data):
     """The paper's question asked of this robot (four masses, the CAD's centres of mass and
     inertias held): the data-only std is far too small to cover the truth; the reported std
