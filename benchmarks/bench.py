@@ -11,7 +11,7 @@ from pathlib import Path
 
 from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.model.scenario import paper_pd_scenario, paper_scenario
-from deltabench.engines.registry import create
+from deltabench.engines.registry import available, create, estimation_settings, exact_engine, trait
 from deltabench.reports.plots import save, plt
 from deltabench.reports.report import Section, Table, write_report
 
@@ -27,7 +27,8 @@ BUDGETS = {  # name -> (budget there, unit, what the bench measures it with, or 
     "IDIM, base parameters, 8 s of data": (1.0, "s", "idim_base_8s"),
     "output error, base parameters, 8 s of data": (15.0, "s", "output_error_base_8s"),
 }
-RATIO_TARGETS = {"pybullet": 50.0, "exudyn": 150.0}  # fast path at least this much faster
+# the budgets' machine yardstick: its 3 s paper path (kinematic), as the issues state them
+YARDSTICK_ENGINE = "pybullet"
 
 
 def _engines(quick, prog):
@@ -36,7 +37,7 @@ def _engines(quick, prog):
     dur = 0.5 if quick else 3.0
     rows, res = [], {}
     desc = RobotDescription.default()
-    for name in ("fastpath", "exudyn", "pybullet", "reference"):
+    for name in available():
         try:
             t0 = time.perf_counter()
             eng = create(name, desc)
@@ -58,11 +59,12 @@ def _engines(quick, prog):
         rows.append([name, dur, rec["build_s"], rec["first_run_s"], rec["paper"], dur / rec["paper"], rec["paper_pd"],
                      dur / rec["paper_pd"]])
     ratios = {}
-    fp = res.get("fastpath")
-    for other, target in RATIO_TARGETS.items():
-        if fp and other in res:
-            ratios[other] = {"paper": res[other]["paper"] / fp["paper"], "paper_pd": res[other]["paper_pd"] / fp["paper_pd"],
-                             "target": target}
+    fp = res.get(exact_engine())
+    for other in res:
+        target = trait(other, "speed_ratio_target")
+        if fp and target is not None:
+            ratios[other] = {"paper": res[other]["paper"] / fp["paper"],
+                             "paper_pd": res[other]["paper_pd"] / fp["paper_pd"], "target": target}
     res["ratios"] = ratios
     if "reference" in res:
         res["reference_s_per_s"] = {k: res["reference"][k] / dur for k in ("paper", "paper_pd")}
@@ -72,14 +74,14 @@ def _engines(quick, prog):
 def _base_estimation(quick, prog):
     """Base-parameter IDIM and output error on the fast path, 8 s of 1 kHz data of a robot
     whose CAD is off (the first fit of a process timed apart: compilation)."""
-    from deltabench.engines.model.scenario import FourierMotion
+    from deltabench.estimation.excitation import random_motion
     from deltabench.estimation.idim import IDIM
     from deltabench.estimation.output_error import OutputError
     from deltabench.estimation.virtual import VirtualExperiment, mismatched_truth
 
     dur = 2.0 if quick else 8.0
     cad = RobotDescription.default()
-    meas, _ = VirtualExperiment(mismatched_truth(cad), motion=FourierMotion.random(500, amplitude=0.15, harmonics=4),
+    meas, _ = VirtualExperiment(mismatched_truth(cad), motion=random_motion(500),
                                 duration=dur).run()
     meas.path = f"mismatch_{dur:g}s"
     out = {"data_s": dur}
@@ -111,8 +113,10 @@ def _output_error_engines(quick, prog):
     out = {"data_s": window, "engines": {}}
     before = {"start": "prior", "jacobian_reuse": 0.0, "reuse_replays": False, "reweight_always": True,
               "step_tol_sigma": 0.0}
-    for name in ("exudyn", "pybullet"):
+    for name in available():
         try:
+            if trait(name, "sampled_drive_order") != 1:
+                continue  # the first-order engines, whose replays are extrapolated
             create(name, init)
         except ImportError as exc:
             out["engines"][name] = {"skipped": str(exc)}
@@ -121,8 +125,9 @@ def _output_error_engines(quick, prog):
         for label, opts in (("before", before), ("after", {})):
             with prog.task(f"output error on {name}, {label}") as cb:
                 t0 = time.perf_counter()
-                est = OutputError(MASSES, engine=name, description=init, engine_settings={"step": 1e-3},
-                                  **opts).fit([meas], progress=cb)
+                est = OutputError(MASSES, engine=name, description=init,
+                                  engine_settings=estimation_settings(name, "output_error"), **opts).fit(
+                                      [meas], progress=cb)
                 rec[label] = {"wall_s": time.perf_counter() - t0, "evaluations": est.fit.get("nfev"),
                               "values": est.values.tolist(), "std": est.std}
         rec["speedup"] = rec["before"]["wall_s"] / rec["after"]["wall_s"]
@@ -135,7 +140,7 @@ def _output_error_engines(quick, prog):
 def budgets(eres: dict, base: dict, full: bool = True) -> dict:
     """Each budget at the reference machine, scaled by this machine's pybullet time (the 3 s
     paper path: full runs only), with what this run measured where the bench measures it."""
-    pb = eres.get("pybullet", {}).get("paper") if full else None
+    pb = eres.get(YARDSTICK_ENGINE, {}).get("paper") if full else None
     scale = None if pb is None else pb / REFERENCE_PYBULLET_S
     measured = {"reference_s_per_s": max(eres.get("reference_s_per_s", {}).values(), default=None),
                 "idim_base_8s": base.get("idim_base_8s"), "output_error_base_8s": base.get("output_error_base_8s")}
@@ -148,7 +153,7 @@ def budgets(eres: dict, base: dict, full: bool = True) -> dict:
     return {"pybullet_paper_s": pb, "reference_pybullet_s": REFERENCE_PYBULLET_S, "scale": scale, "rows": rows}
 
 
-def _scaling(quick, prog):
+def scaling(quick, prog):
     from deltabench.estimation.idim import IDIM
     from deltabench.estimation.output_error import OutputError
     from deltabench.estimation.diagnosis import Diagnosis
@@ -162,9 +167,9 @@ def _scaling(quick, prog):
     for L, m in meas.items():
         m.path = f"{L:g}s"
         rec = {}
-        for label, fn in (("idim", lambda: IDIM(MASSES, description=init).fit([m])),
-                          ("output_error", lambda: OutputError(MASSES, description=init).fit([m])),
-                          ("diagnosis", lambda: Diagnosis(description=init).fit([m]))):
+        for label, fn in (("idim", lambda m=m: IDIM(MASSES, description=init).fit([m])),
+                          ("output_error", lambda m=m: OutputError(MASSES, description=init).fit([m])),
+                          ("diagnosis", lambda m=m: Diagnosis(description=init).fit([m]))):
             with prog.task(f"{label}, {L:g} s") as cb:
                 t0 = time.perf_counter()
                 fn()
@@ -175,7 +180,8 @@ def _scaling(quick, prog):
     from deltabench.engines.model.effects import Effect
 
     fr = init.with_effects(Effect("viscous_friction"), Effect("coulomb_friction"), Effect("rotor_inertia"))
-    sets = {4: MASSES, 7: MASSES + ["b1", "b2", "b3"], 13: MASSES + ["b1", "b2", "b3", "fc1", "fc2", "fc3", "J1", "J2", "J3"]}
+    sets = {4: MASSES, 7: MASSES + ["b1", "b2", "b3"],
+            13: MASSES + ["b1", "b2", "b3", "fc1", "fc2", "fc3", "J1", "J2", "J3"]}
     for k, names in sets.items():
         rec = {}
         for label, cls in (("idim", IDIM), ("output_error", OutputError)):
@@ -194,7 +200,7 @@ def _scaling(quick, prog):
     return out
 
 
-def _workers(quick, out_dir, prog):
+def workers(quick, out_dir, prog):
     """A campaign of diagnosis tasks (~1 s each) against the pool's workers; the pool is
     started and warmed (imports, compiled kernels) before the clock starts."""
     from . import campaign
@@ -258,7 +264,8 @@ def baselines_figure(base, out):
     ax.set_xscale("log")
     ax.set_xlim(right=max(r["wall_s"] for r in rows) * 20)
     ax.invert_yaxis()
-    ax.set(xlabel="wall s (log)", title=f"output error vs baselines: {base['window_s']:g} s of data on {base['engine']}")
+    ax.set(xlabel="wall s (log)",
+           title=f"output error vs baselines: {base['window_s']:g} s of data on {base['engine']}")
     ax.grid(alpha=0.3, axis="x")
     return save(fig, out, "baselines.png")
 
@@ -313,10 +320,10 @@ def run_bench(out, quick: bool = False) -> int:
     erows, eres = _engines(quick, prog)
     base = _base_estimation(quick, prog)
     oe = _output_error_engines(quick, prog)
-    sc = _scaling(quick, prog)
-    wk = _workers(quick, out, prog)
+    sc = scaling(quick, prog)
+    wk = workers(quick, out, prog)
     with prog.task("baselines (fast path, 1 s window)") as cb:
-        base_lines = baselines("fastpath", 1.0, 150 if quick else 300)
+        base_lines = baselines(exact_engine(), 1.0, 150 if quick else 300)
         cb(1.0)
     bud = budgets(eres, base, full=not quick)
     ratio_rows = [[o, r["paper"], r["paper_pd"], r["target"], "met" if r["paper"] >= r["target"] else "MISSED"]
@@ -341,8 +348,8 @@ def run_bench(out, quick: bool = False) -> int:
             "First run: a fresh engine's first two 10 ms runs (compiled kernels, caches), timed apart from the "
             "steady-state runs."], [Table(
             ["engine", "simulated s", "build s", "first run s", "kinematic wall s", "RTF", "PD wall s", "RTF"], erows),
-            Table(["engine", "fast path faster on the paper path (x)", "on the PD path (x)", "target (x)", ""], ratio_rows,
-                  "the fast path with all outputs (poses, reactions, energy, base wrench)")]),
+            Table(["engine", "fast path faster on the paper path (x)", "on the PD path (x)", "target (x)", ""],
+                  ratio_rows, "the fast path with all outputs (poses, reactions, energy, base wrench)")]),
         Section("Estimation in base parameters (fast path)", [],
                 [Table(["quantity", "value"], [[k, v] for k, v in base.items()])]),
         Section("Output error on Exudyn and pybullet: before and after", [
@@ -356,9 +363,9 @@ def run_bench(out, quick: bool = False) -> int:
         Section("Baselines", ["The same output-error problem solved the ways a user would otherwise "
                               "write it."], [baselines_table(base_lines)], [baselines_figure(base_lines, out)]),
     ]
-    write_report(out, "deltabench bench", sections, {"engines": eres, "base_estimation": base, "output_error_engines": oe,
-                                                      "budgets": bud, "scaling": sc, "workers": wk,
-                                                      "baselines": base_lines, "quick": quick})
+    write_report(out, "deltabench bench", sections,
+                 {"engines": eres, "base_estimation": base, "output_error_engines": oe, "budgets": bud,
+                  "scaling": sc, "workers": wk, "baselines": base_lines, "quick": quick})
     prog.note(f"pybullet 3 s paper path {bud['pybullet_paper_s']} s -> budgets x {bud['scale']}")
     for o, r in eres.get("ratios", {}).items():
         prog.note(f"fast path {r['paper']:.0f}x faster than {o} on the paper path (target {r['target']:.0f}x)")

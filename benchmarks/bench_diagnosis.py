@@ -44,8 +44,8 @@ def main(argv=None):
             meas, _ = hidden_effect_experiment([eff], engine="reference", duration=a.sweep_s, seed=5).run()
             meas.path = f"reference_{a.sweep_s:g}s_{eff}.csv"
             r = Diagnosis(description=nominal).fit([meas])
-            rec = {"found": [(e["id"], e["joints"], e["parameters"]) for e in r["effects"]], "true": HIDDEN_EFFECTS[eff],
-                   "gap": r["gap"], "wall_s": time.perf_counter() - t0}
+            rec = {"found": [(e["id"], e["joints"], e["parameters"]) for e in r["effects"]],
+                   "true": HIDDEN_EFFECTS[eff], "gap": r["gap"], "wall_s": time.perf_counter() - t0}
             res["sweep"][eff] = rec
             print(eff, json.dumps(rec["found"]), f"gap {r['gap']['before']:.4g} -> {r['gap']['after']:.4g} "
                   f"(floor {r['gap']['noise_floor']:.4g})", flush=True)

@@ -14,23 +14,22 @@ from pathlib import Path
 from deltabench.engines.model import scenario as S
 from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.model.files import atomic_write_json, atomic_write_text
-from deltabench.engines.registry import create
+from deltabench.engines.registry import available, create, exact_engine, is_exact, trait
 from deltabench.reports.report import provenance
 
-TARGETS = {("exudyn", "paper"): 1.5, ("pybullet", "paper"): 1.0}  # issue #4, seconds for 3 s
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="reports/bench-engines")
-    ap.add_argument("--engines", default="fastpath,exudyn,pybullet,reference")
+    ap.add_argument("--engines", default=",".join(available()))
     ap.add_argument("--duration", type=float, default=3.0)
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore", DeprecationWarning)
     desc = RobotDescription.default()
     from deltabench.benchmarks.harness import compare
 
-    exact = create("fastpath", desc)
+    exact = create(exact_engine(), desc)
     refs = {sc.name: exact.run(sc) for sc in (S.paper_scenario(args.duration), S.paper_pd_scenario(args.duration))}
     rows = []
     for name in args.engines.split(","):
@@ -43,8 +42,9 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             tr = eng.run(sc)
             wall = time.perf_counter() - t0
-            tgt = TARGETS.get((name, sc.name)) if args.duration == 3.0 else None
-            c = compare(refs[sc.name], tr) if name != "fastpath" else {}
+            # the engine's own target (issue #4) is for the 3 s paper path
+            tgt = trait(name, "paper_path_target_s") if args.duration == 3.0 and sc.name == "paper" else None
+            c = compare(refs[sc.name], tr) if not is_exact(name) else {}
             err = {"platform_max_m": c.get("platform_position_m", {}).get("max"),
                    "torque_rms_Nm": c.get("motor_torque_Nm", {}).get("rms"),
                    "motor_force_max_N": c.get("motor_force_N", {}).get("max")}
@@ -56,7 +56,8 @@ def main(argv=None) -> int:
                      if c else ""))
     out = Path(args.out)
     atomic_write_json(out / "bench_engines.json", {"results": rows, "provenance": provenance()})
-    lines = ["| engine | scenario | build s | run s | real-time factor | target s | platform err m | torque RMS err N m |",
+    lines = ["| engine | scenario | build s | run s | real-time factor | target s | platform err m | "
+             "torque RMS err N m |",
              "|---|---|---|---|---|---|---|---|"]
     fmt = lambda v: "" if v is None else f"{v:.2e}"  # noqa: E731
     lines += [f"| {r['engine']} | {r['scenario']} | {r['build_s']:.3f} | {r['wall_s']:.3f} | "

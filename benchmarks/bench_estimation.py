@@ -24,7 +24,7 @@ import numpy as np
 from scipy import optimize
 
 from deltabench.engines.model.description import RobotDescription
-from deltabench.engines.registry import create
+from deltabench.engines.registry import create, estimation_settings, is_exact
 from deltabench.estimation.idim import IDIM
 from deltabench.estimation.measurement import load
 from deltabench.estimation.measurement import channel_noise
@@ -34,7 +34,6 @@ from deltabench.estimation.virtual import MASSES
 
 TARGETS = {"idim_fastpath": 0.5, "output_error_fastpath": 10.0, "output_error_pybullet": 60.0,
            "output_error_exudyn": 120.0}
-SETTINGS = {"fastpath": {}, "exudyn": {"step": 1e-3}, "pybullet": {"step": 1e-3}}
 
 
 def _baseline_fun(engine, meas):
@@ -104,15 +103,17 @@ def main(argv=None):
         meas = load(Path(td) / "log.csv")
     for eng in a.engines.split(","):
         t0 = time.perf_counter()
-        est = OutputError(MASSES, engine=eng, description=init, engine_settings=SETTINGS[eng]).fit([meas])
+        est = OutputError(MASSES, engine=eng, description=init,
+                          engine_settings=estimation_settings(eng, "output_error")).fit([meas])
         res["runs"][f"output_error_{eng}"] = {"wall_s": time.perf_counter() - t0, "values": est.values.tolist(),
                                              "nfev": est.fit.get("nfev"), "settings": est.settings}
         print(eng, res["runs"][f"output_error_{eng}"], flush=True)
         if a.no_baselines:
             continue
-        win = meas if eng == "fastpath" else meas.window(a.baseline_s)
-        scale = 1.0 if eng == "fastpath" else a.duration / a.baseline_s
-        e = create(eng, init, **SETTINGS[eng])
+        exact = is_exact(eng)  # fast enough for the baselines on the whole file
+        win = meas if exact else meas.window(a.baseline_s)
+        scale = 1.0 if exact else a.duration / a.baseline_s
+        e = create(eng, init, **estimation_settings(eng, "output_error"))
         for label, fn in (("least_squares_fd", baseline_least_squares), ("exudyn_minimize", baseline_exudyn_minimize)):
             try:
                 wall, vals, nfev = fn(e, win) if label == "least_squares_fd" else fn(e, win, a.minimize_iter)
@@ -121,8 +122,8 @@ def main(argv=None):
                 continue
             rec = {"wall_s_measured": wall, "window_s": win.t[-1] - win.t[0], "wall_s_per_8s_equivalent": wall * scale,
                    "values": vals, "nfev": nfev}
-            rec["ratio_to_deltabench"] = rec["wall_s_per_8s_equivalent"] / res["runs"][f"output_error_{eng}"]["wall_s"] \
-                * (a.duration / 8.0 if eng == "fastpath" else 1.0)
+            rec["ratio_to_deltabench"] = rec["wall_s_per_8s_equivalent"] \
+                / res["runs"][f"output_error_{eng}"]["wall_s"] * (a.duration / 8.0 if exact else 1.0)
             res["runs"][f"baseline_{label}_{eng}"] = rec
             print(eng, label, rec, flush=True)
     (out / "bench_estimation.json").write_text(json.dumps(res, indent=1))

@@ -65,7 +65,8 @@ def run_task(task: dict) -> dict:
         cmeas, _ = clean.run()
         cmeas.path = f"seed{task['seed'] + BASELINE_SEED_OFFSET} (clean baseline)"
         baseline = make_estimator("idim", None, task["engine"], nominal).fit([cmeas]).model()
-        r = Diagnosis(description=baseline, rigid="held", nominal={"kind": "baseline", "source": cmeas.path}).fit([meas])
+        r = Diagnosis(description=baseline, rigid="held",
+                      nominal={"kind": "baseline", "source": cmeas.path}).fit([meas])
         out["found"] = [e["id"] for e in r["effects"]]
         out["parameters"] = {e["id"]: e["parameters"] for e in r["effects"]}
         out["gap"] = r["gap"]

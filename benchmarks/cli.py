@@ -22,7 +22,7 @@ def _out_dir(path) -> Path:
         probe.write_text("")
         probe.unlink()
     except OSError as exc:
-        raise SystemExit(f"deltabench: output folder {p} is not writable: {exc.strerror or exc}")
+        raise SystemExit(f"deltabench: output folder {p} is not writable: {exc.strerror or exc}") from exc
     return p
 
 
@@ -33,7 +33,7 @@ def _description(args):
         return RobotDescription.from_file(args.mass_properties) if args.mass_properties \
             else RobotDescription.default()
     except ValueError as exc:
-        raise SystemExit(f"deltabench: {exc}")
+        raise SystemExit(f"deltabench: {exc}") from exc
 
 
 def cmd_run(args) -> int:
@@ -95,7 +95,7 @@ def cmd_cad(args) -> int:
     try:
         from deltabench.cad import build
     except ImportError as exc:
-        raise SystemExit(f"deltabench cad needs CadQuery: {exc} (install with pip install -e '.[cad]')")
+        raise SystemExit(f"deltabench cad needs CadQuery: {exc} (install with pip install -e '.[cad]')") from exc
     from .progress import Progress
 
     prog = Progress()
@@ -147,7 +147,6 @@ def _engine_name(name, verb):
 
 def cmd_experiment(args) -> int:
     from deltabench.engines.model.description import ParameterView
-    from deltabench.engines.model.scenario import FourierMotion
     from deltabench.estimation import excitation
     from deltabench.estimation.virtual import MASSES, SensorModel, VirtualExperiment, table3_truth
 
@@ -161,7 +160,7 @@ def cmd_experiment(args) -> int:
         try:
             truth = truth.with_params({k: float(v) for k, v in (kv.split("=") for kv in args.set)})
         except (ValueError, KeyError) as exc:
-            raise SystemExit(f"deltabench experiment: --set: {exc}")
+            raise SystemExit(f"deltabench experiment: --set: {exc}") from None
     prog = Progress()
     if args.optimise:
         with prog.task("optimising the excitation") as cb:
@@ -169,7 +168,7 @@ def cmd_experiment(args) -> int:
         motion = exc.motion
         prog.note(f"excitation: condition number {exc.initial_condition_number:.1f} -> {exc.condition_number:.1f}")
     else:
-        motion = FourierMotion.random(args.seed, amplitude=0.15, harmonics=4)
+        motion = excitation.random_motion(args.seed)
     exp = VirtualExperiment(truth, motion=motion, duration=args.duration, engine=engine,
                             sensor=SensorModel(args.counts, args.torque_noise), seed=args.seed, name=args.name)
     with prog.task(f"virtual experiment on {engine}") as cb:
@@ -189,12 +188,13 @@ def _names(text: str, verb: str, option: str) -> list[str]:
     try:
         return registry.check_names(names, option)
     except (KeyError, ValueError) as exc:
-        raise SystemExit(f"deltabench {verb}: {option}: {exc.args[0]}")
+        raise SystemExit(f"deltabench {verb}: {option}: {exc.args[0]}") from None
 
 
 def _add_data_options(p) -> None:
     p.add_argument("--angle-unit", choices=["rad", "deg"], default="rad", help="unit of the q columns (default rad)")
-    p.add_argument("--torque-unit", choices=["Nm", "mNm", "kNm"], default="Nm", help="unit of the tau columns (default Nm)")
+    p.add_argument("--torque-unit", choices=["Nm", "mNm", "kNm"], default="Nm",
+                   help="unit of the tau columns (default Nm)")
     p.add_argument("--columns", default="", metavar="NAME=COLUMN,...",
                    help="contract column names found under other names, e.g. q1=enc1,tau1=cmd1")
     p.add_argument("--force", action="store_true",
@@ -218,7 +218,7 @@ def _measurements(args, verb: str, method: str, description):
         meas = load_many(args.files, angle_unit=args.angle_unit, torque_unit=args.torque_unit, columns=columns)
         warnings = plausibility.require(meas, description, method, force=args.force)
     except MeasurementError as exc:
-        raise SystemExit(f"deltabench {verb}: {exc}")
+        raise SystemExit(f"deltabench {verb}: {exc}") from exc
     if warnings:
         print(f"deltabench {verb}: WARNING: going on with {sum(not w['ok'] for w in warnings)} failed plausibility "
               f"check(s) (--force): " + "; ".join(f"{w['file']}: {w['check']}: {w['cause']}" for w in warnings
@@ -232,7 +232,7 @@ def _prior(args, verb):
     try:
         return PriorUncertainty(args.prior_mass, args.prior_com, args.prior_inertia)
     except ValueError as exc:
-        raise SystemExit(f"deltabench {verb}: {exc}")
+        raise SystemExit(f"deltabench {verb}: {exc}") from None
 
 
 def _add_prior_options(p) -> None:
@@ -266,7 +266,7 @@ def cmd_estimate(args) -> int:
 
             ParameterView(params).get(desc)
         except KeyError as exc:
-            raise SystemExit(f"deltabench estimate: --params: {exc.args[0]}")
+            raise SystemExit(f"deltabench estimate: --params: {exc.args[0]}") from None
     meas, warnings = _measurements(args, "estimate", args.method, desc)
     out = _out_dir(args.out)
     prog = Progress()
@@ -282,7 +282,7 @@ def cmd_estimate(args) -> int:
         with prog.task(f"{args.method} on {engine}" + (" (base parameters)" if params is None else "")) as cb:
             est, failure = estimate(meas, engine, args.method, params, desc, progress=cb, **options)
     except (EstimationError, ConsistencyError, EngineError, KinematicsError, ValueError) as exc:
-        raise SystemExit(f"deltabench estimate: {exc}")
+        raise SystemExit(f"deltabench estimate: {exc}") from exc
     est.warnings = warnings
     rec = est.to_json()
     write_estimate(rec, est.model(), out)
@@ -321,7 +321,7 @@ def cmd_validate(args) -> int:
     try:
         rec = validate(args.model, meas, engine)
     except (MeasurementError, ValueError) as exc:
-        raise SystemExit(f"deltabench validate: {exc}")
+        raise SystemExit(f"deltabench validate: {exc}") from exc
     rec["warnings"] = warnings
     write_validation(rec, out)
     for f in rec["files"]:
@@ -347,10 +347,11 @@ def _nominal(args, verb):
             rec = read_estimate(args.baseline)
             desc = model_from_json(rec, args.baseline)
         except ValueError as exc:
-            raise SystemExit(f"deltabench {verb}: --baseline: {exc}")
+            raise SystemExit(f"deltabench {verb}: --baseline: {exc}") from exc
         if rec.get("status", "ok") != "ok":
-            raise SystemExit(f"deltabench {verb}: --baseline {args.baseline}: field 'status' is {rec.get('status')!r}: a "
-                             f"failed estimate is no baseline ({rec.get('failure') or rec.get('message')})")
+            raise SystemExit(f"deltabench {verb}: --baseline {args.baseline}: field 'status' is "
+                             f"{rec.get('status')!r}: a failed estimate is no baseline "
+                             f"({rec.get('failure') or rec.get('message')})")
         return desc, "held", {"kind": "baseline", "source": str(args.baseline)}
     desc = _description(args)
     return desc, "base", {"kind": "file" if args.mass_properties else "cad", "source": desc.source or desc.name}
@@ -387,7 +388,7 @@ def cmd_diagnose(args) -> int:
             res = diagnose(meas, desc, progress=cb, verify_engine=verify, candidates=cands, rigid=rigid,
                            nominal=nominal, prior=_prior(args, "diagnose"))
     except (ConsistencyError, EngineError, KinematicsError, ValueError) as exc:
-        raise SystemExit(f"deltabench diagnose: {exc}")
+        raise SystemExit(f"deltabench diagnose: {exc}") from exc
     res["warnings"] = warnings
     write_diagnosis(res, out)
     g = res["gap"]
@@ -479,12 +480,12 @@ def cmd_campaign(args) -> int:
     try:
         seeds = _seeds(args.seeds)
     except ValueError as exc:
-        raise SystemExit(f"deltabench campaign: --seeds {args.seeds!r}: {exc}; use e.g. 0-19 or 1,2,5")
+        raise SystemExit(f"deltabench campaign: --seeds {args.seeds!r}: {exc}; use e.g. 0-19 or 1,2,5") from None
     out = _out_dir(args.out)
     try:
         ex = campaign.make_executor(args.executor, args.scheduler, args.workers, args.scheduler_timeout)
     except (ImportError, ConnectionError) as exc:
-        raise SystemExit(f"deltabench campaign: {exc}")
+        raise SystemExit(f"deltabench campaign: {exc}") from exc
     tasks = campaign.tasks_of(seeds, engines, methods, effects, args.duration)
     prog = Progress()
     try:
@@ -493,7 +494,8 @@ def cmd_campaign(args) -> int:
     finally:
         ex.close()
     fig = campaign.plot(rec, out)
-    rows = [[k, v["runs"], json.dumps(v.get("inside_95", {k2: v[k2] for k2 in ("named_exactly", "false_alarms") if k2 in v}))]
+    rows = [[k, v["runs"],
+             json.dumps(v.get("inside_95", {k2: v[k2] for k2 in ("named_exactly", "false_alarms") if k2 in v}))]
             for k, v in rec["summary"].items()]
     write_report(out, "deltabench campaign", [Section("Campaign", [
         f"{rec['tasks']} tasks ({rec['from_cache']} from the cache, {rec['run_now']} run now) on the {rec['executor']} "
@@ -604,7 +606,8 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--set", nargs="*", metavar="NAME=VALUE", help="override true parameters, e.g. m_rod=0.31")
     x.add_argument("--duration", type=_positive(), default=8.0, help="seconds (default 8)")
     x.add_argument("--counts", type=_non_negative(int), default=DEFAULT_COUNTS,
-                   help=f"encoder counts per revolution, 0 for an exact reading (default 2^{int(np.log2(DEFAULT_COUNTS))})")
+                   help=f"encoder counts per revolution, 0 for an exact reading "
+                        f"(default 2^{int(np.log2(DEFAULT_COUNTS))})")
     x.add_argument("--torque-noise", type=_non_negative(), default=DEFAULT_TORQUE_NOISE,
                    help=f"torque noise std, N m (default {DEFAULT_TORQUE_NOISE:g})")
     x.add_argument("--optimise", action="store_true", help="optimise the Fourier excitation first")

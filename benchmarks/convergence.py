@@ -22,20 +22,9 @@ from deltabench.engines.fastpath import FastPath
 from deltabench.engines.model import scenario as S
 from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.model.files import atomic_savefig, atomic_write_json
-from deltabench.engines.registry import create
+from deltabench.engines.registry import create, installed, trait
 from deltabench.reports.report import provenance
 
-# label -> (engine, setting name, values, constructor keywords as a function of the value)
-SWEEPS = {
-    "reference": ("reference", "rtol", [1e-4, 1e-6, 1e-8, 1e-10], lambda v: {"rtol": v, "atol": v * 1e-2}),
-    "fastpath": ("fastpath", "max step s", [1e-3, 5e-4, 2.5e-4, 1.25e-4], lambda v: {"max_step": v}),
-    "exudyn": ("exudyn", "step s", [1e-3, 5e-4, 2.5e-4, 1.25e-4], lambda v: {"step": v}),
-    "pybullet": ("pybullet", "step s", [1e-3, 5e-4, 2.5e-4, 1.25e-4], lambda v: {"step": v}),
-    # the solver's passes per step at the default 1 ms step: the iterative error, which
-    # decides platform drift and forces on kinematic runs
-    "pybullet-passes": ("pybullet", "passes per step", [20, 40, 70, 140, 280],
-                        lambda v: {"inner_iterations": int(v)}),
-}
 # the free swing is sampled at 10 Hz: between 1 ms samples DOP853's error stays at round-off
 # whatever its tolerance, so the reference's curve needs long segments
 CASES = [
@@ -54,12 +43,20 @@ def order(x, y):
     return float(np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)[0])
 
 
+def sweeps() -> dict:
+    """label -> (engine, AccuracySweep), from what each installed engine says of itself."""
+    return {label: (n, sw) for n in installed() for label, sw in trait(n, "accuracy_sweeps").items()}
+
+
 def main(argv=None) -> int:
+    known = sweeps()
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="reports/convergence")
-    ap.add_argument("--engines", default="reference,fastpath,exudyn,pybullet,pybullet-passes",
-                    help="sweep labels: " + ", ".join(SWEEPS))
+    ap.add_argument("--engines", default=",".join(known), help="sweep labels: " + ", ".join(known))
     args = ap.parse_args(argv)
+    unknown = [lab for lab in args.engines.split(",") if lab not in known]
+    if unknown:
+        ap.error(f"--engines: unknown sweep label(s) {', '.join(unknown)}; known: {', '.join(known)}")
     warnings.simplefilter("ignore", DeprecationWarning)
     desc = RobotDescription.default()
     exact = FastPath(desc, integrator="DOP853", rtol=1e-13, atol=1e-14)
@@ -68,29 +65,23 @@ def main(argv=None) -> int:
         sc = make()
         ref = exact.run(sc)
         results[case] = {"metric": metric}
-        for eng in args.engines.split(","):
-            if eng == "reference" and case != "free_swing":
-                continue  # its segments are the 1 ms samples: the tolerance does not show
-            if eng == "pybullet-passes" and case != "paper_kinematic":
-                continue  # torque runs: the step's first-order error hides the solver's
-            engine, name, values, kw = SWEEPS[eng]
-            if eng == "fastpath" and case == "paper_kinematic":
-                continue  # closed form: no setting to converge
+        for label in args.engines.split(","):
+            engine, sw = known[label]
+            if sw.cases is not None and case not in sw.cases:
+                continue  # where the setting does not show (AccuracySweep.cases says why)
             errs = []
-            for v in values:
-                tr = create(engine, desc, **kw(v)).run(sc)
+            for v in sw.values:
+                tr = create(engine, desc, **sw.keywords(v)).run(sc)
                 cmp = compare(ref, tr)
                 c = cmp[metric]
                 errs.append({"setting": v, "max": c["max"], "rms": c["rms"],
                              "platform_max_m": cmp["platform_position_m"]["max"],
                              "motor_force_max_N": (cmp.get("motor_force_N") or {}).get("max"),
                              "wall_s": tr.diagnostics.get("wall_time_s")})
-                print(f"{case:16s} {eng:15s} {name} {v:8.1e}  max {c['max']:.3e}  rms {c['rms']:.3e}  "
+                print(f"{case:16s} {label:15s} {sw.setting} {v:8.1e}  max {c['max']:.3e}  rms {c['rms']:.3e}  "
                       f"platform {errs[-1]['platform_max_m']:.2e} m")
-            # passes are not a step: the iterative error falls with them, no order is fitted
-            results[case][eng] = {"setting": name, "points": errs,
-                                  "order": None if eng == "pybullet-passes" else
-                                  order(values, [e["max"] for e in errs])}
+            results[case][label] = {"setting": sw.setting, "points": errs, "fit_order": sw.fit_order,
+                                    "order": order(sw.values, [e["max"] for e in errs]) if sw.fit_order else None}
     out = Path(args.out)
     atomic_write_json(out / "convergence.json", {"results": results, "provenance": provenance()})
     import matplotlib
@@ -98,20 +89,22 @@ def main(argv=None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    passes = results["paper_kinematic"].get("pybullet-passes")
-    fig, axs = plt.subplots(1, len(CASES) + bool(passes), figsize=(5 * (len(CASES) + bool(passes)), 3.8))
-    if passes:
-        ax = axs[-1]
-        xs = [p["setting"] for p in passes["points"]]
-        ax.loglog(xs, [p["platform_max_m"] for p in passes["points"]], "o-", label="platform max, m")
-        ax.loglog(xs, [p["max"] for p in passes["points"]], "s-", label="motor torque max, N m")
-        ax.loglog(xs, [p["motor_force_max_N"] for p in passes["points"]], "^-", label="motor force max, N")
-        ax.set(title="pybullet at 1 ms: solver passes per step (paper, kinematic)", xlabel="passes")
+    # iteration counts (no order): a panel each, with platform, torque and force errors
+    counts = [(case, label, r) for case in results for label, r in results[case].items()
+              if label != "metric" and not r["fit_order"]]
+    fig, axs = plt.subplots(1, len(CASES) + len(counts), figsize=(5 * (len(CASES) + len(counts)), 3.8))
+    axs = np.atleast_1d(axs)
+    for ax, (case, label, r) in zip(axs[len(CASES):], counts):
+        xs = [p["setting"] for p in r["points"]]
+        ax.loglog(xs, [p["platform_max_m"] for p in r["points"]], "o-", label="platform max, m")
+        ax.loglog(xs, [p["max"] for p in r["points"]], "s-", label=f"{results[case]['metric']} max")
+        ax.loglog(xs, [p["motor_force_max_N"] for p in r["points"]], "^-", label="motor force max, N")
+        ax.set(title=f"{label}: {r['setting']} ({case})", xlabel=r["setting"])
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
     for ax, (case, _, metric) in zip(axs, CASES):
         for eng, r in results[case].items():
-            if eng in ("metric", "pybullet-passes"):
+            if eng == "metric" or not r["fit_order"]:
                 continue
             xs = [p["setting"] for p in r["points"]]
             ys = [max(p["max"], 1e-16) for p in r["points"]]

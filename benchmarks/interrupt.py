@@ -27,9 +27,11 @@ def _handler(signum, frame):
 @contextmanager
 def handling():
     """Install the handler for the duration of a verb (main thread only; restored after, so
-    a caller that embeds main() keeps its own)."""
+    a caller that embeds main() keeps its own). A process started with SIGINT ignored (a
+    background job, nohup) keeps ignoring it, as Python itself does."""
     _requested.clear()
-    if threading.current_thread() is not threading.main_thread():
+    if threading.current_thread() is not threading.main_thread() \
+            or signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         yield
         return
     previous = signal.signal(signal.SIGINT, _handler)

@@ -17,7 +17,7 @@ from deltabench.engines.model import checks, kinematics
 from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.model.geometry import KINDS
 from deltabench.engines.model.scenario import free_swing, paper_pd_scenario, paper_scenario
-from deltabench.engines.registry import create
+from deltabench.engines.registry import available, create, data_engine, exact_engine, is_exact
 from deltabench.reports import plots
 from deltabench.reports.report import Section, Table, write_report
 
@@ -45,7 +45,7 @@ def _stage_model(desc, ctx):
         f"IK -> FK round trip over {len(P)} random workspace points (seed {ctx['seed']}): "
         f"max error {err:.2e} m."],
         [Table(["body", "mass kg", "cx m", "cy m", "cz m", "Ixx", "Iyy", "Izz (kg m^2, about COM)",
-                "source"], rows, "per body kind, body frames of engines/model/kernels.py")])
+                "source"], rows, "per body kind, body frames of engines/model/kernels/")])
     return sec, res
 
 
@@ -173,28 +173,31 @@ def _stage_estimation(ctx):
             p = est["parameters"][n]
             vals.append(f"{p['value']:.4f} +- {p['std']:.4f}" if p["std"] is not None else f"{p['value']:.4f} (n.i.)")
         rows.append([label, run["data_s"], run["wall_time_s"]] + vals +
-                    [est["fit"].get("initial"), est["fit"].get("final"), "ok" if est["converged"] else est["message"][:60]])
-        if run["engine"] == "fastpath":
+                    [est["fit"].get("initial"), est["fit"].get("final"),
+                     "ok" if est["converged"] else est["message"][:60]])
+        if is_exact(run["engine"]):
             sub = out / run["method"]
             sub.mkdir(exist_ok=True)
             figs += estimation_plots.estimate_figures(est, sub)
+    from deltabench.estimation.virtual import DEFAULT_COUNTS, DEFAULT_TORQUE_NOISE
+
     text = [
-        "A virtual D3S-800 (fast path, sampled PD drive at 1 kHz, encoder 2^17 counts/rev, torque "
-        f"noise 0.05 N m, seed {res['seed']}) whose true masses are the paper's Table 3 estimates; "
+        f"A virtual D3S-800 (fast path, sampled PD drive at 1 kHz, encoder {DEFAULT_COUNTS} counts/rev, torque "
+        f"noise {DEFAULT_TORQUE_NOISE:g} N m, seed {res['seed']}) whose true masses are the paper's Table 3 estimates; "
         "every estimation starts from Table 2. Centres of mass and inertias about them are held at "
         "Table 2 (the data cannot separate an arm's mass from its centre of mass: see assumptions).",
         "Output error on Exudyn and pybullet replays the drive at 1 ms and 0.5 ms steps and "
         "extrapolates (Richardson): both engines are first order under a held torque, and the "
-        "extrapolation takes their replay error from 5e-5 to 3e-7 rad (Exudyn) and 1e-6 rad (pybullet; tests/test_estimation_engines.py). "
-        "The reference DAE supplies an IDIM design on a 1 s window only (11 s of wall time per "
-        "simulated second); its output error is not run here. Shorter windows are stated per row."]
+        "extrapolation cancels the leading error term (the replay errors it leaves: docs/estimation.md, "
+        "tests/test_estimation_engines.py). The reference DAE, the slowest engine, supplies an IDIM design "
+        "on a short window only; its output error is not run here. Shorter windows are stated per row."]
     cal = res.get("calibration")
     tables = [Table(head, rows, "masses +- one sigma; fit = the method's metric (see its JSON)")]
     if cal:
         text.append(f"Calibration over {cal['seeds']} seeds (excitation and noise drawn from each, IDIM on "
                     f"the fast path, {cal['duration_s']:g} s each): the 95 % interval contains the truth in "
                     + ", ".join(f"{n} {k}/{cal['seeds']}" for n, k in cal["inside_95"].items()) + ".")
-    fp_oe = next((r for r in res["runs"] if r["engine"] == "fastpath" and r["method"] == "output_error"
+    fp_oe = next((r for r in res["runs"] if is_exact(r["engine"]) and r["method"] == "output_error"
                   and r.get("estimate")), None)
     if fp_oe:
         text.append("Identifiability (output error, fast path): " + ", ".join(
@@ -215,7 +218,7 @@ def _stage_identifiability(ctx):
     from deltabench.reports import estimation_plots
 
     mode = "quick" if ctx["quick"] else "full"
-    engine = "reference" if "reference" in ctx["engines"] else "fastpath"
+    engine = data_engine(ctx["engines"])
     dur = table3.MISMATCH_PLAN[mode]["data_s"]
     with ctx["progress"].task(f"mismatched-prior data on {engine} ({dur:g} s)") as cb:
         res = table3.mismatched_prior(dur, ctx["seed"], engine, task=ctx["progress"].task)
@@ -234,7 +237,8 @@ def _stage_identifiability(ctx):
             z = (it["value"] - bt) / it["std"] if it["std"] else None
             # a base parameter the data did not identify counts as missed, not as 0 sigma
             worst[r["method"]] = max(worst.get(r["method"], 0.0), np.inf if z is None else abs(z))
-            row.append(f"{it['value']:.5g} +- {it['std']:.2g} ({z:+.2f} sigma)" if z is not None else f"{it['value']:.5g}")
+            row.append(f"{it['value']:.5g} +- {it['std']:.2g} ({z:+.2f} sigma)" if z is not None
+                       else f"{it['value']:.5g}")
         rows.append(row)
     # output error against IDIM: its unquantised replay leaves a ~1.2-sigma bias on three
     # base parameters per 4 s (docs/estimation.md), so it is held to agreeing with IDIM
@@ -264,14 +268,15 @@ def _stage_identifiability(ctx):
         f"{res['seed']}) of a robot with Table 3's masses, every centre of mass moved by {100 * MISMATCH_COM:.0f} % "
         "of its body's length and inertias 30 % off; every fit starts from the CAD and runs on the fast path.",
         "Base parameters (what the torques depend on): largest deviation from the truth's " + ", ".join(
-            f"{m} {w:.2f} sigma" for m, w in worst.items()) + (f"; output error against IDIM at most {agree:.2f} combined "
-                                                                  "sigma (its known quantisation bias, docs/estimation.md)"
-                                                                  if agree is not None else "") + ".",
+            f"{m} {w:.2f} sigma" for m, w in worst.items())
+        + (f"; output error against IDIM at most {agree:.2f} combined sigma (its known quantisation bias, "
+           "docs/estimation.md)" if agree is not None else "") + ".",
         "Masses: derived values carry the prior's part of the uncertainty; the four-mass fit with the CAD's "
         "centres of mass and inertias held shows the data-only std a user used to get, beside the honest one."],
         [Table(head, rows, "base parameters: estimate +- one sigma (deviation from the truth's)"),
-         Table(["mass", "truth"] + [f"{r['method']} ({'base' if r['estimate'].get('mode') == 'base_parameters' else 'four masses'})"
-                                    for r in runs], mrows, "masses: estimate +- std (data and prior)")], figs,
+         Table(["mass", "truth"]
+               + [f"{r['method']} ({'base' if r['estimate'].get('mode') == 'base_parameters' else 'four masses'})"
+                  for r in runs], mrows, "masses: estimate +- std (data and prior)")], figs,
         status="ok" if worst.get("idim", np.inf) <= 3.0 and (agree is None or agree <= 3.0)
         and len(base_runs) == sum(1 for r in res["runs"] if r.get("mode") == "base_parameters") else "failed")
     res["worst_base_sigma"] = worst
@@ -281,22 +286,22 @@ def _stage_identifiability(ctx):
 
 def _stage_diagnosis(ctx):
     from deltabench.engines.model.effects import Effect
-    from deltabench.engines.model.scenario import FourierMotion
     from deltabench.estimation.diagnosis import diagnose
+    from deltabench.estimation.excitation import random_motion
     from deltabench.estimation.idim import IDIM
-    from deltabench.estimation.virtual import VirtualExperiment
+    from deltabench.estimation.virtual import LINK_MASSES_TABLE3, VirtualExperiment
     from deltabench.reports import diagnosis_plots
 
     # hidden from the workflow: viscous friction on all joints and a payload
     hidden = (Effect("viscous_friction", {"b1": 2.0, "b2": 2.2, "b3": 1.8}), Effect("payload_mass", {"m_payload": 0.3}))
     nominal = RobotDescription.paper()
-    robot = nominal.with_params(m_arm=3.19, m_forearm=1.36, m_rod=0.3)
-    engine = "reference" if "reference" in ctx["engines"] else "fastpath"
+    robot = nominal.with_params(LINK_MASSES_TABLE3)
+    engine = data_engine(ctx["engines"])
     dur = 1.0 if ctx["quick"] else 2.0
     out = ctx["out"] / "diagnosis"
 
     def experiment(truth, seed, name):
-        exp = VirtualExperiment(truth, motion=FourierMotion.random(seed + 11, amplitude=0.15, harmonics=4),
+        exp = VirtualExperiment(truth, motion=random_motion(seed + 11),
                                 duration=dur, engine=engine, seed=seed, name=name)
         with ctx["progress"].task(f"virtual data '{name}' on {engine} ({dur:g} s)") as cb:
             return exp.write(out, progress=cb)["measurement"]
@@ -319,15 +324,18 @@ def _stage_diagnosis(ctx):
     platform_change = [c for c in cad["rigid_body_changes"] if "payload_mass" in c["could_also_be"]]
     ok_cad = found_cad == {"viscous_friction"} and bool(platform_change)
     ok_base = found_base == {e.id for e in hidden}
+    b_hidden = ", ".join(f"{v:g}" for v in hidden[0].parameters.values())
     text = [f"Virtual data from the {engine} engine ({dur:g} s, PD drive, quantised encoder, torque noise) of a robot "
-            "with the paper's estimated masses, hidden viscous friction (2.0, 2.2, 1.8 N m s/rad) and a 0.3 kg payload.",
+            f"with the paper's estimated masses, hidden viscous friction ({b_hidden} N m s/rad) and a "
+            f"{hidden[1].parameters['m_payload']:g} kg payload.",
             "Against the nominal description (Table 2) the rigid-body base parameters are re-identified first: the "
-            "friction is named as an effect; the payload cannot be told from the platform-end mass, so it shows as that "
-            "rigid-body change with payload_mass in 'could also be' "
+            "friction is named as an effect; the payload cannot be told from the platform-end mass, so it shows as "
+            "that rigid-body change with payload_mass in 'could also be' "
             + ("(as found)." if ok_cad else f"(FOUND: effects {sorted(found_cad)}, payload-like change "
                                             f"{'yes' if platform_change else 'no'})."),
             "Against a baseline estimated (IDIM, base parameters) on a clean run of the same robot, the rigid body is "
-            "held and both are named with their size " + ("(as found)." if ok_base else f"(FOUND: {sorted(found_base)})."),
+            "held and both are named with their size "
+            + ("(as found)." if ok_base else f"(FOUND: {sorted(found_base)})."),
             ]
     sec = Section("Diagnosis: hidden effects, against the nominal model and against a baseline", text,
                   [t for s_ in secs for t in s_.tables], [f for s_ in secs for f in s_.figures],
@@ -405,11 +413,11 @@ def _stage_performance(ctx):
 
     out = ctx["out"] / "performance"
     with ctx["progress"].task("performance: scaling") as cb:
-        sc = bench._scaling(True, ctx["progress"])
+        sc = bench.scaling(True, ctx["progress"])
         cb(1.0)
-    wk = bench._workers(True, out, ctx["progress"])
+    wk = bench.workers(True, out, ctx["progress"])
     with ctx["progress"].task("performance: baselines (1 s window)") as cb:
-        base = bench.baselines("fastpath", window_s=1.0, minimize_iter=150)
+        base = bench.baselines(exact_engine(), window_s=1.0, minimize_iter=150)
         cb(1.0)
     text = [bench.workers_text(wk),
             "Baselines: scipy least_squares with 2-point finite differences around engine.run, and "
@@ -433,7 +441,7 @@ def _timing_section(results) -> Section:
         rows.append([f"{run['method']} ({run['data_s']:g} s of data)", run["engine"], run["wall_time_s"], None])
     diag = results.get("diagnosis") or {}
     if diag.get("wall_time_s"):
-        rows.append(["diagnosis (whole library)", "fastpath", diag["wall_time_s"], None])
+        rows.append(["diagnosis (whole library)", exact_engine(), diag["wall_time_s"], None])
     for eng, w in (results.get("warm_up_s") or {}).items():
         rows.insert(0, ["build and first runs (compilation, caches; not in the rows below)", eng, w, None])
     return Section("Timing", ["Wall time of each step of this run on this machine (see the provenance below); "
@@ -477,14 +485,17 @@ def _headline(key: str, res: dict) -> str:
     if key == "identifiability":
         w = res["worst_base_sigma"]
         return (f"CAD off by 16 % (centres of mass) and 30 % (inertias): IDIM's base parameters within "
-                f"{w.get('idim', float('nan')):.2f} sigma of the truth's (output error {w.get('output_error', float('nan')):.2f}, "
+                f"{w.get('idim', float('nan')):.2f} sigma of the truth's "
+                f"(output error {w.get('output_error', float('nan')):.2f}, "
                 f"{res.get('output_error_vs_idim_sigma') or float('nan'):.2f} sigma from IDIM's)")
     if key == "diagnosis":
         a = sorted(e["id"] for e in res["against_nominal"]["effects"])
         b = sorted(e["id"] for e in res["against_baseline"]["effects"])
         g = res["against_baseline"]["gap"]
-        return (f"against the nominal: effects {a}, rigid-body changes {len(res['against_nominal']['rigid_body_changes'])}; "
-                f"against a baseline: {b}, gap {g['before']:.3g} -> {g['after']:.3g} N m (floor {g['noise_floor']:.3g})")
+        return (f"against the nominal: effects {a}, "
+                f"rigid-body changes {len(res['against_nominal']['rigid_body_changes'])}; "
+                f"against a baseline: {b}, gap {g['before']:.3g} -> {g['after']:.3g} N m "
+                f"(floor {g['noise_floor']:.3g})")
     if key == "campaign":
         return (f"{res['tasks']} tasks, {res['from_cache']} from the cache after the interruption; rerun identical: "
                 f"{res['rerun_identical']}")
@@ -501,7 +512,7 @@ def _summary(stages, sections, results) -> Section:
                    [Table(["stage", "verdict", "headline"], rows)])
 
 
-DEFAULT_ENGINES = ("reference", "fastpath", "exudyn", "pybullet")
+DEFAULT_ENGINES = tuple(available())
 
 
 def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINES) -> int:

@@ -99,7 +99,7 @@ def rod(p: RodParams = RodParams()) -> cq.Solid:
 def platform(p: PlatformParams = PlatformParams()) -> cq.Solid:
     validate(p)
     body = _zcyl(p.disc_radius, p.thickness)
-    for i, phi in enumerate(D3S800.azimuth_deg):
+    for _i, phi in enumerate(D3S800.azimuth_deg):
         c, s = math.cos(math.radians(phi)), math.sin(math.radians(phi))
         r = p.ball_radius_from_centre
         # a lug from the centre to the ball circle, as wide as the ball pair

@@ -14,8 +14,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-NB = 16
-NQ = 7 * NB
+from .model.layout import N_BODIES as NB
+
+NQ = 7 * NB  # position and Euler parameters per body
 
 
 @njit(cache=True)

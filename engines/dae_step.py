@@ -23,9 +23,12 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+# The DOP853 tableau that solve_ivp uses (the Python loop takes the same steps): scipy keeps
+# these coefficients in a private module only; they are data, read as they are.
 from scipy.integrate._ivp import dop853_coefficients as _dop
 
 from .dae_kernels import NB, NQ, assemble, gmat, mass_forces_into, rot
+from .model.layout import COULOMB, COULOMB_SCALE, VISCOUS
 
 REF_SUBSAMPLES = 16  # Hermite nodes per sample interval of a prescribed motion
 REFINE_TOL = 1e-13  # refinement stops when a correction is below this x |x| (rounding)
@@ -39,6 +42,8 @@ STAGNATION_TOL = 1e-12  # ... which is the rounding floor below this x |x|, else
 
 # scipy's DOP853 (rk.py) and its step control
 N_STAGES = _dop.N_STAGES
+# dop853_segment's status (the integrator's own; kinematic statuses are layout.Status)
+SEGMENT_OK, STEP_TOO_SMALL, STALLED = 0, 1, 2
 A = np.ascontiguousarray(_dop.A[:N_STAGES, :N_STAGES])
 B = np.ascontiguousarray(_dop.B)
 C = np.ascontiguousarray(_dop.C[:N_STAGES])
@@ -125,7 +130,7 @@ def arm_rates(q, qd, E, U):
 def _friction(joint, thd):
     out = np.empty(3)
     for i in range(3):
-        out[i] = joint[3 + i] * thd[i] + joint[6 + i] * np.tanh(thd[i] / joint[9])
+        out[i] = joint[VISCOUS + i] * thd[i] + joint[COULOMB + i] * np.tanh(thd[i] / joint[COULOMB_SCALE])
     return out
 
 
@@ -251,8 +256,8 @@ def dop853_segment(t0, t1, y0, rtol, atol, max_nfev, kinematic, tau, tab_q, tab_
                    stage_q, Ts, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, rows, row_bodies, m, Jb, g, U, E,
                    joint, state):
     """solve_ivp(method="DOP853", rtol, atol) from t0 to t1 (one sample interval).
-    Returns (y(t1), nfev, status): status 0 ok, 1 step too small, 2 more than max_nfev
-    evaluations (the reference's stall guard)."""
+    Returns (y(t1), nfev, status): SEGMENT_OK, STEP_TOO_SMALL, or STALLED after more than
+    max_nfev evaluations (the reference's stall guard)."""
     args = (kinematic, tau, tab_q, tab_qd, tab_qdd, tab_t0, tab_dt, stage_q, Ts, pt_i, pt_si, pt_j, pt_sj, dt_i,
             dt_h, dt_j, dt_f, rows, row_bodies, m, Jb, g, U, E, joint, state)
     n = y0.size
@@ -281,14 +286,14 @@ def dop853_segment(t0, t1, y0, rtol, atol, max_nfev, kinematic, tau, tab_q, tab_
     K = np.empty((N_STAGES + 1, n))
     while True:
         if t == t1:
-            return y, nfev, 0
+            return y, nfev, SEGMENT_OK
         min_step = 10 * abs(np.nextafter(t, np.inf) - t)
         if h_abs < min_step:
             h_abs = min_step
         accepted, rejected = False, False
         while not accepted:
             if h_abs < min_step:
-                return y, nfev, 1
+                return y, nfev, STEP_TOO_SMALL
             t_new = t + h_abs
             if t_new - t1 > 0:
                 t_new = t1
@@ -309,7 +314,7 @@ def dop853_segment(t0, t1, y0, rtol, atol, max_nfev, kinematic, tau, tab_q, tab_
             nfev += 1
             K[N_STAGES] = f_new
             if nfev > max_nfev:
-                return y, nfev, 2
+                return y, nfev, STALLED
             sc = atol + np.maximum(np.abs(y), np.abs(y_new)) * rtol
             e5 = np.zeros(n)
             e3 = np.zeros(n)
@@ -340,7 +345,7 @@ def dop853_segment(t0, t1, y0, rtol, atol, max_nfev, kinematic, tau, tab_q, tab_
         y = y_new
         f = f_new
         if t - t1 >= 0:
-            return y, nfev, 0
+            return y, nfev, SEGMENT_OK
 
 
 @njit(cache=True)
@@ -350,7 +355,7 @@ def project(q, qd, t, kinematic, tab_q, tab_qd, tab_qdd, tab_t0, tab_dt, stage_q
     velocity projection; residuals over the full row set. Returns (q, qd, res_pos, res_vel)."""
     ref = reference_at(tab_q, tab_qd, tab_qdd, tab_t0, tab_dt, stage_q, Ts, t) if kinematic else np.zeros((3, 3))
     q = q.copy()
-    for it in range(20):
+    for _ in range(20):
         phi, Jf, _, _ = assemble(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, kinematic, ref, E)
         Jm = Jf[rows]
         pm = phi[rows]

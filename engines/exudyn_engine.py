@@ -36,9 +36,9 @@ from exudyn.advancedUtilities import CreateSymbolicUserFunction
 
 from .model import kernels, kinematics, mechanics
 from .model.description import RobotDescription
-from .model.engine import EngineError, check_drift, require_same_geometry
+from .model.engine import AccuracySweep, EngineError, check_drift, require_same_geometry
 from .model.effects import friction_at, has_friction, joint_array, joint_torque
-from .model.geometry import N_BODIES, PLATFORM
+from .model.geometry import N_BODIES, PLATFORM, forearm_index, rod_index
 from .model.mechanics import body_inertias
 from .model.scenario import DriveSampler, Kinematic, Scenario
 from .model.trajectory import Trajectory
@@ -50,9 +50,15 @@ TORQUE_LOCAL_SIGNS = np.array([-1.0, 1.0, 1.0])  # joint-frame moment on the arm
 class ExudynEngine:
     name = "exudyn"
     # Order of the error in ``step`` under a sampled (held-torque) drive, measured against
-    # the fast path (generalized-alpha carries the previous step's acceleration across each held-torque jump): output error extrapolates
-    # replays at step and step / 2 (Richardson) when this is 1.
+    # the fast path (generalized-alpha carries the previous step's acceleration across each
+    # held-torque jump): output error extrapolates replays at step and step / 2 (Richardson)
+    # when this is 1.
     sampled_drive_order = 1
+    # output error replays at 1 ms (and 0.5 ms, extrapolated); IDIM at the default step
+    estimation_settings = {"output_error": {"step": 1e-3}}
+    accuracy_sweeps = {"exudyn": AccuracySweep("step s", (1e-3, 5e-4, 2.5e-4, 1.25e-4), lambda v: {"step": v})}
+    speed_ratio_target = 150.0
+    paper_path_target_s = 1.5
 
     # Spectral radius of generalized-alpha. At 1 (no numerical damping) the index-3
     # multipliers are neutrally stable and the motor torques drift: 172 N m off after 0.6 s
@@ -125,7 +131,7 @@ class ExudynEngine:
         P = pos[PLATFORM]
         for i in range(3):
             for j, sg in enumerate((-0.5, 0.5)):
-                f = 3 + 2 * i + j
+                f = forearm_index(i, j)
                 mbs.CreateSphericalJoint(itemNumbers=[self.bodies[i], self.bodies[f]],
                                          position=b_[i] + sg * g.w * g.u[i], show=False)
                 mbs.CreateSphericalJoint(itemNumbers=[self.bodies[f], self.bodies[PLATFORM]],
@@ -135,17 +141,17 @@ class ExudynEngine:
             n /= np.linalg.norm(n)
             rod_axes = np.column_stack([g.u[i], np.cross(n, g.u[i]), n])
             for lower in (0, 1):
-                rod = 9 + 2 * i + lower
+                rod = rod_index(i, lower)
                 d = g.L_forearm - g.s if lower else g.s
-                mbs.CreateRevoluteJoint(itemNumbers=[self.bodies[rod], self.bodies[3 + 2 * i]],
+                mbs.CreateRevoluteJoint(itemNumbers=[self.bodies[rod], self.bodies[forearm_index(i, 0)]],
                                         position=b_[i] - 0.5 * g.w * g.u[i] + d * v, axis=n,
                                         useGlobalFrame=True, show=False)
                 xb = b_[i] + 0.5 * g.w * g.u[i] + d * v
                 if self.joint_set == "paper":
-                    mbs.CreateRevoluteJoint(itemNumbers=[self.bodies[rod], self.bodies[4 + 2 * i]],
+                    mbs.CreateRevoluteJoint(itemNumbers=[self.bodies[rod], self.bodies[forearm_index(i, 1)]],
                                             position=xb, axis=n, useGlobalFrame=True, show=False)
                 else:
-                    mbs.CreateGenericJoint(itemNumbers=[self.bodies[rod], self.bodies[4 + 2 * i]],
+                    mbs.CreateGenericJoint(itemNumbers=[self.bodies[rod], self.bodies[forearm_index(i, 1)]],
                                            position=xb, rotationMatrixAxes=rod_axes,
                                            constrainedAxes=[0, 1, 0, 0, 0, 0] if lower else [0, 1, 1, 0, 1, 0],
                                            useGlobalFrame=True, show=False)

@@ -15,9 +15,10 @@ from scipy.integrate import solve_ivp
 
 from .model import kernels, kinematics, mechanics
 from .model.description import RobotDescription
-from .model.effects import friction
-from .model.engine import DynamicParameters, EngineError, require_same_geometry
+from .model.effects import friction, rotor_inertia
+from .model.engine import AccuracySweep, DynamicParameters, EngineError, require_same_geometry
 from .model.kinematics import KinematicsError
+from .model.layout import PLATFORM, Status
 from .model.scenario import PD, DriveSampler, Kinematic, Scenario, TorqueTable, ZeroTorque
 from .model.trajectory import Trajectory
 
@@ -30,6 +31,10 @@ DEFAULT_MAX_STEP = 1e-3
 
 class FastPath:
     name = "fastpath"
+    exact = True  # closed-form kinematics; only the 3-DOF reduction is integrated
+    virtual_data_rank = 1  # exact, but the estimators' own model: data from it test nothing else
+    accuracy_sweeps = {"fastpath": AccuracySweep("max step s", (1e-3, 5e-4, 2.5e-4, 1.25e-4), lambda v: {"max_step": v},
+                                                 ("free_swing", "paper_pd"))}  # kinematic: closed form
 
     def __init__(self, description: RobotDescription | None = None, max_step: float = DEFAULT_MAX_STEP,
                  integrator: str = "rk4", rtol: float = 1e-12, atol: float = 1e-12):
@@ -67,7 +72,7 @@ class FastPath:
 
     # -- inverse dynamics ------------------------------------------------------------------
     def _check(self, status, q, t, what):
-        kinematics._raise_status(status, f"fastpath {what}", q, t)
+        kinematics.raise_status(status, f"fastpath {what}", q, t)
 
     def _motion(self, q, qd, qdd, t):
         q = kinematics.as_samples(q, "motor angles", t)[0]
@@ -90,7 +95,7 @@ class FastPath:
         """Drive torques (T, 3) that produce the motion, joint effects included."""
         tau = self.generalized_forces(q, qd, qdd, t, reactions=False)
         qd, qdd = np.atleast_2d(qd), np.atleast_2d(qdd)
-        return tau + self._joint[0:3] * qdd + friction(self._joint, qd)
+        return tau + rotor_inertia(self._joint) * qdd + friction(self._joint, qd)
 
     def regressor(self, q, qd, qdd, t=None, reactions: bool = False) -> np.ndarray:
         """Y (T, 3 [+9], 40) with generalised forces = Y @ standard_parameters()."""
@@ -105,10 +110,10 @@ class FastPath:
                                      self._g, self._pi)
         if st:
             raise KinematicsError(f"fastpath mass matrix: {kinematics.STATUS_TEXT[st]} at {q}")
-        return M + np.diag(self._joint[0:3])
+        return M + np.diag(rotor_inertia(self._joint))
 
     def forward_acceleration(self, q, qd, tau) -> np.ndarray:
-        a, st = kernels._fd_rhs(np.asarray(q, float), np.asarray(qd, float), np.asarray(tau, float),
+        a, st = kernels.forward_rhs(np.asarray(q, float), np.asarray(qd, float), np.asarray(tau, float),
                                 self._geo, self._E, self._U, self._g, self._pi, self._joint)
         if st:
             raise KinematicsError(f"fastpath forward dynamics: {kinematics.STATUS_TEXT[st]} at {q}")
@@ -147,7 +152,7 @@ class FastPath:
             _, pl = kinematics.singularity_measures(q[:m], self.description.geometry, t[:m])
             bad = np.flatnonzero(pl < kinematics.MIN_PLATFORM_MEASURE)
             if bad.size:
-                status, n_done = 4, int(bad[0])
+                status, n_done = Status.PLATFORM_SINGULAR, int(bad[0])
         keep = slice(0, max(int(n_done), 1)) if status else slice(None)
         traj = self._trajectory(scenario, t[keep], q[keep], qd[keep], qdd[keep], diag)
         if status:
@@ -246,11 +251,11 @@ class FastPath:
             q, qd, qdd, self._geo, self._E, self._U, self._g, self._pi, m, np.ascontiguousarray(c),
             np.ascontiguousarray(I), kernels.N_VIRTUAL)
         self._check(st, q, t, "trajectory")
-        tau = gf[:, :3] + self._joint[0:3] * qdd + friction(self._joint, qd)
+        tau = gf[:, :3] + rotor_inertia(self._joint) * qdd + friction(self._joint, qd)
         diag["constraint_residual_max"] = 0.0  # closed-form kinematics: closure holds exactly
         return Trajectory(
             engine=self.name, scenario=scenario.describe(), t=t, q=q, qd=qd, qdd=qdd, tau=tau,
-            platform=pos[:, 15], platform_velocity=vel[:, 15],
+            platform=pos[:, PLATFORM], platform_velocity=vel[:, PLATFORM],
             body_position=pos, body_rotation=R, body_velocity=vel, body_angular_velocity=omg,
             motor_force=gf[:, 3:].reshape(-1, 3, 3),
             base_wrench=None if self._bare else wrench,

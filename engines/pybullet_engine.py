@@ -35,9 +35,9 @@ from scipy.spatial.transform import Rotation
 
 from .model import kernels, kinematics, mechanics
 from .model.description import RobotDescription
-from .model.engine import EngineError, check_drift, require_same_geometry
+from .model.engine import AccuracySweep, EngineError, check_drift, require_same_geometry
 from .model.effects import friction_at, has_friction, joint_array, joint_torque
-from .model.geometry import N_BODIES, PLATFORM
+from .model.geometry import N_BODIES, PLATFORM, arm_index, forearm_index, rod_index
 from .model.mechanics import body_inertias
 from .model.scenario import DriveSampler, Kinematic, Scenario
 from .model.trajectory import Trajectory
@@ -79,13 +79,14 @@ class _Chain:
         n = np.cross(v, geo.u[i])
         self.n = n / np.linalg.norm(n)
         self.v = v
-        self.body = {"arm": i, "f0": 3 + 2 * i, "f1": 4 + 2 * i, "r0": 9 + 2 * i, "r1": 10 + 2 * i}
+        self.body = {"arm": arm_index(i), "f0": forearm_index(i, 0), "f1": forearm_index(i, 1),
+                     "r0": rod_index(i, 0), "r1": rod_index(i, 1)}
         self.frames = {"arm": (pos[i], R[i])}
         for j, sg in enumerate((-0.5, 0.5)):
-            self.frames[f"f{j}"] = (b_[i] + sg * geo.w * geo.u[i], R[3 + 2 * i + j])
+            self.frames[f"f{j}"] = (b_[i] + sg * geo.w * geo.u[i], R[forearm_index(i, j)])
         for k in (0, 1):
             d = geo.L_forearm - geo.s if k else geo.s
-            self.frames[f"r{k}"] = (b_[i] - 0.5 * geo.w * geo.u[i] + d * v, R[9 + 2 * i + k])
+            self.frames[f"r{k}"] = (b_[i] - 0.5 * geo.w * geo.u[i] + d * v, R[rod_index(i, k)])
 
     def local(self, name, x):
         o, Rf = self.frames[name]
@@ -105,6 +106,20 @@ class PybulletEngine:
     # the fast path (semi-implicit Euler): output error extrapolates
     # replays at step and step / 2 (Richardson) when this is 1.
     sampled_drive_order = 1
+    # IDIM's kinematically driven torques at 0.5 ms (the solver error of 1 ms shows in the
+    # design); output error at 1 ms (and 0.5 ms, extrapolated)
+    estimation_settings = {"idim": {"step": 5e-4}, "output_error": {"step": 1e-3}}
+    accuracy_sweeps = {
+        "pybullet": AccuracySweep("step s", (1e-3, 5e-4, 2.5e-4, 1.25e-4), lambda v: {"step": v}),
+        # the solver's passes per step at the default 1 ms step: the iterative error, which
+        # decides platform drift and forces on kinematic runs (torque runs: the step's
+        # first-order error hides it)
+        "pybullet-passes": AccuracySweep("passes per step", (20, 40, 70, 140, 280),
+                                         lambda v: {"inner_iterations": int(v)}, ("paper_kinematic",),
+                                         fit_order=False),
+    }
+    speed_ratio_target = 50.0
+    paper_path_target_s = 1.0
 
     # Solver passes per step: ``iterations`` outer sweeps of ``inner_iterations`` passes over the
     # joint constraints each (numNonContactInnerIterations). A step costs 0.06 ms + 2.4 us per
@@ -158,7 +173,8 @@ class PybulletEngine:
         pb.setPhysicsEngineParameter(numSolverIterations=self.iterations, solverResidualThreshold=self.residual,
                                      numNonContactInnerIterations=self.inner_iterations,
                                      **({} if self.erp is None else {"erp": self.erp}),
-                                     jointFeedbackMode=pb.JOINT_FEEDBACK_IN_WORLD_SPACE | pb.JOINT_FEEDBACK_IN_JOINT_FRAME,
+                                     jointFeedbackMode=(pb.JOINT_FEEDBACK_IN_WORLD_SPACE
+                                                        | pb.JOINT_FEEDBACK_IN_JOINT_FRAME),
                                      physicsClientId=cl)
         m, c, I = body_inertias(desc)
         self.chains, self.uids, self.link_index = [], [], []
@@ -209,10 +225,11 @@ class PybulletEngine:
             self.link_index.append(idx)
         fn = os.path.join(self._dir.name, f"platform_{tag}.urdf")
         with open(fn, "w") as f:
-            f.write(f'<robot name="platform_{tag}"><link name="platform">{_inertial(m[15], c[15], I[15])}'
+            inertial = _inertial(m[PLATFORM], c[PLATFORM], I[PLATFORM])
+            f.write(f'<robot name="platform_{tag}"><link name="platform">{inertial}'
                     "</link></robot>")
-        self._c_plat = c[15]
-        self._plat_axes = principal(I[15])[1]
+        self._c_plat = c[PLATFORM]
+        self._plat_axes = principal(I[PLATFORM])[1]
         self.platform = pb.loadURDF(fn, basePosition=P, baseOrientation=[0, 0, 0, 1],
                                     flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cl)
         for uid in self.uids + [self.platform]:
@@ -236,7 +253,7 @@ class PybulletEngine:
                 # pivots are relative to the link's centre-of-mass frame
                 self.constraints.append(pb.createConstraint(
                     uid, idx[name], self.platform, -1, pb.JOINT_POINT2POINT, [0, 0, 0],
-                    ch.pivot(name, x), self._plat_axes.T @ ((x - P) - c[15]), physicsClientId=cl))
+                    ch.pivot(name, x), self._plat_axes.T @ ((x - P) - c[PLATFORM]), physicsClientId=cl))
             for k in (0, 1):
                 d = geo.L_forearm - geo.s if k else geo.s
                 xb = b_[i] + 0.5 * geo.w * geo.u[i] + d * ch.v

@@ -42,15 +42,25 @@ from . import dae_kernels, dae_step
 from .model import kernels, kinematics, mechanics
 from .model.description import RobotDescription
 from .model.effects import friction, joint_array
-from .model.engine import EngineError, require_same_geometry
+from .model.engine import AccuracySweep, EngineError, require_same_geometry
 from .model.geometry import N_BODIES, PLATFORM, arm_index, forearm_index, rod_index
 from .model.mechanics import body_inertias
 from .model.scenario import DriveSampler, Kinematic, Scenario
 from .model.trajectory import Trajectory
 
-NQ = 7 * N_BODIES
+NQ = dae_kernels.NQ
 GROUND = -1
 ZHAT = np.array([0.0, 0.0, 1.0])
+
+
+def _augmented(M, J, F, gam):
+    """The DAE's augmented system [[M, J^T], [J, 0]] [qdd; lambda] = [F; gamma]."""
+    m = J.shape[0]
+    K = np.zeros((NQ + m, NQ + m))
+    K[:NQ, :NQ] = M
+    K[:NQ, NQ:] = J.T
+    K[NQ:, :NQ] = J
+    return K, np.concatenate([F, gam])
 
 
 class _Stalled(Exception):
@@ -150,6 +160,13 @@ class JointSet:
 
 class ReferenceDAE:
     name = "reference"
+    # the paper's formulation, independent of the fast path's, integrated to 1e-10: the
+    # virtual robot whose data the estimators have not been written against
+    virtual_data_rank = 2
+    # its segments are the 1 ms samples, where DOP853 stays at round-off whatever the
+    # tolerance: only the free swing's long segments show it
+    accuracy_sweeps = {"reference": AccuracySweep("rtol", (1e-4, 1e-6, 1e-8, 1e-10),
+                                                  lambda v: {"rtol": v, "atol": v * 1e-2}, ("free_swing",))}
 
     def __init__(self, description: RobotDescription | None = None, method: str = "DOP853",
                  rtol: float = 1e-10, atol: float = 1e-12, projection_tol: float = 1e-13,
@@ -161,7 +178,8 @@ class ReferenceDAE:
         if multipliers not in ("independent_rows", "minimum_norm"):
             raise ValueError("reference: multipliers must be 'independent_rows' or 'minimum_norm'")
         self.method, self.rtol, self.atol = method, rtol, atol
-        self.compiled = bool(compiled) and method == "DOP853" and np.isinf(max_step) and multipliers == "independent_rows"
+        self.compiled = (bool(compiled) and method == "DOP853" and np.isinf(max_step)
+                         and multipliers == "independent_rows")
         self.projection_tol, self.multipliers, self.max_step = projection_tol, multipliers, max_step
         self.residual_limit = residual_limit
         # Near the stretched-chain boundary the integrator's steps collapse; a bounded
@@ -315,12 +333,7 @@ class ReferenceDAE:
             phi, Jm, gam = self._assemble(q, qd, None)
             _, thd = self._arm_rates(q, qd)
             M, F = self._mass_and_forces(q, qd, tau - self._friction(thd))
-        m = Jm.shape[0]
-        K = np.zeros((NQ + m, NQ + m))
-        K[:NQ, :NQ] = M
-        K[:NQ, NQ:] = Jm.T
-        K[NQ:, :NQ] = Jm
-        rhs = np.concatenate([F, gam])
+        K, rhs = _augmented(M, Jm, F, gam)
         if self.multipliers == "independent_rows":
             # LU of the whole augmented matrix. A Schur complement on J M^-1 J^T was tried:
             # 15 % faster, but it squares the conditioning (rod inertias 1e-5 beside 3 kg
@@ -336,19 +349,15 @@ class ReferenceDAE:
             phi, Jm, (gam, _) = self._assemble(q, qd, self._ref(t), full=True)
         else:
             phi, Jm, gam = self._assemble(q, qd, None, full=True)
-        m = Jm.shape[0]
-        K = np.zeros((NQ + m, NQ + m))
-        K[:NQ, :NQ] = M
-        K[:NQ, NQ:] = Jm.T
-        K[NQ:, :NQ] = Jm
-        x = sla.lstsq(K, np.concatenate([F, gam]), cond=1e-12)[0]
+        K, rhs = _augmented(M, Jm, F, gam)
+        x = sla.lstsq(K, rhs, cond=1e-12)[0]
         self._last_full_J = Jm
         return x
 
     # -- post-stabilisation ---------------------------------------------------------------
     def _project(self, q, qd, t, mode):
         drive = self._ref(t) if mode == "kinematic" else None
-        for it in range(20):
+        for _ in range(20):
             phi, Jm, _ = self._assemble(q, qd, drive)
             res = np.abs(phi).max()
             if res < self.projection_tol:
@@ -445,21 +454,23 @@ class ReferenceDAE:
                     mode == "kinematic", np.zeros(3) if tau is None else np.asarray(tau, float), *table,
                     *tabs, rows, row_bodies, self._m, self._J, self._g, self._U, self._E, self._joint_fx, state)
                 nfev += nf
-                if status == 2:
+                if status == dae_step.STALLED:
                     err = EngineError(self.name, t[n], f"integrator stalled: more than "
                                       f"{self.max_nfev_per_segment} evaluations between samples "
                                       f"{t[n]:.6g} and {t[n + 1]:.6g} s (near a singular configuration?)", res_pos[n])
                     break
                 if status or not np.isfinite(y1).all():
-                    err = EngineError(self.name, t[n], "integrator: required step size is less than spacing between numbers"
-                                      if status == 1 else "integrator: non-finite state (singular augmented matrix?)")
+                    err = EngineError(self.name, t[n],
+                                      "integrator: required step size is less than spacing between numbers"
+                                      if status == dae_step.STEP_TOO_SMALL
+                                      else "integrator: non-finite state (singular augmented matrix?)")
                     break
                 q, qd = y1[:NQ], y1[NQ:]
                 continue
 
             count = [0]
 
-            def rhs(tt, y, tau=tau):
+            def rhs(tt, y, tau=tau, count=count):
                 count[0] += 1
                 if count[0] > self.max_nfev_per_segment:
                     raise _Stalled(tt)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 
 from .model.description import RobotDescription
+from .model.engine import TRAITS
 
 ENGINES = {
     "reference": ("deltabench.engines.reference", "ReferenceDAE"),
@@ -18,7 +19,7 @@ def available() -> list[str]:
     return list(ENGINES)
 
 
-def create(name: str, description: RobotDescription | None = None, **settings):
+def engine_class(name: str):
     if name not in ENGINES:
         raise ValueError(f"unknown engine {name!r}; available: {', '.join(ENGINES)}")
     module, cls = ENGINES[name]
@@ -26,4 +27,47 @@ def create(name: str, description: RobotDescription | None = None, **settings):
         mod = importlib.import_module(module)
     except ImportError as exc:
         raise ImportError(f"engine {name} needs a package that is not installed: {exc}") from exc
-    return getattr(mod, cls)(description or RobotDescription.default(), **settings)
+    return getattr(mod, cls)
+
+
+def create(name: str, description: RobotDescription | None = None, **settings):
+    return engine_class(name)(description or RobotDescription.default(), **settings)
+
+
+def installed(names=None) -> list[str]:
+    """The engines (of ``names``, default all) whose libraries import here."""
+    out = []
+    for n in names or ENGINES:
+        try:
+            engine_class(n)
+        except ImportError:
+            continue
+        out.append(n)
+    return out
+
+
+def trait(name: str, key: str):
+    """What engine ``name`` says of itself (engine.TRAITS: the keys and their defaults)."""
+    return getattr(engine_class(name), key, TRAITS[key])
+
+
+def is_exact(name: str) -> bool:
+    """Whether ``name`` is the exact engine (False for one that is not installed)."""
+    try:
+        return bool(trait(name, "exact"))
+    except ImportError:
+        return False
+
+
+def exact_engine() -> str:
+    """The engine the others are measured against."""
+    return next(n for n in ENGINES if trait(n, "exact"))
+
+
+def data_engine(names) -> str:
+    """Of ``names``, the preferred source of virtual data (virtual_data_rank)."""
+    return max(names, key=lambda n: trait(n, "virtual_data_rank"))
+
+
+def estimation_settings(name: str, method: str) -> dict:
+    return dict(trait(name, "estimation_settings").get(method, {}))

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import itertools
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import optimize, signal, stats
@@ -293,8 +293,9 @@ def residual_analysis(fit_: Fit, floor: float) -> dict:
             corr[name] = float(np.corrcoef(ri, fi)[0, 1]) if np.std(fi) > 0 and np.std(ri) > 0 else 0.0
         lb = acorr_ljungbox(ri, lags=[min(10, len(ri) // 5)], return_df=True)
         f, psd = signal.welch(ri, fs=fs, nperseg=min(128, len(ri)))
-        out["motors"].append({"motor": i + 1, "rms_Nm": float(np.sqrt(np.mean(ri**2))), "windows_above_2x_floor": windows,
-                              "fraction_above": float(above.mean()), "correlation": corr,
+        out["motors"].append({"motor": i + 1, "rms_Nm": float(np.sqrt(np.mean(ri**2))),
+                              "windows_above_2x_floor": windows, "fraction_above": float(above.mean()),
+                              "correlation": corr,
                               "ljung_box_p": float(lb["lb_pvalue"].iloc[0]),
                               "spectrum": {"f_hz": f.tolist(), "psd": psd.tolist()}})
     out["t"] = t.tolist()
@@ -389,7 +390,8 @@ class Diagnosis:
         rig = lambda f: f.values[:nr] if nr else None  # noqa: E731
         while len(terms) < self.max_effects:
             if current.gap <= FLOOR_STOP * floor:
-                steps.append({"stop": f"gap {current.gap:.4g} N m within {FLOOR_STOP} x the noise floor {floor:.4g} N m"})
+                steps.append({"stop": f"gap {current.gap:.4g} N m within {FLOOR_STOP} x the noise floor "
+                                      f"{floor:.4g} N m"})
                 break
             scored = []
             for c in cands:
@@ -454,7 +456,8 @@ class Diagnosis:
                     f_ = fit(m, y, m.initial(rig(current)))
                     if f_.bic() <= current.bic():
                         terms, current = rest, f_
-                        step["removed"].append({"id": old.id, "p": p_o, "reason": f"no longer significant with {term.id}"})
+                        step["removed"].append({"id": old.id, "p": p_o,
+                                                "reason": f"no longer significant with {term.id}"})
                         steps[:] = [s_ for s_ in steps if s_.get("added") != old.id]
             step["gap_after"] = current.gap
             step["residual_after"] = current.residual[: len(preps[0].idx)].tolist()
@@ -468,7 +471,8 @@ class Diagnosis:
                             "parameters": {n: v["value"] for n, v in pars.items()},
                             "std": {n: v["std"] for n, v in pars.items()},
                             "units": {n: EFFECTS[term.id].units[n] for n in pars},
-                            "evidence": (f"step {k + 1}: rms gap {step['gap_before']:.4g} -> {step['gap_after']:.4g} N m; "
+                            "evidence": (f"step {k + 1}: rms gap {step['gap_before']:.4g} -> "
+                                         f"{step['gap_after']:.4g} N m; "
                                          f"HAC Wald {step['W']:.3g} on {step['df']} dof (p = {step['p']:.2g}); "
                                          f"dBIC {step['dbic']:.3g}")
                             + ("; NOT SEPARABLE from " + ", ".join(a["id"] for a in step["not_separable_from"])
@@ -487,13 +491,15 @@ class Diagnosis:
             "gap": {"metric": f"rms torque residual (low-passed at {self.cutoff_hz:g} Hz), N m",
                     "before": nominal.gap, "after": current.gap, "noise_floor": floor,
                     "after_over_floor": current.gap / floor if floor > 0 else None,
-                    "absolute_floor": absolute, "after_over_absolute_floor": current.gap / absolute if absolute > 0 else None},
+                    "absolute_floor": absolute,
+                    "after_over_absolute_floor": current.gap / absolute if absolute > 0 else None},
             "status": "explained" if explained else "not explained",
-            "verdict": (f"the model{' with the effects found' if effects else ''} explains the data within the noise the "
-                        f"sensors imply (gap {current.gap:.3g} N m, absolute floor {absolute:.3g})" if explained else
+            "verdict": (f"the model{' with the effects found' if effects else ''} explains the data within the "
+                        f"noise the sensors imply (gap {current.gap:.3g} N m, absolute floor {absolute:.3g})"
+                        if explained else
                         f"the model does not explain the data: the gap left ({current.gap:.3g} N m) is "
-                        f"{current.gap / absolute:.0f} x the noise the sensors imply ({absolute:.3g} N m); wrong units, "
-                        "another robot, or an effect outside the library"),
+                        f"{current.gap / absolute:.0f} x the noise the sensors imply ({absolute:.3g} N m); "
+                        "wrong units, another robot, or an effect outside the library"),
             "steps": steps, "base_parameters": rigid["base_parameters"], "where": where,
             "not_separable_from_rigid_body": {c: {"base_parameters": alike.get(c, []),
                                                   "separable_joints": [list(j) for j in allowed[c]]}

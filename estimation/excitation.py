@@ -21,6 +21,19 @@ from deltabench.engines.model.description import ParameterView, RobotDescription
 from deltabench.engines.model.kinematics import KinematicsError
 from deltabench.engines.model.scenario import FourierMotion
 
+# The random excitation of our virtual experiments and estimation studies: four harmonics of
+# 0.8 Hz, 0.15 rad for the first (the paths stay inside the workspace with margin), falling
+# as 1/k; the optimiser starts from the same family.
+AMPLITUDE = 0.15
+HARMONICS = 4
+
+
+def random_motion(seed: int, **kw) -> FourierMotion:
+    """A random excitation of that family (``kw``: FourierMotion's, e.g. ``fade``)."""
+    kw.setdefault("amplitude", AMPLITUDE)
+    kw.setdefault("harmonics", HARMONICS)
+    return FourierMotion.random(seed, **kw)
+
 TORQUE_LIMIT = 150.0  # N m, peak motor torque allowed for an excitation (drive rating)
 WORKSPACE_MARGIN = 3.0  # x the engines' minimum transmission / platform measures
 GRID_HZ = 50.0
@@ -55,7 +68,8 @@ def design(fp: FastPath, view, desc: RobotDescription, motion, t) -> tuple[np.nd
         p = view.get(desc)
         A = (Y @ standard_parameter_jacobian(view, desc, p)) * p[None, None, :]
     else:
-        A = view.basis.design(Y) * np.sqrt(np.einsum("ki,ij,kj->k", view.basis.K, view.cov0, view.basis.K))[None, None, :]
+        A = (view.basis.design(Y)
+             * np.sqrt(np.einsum("ki,ij,kj->k", view.basis.K, view.cov0, view.basis.K))[None, None, :])
     return A.reshape(-1, A.shape[-1]), tau
 
 
@@ -65,8 +79,8 @@ def condition(fp, view, desc, motion, t) -> tuple[float, float]:
     return float(s[0] / max(s[-1], 1e-300)), float(np.abs(tau).max())
 
 
-def optimise(params=None, description: RobotDescription | None = None, harmonics: int = 4,
-             base_frequency: float = 0.8, amplitude: float = 0.15, seed: int = 0, starts: int = 4,
+def optimise(params=None, description: RobotDescription | None = None, harmonics: int = HARMONICS,
+             base_frequency: float = 0.8, amplitude: float = AMPLITUDE, seed: int = 0, starts: int = 4,
              maxiter: int = 400, progress=None) -> ExcitationResult:
     """``params``: names, or None for the base parameters of the description (the default)."""
     desc = description or RobotDescription.default()

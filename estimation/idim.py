@@ -401,7 +401,8 @@ class IDIM:
             series={"t": preps[0].t_fit.tolist(), "tau_measured_filtered": preps[0].tau.tolist(),
                     "tau_model_final": tau_fit[:first].tolist(), "tau_model_initial": base[:first].tolist()},
             base=fin, base_mode=True, **self._common(preps, eng, {
-                "initial": rms(y - base), "final": rms(res), "per_motor_final": np.sqrt(np.mean(res**2, axis=0)).tolist(),
+                "initial": rms(y - base), "final": rms(res),
+                "per_motor_final": np.sqrt(np.mean(res**2, axis=0)).tolist(),
                 "samples_used": int(len(y)), "condition_number": ana["condition_number"]},
                 {"design": "analytic regressor" if analytic else "kinematically driven engine runs",
                  "parameters": "base parameters"}))
@@ -450,7 +451,8 @@ class IDIM:
         cost0 = float(np.sqrt(np.mean((y - tau0) ** 2)))
         for it in range(self.max_iter):
             res = y - tau0
-            history.append({"iteration": it, "values": p.tolist(), "rms_torque_residual": float(np.sqrt(np.mean(res**2)))})
+            history.append({"iteration": it, "values": p.tolist(),
+                            "rms_torque_residual": float(np.sqrt(np.mean(res**2)))})
             dp, std_iid, weights = _reweighted_step(A, res, weights)
             p = p + dp
             if progress is not None:
@@ -462,7 +464,8 @@ class IDIM:
                 converged = True
                 break
             tau0, A = self._design(eng, view, p, preps, analytic)
-            if np.max(np.abs(dp) / np.maximum(np.abs(p), 1e-9)) < self.tol or np.all(np.abs(dp) <= STEP_VS_STD * std_iid):
+            if (np.max(np.abs(dp) / np.maximum(np.abs(p), 1e-9)) < self.tol
+                    or np.all(np.abs(dp) <= STEP_VS_STD * std_iid)):
                 converged = True
                 break
         else:
@@ -473,7 +476,8 @@ class IDIM:
             notes += active
             tau0, A = self._design(eng, view, p, preps, analytic)
         res = y - tau0
-        history.append({"iteration": len(history), "values": p.tolist(), "rms_torque_residual": float(np.sqrt(np.mean(res**2)))})
+        history.append({"iteration": len(history), "values": p.tolist(),
+                        "rms_torque_residual": float(np.sqrt(np.mean(res**2)))})
         Aw = (A * weights[None, :, None]).reshape(-1, len(p))
         ana = analyse(Aw, (res * weights[None, :]).reshape(-1), view.names, p, len(y))
         ana["noise_per_motor_Nm"] = (1.0 / weights).tolist()
@@ -485,7 +489,8 @@ class IDIM:
             converged=converged, message=message or "converged", notes=notes, prior_std=prior_std,
             assumptions=assumptions_for(view.names, desc) + [
                 "Each std adds to the data's the spread that the prior uncertainty of the held parameters "
-                "would cause (a consider covariance through the inverse-dynamics design)."] + self._timing_assumptions(preps),
+                "would cause (a consider covariance through the inverse-dynamics design)."]
+                        + self._timing_assumptions(preps),
             series={"t": first.t_fit.tolist(), "tau_measured_filtered": first.tau.tolist(),
                     "tau_model_final": tau0[:len(first.idx)].tolist(), "tau_model_initial": tau_initial.tolist()},
             **self._common(preps, eng, {
@@ -519,8 +524,8 @@ class IDIM:
 
         z0 = view.get(desc) * norms
         sol = optimize.minimize(obj, z0, jac=grad, method="SLSQP", options={"maxiter": 500, "ftol": 1e-12},
-                                constraints=[{"type": "ineq", "fun": lambda z: consistency_margins(view, desc, z / norms,
-                                                                                                   factors)}])
+                                constraints=[{"type": "ineq",
+                                              "fun": lambda z: consistency_margins(view, desc, z / norms, factors)}])
         sol.x = sol.x / norms
         margins = consistency_margins(view, desc, sol.x, factors)
         if not sol.success or margins.min() < -1e-6:
@@ -529,6 +534,8 @@ class IDIM:
                                   "centres of mass and inertias")
         kinds = list(factors)
         active = [f"the {k} is held at the edge of physical consistency (its pseudo-inertia at {MARGIN:g} of the "
-                  "prior's: the unconstrained fit gave a body that cannot exist)" for k, m in zip(kinds, margins) if m < 1e-6]
+                  "prior's: the unconstrained fit gave a body that cannot exist)"
+                  for k, m in zip(kinds, margins) if m < 1e-6]
         active += [note for n, v in zip(view.names, sol.x) if (note := registry.parameter(n).clip_note(v))]
-        return sol.x, f"enforced (SLSQP, {len(active)} active constraint(s)): the unconstrained fit was not physical", active
+        return (sol.x, f"enforced (SLSQP, {len(active)} active constraint(s)): the unconstrained fit was not physical",
+                active)

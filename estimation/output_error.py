@@ -22,7 +22,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from scipy import optimize, signal
+from scipy import optimize
 
 from deltabench.engines.fastpath import FastPath
 from deltabench.engines.model import parameters as registry
@@ -42,6 +42,12 @@ from .uncertainty import analyse
 
 PAPER_TOL = 1e-6  # the paper's tolerance, used for ftol, xtol and gtol
 FD_STEP = 1e-6  # relative forward-difference step on the deterministic RK4 fast path
+# ... and, from a warm start, this fraction of each parameter's std there: a step by its prior
+# scale alone was 7e-10 std for a base parameter whose prior pins it (prior 2e-5, data 3e-2),
+# which the replay's round-off (1e-11 per sample) swamped, and trf then crawled over the
+# noise (13 evaluations instead of 4 on one 8 s file). At 1e-3 std the forward difference's
+# truncation error is 1e-3 of the curvature over one std, its round-off ~1e-6.
+FD_STEP_SIGMA = 1e-3
 HAC_WINDOW_S = 0.05  # autocorrelation window of the closed-loop angle residuals
 MASS_FLOOR = 1e-3  # a fitted mass stops at this fraction of its initial value (never zero)
 # A Jacobian is reused while the parameters stay within this many of their scales (for base
@@ -206,7 +212,8 @@ class OutputError:
     def fit(self, measurements, progress=None) -> Estimate:
         t_start = time.perf_counter()
         meas = list(measurements) if isinstance(measurements, (list, tuple)) else [measurements]
-        eng = create(self.engine, self.description, **self.engine_settings) if isinstance(self.engine, str) else self.engine
+        eng = (create(self.engine, self.description, **self.engine_settings) if isinstance(self.engine, str)
+               else self.engine)
         desc = self.description
         bm = BaseParameterModel(desc, self.prior, self.derive) if self.params is None else None
         par = _Base(bm) if bm is not None else _Direct(self.view, desc)
@@ -282,7 +289,7 @@ class OutputError:
                     state["J_at"] = x.copy()
                     return held[1]
             p = x * scale
-            steps = FD_STEP * scale
+            steps = fd_steps
             points = [p] + [p + steps[k] * np.eye(len(p))[k] for k in range(len(p))]
             if isinstance(jac_eng, ParameterSetSimulator):  # all columns in one parallel call
                 sets = [par.parameter_set(pk) for pk in points]
@@ -308,8 +315,10 @@ class OutputError:
         # the trust region in units of the warm start's own std: its first radius then spans
         # the distance to the optimum, instead of growing to it by doublings (one Jacobian each)
         ls_scale = 1.0
+        fd_steps = FD_STEP * scale
         if start_std is not None and np.all(np.isfinite(start_std)) and np.all(start_std > 0):
             ls_scale = start_std / scale
+            fd_steps = FD_STEP_SIGMA * start_std
         sol, message, converged = None, "", True
         Jw_final = None
 
@@ -328,7 +337,8 @@ class OutputError:
 
         def noise_at(xs):
             out = outputs(xs * scale, eng, replays)
-            return [np.maximum(np.sqrt(np.mean(((o - r.y)[:, cols]) ** 2, axis=0)), 1e-12) for o, r in zip(out, replays)]
+            return [np.maximum(np.sqrt(np.mean(((o - r.y)[:, cols]) ** 2, axis=0)), 1e-12)
+                    for o, r in zip(out, replays)]
 
         prior_out = None
         if isinstance(eng, ParameterSetSimulator) and half is None and self.reuse_replays \
@@ -350,7 +360,7 @@ class OutputError:
             if self.reweight and start_note.startswith("the IDIM") and not self.reweight_always:
                 # a start this close to the optimum already shows each channel's noise
                 sigma = noise_at(x)
-            for ps in range(2 if self.reweight else 1):
+            for _pass in range(2 if self.reweight else 1):
                 sig = sigma
                 sol = optimize.least_squares(resid, x, jac=jac, bounds=(lo / scale, hi / scale), args=(sig,),
                                              method="trf", ftol=self.tol, xtol=self.tol, gtol=self.tol,
@@ -461,7 +471,8 @@ class OutputError:
                 "the residuals.", f"Started from {start_note}.",
                 *(["Engine replays extrapolated from steps h and h/2 (Richardson; the engine is first "
                    "order under a held torque)."] if extrapolated else []),
-                f"Jacobian: {'forward differences on ' + jac_eng.name if mode == 'fd' else 'fast path (same physics) at the same parameters'}."],
+                "Jacobian: " + ("forward differences on " + jac_eng.name if mode == "fd"
+                                else "fast path (same physics) at the same parameters") + "."],
             settings={"jacobian": mode, "richardson": extrapolated, "outputs": list(self.outputs), "tol": self.tol,
                       "max_nfev": self.max_nfev, "reweight": self.reweight, "step_tol_sigma": self.step_tol_sigma,
                       "hac_window_s": HAC_WINDOW_S,

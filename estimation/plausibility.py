@@ -65,7 +65,8 @@ class Check:
         return f"{self.name} {self.value} (plausible: {self.plausible})" + (f": {self.cause}" if self.cause else "")
 
     def to_dict(self) -> dict:
-        return {"check": self.name, "value": self.value, "plausible": self.plausible, "ok": self.ok, "cause": self.cause}
+        return {"check": self.name, "value": self.value, "plausible": self.plausible, "ok": self.ok,
+                "cause": self.cause}
 
 
 def min_samples(method: str, rate_hz: float, cutoff_hz: float = 20.0) -> int:

@@ -81,11 +81,12 @@ class PriorUncertainty:
                 if nm in known:
                     ps[i] = 0.0
             Sk = G @ np.diag(ps ** 2) @ G.T
-            for i, nm in enumerate(std_names[KINDS.index(kind) * PARAMS_PER_BODY:(KINDS.index(kind) + 1) * PARAMS_PER_BODY]):
+            for i, nm in enumerate(std_names[KINDS.index(kind) * PARAMS_PER_BODY:
+                                             (KINDS.index(kind) + 1) * PARAMS_PER_BODY]):
                 if nm in known and nm not in _physical_names(kind):  # a standard name set directly
                     Sk[i, :] = Sk[:, i] = 0.0
-            idx = [cols.index(nm) if nm in cols else -1 for nm in std_names[KINDS.index(kind) * PARAMS_PER_BODY:
-                                                                              (KINDS.index(kind) + 1) * PARAMS_PER_BODY]]
+            idx = [cols.index(nm) if nm in cols else -1
+                   for nm in std_names[KINDS.index(kind) * PARAMS_PER_BODY:(KINDS.index(kind) + 1) * PARAMS_PER_BODY]]
             for a, ia in enumerate(idx):
                 for c, ic in enumerate(idx):
                     if ia >= 0 and ic >= 0:

@@ -10,37 +10,37 @@ import time
 import numpy as np
 
 from deltabench.engines.model.description import PAPER_TABLE3, ParameterView, RobotDescription
-from deltabench.engines.model.scenario import FourierMotion
+from deltabench.engines.registry import estimation_settings, exact_engine, installed
 
 from .estimate import EstimationError
+from .excitation import random_motion
 from .idim import IDIM
-from .output_error import OutputError
 from .virtual import MASSES, VirtualExperiment, table3_truth
+from .workflow import METHODS
 
-# Per engine: how much of the file each method uses and the engine's step. The reference
-# DAE (11 s of wall time per simulated second) only supplies an IDIM design on a short
-# window; the first-order engines replay at 1 ms and 0.5 ms, extrapolated (Richardson; the
+# Per engine: how much of the file each method uses (the engine's step for it is its own
+# estimation_settings). The reference DAE, the slowest engine, only supplies an IDIM design
+# on a short window; the first-order engines replay at 1 ms and 0.5 ms, extrapolated (Richardson; the
 # remaining error is propagated in tests/test_estimation_engines.py).
 MISMATCH_PLAN = {"full": {"data_s": 8.0}, "quick": {"data_s": 1.0}}
 PLAN = {
     "full": {"data_s": 8.0, "seeds": 20,
-             "runs": [("fastpath", "idim", 8.0, {}), ("fastpath", "output_error", 8.0, {}),
-                      ("exudyn", "idim", 8.0, {}), ("exudyn", "output_error", 2.0, {"step": 1e-3}),
-                      ("pybullet", "idim", 3.0, {"step": 5e-4}), ("pybullet", "output_error", 2.0, {"step": 1e-3}),
-                      ("reference", "idim", 1.0, {})]},
+             "runs": [("fastpath", "idim", 8.0), ("fastpath", "output_error", 8.0),
+                      ("exudyn", "idim", 8.0), ("exudyn", "output_error", 2.0),
+                      ("pybullet", "idim", 3.0), ("pybullet", "output_error", 2.0),
+                      ("reference", "idim", 1.0)]},
     # a smoke run: every engine, both methods, short windows; output error on one first-order
     # engine (its Richardson pair on Exudyn alone cost 8 s of the quick run's ~60)
     "quick": {"data_s": 2.0, "seeds": 0,
-              "runs": [("fastpath", "idim", 2.0, {}), ("fastpath", "output_error", 2.0, {}),
-                       ("exudyn", "idim", 0.6, {}),
-                       ("pybullet", "idim", 0.6, {"step": 5e-4}), ("pybullet", "output_error", 0.6, {"step": 1e-3})]},
+              "runs": [("fastpath", "idim", 2.0), ("fastpath", "output_error", 2.0),
+                       ("exudyn", "idim", 0.6),
+                       ("pybullet", "idim", 0.6), ("pybullet", "output_error", 0.6)]},
 }
-METHOD = {"idim": IDIM, "output_error": OutputError}
 
 
 def experiment(duration: float, seed: int, motion=None):
     truth = table3_truth(RobotDescription.paper())
-    motion = motion or FourierMotion.random(seed, amplitude=0.15, harmonics=4)
+    motion = motion or random_motion(seed)
     return VirtualExperiment(truth, motion=motion, duration=duration, seed=seed, name=f"table3_seed{seed}")
 
 
@@ -53,18 +53,20 @@ def reproduce(mode: str = "full", seed: int = 0, engines=None, motion=None, prog
     meas.path = f"{exp.name}.csv"
     init = RobotDescription.paper()
     view = ParameterView(MASSES)
-    out = {"truth": dict(zip(MASSES, view.get(exp.truth).tolist())), "initial": dict(zip(MASSES, view.get(init).tolist())),
+    out = {"truth": dict(zip(MASSES, view.get(exp.truth).tolist())),
+           "initial": dict(zip(MASSES, view.get(init).tolist())),
            "paper": {k: list(v) for k, v in PAPER_TABLE3.items()}, "seed": seed, "data_s": plan["data_s"],
            "experiment": {k: truth[k] for k in ("engine", "sensor", "motion", "seed")}, "runs": [], "measurement": meas}
-    for engine, method, window, settings in plan["runs"]:
+    for engine, method, window in plan["runs"]:
         if engines is not None and engine not in engines:
             continue
+        settings = estimation_settings(engine, method) if engine in installed() else {}
         m = meas if window >= plan["data_s"] else meas.window(window)
         label = f"{method} on {engine} ({window:g} s)"
         rec = {"engine": engine, "method": method, "data_s": window, "engine_settings": settings}
         t0 = time.perf_counter()
         try:
-            est_obj = METHOD[method](MASSES, engine=engine, description=init, engine_settings=settings)
+            est_obj = METHODS[method](MASSES, engine=engine, description=init, engine_settings=settings)
             if task is not None:
                 with task(label) as cb:
                     est = est_obj.fit([m], progress=cb)
@@ -102,7 +104,7 @@ def calibration(n_seeds: int, duration: float, seed0: int = 0) -> dict:
         zs.append(z.tolist())
         hits += np.abs(z) <= 1.96
     return {"seeds": n_seeds, "first_seed": 1000 + seed0, "duration_s": duration,
-            "inside_95": dict(zip(MASSES, hits.tolist())), "z": zs, "method": "idim", "engine": "fastpath"}
+            "inside_95": dict(zip(MASSES, hits.tolist())), "z": zs, "method": "idim", "engine": exact_engine()}
 
 
 def mismatched_prior(duration: float = 8.0, seed: int = 0, data_engine: str = "reference", engine_settings=None,
@@ -118,7 +120,7 @@ def mismatched_prior(duration: float = 8.0, seed: int = 0, data_engine: str = "r
 
     prior = RobotDescription.default()
     truth = mismatched_truth(prior)
-    motion = FourierMotion.random(seed + 500, amplitude=0.15, harmonics=4)
+    motion = random_motion(seed + 500)
     exp = VirtualExperiment(truth, motion=motion, duration=duration, engine=data_engine, seed=seed,
                             engine_settings=dict(engine_settings or {}), name=f"mismatch_seed{seed}")
     t0 = time.perf_counter()
@@ -133,7 +135,7 @@ def mismatched_prior(duration: float = 8.0, seed: int = 0, data_engine: str = "r
         rec = {"method": method, "mode": "base_parameters"}
         t1 = time.perf_counter()
         try:
-            est = METHOD[method](description=prior)
+            est = METHODS[method](description=prior)
             if task is not None:
                 with task(f"mismatched prior: {method} (base parameters)") as cb:
                     e = est.fit([meas], progress=cb)

@@ -15,12 +15,14 @@ from pathlib import Path
 import numpy as np
 
 from deltabench.engines.model import kernels
-from deltabench.engines.model.description import ParameterView, RobotDescription
+from deltabench.engines.model.description import PAPER_TABLE3, ParameterView, RobotDescription
 from deltabench.engines.model.files import atomic_write_json
 from deltabench.engines.model.scenario import (DEFAULT_KD, DEFAULT_KP, DEFAULT_VELOCITY_CUTOFF, PD,
                                                FourierMotion, Scenario)
 from deltabench.engines.registry import create
 
+from .base_model import DEFAULT_DERIVED
+from .excitation import random_motion
 from .measurement import Measurement
 
 # The sensors of the estimation issue's acceptance data.
@@ -147,7 +149,10 @@ class VirtualExperiment:
         return {"measurement": meas, "truth": truth, "files": {k: str(v) for k, v in files.items()}}
 
 
-MASSES = ["m_arm", "m_forearm", "m_rod", "m_platform"]
+MASSES = list(DEFAULT_DERIVED)  # the four body masses, Table 3's parameters
+# Table 3's estimated arm, forearm and rod masses: the robot of the hidden-effect experiments
+# (its platform mass is left to the payload they hide)
+LINK_MASSES_TABLE3 = {k: PAPER_TABLE3[k][1] for k in ("m_arm", "m_forearm", "m_rod")}
 
 
 @dataclass(frozen=True)
@@ -169,8 +174,6 @@ def table3_truth(base: RobotDescription | None = None) -> RobotDescription:
     """The paper's estimated masses (Table 3) on the Table 2 description: the truth of the
     Table 3 reproduction (estimation then starts from Table 2)."""
     base = base or RobotDescription.paper()
-    from deltabench.engines.model.description import PAPER_TABLE3
-
     return base.with_params({k: v[1] for k, v in PAPER_TABLE3.items()})
 
 
@@ -226,8 +229,8 @@ def hidden_effect_experiment(effect_ids, engine="reference", duration=1.5, seed=
 
     nominal = nominal or RobotDescription.paper()
     effects = [Effect(i, HIDDEN_EFFECTS[i][0]) for i in effect_ids]
-    truth = nominal.with_params(m_arm=3.19, m_forearm=1.36, m_rod=0.3) if masses_differ else nominal
+    truth = nominal.with_params(LINK_MASSES_TABLE3) if masses_differ else nominal
     truth = truth.with_effects(*effects)
-    motion = kw.pop("motion", None) or FourierMotion.random(seed + 100, amplitude=0.15, harmonics=4)
+    motion = kw.pop("motion", None) or random_motion(seed + 100)
     return VirtualExperiment(truth, motion=motion, duration=duration, engine=engine, seed=seed,
                              name="hidden_" + ("_".join(effect_ids) or "none"), **kw)

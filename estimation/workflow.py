@@ -83,7 +83,8 @@ def validate(model_file, files, engine="fastpath", progress=None) -> dict:
                 try:
                     o = rp.outputs()
                 except (EngineError, KinematicsError) as exc:
-                    raise ValueError(f"{m.path}: the {label} model cannot replay the file on {eng.name}: {exc}") from None
+                    raise ValueError(f"{m.path}: the {label} model cannot replay the file on "
+                                     f"{eng.name}: {exc}") from None
                 res[label] = (o[:, 3:] - rp.y[:, 3:], o[:, :3] - rp.y[:, :3], o)
             else:
                 pr = Prepared(m, DEFAULT_CUTOFF_HZ, torque_timing(m, "auto"), None)

@@ -54,7 +54,7 @@ def steps(res: dict, out, name="residual_by_step.png"):
         [(f"+ {s['added']}", np.asarray(s["residual_after"])) for s in added if "residual_after" in s]
     fig, axes = plt.subplots(3, 1, figsize=(11, 6.5), sharex=True)
     for i in range(3):
-        for k, (label, r) in enumerate(series):
+        for _k, (label, r) in enumerate(series):
             axes[i].plot(t, r[:, i], lw=0.8, alpha=0.9, label=label)
         axes[i].set(ylabel=f"motor {i + 1}, N m")
         axes[i].grid(alpha=0.3)

@@ -55,7 +55,8 @@ def fit_overlay(est: dict, out, name="fit_overlay.png"):
     fig, axes = plt.subplots(2, 3, figsize=(13, 5.5), sharex=True)
     for i in range(3):
         ax = axes[0, i]
-        ax.plot(t, meas[:, i], color="0.6", lw=0.8, label="measured" + (" (low-passed)" if key_meas.endswith("filtered") else ""))
+        ax.plot(t, meas[:, i], color="0.6", lw=0.8,
+                label="measured" + (" (low-passed)" if key_meas.endswith("filtered") else ""))
         ax.plot(t, ini[:, i], "--", color="tab:red", lw=1, label="initial model")
         ax.plot(t, fin[:, i], color=CHAIN_COLORS[i], lw=1, label="estimated model")
         ax.set(title=f"motor {i + 1}", ylabel="torque, N m")

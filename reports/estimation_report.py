@@ -47,7 +47,8 @@ def estimate_section(est: dict, figures, title: str | None = None) -> Section:
     text = [f"Method {est['method']} on engine {est['engine']}, data: {', '.join(map(str, est['data']))}. "
             f"{'Converged' if est.get('converged') else 'DID NOT CONVERGE'}: {est.get('message', '')}. "
             f"Wall time {est['wall_time_s']:.2f} s.",
-            f"Fit ({fit.get('metric', '')}): {fit.get('initial', float('nan')):.4g} -> {fit.get('final', float('nan')):.4g}. "
+            f"Fit ({fit.get('metric', '')}): {fit.get('initial', float('nan')):.4g} -> "
+            f"{fit.get('final', float('nan')):.4g}. "
             f"Condition number of the normalised design: {ident.get('condition_number') or float('nan'):.3g}. "
             f"Uncertainty: {ident.get('covariance', '')}."]
     if est.get("consistency"):
@@ -70,7 +71,8 @@ def write_estimate(record: dict, model, out) -> dict:
     # a failed fit's model is kept for inspection under a name no verb picks up by accident
     name = "model.json" if record.get("status", "ok") == "ok" else "model.failed.json"
     paths["model"] = atomic_write_json(out / name, model.to_mass_properties(
-        name=f"{record['method']} on {record['engine']}", source=f"deltabench estimate of {', '.join(map(str, record['data']))}"))
+        name=f"{record['method']} on {record['engine']}",
+        source=f"deltabench estimate of {', '.join(map(str, record['data']))}"))
     figs = estimation_plots.estimate_figures(record, out)
     paths.update(write_report(out, f"deltabench estimate: {record['method']} on {record['engine']}",
                               [estimate_section(record, figs)], {"estimate": record}))

@@ -71,7 +71,7 @@ class Section:
     text: list = field(default_factory=list)  # paragraphs (plain text)
     tables: list = field(default_factory=list)
     figures: list = field(default_factory=list)  # paths
-    status: str = "ok"  # ok | failed | pending
+    status: str = "ok"  # ok | failed
 
 
 def _fmt(x) -> str:
@@ -88,7 +88,7 @@ def to_markdown(title: str, sections: list[Section], prov: dict, base: Path) -> 
            f"Python {prov['python']}; " + ", ".join(f"{k} {v}" for k, v in prov["versions"].items() if v)
            + (f"; source commit {prov['source_commit']}" if prov.get("source_commit") else ""), ""]
     for s in sections:
-        mark = {"ok": "", "failed": " (FAILED)", "pending": " (not yet available)"}[s.status]
+        mark = {"ok": "", "failed": " (FAILED)"}[s.status]
         out += [f"## {s.title}{mark}", ""]
         for p in s.text:
             out += [p, ""]
@@ -112,14 +112,14 @@ def to_html(title: str, sections: list[Section], prov: dict) -> str:
              "<style>body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}"
              "table{border-collapse:collapse;margin:0.5em 0 1em}td,th{border:1px solid #bbb;padding:3px 8px;"
              "font-size:13px;text-align:right}th{background:#eee}td:first-child{text-align:left}"
-             "img{max-width:100%;border:1px solid #ddd;margin:0.3em 0}.failed{color:#b00}.pending{color:#888}"
+             "img{max-width:100%;border:1px solid #ddd;margin:0.3em 0}.failed{color:#b00}"
              "caption{caption-side:top;font-style:italic;text-align:left}</style></head><body>",
              f"<h1>{e(title)}</h1>",
              f"<p>Produced {e(prov['date'])} on {e(str(prov['cpu']))} ({prov['cores']} cores), Python "
              f"{e(prov['python'])}; " + e(", ".join(f"{k} {v}" for k, v in prov["versions"].items() if v))
              + (f"; source commit {e(prov['source_commit'])}" if prov.get("source_commit") else "") + "</p>"]
     for s in sections:
-        mark = {"ok": "", "failed": " (FAILED)", "pending": " (not yet available)"}[s.status]
+        mark = {"ok": "", "failed": " (FAILED)"}[s.status]
         parts.append(f"<h2 class='{s.status}'>{e(s.title)}{mark}</h2>")
         for p in s.text:
             parts.append(f"<p>{e(p)}</p>")

@@ -2,7 +2,6 @@
 balance of the paper scenario, and its joints closed, each bound from that engine's known
 error (docs/engines.md), measured values beside them."""
 
-import warnings
 
 import numpy as np
 import pytest
@@ -10,7 +9,7 @@ import pytest
 from deltabench.engines.model import checks, scenario as S
 from deltabench.engines.registry import available, create
 
-warnings.filterwarnings("ignore", category=DeprecationWarning)
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
 # engine: (holding torque error N m after start-up, |work - energy| J over 0.3 s, closure gap m)
 BOUNDS = {

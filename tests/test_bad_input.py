@@ -82,9 +82,11 @@ DATA = {
     "kp_negative": (None, lambda meta: meta["controller"].__setitem__("kp", [-4000, 4000, 4000]), None,
                     "controller.kp[0]"),
     "kp_huge": (None, lambda meta: meta["controller"].__setitem__("kp", [1e12, 4000, 4000]), None, "controller.kp[0]"),
-    "kp_bool": (None, None, json.dumps({"sample_rate_hz": 1000, "controller": {"type": "pd", "kp": [True, 1, 1],
-                                                                                 "kd": [60, 60, 60]}}), "controller.kp[0]"),
-    "kp_nan": (None, None, '{"sample_rate_hz": 1000, "controller": {"type": "pd", "kp": [NaN, 1, 1], "kd": [60, 60, 60]}}',
+    "kp_bool": (None, None, json.dumps({"sample_rate_hz": 1000,
+                                        "controller": {"type": "pd", "kp": [True, 1, 1], "kd": [60, 60, 60]}}),
+                "controller.kp[0]"),
+    "kp_nan": (None, None, '{"sample_rate_hz": 1000, "controller": {"type": "pd", "kp": [NaN, 1, 1], '
+                           '"kd": [60, 60, 60]}}',
                "controller.kp[0]"),
     "filter_string": (None, lambda meta: meta["controller"].__setitem__("velocity_filter", "lowpass"), None,
                       "controller.velocity_filter"),
@@ -188,9 +190,11 @@ def test_ctrl_c_ends_a_verb_with_130_and_one_line(tmp_path, delay):
     """SIGINT while the run is in progress (after the first progress line, and a little later,
     where it lands inside a compiled kernel's glue and Python turns it into a SystemError or
     loses it: 3 of 20 did before interrupt.py): exit 130, one line."""
-    p = subprocess.Popen([sys.executable, "-m", "deltabench", "simulate", "--scenario", "paper", "--engine", "reference",
-                          "--duration", "3", "--rate", "4000", "--out", str(tmp_path)], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen([sys.executable, "-m", "deltabench", "simulate", "--scenario", "paper", "--engine",
+                          "reference", "--duration", "3", "--rate", "4000", "--out", str(tmp_path)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         # started as from a terminal, even where the test runner ignores SIGINT
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     seen = ""
     t0 = time.perf_counter()
     while "%" not in seen and time.perf_counter() - t0 < 120:
@@ -208,16 +212,20 @@ def test_a_swallowed_ctrl_c_still_ends_the_operation_at_its_next_progress_tick()
     from deltabench.benchmarks import interrupt
     from deltabench.benchmarks.progress import Progress
 
-    with interrupt.handling():
-        try:
-            os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(0.05)
-        except KeyboardInterrupt:
-            pass  # what the C glue around a compiled kernel can do to it
-        with pytest.raises(KeyboardInterrupt):
-            with Progress().task("x") as tick:
-                tick(0.5)
-    assert not interrupt.requested() and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    outer = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal (CI may ignore it)
+    try:
+        with interrupt.handling():
+            try:
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)
+            except KeyboardInterrupt:
+                pass  # what the C glue around a compiled kernel can do to it
+            with pytest.raises(KeyboardInterrupt):
+                with Progress().task("x") as tick:
+                    tick(0.5)
+        assert not interrupt.requested() and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, outer)
 
 
 def test_zz_counts(capsys):

@@ -93,7 +93,8 @@ def test_interrupted_run_keeps_the_finished_stages(tmp_path, monkeypatch):
     from deltabench.benchmarks import pipeline
     from deltabench.reports.report import Section
 
-    monkeypatch.setattr(pipeline, "_stage_cad", lambda desc, ctx: (Section("CAD (stand-in)", ["ok"]), {"check_problems": []}))
+    monkeypatch.setattr(pipeline, "_stage_cad",
+                        lambda desc, ctx: (Section("CAD (stand-in)", ["ok"]), {"check_problems": []}))
 
     def interrupt(desc, ctx):
         raise KeyboardInterrupt

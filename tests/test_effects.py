@@ -2,7 +2,6 @@
 and rotor inertia, payload, gravity tilt. Checked against the fast path, kinematically and
 under the sampled PD drive."""
 
-import warnings
 
 import numpy as np
 import pytest
@@ -13,7 +12,7 @@ from deltabench.engines.model.effects import Effect
 from deltabench.engines.model.scenario import paper_pd_scenario, paper_scenario
 from deltabench.engines.registry import create
 
-warnings.filterwarnings("ignore", category=DeprecationWarning)
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 EFFECTS = (Effect("rotor_inertia", {"J1": 0.05, "J2": 0.04, "J3": 0.03}),
            Effect("viscous_friction", {"b1": 2.0, "b2": 2.5, "b3": 3.0}),
            Effect("coulomb_friction", {"fc1": 1.0, "fc2": 0.8, "fc3": 1.2}),

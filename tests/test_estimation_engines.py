@@ -1,13 +1,15 @@
 """Output error on Exudyn and pybullet against the fast path on the same data.
 
-Known error (measured, benchmarks/replay_convergence.py): under the sampled PD drive both
+Known error (measured: the sampled-PD sweep of benchmarks/convergence.py, and the replay
+figures of docs/estimation.md "Output error"): under the sampled PD drive both
 engines are first order in their step -- generalized-alpha carries the previous step's
 acceleration across each torque jump, pybullet's semi-implicit Euler is first order -- with
 replay angle errors of 5.1e-5 rad rms at 0.5 ms against the fast path's exact
 zero-order-hold integration; output error therefore extrapolates replays at h and h/2
-(Richardson), which leaves 3e-7 rad on Exudyn, 1e-6 rad on pybullet at its 70 solver passes. An engine's estimate must then differ from the fast path's by
-what that known error predicts: the engine's replay error at the fast-path solution,
-propagated through the fit's Jacobian and weights (output_error.propagated_deviation).
+(Richardson), which leaves 3e-7 rad on Exudyn, 1e-6 rad on pybullet at its 70 solver
+passes. An engine's estimate must then differ from the fast path's by what that known error
+predicts: the engine's replay error at the fast-path solution, propagated through the fit's
+Jacobian and weights (output_error.propagated_deviation).
 """
 
 import numpy as np

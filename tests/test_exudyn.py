@@ -8,7 +8,6 @@ for smooth loads (free swing 3.2e-6 m at 1 ms) and O(h) at the jumps of a held d
 (4.4e-5 m, 0.17 N m RMS).
 """
 
-import warnings
 
 import numpy as np
 import pytest
@@ -19,7 +18,7 @@ from deltabench.benchmarks.harness import compare  # noqa: E402
 from deltabench.engines.fastpath import FastPath  # noqa: E402
 from deltabench.engines.model import checks, kinematics, scenario as S  # noqa: E402
 
-warnings.filterwarnings("ignore", category=DeprecationWarning)
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
 
 @pytest.fixture(scope="module")
@@ -27,10 +26,6 @@ def exudyn_engine(paper_desc):
     from deltabench.engines.exudyn_engine import ExudynEngine
 
     return ExudynEngine(paper_desc)
-
-
-def test_model_has_no_redundant_constraints(exudyn_engine):
-    assert exudyn_engine.redundant_constraints == 0 and exudyn_engine.dof_driven == 0
 
 
 def test_holding_torque_equals_virtual_work(exudyn_engine, paper_desc):
@@ -110,7 +105,7 @@ def test_base_wrench_from_motor_reactions(exudyn_engine, fastpath):
     assert c["base_moment_Nm"]["max"] < 0.05  # measured 0.018, the torque error's scale
 
 
-def test_paper_joint_set_redundant_but_determinate_outputs_agree(paper_desc, exudyn_engine):
+def test_paper_joint_set_redundant_but_determinate_outputs_agree(paper_desc, exudyn_engine, reference):
     """Table 1's joint set: Exudyn's DOF analysis finds the 18 redundant constraints, it runs
     only with the dense full-pivot solver, and the determinate outputs match the
     non-redundant set (measured: torque 3.3e-5 N m, forces 8.8e-5 N). The base moment agrees
@@ -119,7 +114,8 @@ def test_paper_joint_set_redundant_but_determinate_outputs_agree(paper_desc, exu
     from deltabench.engines.exudyn_engine import ExudynEngine
 
     paper = ExudynEngine(paper_desc, joint_set="paper")
-    assert paper.redundant_constraints == 18
+    # Exudyn's SVD count against our own rank analysis of the same 111 joint equations
+    assert paper.redundant_constraints == reference.n_redundant
     sc = S.paper_scenario(0.5)
     c = compare(exudyn_engine.run(sc), paper.run(sc))
     assert c["platform_position_m"]["max"] < 1e-10

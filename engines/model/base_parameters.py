@@ -78,7 +78,9 @@ def workspace_samples(geometry: Geometry = D3S800, n: int = SAMPLES, seed: int =
         q, ok = kinematics.inverse_reachable(home + rng.uniform(-1, 1, (2 * n, 3)) * BOX, geometry)
         q = q[ok]
         tr, pl = kinematics.singularity_measures(q, geometry)
-        qs.append(q[(tr.min(axis=1) > MARGIN * kinematics.MIN_TRANSMISSION) & (pl > MARGIN * kinematics.MIN_PLATFORM_MEASURE)])
+        clear = ((tr.min(axis=1) > MARGIN * kinematics.MIN_TRANSMISSION)
+                 & (pl > MARGIN * kinematics.MIN_PLATFORM_MEASURE))
+        qs.append(q[clear])
     q = np.concatenate(qs)[:n]
     return q, rng.normal(0.0, 1.0, q.shape), rng.normal(0.0, 10.0, q.shape)
 

@@ -7,6 +7,7 @@ from scipy.integrate import simpson
 
 from . import kinematics, mechanics
 from .description import RobotDescription
+from .geometry import PLATFORM, arm_index, forearm_index, rod_index
 
 
 def potential_energy(theta, desc: RobotDescription) -> float:
@@ -104,13 +105,13 @@ def closure_residual(traj, geometry=None) -> np.ndarray:
     worst = np.zeros(len(pos))
     a = g.R * g.e
     for i in range(3):
-        arm, fa, fb, ru, rl = i, 3 + 2 * i, 4 + 2 * i, 9 + 2 * i, 10 + 2 * i
+        arm, fa, fb, ru, rl = arm_index(i), forearm_index(i, 0), forearm_index(i, 1), rod_index(i, 0), rod_index(i, 1)
         gaps = [np.linalg.norm(pos[:, arm] - a[i], axis=1)]
         for f, sg in ((fa, -1), (fb, 1)):
             top = pos[:, f] - 0.5 * g.L_forearm * R[:, f, :, 1]
             bottom = pos[:, f] + 0.5 * g.L_forearm * R[:, f, :, 1]
             elbow = pos[:, arm] + g.L_arm * R[:, arm, :, 0] + sg * 0.5 * g.w * R[:, arm, :, 1]
-            lower = pos[:, 15] + np.einsum("tij,j->ti", R[:, 15], g.r * g.e[i] + sg * 0.5 * g.w * g.u[i])
+            lower = pos[:, PLATFORM] + np.einsum("tij,j->ti", R[:, PLATFORM], g.r * g.e[i] + sg * 0.5 * g.w * g.u[i])
             gaps += [np.linalg.norm(top - elbow, axis=1), np.linalg.norm(bottom - lower, axis=1)]
             for rod, d in ((ru, g.s), (rl, g.L_forearm - g.s)):
                 end = pos[:, rod] + sg * 0.5 * g.w * R[:, rod, :, 0]

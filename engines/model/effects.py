@@ -17,6 +17,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .inertia import BodyInertia, steiner
+from .layout import COULOMB, COULOMB_SCALE, JOINT_ARRAY_SIZE, ROTOR, VISCOUS
 
 
 class EffectSpec(NamedTuple):
@@ -33,7 +34,8 @@ class EffectSpec(NamedTuple):
 # gain stays near one (a negative rotor inertia once stood in for a payload on 1.5 s of
 # data); tilt, offset and delay are bounded well beyond any plausible robot.
 EFFECTS: dict[str, EffectSpec] = {
-    "viscous_friction": EffectSpec("joint", {f"b{i}": "N m s/rad" for i in (1, 2, 3)}, True, (0.0, 50.0), 0.0, True, 1.0),
+    "viscous_friction": EffectSpec("joint", {f"b{i}": "N m s/rad" for i in (1, 2, 3)}, True, (0.0, 50.0), 0.0, True,
+                                   1.0),
     "coulomb_friction": EffectSpec("joint", {f"fc{i}": "N m" for i in (1, 2, 3)}, True, (0.0, 50.0), 0.0, True, 1.0),
     "rotor_inertia": EffectSpec("joint", {f"J{i}": "kg m^2" for i in (1, 2, 3)}, True, (0.0, 1.0), 0.0, True, 0.01),
     "payload_mass": EffectSpec("inertial", {"m_payload": "kg"}, False, (0.0, 10.0), 0.0, True, 0.1),
@@ -42,10 +44,9 @@ EFFECTS: dict[str, EffectSpec] = {
     "torque_gain": EffectSpec("sensor", {f"k{i}": "1" for i in (1, 2, 3)}, True, (0.5, 2.0), 1.0, False, 0.05),
     "time_delay": EffectSpec("sensor", {"delay": "s"}, False, (-0.02, 0.02), 0.0, False, 1e-3),
 }
-# Slots of the packed joint-effect array the kernels read (joint_array).
-JOINT_SLOTS = {"rotor_inertia": (slice(0, 3), "J"), "viscous_friction": (slice(3, 6), "b"),
-               "coulomb_friction": (slice(6, 9), "fc")}
-COULOMB_SCALE_SLOT = 9
+# Slots of the packed joint-effect array the kernels read (joint_array; layout.py).
+JOINT_SLOTS = {"rotor_inertia": (slice(ROTOR, ROTOR + 3), "J"), "viscous_friction": (slice(VISCOUS, VISCOUS + 3), "b"),
+               "coulomb_friction": (slice(COULOMB, COULOMB + 3), "fc")}
 
 # Coulomb friction sign(qd) is regularised as tanh(qd / scale): a smooth law integrators
 # can follow; below the scale the joint behaves viscously (no true stick-slip).
@@ -87,9 +88,9 @@ class Effect:
 
 
 def joint_array(effects) -> np.ndarray:
-    """[J_rotor(3), b_visc(3), f_coulomb(3), coulomb velocity scale]."""
-    out = np.zeros(10)
-    out[COULOMB_SCALE_SLOT] = COULOMB_VELOCITY_SCALE
+    """[J_rotor(3), b_visc(3), f_coulomb(3), coulomb velocity scale] (layout.py)."""
+    out = np.zeros(JOINT_ARRAY_SIZE)
+    out[COULOMB_SCALE] = COULOMB_VELOCITY_SCALE
     for e in effects:
         if e.id in JOINT_SLOTS:
             sl, prefix = JOINT_SLOTS[e.id]
@@ -100,24 +101,29 @@ def joint_array(effects) -> np.ndarray:
 def joint_torque(effects, qd, qdd) -> np.ndarray:
     """Torque the joint effects take from the drive (so tau_drive = tau_rigid + this)."""
     ja = joint_array(effects)
-    return ja[0:3] * np.asarray(qdd, float) + friction(ja, qd)
+    return rotor_inertia(ja) * np.asarray(qdd, float) + friction(ja, qd)
+
+
+def rotor_inertia(ja) -> np.ndarray:
+    """The rotor inertias (3,) of a joint array (joint_array)."""
+    return ja[ROTOR:ROTOR + 3]
 
 
 def has_friction(ja) -> bool:
     """Whether a joint array (joint_array) carries viscous or Coulomb friction."""
-    return bool(np.any(ja[3:9] != 0.0))
+    return bool(np.any(ja[VISCOUS:VISCOUS + 3] != 0.0) or np.any(ja[COULOMB:COULOMB + 3] != 0.0))
 
 
 def friction(ja, qd):
     """Viscous + Coulomb torque the joints take from the drive at joint velocities qd (..., 3),
     from a joint array (joint_array)."""
     qd = np.asarray(qd, float)
-    return ja[3:6] * qd + ja[6:9] * np.tanh(qd / ja[9])
+    return ja[VISCOUS:VISCOUS + 3] * qd + ja[COULOMB:COULOMB + 3] * np.tanh(qd / ja[COULOMB_SCALE])
 
 
 def friction_at(ja, joint: int, qd: float) -> float:
     """friction() of one joint (index 0-2) at a scalar velocity: the per-step engine loops."""
-    return float(ja[3 + joint] * qd + ja[6 + joint] * np.tanh(qd / ja[9]))
+    return float(ja[VISCOUS + joint] * qd + ja[COULOMB + joint] * np.tanh(qd / ja[COULOMB_SCALE]))
 
 
 def apply_inertial_effects(bodies: dict, effects) -> dict:

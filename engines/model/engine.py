@@ -4,7 +4,7 @@ the optional abilities an engine may declare (checked with ``isinstance``)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Callable, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -38,6 +38,31 @@ def check_drift(engine: str, traj: Trajectory, geometry, limit: float) -> None:
     n = int(np.argmax(gap > limit))
     raise EngineError(engine, float(traj.t[n]), f"constraint drift past the bound {limit:g} m", float(gap[n]),
                       partial=traj.slice(slice(0, n)))
+
+
+class AccuracySweep(NamedTuple):
+    """How an engine's accuracy setting is swept in the convergence study
+    (benchmarks/convergence.py): the setting's label, its values, the constructor keywords of
+    a value, the study's cases where it shows (None: all), and whether an order of the error
+    in the setting is fitted (not for an iteration count)."""
+    setting: str
+    values: tuple
+    keywords: Callable[[float], dict]
+    cases: tuple | None = None
+    fit_order: bool = True
+
+
+# What an engine says of itself, as class attributes (registry.trait reads them, with these
+# defaults), so that no caller compares engine names:
+TRAITS = {
+    "exact": False,  # closed-form kinematics, dynamics to round-off: the yardstick of the others
+    "virtual_data_rank": 0,  # preference as the source of virtual data (the highest available)
+    "estimation_settings": {},  # method -> constructor settings of the engine's estimation runs
+    "accuracy_sweeps": {},  # label -> AccuracySweep
+    "speed_ratio_target": None,  # the exact engine is to be at least this much faster (issue 14)
+    "paper_path_target_s": None,  # wall-time target of the 3 s paper path (issue 4)
+    "sampled_drive_order": None,  # order of the error in the step under a held torque (1: Richardson)
+}
 
 
 @runtime_checkable

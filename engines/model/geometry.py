@@ -6,29 +6,30 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .layout import FIRST_ARM, FIRST_FOREARM, FIRST_ROD, N_BODIES, PLATFORM  # noqa: F401 - re-exported
+
 GRAVITY = np.array([0.0, 0.0, -9.81])
 N_CHAINS = 3
 
-# Body indexing shared by every engine: 3 arms, 6 forearms (chain i, side j), 6 rods
-# (chain i, upper/lower), 1 platform.
-N_BODIES = 16
+# Body indexing shared by every engine (layout.py): 3 arms, 6 forearms (chain i, side j),
+# 6 rods (chain i, upper/lower), 1 platform.
 KINDS = ("arm", "forearm", "rod", "platform")
 
 
 def arm_index(i: int) -> int:
-    return i
+    return FIRST_ARM + i
 
 
 def forearm_index(i: int, j: int) -> int:
-    return 3 + 2 * i + j
+    return FIRST_FOREARM + 2 * i + j
 
 
 def rod_index(i: int, lower: int) -> int:
-    return 9 + 2 * i + lower
+    return FIRST_ROD + 2 * i + lower
 
 
-PLATFORM = 15
-BODY_KIND = np.array([0] * 3 + [1] * 6 + [2] * 6 + [3], dtype=np.int64)
+BODY_KIND = np.array([0] * (FIRST_FOREARM - FIRST_ARM) + [1] * (FIRST_ROD - FIRST_FOREARM)
+                     + [2] * (PLATFORM - FIRST_ROD) + [3], dtype=np.int64)
 BODY_NAMES = tuple(
     [f"arm{i + 1}" for i in range(3)]
     + [f"forearm{i + 1}{'ab'[j]}" for i in range(3) for j in range(2)]

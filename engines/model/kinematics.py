@@ -13,10 +13,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from .geometry import BODY_NAMES, D3S800, Geometry
+from .layout import PLATFORM, Status
 
-STATUS_TEXT = {1: "out of reach (no real solution)", 2: "singular closure Jacobian",
-               3: "forearm parallel to the motor axis",
-               4: "platform singularity (forearm directions nearly coplanar)"}
+STATUS_TEXT = {Status.OUT_OF_REACH: "out of reach (no real solution)",
+               Status.SINGULAR: "singular closure Jacobian",
+               Status.FOREARM_PARALLEL: "forearm parallel to the motor axis",
+               Status.PLATFORM_SINGULAR: "platform singularity (forearm directions nearly coplanar)"}
 
 
 class KinematicsError(ValueError):
@@ -47,7 +49,7 @@ def _when(t, n) -> str:
     return f" (t = {np.atleast_1d(t)[n]:.6g} s)"
 
 
-def _raise_status(status, what: str, values: np.ndarray, t=None) -> None:
+def raise_status(status, what: str, values: np.ndarray, t=None) -> None:
     bad = np.flatnonzero(status)
     if bad.size:
         n = int(bad[0])
@@ -61,7 +63,7 @@ def inverse(P, geometry: Geometry = D3S800, t=None) -> np.ndarray:
     """Motor angles (rad) placing the platform centre at P (m)."""
     P2, single = as_samples(P, "platform position", t)
     th, st = _kernels().ik_traj(P2, geometry.kernel_array(), geometry.e)
-    _raise_status(st, "inverse kinematics", P2, t)
+    raise_status(st, "inverse kinematics", P2, t)
     return th[0] if single else th
 
 
@@ -77,7 +79,7 @@ def forward(theta, geometry: Geometry = D3S800, t=None) -> np.ndarray:
     """Platform centre (m) for motor angles theta (rad)."""
     th, single = as_samples(theta, "motor angles", t)
     P, st = _kernels().fk_traj(th, geometry.kernel_array(), geometry.e)
-    _raise_status(st, "forward kinematics", th, t)
+    raise_status(st, "forward kinematics", th, t)
     return P[0] if single else P
 
 
@@ -92,7 +94,7 @@ def motor_rates(P, Pd, Pdd, geometry: Geometry = D3S800, t=None):
     Pdd2, _ = as_samples(Pdd, "platform acceleration", t)
     th = np.atleast_2d(inverse(P2, geometry, t))
     thd, thdd, st = _kernels().motor_rates_traj(P2, Pd2, Pdd2, th, geometry.kernel_array(), geometry.e)
-    _raise_status(st, "motor rates", P2, t)
+    raise_status(st, "motor rates", P2, t)
     return th, thd, thdd
 
 
@@ -114,7 +116,7 @@ def body_states(theta, thd=None, thdd=None, geometry: Geometry = D3S800, t=None)
     thd = np.zeros_like(th) if thd is None else as_samples(thd, "motor velocities", t)[0]
     thdd = np.zeros_like(th) if thdd is None else as_samples(thdd, "motor accelerations", t)[0]
     out = _kernels().bodies_traj(th, thd, thdd, geometry.kernel_array(), geometry.e, geometry.u)
-    _raise_status(out[-1], "body kinematics", th, t)
+    raise_status(out[-1], "body kinematics", th, t)
     return BodyStates(*out[:-1])
 
 
@@ -125,7 +127,7 @@ def jacobian(theta, geometry: Geometry = D3S800, t=None) -> np.ndarray:
     for k in range(3):
         unit = np.zeros_like(th)
         unit[:, k] = 1.0
-        J[:, :, k] = body_states(th, unit, None, geometry, t).velocity[:, 15]
+        J[:, :, k] = body_states(th, unit, None, geometry, t).velocity[:, PLATFORM]
     return J[0] if single else J
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .description import RobotDescription
+from .effects import rotor_inertia
 from .geometry import BODY_KIND, KINDS
 from .kinematics import BodyStates
 
@@ -26,7 +27,7 @@ def body_inertias(desc: RobotDescription):
     m = np.array([eff[KINDS[k]].mass for k in BODY_KIND])
     c = np.array([eff[KINDS[k]].com_vector for k in BODY_KIND])
     I = np.array([eff[KINDS[k]].inertia_matrix for k in BODY_KIND])
-    J = desc.joint_effects()[0:3]
+    J = rotor_inertia(desc.joint_effects())
     for i in range(3):
         I[i] += J[i] * np.diag([0.5, 1.0, 0.5])
     return m, c, I
@@ -43,7 +44,7 @@ def _mechanics(bs: BodyStates, desc: RobotDescription):
 
 def energy(bs: BodyStates, desc: RobotDescription) -> tuple[np.ndarray, np.ndarray]:
     """Kinetic and potential energy (J) of the moving bodies; potential zero at z = 0
-    (compiled: kernels._body_mechanics)."""
+    (compiled: kernels.dynamics.body_mechanics_traj)."""
     kin, pot, _ = _mechanics(bs, desc)
     return kin, pot
 

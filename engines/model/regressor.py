@@ -26,7 +26,7 @@ def standard_regressor(q, qd, qdd, geometry: Geometry = D3S800, gravity=GRAVITY,
     qdd = kinematics.as_samples(qdd, "motor accelerations", t)[0]
     Y, st = kernels.regressor_traj(q, qd, qdd, geometry.kernel_array(), np.ascontiguousarray(geometry.e),
                                    np.ascontiguousarray(geometry.u), np.asarray(gravity, float), 3)
-    kinematics._raise_status(st, "regressor", q, t)
+    kinematics.raise_status(st, "regressor", q, t)
     return Y
 
 

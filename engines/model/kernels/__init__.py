@@ -1,0 +1,40 @@
+"""Compiled single-sample kernels: exact kinematics and rigid-body dynamics of the D3S-800.
+
+Everything the fast path, the kinematics API and the regressor need is derived here once:
+every body pose is an exact function of the motor angles and the platform position, and
+velocities/accelerations are propagated alongside the positions (value, first and second
+time derivative of every vector), so no finite difference enters anywhere.
+
+Conventions (spec/d3s800.md):
+    arm i      origin a_i (motor joint); x toward the elbow, y = u_i, z = x × y
+    forearm ij origin mid-way between its balls; y = v_i (upper ball -> lower ball),
+               z = n_i = unit(v_i × u_i) (the rod revolute axis), x = y × z
+    rod ik     origin at its middle; x = u_i, z = n_i, y = z × x (k = 0 upper, 1 lower)
+    platform   origin P, base axes
+Inertial parameters per kind, in the body frame about the body origin, linear order
+``[m, m cx, m cy, m cz, Ixx, Ixy, Ixz, Iyy, Iyz, Izz]`` (PARAMS_PER_KIND = 10).
+
+Singular or out-of-reach configurations return a non-zero status (layout.Status) instead
+of NaN: out of reach (no real inverse/forward solution), closure Jacobian singular, forearm
+parallel to the motor axis (parallelogram normal undefined).
+
+The kernels live in four modules: vec3 (tuple algebra), jets (kinematics), dynamics
+(regressor, mass matrix, inverse dynamics, mechanics), drive (the sampled drive and forward
+dynamics under it); this package re-exports their public names.
+"""
+
+from .drive import forward_rhs, pd_forward, pd_forward_batch, pd_update, quantise
+from .dynamics import (N_KIND, N_VIRTUAL, PARAMS_PER_KIND, TRAJECTORY_CHUNKS, body_mechanics_traj, body_regressor,
+                       forces_from_motion, inverse_dynamics_traj, mass_bias, partials, regressor_from_motion,
+                       regressor_sample, regressor_traj, trajectory_outputs)
+from .jets import (SINGULAR_TOL, bodies_traj, body_buffers, elbows, fk_sample, fk_traj, ik_sample, ik_traj, jet,
+                   jet_multi, jet_multi_into, motor_rates_traj)
+
+__all__ = [
+    "forward_rhs", "pd_forward", "pd_forward_batch", "pd_update", "quantise",
+    "N_KIND", "N_VIRTUAL", "PARAMS_PER_KIND", "TRAJECTORY_CHUNKS", "body_mechanics_traj", "body_regressor",
+    "forces_from_motion", "inverse_dynamics_traj", "mass_bias", "partials", "regressor_from_motion",
+    "regressor_sample", "regressor_traj", "trajectory_outputs",
+    "SINGULAR_TOL", "bodies_traj", "body_buffers", "elbows", "fk_sample", "fk_traj", "ik_sample", "ik_traj", "jet",
+    "jet_multi", "jet_multi_into", "motor_rates_traj",
+]

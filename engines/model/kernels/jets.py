@@ -1,0 +1,351 @@
+"""Exact kinematics: inverse and forward kinematics, and the pose of every body with its first
+and second time derivatives (jets) propagated alongside, at one sample or along a trajectory."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ..layout import FIRST_FOREARM, FIRST_ROD, FOREARM_PARALLEL, N_BODIES, OK, OUT_OF_REACH, PLATFORM, SINGULAR
+from .vec3 import add3, axpy3, cross3, dot3, inv3, put3, put_frame, scale3, sub3, tcross3, tuple3
+
+
+SINGULAR_TOL = 1e-9
+
+
+@njit(cache=True)
+def ik_sample(P, geo, E):
+    """Motor angles (elbow-out) for platform centre P. Returns (theta, status)."""
+    R, La, Lf, r = geo[0], geo[1], geo[2], geo[4]
+    theta = np.zeros(3)
+    for i in range(3):
+        d0 = P[0] + (r - R) * E[i, 0]
+        d1 = P[1] + (r - R) * E[i, 1]
+        d2 = P[2]
+        A = d0 * E[i, 0] + d1 * E[i, 1]
+        B = d2
+        K = (La * La + d0 * d0 + d1 * d1 + d2 * d2 - Lf * Lf) / (2.0 * La)
+        rho = np.sqrt(A * A + B * B)
+        if rho == 0.0 or abs(K) > rho:
+            return theta, OUT_OF_REACH
+        th = -np.arctan2(B, A) - np.arccos(K / rho)
+        th = (th + np.pi) % (2.0 * np.pi) - np.pi
+        theta[i] = th
+    return theta, OK
+
+
+@njit(cache=True)
+def elbows(theta, geo, E):
+    R, La = geo[0], geo[1]
+    b = np.empty((3, 3))
+    for i in range(3):
+        c, s = np.cos(theta[i]), np.sin(theta[i])
+        b[i, 0] = R * E[i, 0] + La * c * E[i, 0]
+        b[i, 1] = R * E[i, 1] + La * c * E[i, 1]
+        b[i, 2] = -La * s
+    return b
+
+
+@njit(cache=True)
+def fk_sample(theta, geo, E):
+    """Platform centre from motor angles: the lower intersection of three spheres."""
+    Lf, r = geo[2], geo[4]
+    b = elbows(theta, geo, E)
+    c = np.empty((3, 3))
+    for i in range(3):
+        for k in range(3):
+            c[i, k] = b[i, k] - r * E[i, k]
+    d21 = c[1] - c[0]
+    d31 = c[2] - c[0]
+    d = np.sqrt(dot3(d21, d21))
+    ex = d21 / d
+    ii = dot3(ex, d31)
+    ey = d31 - ii * ex
+    ney = np.sqrt(dot3(ey, ey))
+    P = np.zeros(3)
+    if d == 0.0 or ney < SINGULAR_TOL:
+        return P, SINGULAR
+    ey = ey / ney
+    ez = cross3(ex, ey)
+    jj = dot3(ey, d31)
+    x = 0.5 * d
+    y = (ii * ii + jj * jj - 2.0 * ii * x) / (2.0 * jj)
+    z2 = Lf * Lf - x * x - y * y
+    if z2 < 0.0:
+        return P, OUT_OF_REACH
+    z = np.sqrt(z2)
+    P1 = c[0] + x * ex + y * ey + z * ez
+    P2 = c[0] + x * ex + y * ey - z * ez
+    if P1[2] < P2[2]:
+        return P1, OK
+    return P2, OK
+
+
+@njit(cache=True, inline="always")
+def _rates(c0, c1, c2, d0, d1, d2, dd0, dd1, dd2):
+    """Angular velocity and acceleration (world) of the frame with columns c_k:
+    omega = 1/2 sum_k c_k x c_k', alpha = 1/2 sum_k c_k x c_k''."""
+    w = scale3(0.5, add3(add3(tcross3(c0, d0), tcross3(c1, d1)), tcross3(c2, d2)))
+    a = scale3(0.5, add3(add3(tcross3(c0, dd0), tcross3(c1, dd1)), tcross3(c2, dd2)))
+    return w, a
+
+
+@njit(cache=True)
+def jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg, acc, alp, Pd, Pdd, acc_rows):
+    """Pose of all 16 bodies at motor angles theta, and their velocities and accelerations
+    for K sets of input rates at once (the pose-dependent part is computed once).
+
+    THD, THDD (K, 3): motor angle rates; APD, APDD (K, 3, 3): velocity and acceleration of
+    the three motor pivots, zero for the real robot and unit vectors when a partial
+    velocity for a pivot reaction is wanted; P: platform centre consistent with theta
+    (fk_sample). Writes pos (16, 3), Rm (16, 3, 3), the rates (K, 16, 3), Pd and Pdd (K, 3)
+    -- every entry, so the outputs may be reused workspace -- and returns the status
+    (jet_multi allocates them). Accelerations are computed for the first ``acc_rows`` rate
+    sets only (zero for the others: a partial velocity needs none).
+    """
+    R, La, Lf, w, r, s = geo[0], geo[1], geo[2], geo[3], geo[4], geo[5]
+    K = THD.shape[0]
+    zhat = (0.0, 0.0, 1.0)
+    b = np.empty((3, 3))
+    D = np.empty((3, 3))
+    T1 = np.empty((3, 3))
+    T2 = np.empty((3, 3))
+    Pv = tuple3(P)
+    for i in range(3):
+        c, sn = np.cos(theta[i]), np.sin(theta[i])
+        e = tuple3(E[i])
+        u = tuple3(U[i])
+        xa = sub3(scale3(c, e), scale3(sn, zhat))
+        za = add3(scale3(sn, e), scale3(c, zhat))
+        a = scale3(R, e)
+        bi = axpy3(La, xa, a)
+        put3(b, i, bi)
+        put3(D, i, sub3(axpy3(r, e, Pv), bi))
+        put3(T1, i, scale3(La, sub3(scale3(-sn, e), scale3(c, zhat))))
+        put3(T2, i, scale3(-La, xa))
+        put3(pos, i, a)
+        put_frame(Rm, i, xa, u, za)
+    Dinv, det = inv3(D)
+    if abs(det) < SINGULAR_TOL * Lf * Lf * Lf:
+        return SINGULAR
+    put3(pos, PLATFORM, Pv)
+    for k in range(3):
+        for k2 in range(3):
+            Rm[PLATFORM, k, k2] = 1.0 if k == k2 else 0.0
+    inv = 1.0 / Lf
+    # pose-dependent forearm and rod frames
+    V_ = np.empty((3, 3))
+    N_ = np.empty((3, 3))
+    X_ = np.empty((3, 3))
+    NY = np.empty((3, 3))
+    SM = np.empty(3)
+    for i in range(3):
+        u = tuple3(U[i])
+        v = scale3(inv, tuple3(D[i]))
+        m = tcross3(v, u)
+        sm = np.sqrt(dot3(m, m))
+        if sm < SINGULAR_TOL:
+            return FOREARM_PARALLEL
+        n = scale3(1.0 / sm, m)
+        x = tcross3(v, n)
+        ny = tcross3(n, u)
+        put3(V_, i, v)
+        put3(N_, i, n)
+        put3(X_, i, x)
+        put3(NY, i, ny)
+        SM[i] = sm
+        bi = tuple3(b[i])
+        for j in range(2):
+            f = FIRST_FOREARM + 2 * i + j
+            sg = -0.5 * w if j == 0 else 0.5 * w
+            put3(pos, f, axpy3(0.5 * Lf, v, axpy3(sg, u, bi)))
+            put_frame(Rm, f, x, v, n)
+        for kk in range(2):
+            rr = FIRST_ROD + 2 * i + kk
+            put3(pos, rr, axpy3(s if kk == 0 else Lf - s, v, bi))
+            put_frame(Rm, rr, u, ny, n)
+    bd = np.empty((3, 3))
+    bdd = np.empty((3, 3))
+    rhs = np.empty(3)
+    z3 = (0.0, 0.0, 0.0)
+    for kd in range(K):
+        thd = THD[kd]
+        thdd = THDD[kd]
+        second = kd < acc_rows  # accelerations wanted for this row (partial-velocity rows need none)
+        for i in range(3):
+            t1 = tuple3(T1[i])
+            bdi = axpy3(thd[i], t1, tuple3(APD[kd, i]))
+            bddi = axpy3(thd[i] * thd[i], tuple3(T2[i]), axpy3(thdd[i], t1, tuple3(APDD[kd, i]))) if second else z3
+            put3(bd, i, bdi)
+            put3(bdd, i, bddi)
+            rhs[i] = dot3(D[i], bdi)
+            u = tuple3(U[i])
+            put3(vel[kd], i, tuple3(APD[kd, i]))
+            put3(acc[kd], i, tuple3(APDD[kd, i]) if second else z3)
+            put3(omg[kd], i, scale3(thd[i], u))
+            put3(alp[kd], i, scale3(thdd[i], u) if second else z3)
+        Pdv = (dot3(Dinv[0], rhs), dot3(Dinv[1], rhs), dot3(Dinv[2], rhs))
+        Pddv = z3
+        if second:
+            for i in range(3):
+                rel = sub3(Pdv, tuple3(bd[i]))
+                rhs[i] = dot3(D[i], bdd[i]) - dot3(rel, rel)
+            Pddv = (dot3(Dinv[0], rhs), dot3(Dinv[1], rhs), dot3(Dinv[2], rhs))
+        put3(Pd, kd, Pdv)
+        put3(Pdd, kd, Pddv)
+        put3(vel[kd], PLATFORM, Pdv)
+        put3(acc[kd], PLATFORM, Pddv)
+        for i in range(3):
+            u = tuple3(U[i])
+            v, n, x, ny, sm = tuple3(V_[i]), tuple3(N_[i]), tuple3(X_[i]), tuple3(NY[i]), SM[i]
+            bdi, bddi = tuple3(bd[i]), tuple3(bdd[i])
+            vd = scale3(inv, sub3(Pdv, bdi))
+            md = tcross3(vd, u)
+            # n = m / |m| differentiated twice (|m|' = n . m')
+            sd = dot3(n, md)
+            nd = scale3(1.0 / sm, sub3(md, scale3(sd, n)))
+            xd = add3(tcross3(vd, n), tcross3(v, nd))
+            if second:
+                vdd = scale3(inv, sub3(Pddv, bddi))
+                mdd = tcross3(vdd, u)
+                sdd = dot3(nd, md) + dot3(n, mdd)
+                ndd = scale3(1.0 / sm, sub3(sub3(mdd, scale3(2.0 * sd, nd)), scale3(sdd, n)))
+                xdd = add3(add3(tcross3(vdd, n), scale3(2.0, tcross3(vd, nd))), tcross3(v, ndd))
+                wf, af = _rates(x, v, n, xd, vd, nd, xdd, vdd, ndd)
+                wr, ar = _rates(u, ny, n, z3, tcross3(nd, u), nd, z3, tcross3(ndd, u), ndd)
+            else:
+                vdd = z3
+                wf = scale3(0.5, add3(add3(tcross3(x, xd), tcross3(v, vd)), tcross3(n, nd)))
+                wr = scale3(0.5, add3(tcross3(ny, tcross3(nd, u)), tcross3(n, nd)))
+                af = ar = z3
+            for j in range(2):
+                f = FIRST_FOREARM + 2 * i + j
+                put3(vel[kd], f, axpy3(0.5 * Lf, vd, bdi))
+                put3(acc[kd], f, axpy3(0.5 * Lf, vdd, bddi))
+                put3(omg[kd], f, wf)
+                put3(alp[kd], f, af)
+            for kk in range(2):
+                rr = FIRST_ROD + 2 * i + kk
+                ds = s if kk == 0 else Lf - s
+                put3(vel[kd], rr, axpy3(ds, vd, bdi))
+                put3(acc[kd], rr, axpy3(ds, vdd, bddi))
+                put3(omg[kd], rr, wr)
+                put3(alp[kd], rr, ar)
+    return OK
+
+
+@njit(cache=True)
+def jet_multi(theta, THD, THDD, APD, APDD, P, geo, E, U):
+    """jet_multi_into with fresh outputs, accelerations of every rate set: (pos, Rm, vel,
+    omg, acc, alp, Pd, Pdd, status). (Skipping the partial rows' accelerations here made
+    mass_bias slower, 6.0 -> 8.5 us, measured; trajectory_outputs skips them: 15.7 -> 13.3 ms.)"""
+    K = THD.shape[0]
+    pos = np.zeros((N_BODIES, 3))
+    Rm = np.zeros((N_BODIES, 3, 3))
+    vel, omg, acc, alp, Pd, Pdd = rate_buffers(K)
+    st = jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg, acc, alp, Pd, Pdd, K)
+    return pos, Rm, vel, omg, acc, alp, Pd, Pdd, st
+
+
+@njit(cache=True)
+def jet(theta, thd, thdd, apd, apdd, P, geo, E, U):
+    """jet_multi for one set of rates: (pos, Rm, vel, omg, acc, alp, Pd, Pdd, status) with
+    the rates of shape (16, 3)."""
+    THD = np.empty((1, 3))
+    THDD = np.empty((1, 3))
+    APD = np.empty((1, 3, 3))
+    APDD = np.empty((1, 3, 3))
+    THD[0] = thd
+    THDD[0] = thdd
+    APD[0] = apd
+    APDD[0] = apdd
+    pos, Rm, vel, omg, acc, alp, Pd, Pdd, st = jet_multi(theta, THD, THDD, APD, APDD, P, geo, E, U)
+    return pos, Rm, vel[0], omg[0], acc[0], alp[0], Pd[0], Pdd[0], st
+
+
+@njit(cache=True)
+def rate_buffers(K):
+    """Zeroed workspace of K rate rows for jet_multi_into: body velocities, angular velocities,
+    accelerations, angular accelerations (K, N_BODIES, 3), platform Pd and Pdd (K, 3)."""
+    return (np.zeros((K, N_BODIES, 3)), np.zeros((K, N_BODIES, 3)), np.zeros((K, N_BODIES, 3)),
+            np.zeros((K, N_BODIES, 3)), np.zeros((K, 3)), np.zeros((K, 3)))
+
+
+@njit(cache=True)
+def body_buffers(T):
+    """Zeroed poses, rotations and the four rate arrays of all bodies over T samples."""
+    return (np.zeros((T, N_BODIES, 3)), np.zeros((T, N_BODIES, 3, 3)), np.zeros((T, N_BODIES, 3)),
+            np.zeros((T, N_BODIES, 3)), np.zeros((T, N_BODIES, 3)), np.zeros((T, N_BODIES, 3)))
+
+
+@njit(cache=True)
+def bodies_traj(theta, thd, thdd, geo, E, U):
+    """Poses and twists of all bodies along a motor-angle trajectory."""
+    T = theta.shape[0]
+    pos, Rm, vel, omg, acc, alp = body_buffers(T)
+    status = np.zeros(T, dtype=np.int64)
+    z33 = np.zeros((3, 3))
+    for n in range(T):
+        P, st = fk_sample(theta[n], geo, E)
+        if st != 0:
+            status[n] = st
+            continue
+        p_, R_, v_, w_, a_, al_, _, _, st = jet(theta[n], thd[n], thdd[n], z33, z33, P, geo, E, U)
+        status[n] = st
+        pos[n], Rm[n], vel[n], omg[n], acc[n], alp[n] = p_, R_, v_, w_, a_, al_
+    return pos, Rm, vel, omg, acc, alp, status
+
+
+# ik_traj and fk_traj share their shape (a per-sample loop with a status): a loop that took the
+# sample kernel as an argument would dispatch through a function pointer at every sample.
+@njit(cache=True)
+def ik_traj(P, geo, E):
+    T = P.shape[0]
+    out = np.zeros((T, 3))
+    status = np.zeros(T, dtype=np.int64)
+    for n in range(T):
+        th, st = ik_sample(P[n], geo, E)
+        out[n] = th
+        status[n] = st
+    return out, status
+
+
+@njit(cache=True)
+def fk_traj(theta, geo, E):
+    T = theta.shape[0]
+    out = np.zeros((T, 3))
+    status = np.zeros(T, dtype=np.int64)
+    for n in range(T):
+        p, st = fk_sample(theta[n], geo, E)
+        out[n] = p
+        status[n] = st
+    return out, status
+
+
+@njit(cache=True)
+def motor_rates_traj(P, Pd, Pdd, theta, geo, E):
+    """Motor velocities and accelerations for a platform path (P, Pd, Pdd) with IK angles
+    theta: differentiated closure d_i . (P - b_i) terms, exact."""
+    R, La, Lf, r = geo[0], geo[1], geo[2], geo[4]
+    T = P.shape[0]
+    thd = np.zeros((T, 3))
+    thdd = np.zeros((T, 3))
+    status = np.zeros(T, dtype=np.int64)
+    zhat = np.array([0.0, 0.0, 1.0])
+    for n in range(T):
+        for i in range(3):
+            c, sn = np.cos(theta[n, i]), np.sin(theta[n, i])
+            e = E[i]
+            xa = c * e - sn * zhat
+            t1 = La * (-sn * e - c * zhat)
+            t2 = -La * xa
+            d = P[n] + r * e - R * e - La * xa
+            dt = dot3(d, t1)
+            if abs(dt) < SINGULAR_TOL * Lf * La:
+                status[n] = SINGULAR
+                break
+            thd[n, i] = dot3(d, Pd[n]) / dt
+            bd = thd[n, i] * t1
+            rel = Pd[n] - bd
+            thdd[n, i] = (dot3(d, Pdd[n]) + dot3(rel, rel) - thd[n, i] ** 2 * dot3(d, t2)) / dt
+    return thd, thdd, status
