@@ -24,6 +24,7 @@ import numpy as np
 from scipy import optimize
 
 from deltabench.engines.model.description import RobotDescription
+from deltabench import interrupt
 from deltabench.engines.registry import create, estimation_settings, is_exact
 from deltabench.estimation.idim import IDIM
 from deltabench.estimation.measurement import load
@@ -118,6 +119,7 @@ def main(argv=None):
             try:
                 wall, vals, nfev = fn(e, win) if label == "least_squares_fd" else fn(e, win, a.minimize_iter)
             except Exception as exc:  # noqa: BLE001 - a baseline failing is a result too
+                interrupt.reraise_if_requested(exc)
                 res["runs"][f"baseline_{label}_{eng}"] = {"error": f"{type(exc).__name__}: {exc}"}
                 continue
             rec = {"wall_s_measured": wall, "window_s": win.t[-1] - win.t[0], "wall_s_per_8s_equivalent": wall * scale,

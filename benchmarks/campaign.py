@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from deltabench.benchmarks import interrupt
+from deltabench import interrupt
 from deltabench.engines.model.files import atomic_write_json
 
 TASK_FORMAT = "deltabench.campaign_task/1"

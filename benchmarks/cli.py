@@ -716,14 +716,18 @@ def _save_traceback(verb: str) -> Path:
 
 
 def main(argv=None) -> int:
-    from deltabench.benchmarks import interrupt
+    from deltabench import interrupt
 
     os.environ.setdefault("MPLBACKEND", "Agg")
     args = build_parser().parse_args(argv)
     stopped = f"deltabench {args.verb}: interrupted; files already written are kept"
     with interrupt.handling():
         try:
-            return int(args.func(args) or 0)
+            code = int(args.func(args) or 0)
+            if interrupt.requested():  # pressed, swallowed, and no progress tick came after it
+                print(stopped, file=sys.stderr)
+                return 130
+            return code
         except KeyboardInterrupt:
             print(stopped, file=sys.stderr)
             return 130

@@ -21,7 +21,7 @@ from deltabench.engines.registry import available, create, data_engine, exact_en
 from deltabench.reports import plots
 from deltabench.reports.report import Section, Table, write_report
 
-from . import interrupt
+from deltabench import interrupt
 from .harness import compare
 from .progress import Progress
 

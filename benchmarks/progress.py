@@ -9,7 +9,7 @@ from contextlib import contextmanager
 from rich.console import Console
 from rich.progress import BarColumn, Progress as _RichProgress, TextColumn, TimeElapsedColumn
 
-from deltabench.benchmarks import interrupt
+from deltabench import interrupt
 
 
 class Progress:

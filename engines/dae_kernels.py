@@ -11,10 +11,17 @@ driving rows when a motion is prescribed. Body b owns columns 7b..7b+2 (centre o
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 from numba import njit
 
+from .model.compiled_cache import refresh
 from .model.layout import N_BODIES as NB
+
+# the DAE's compiled modules (dae_step imports this one first)
+refresh(Path(__file__).parent, "dae", ("dae_kernels", "dae_step"),
+        [Path(__file__).parent / f for f in ("dae_kernels.py", "dae_step.py", "model/layout.py")])
 
 NQ = 7 * NB  # position and Euler parameters per body
 

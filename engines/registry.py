@@ -37,7 +37,7 @@ def create(name: str, description: RobotDescription | None = None, **settings):
 def installed(names=None) -> list[str]:
     """The engines (of ``names``, default all) whose libraries import here."""
     out = []
-    for n in names or ENGINES:
+    for n in ENGINES if names is None else names:
         try:
             engine_class(n)
         except ImportError:
@@ -61,12 +61,14 @@ def is_exact(name: str) -> bool:
 
 def exact_engine() -> str:
     """The engine the others are measured against."""
-    return next(n for n in ENGINES if trait(n, "exact"))
+    return next(n for n in ENGINES if is_exact(n))
 
 
 def data_engine(names) -> str:
-    """Of ``names``, the preferred source of virtual data (virtual_data_rank)."""
-    return max(names, key=lambda n: trait(n, "virtual_data_rank"))
+    """Of ``names``, the preferred source of virtual data (virtual_data_rank); the exact engine
+    when none of them is ranked above it (or none is given)."""
+    ranked = [n for n in installed(list(names)) if trait(n, "virtual_data_rank") > 0]
+    return max(ranked, key=lambda n: trait(n, "virtual_data_rank")) if ranked else exact_engine()
 
 
 def estimation_settings(name: str, method: str) -> dict:

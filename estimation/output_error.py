@@ -24,6 +24,7 @@ import time
 import numpy as np
 from scipy import optimize
 
+from deltabench import interrupt
 from deltabench.engines.fastpath import FastPath
 from deltabench.engines.model import parameters as registry
 from deltabench.engines.model.description import ParameterView, RobotDescription
@@ -266,6 +267,7 @@ class OutputError:
             try:
                 out = outputs(p, eng, replays)
             except (EngineError, KinematicsError, ConsistencyError, ValueError) as exc:
+                interrupt.reraise_if_requested(exc)  # Exudyn turns a Ctrl-C in its callbacks into an error
                 if state["last"] is None:  # the starting point itself cannot be replayed
                     raise _Stop(p, f"replay failed at {dict(zip(par.names, p.round(6)))}: {exc}") from None
                 # a trial point the engine cannot simulate: a cost far above the last one,
@@ -314,11 +316,12 @@ class OutputError:
         x = np.clip(x_start, lo, hi) / scale
         # the trust region in units of the warm start's own std: its first radius then spans
         # the distance to the optimum, instead of growing to it by doublings (one Jacobian each)
-        ls_scale = 1.0
+        ls_scale = np.ones(len(x))
         fd_steps = FD_STEP * scale
-        if start_std is not None and np.all(np.isfinite(start_std)) and np.all(start_std > 0):
-            ls_scale = start_std / scale
-            fd_steps = FD_STEP_SIGMA * start_std
+        if start_std is not None:  # per parameter: one the start did not identify keeps the prior's
+            known = np.isfinite(start_std) & (start_std > 0)
+            ls_scale[known] = start_std[known] / scale[known]
+            fd_steps = np.where(known, FD_STEP_SIGMA * np.where(known, start_std, 0.0), fd_steps)
         sol, message, converged = None, "", True
         Jw_final = None
 

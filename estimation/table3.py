@@ -13,6 +13,8 @@ from deltabench.engines.model.description import PAPER_TABLE3, ParameterView, Ro
 from deltabench.engines.registry import estimation_settings, exact_engine, installed
 
 from .estimate import EstimationError
+from deltabench import interrupt
+
 from .excitation import random_motion
 from .idim import IDIM
 from .virtual import MASSES, VirtualExperiment, table3_truth
@@ -78,6 +80,7 @@ def reproduce(mode: str = "full", seed: int = 0, engines=None, motion=None, prog
             if exc.partial is not None:
                 rec["estimate"] = exc.partial.to_json()
         except Exception as exc:  # noqa: BLE001 - one engine failing keeps the others
+            interrupt.reraise_if_requested(exc)
             rec["error"] = f"{type(exc).__name__}: {exc}"
         rec["wall_time_s"] = time.perf_counter() - t0
         out["runs"].append(rec)

@@ -209,7 +209,7 @@ def test_ctrl_c_ends_a_verb_with_130_and_one_line(tmp_path, delay):
 
 
 def test_a_swallowed_ctrl_c_still_ends_the_operation_at_its_next_progress_tick():
-    from deltabench.benchmarks import interrupt
+    from deltabench import interrupt
     from deltabench.benchmarks.progress import Progress
 
     outer = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal (CI may ignore it)

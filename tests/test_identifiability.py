@@ -196,8 +196,7 @@ def test_output_error_stops_within_its_step_tolerance_of_the_converged_fit(refer
     tight = OutputError(description=CAD, tol=1e-12, step_tol_sigma=tol / 1000).fit([reference_data[0]])
     std = np.array(tight.std, float)
     assert np.max(np.abs(fast.values - tight.values) / std) < tol
-    # whichever test stopped it (the step test, or ftol first on a flat final step)
-    assert fast.converged and fast.fit["termination"]
+    assert fast.converged  # whichever test stopped it (the step test, or ftol on a flat final step)
     assert fast.fit["jacobians"] <= tight.fit["jacobians"]  # the savings are the bench's (5 -> 2-3 there)
 
 

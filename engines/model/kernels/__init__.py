@@ -23,12 +23,22 @@ The kernels live in four modules: vec3 (tuple algebra), jets (kinematics), dynam
 dynamics under it); this package re-exports their public names.
 """
 
-from .drive import forward_rhs, pd_forward, pd_forward_batch, pd_update, quantise
-from .dynamics import (N_KIND, N_VIRTUAL, PARAMS_PER_KIND, TRAJECTORY_CHUNKS, body_mechanics_traj, body_regressor,
-                       forces_from_motion, inverse_dynamics_traj, mass_bias, partials, regressor_from_motion,
-                       regressor_sample, regressor_traj, trajectory_outputs)
-from .jets import (SINGULAR_TOL, bodies_traj, body_buffers, elbows, fk_sample, fk_traj, ik_sample, ik_traj, jet,
-                   jet_multi, jet_multi_into, motor_rates_traj)
+from pathlib import Path
+
+from ..compiled_cache import refresh
+
+_MODULES = ("vec3", "jets", "dynamics", "drive")
+_HERE = Path(__file__).parent
+refresh(_HERE, "kernels", _MODULES, [_HERE / f"{m}.py" for m in _MODULES]
+        + [_HERE.parent / "layout.py", _HERE.parent / "geometry.py"])
+
+# after the refresh: the submodules' compiled functions load their cache on first call
+from .drive import forward_rhs, pd_forward, pd_forward_batch, pd_update, quantise  # noqa: E402
+from .dynamics import (N_KIND, N_VIRTUAL, PARAMS_PER_KIND, TRAJECTORY_CHUNKS,  # noqa: E402
+                       body_mechanics_traj, body_regressor, forces_from_motion, inverse_dynamics_traj, mass_bias,
+                       partials, regressor_from_motion, regressor_sample, regressor_traj, trajectory_outputs)
+from .jets import (SINGULAR_TOL, bodies_traj, body_buffers, elbows, fk_sample, fk_traj,  # noqa: E402
+                   ik_sample, ik_traj, jet, jet_multi, jet_multi_into, motor_rates_traj)
 
 __all__ = [
     "forward_rhs", "pd_forward", "pd_forward_batch", "pd_update", "quantise",

@@ -31,7 +31,7 @@ def handling():
     background job, nohup) keeps ignoring it, as Python itself does."""
     _requested.clear()
     if threading.current_thread() is not threading.main_thread() \
-            or signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+            or signal.getsignal(signal.SIGINT) in (signal.SIG_IGN, None):  # None: not Python's to restore
         yield
         return
     previous = signal.signal(signal.SIGINT, _handler)
