@@ -429,30 +429,27 @@ def _seeds(text: str) -> list[int]:
     return out
 
 
-def _positive(kind=float):
+def _number(kind, zero_allowed: bool):
+    """An argparse type: a finite number of ``kind`` above zero (or at it, if allowed)."""
     def parse(text):
         try:
             v = kind(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-        if not (np.isfinite(v) and v > 0):
-            raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+        if not (np.isfinite(v) and (v >= 0 if zero_allowed else v > 0)):
+            raise argparse.ArgumentTypeError(f"{'must not be negative' if zero_allowed else 'must be positive'}, "
+                                             f"got {text}")
         return v
-    parse.__name__ = f"positive {kind.__name__}"
+    parse.__name__ = f"{'non-negative' if zero_allowed else 'positive'} {kind.__name__}"
     return parse
+
+
+def _positive(kind=float):
+    return _number(kind, zero_allowed=False)
 
 
 def _non_negative(kind=float):
-    def parse(text):
-        try:
-            v = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-        if not (np.isfinite(v) and v >= 0):
-            raise argparse.ArgumentTypeError(f"must not be negative, got {text}")
-        return v
-    parse.__name__ = f"non-negative {kind.__name__}"
-    return parse
+    return _number(kind, zero_allowed=True)
 
 
 def _file_stem(text: str) -> str:

@@ -120,6 +120,22 @@ def _rjt(e0, e1, e2, e3, s0, s1, s2):
             -2 * s2 * e2 + 2 * e3 * s1 - 2 * e0 * s0, 2 * es)
 
 
+@njit(cache=True, inline="always")
+def _direction_jet(q, qd, A, Ad, b, h0, h1, h2):
+    """A body-fixed direction h of body b in the world: its Jacobian in the Euler parameters
+    (12-tuple, _rjt), a = A h, its rate a' = (d a / d p) p', and 2 Ad h (Ad = rot of the
+    parameter rates: the p'-quadratic part of a'' that gamma takes)."""
+    o = 7 * b
+    Jr = _rjt(q[o + 3], q[o + 4], q[o + 5], q[o + 6], h0, h1, h2)
+    a = _mv(A[b], h0, h1, h2)
+    p0, p1, p2, p3 = qd[o + 3], qd[o + 4], qd[o + 5], qd[o + 6]
+    ad = (Jr[0] * p0 + Jr[1] * p1 + Jr[2] * p2 + Jr[3] * p3,
+          Jr[4] * p0 + Jr[5] * p1 + Jr[6] * p2 + Jr[7] * p3,
+          Jr[8] * p0 + Jr[9] * p1 + Jr[10] * p2 + Jr[11] * p3)
+    add = _mv(Ad[b], h0, h1, h2)
+    return Jr, a, ad, (2.0 * add[0], 2.0 * add[1], 2.0 * add[2])
+
+
 @njit(cache=True)
 def assemble(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, drive, ref, E):
     """Full (phi, Phi_q, gamma, Phi_t). Ground is body index -1 (then pt_sj / dt_f are world
@@ -187,24 +203,9 @@ def assemble(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, drive, ref
         h0, h1, h2 = dt_h[k, 0], dt_h[k, 1], dt_h[k, 2]
         f0, f1, f2 = dt_f[k, 0], dt_f[k, 1], dt_f[k, 2]
         oi = 7 * i
-        Ja = _rjt(q[oi + 3], q[oi + 4], q[oi + 5], q[oi + 6], h0, h1, h2)
-        a = _mv(A[i], h0, h1, h2)
-        pdi = (qd[oi + 3], qd[oi + 4], qd[oi + 5], qd[oi + 6])
-        ad = (Ja[0] * pdi[0] + Ja[1] * pdi[1] + Ja[2] * pdi[2] + Ja[3] * pdi[3],
-              Ja[4] * pdi[0] + Ja[5] * pdi[1] + Ja[6] * pdi[2] + Ja[7] * pdi[3],
-              Ja[8] * pdi[0] + Ja[9] * pdi[1] + Ja[10] * pdi[2] + Ja[11] * pdi[3])
-        add = _mv(Ad[i], h0, h1, h2)
-        add = (2.0 * add[0], 2.0 * add[1], 2.0 * add[2])
+        Ja, a, ad, add = _direction_jet(q, qd, A, Ad, i, h0, h1, h2)
         if j >= 0:
-            oj = 7 * j
-            Jb = _rjt(q[oj + 3], q[oj + 4], q[oj + 5], q[oj + 6], f0, f1, f2)
-            bv = _mv(A[j], f0, f1, f2)
-            pdj = (qd[oj + 3], qd[oj + 4], qd[oj + 5], qd[oj + 6])
-            bd = (Jb[0] * pdj[0] + Jb[1] * pdj[1] + Jb[2] * pdj[2] + Jb[3] * pdj[3],
-                  Jb[4] * pdj[0] + Jb[5] * pdj[1] + Jb[6] * pdj[2] + Jb[7] * pdj[3],
-                  Jb[8] * pdj[0] + Jb[9] * pdj[1] + Jb[10] * pdj[2] + Jb[11] * pdj[3])
-            bdd = _mv(Ad[j], f0, f1, f2)
-            bdd = (2.0 * bdd[0], 2.0 * bdd[1], 2.0 * bdd[2])
+            Jb, bv, bd, bdd = _direction_jet(q, qd, A, Ad, j, f0, f1, f2)
         else:
             bv = (f0, f1, f2)
             bd = (0.0, 0.0, 0.0)
@@ -230,19 +231,13 @@ def assemble(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, drive, ref
             ndd = (thdd * dn[0] + thd * thd * s * e0_, thdd * dn[1] + thd * thd * s * e1_,
                    thdd * dn[2] + thd * thd * (s * e2_ + c))
             oi = 7 * i
-            Jx = _rjt(q[oi + 3], q[oi + 4], q[oi + 5], q[oi + 6], 1.0, 0.0, 0.0)
-            ax = (A[i, 0], A[i, 3], A[i, 6])
-            pdi = (qd[oi + 3], qd[oi + 4], qd[oi + 5], qd[oi + 6])
-            axd = (Jx[0] * pdi[0] + Jx[1] * pdi[1] + Jx[2] * pdi[2] + Jx[3] * pdi[3],
-                   Jx[4] * pdi[0] + Jx[5] * pdi[1] + Jx[6] * pdi[2] + Jx[7] * pdi[3],
-                   Jx[8] * pdi[0] + Jx[9] * pdi[1] + Jx[10] * pdi[2] + Jx[11] * pdi[3])
-            adx = (Ad[i, 0], Ad[i, 3], Ad[i, 6])
+            Jx, ax, axd, axdd = _direction_jet(q, qd, A, Ad, i, 1.0, 0.0, 0.0)  # the arm's x axis
             row = base + ndt + i
             for m in range(4):
                 J[row, oi + 3 + m] = n[0] * Jx[m] + n[1] * Jx[4 + m] + n[2] * Jx[8 + m]
             phi[row] = ax[0] * n[0] + ax[1] * n[1] + ax[2] * n[2]
             phit[row] = ax[0] * nd[0] + ax[1] * nd[1] + ax[2] * nd[2]
-            gam[row] = -(2.0 * (adx[0] * n[0] + adx[1] * n[1] + adx[2] * n[2])
+            gam[row] = -((axdd[0] * n[0] + axdd[1] * n[1] + axdd[2] * n[2])
                          + 2.0 * (axd[0] * nd[0] + axd[1] * nd[1] + axd[2] * nd[2])
                          + (ax[0] * ndd[0] + ax[1] * ndd[1] + ax[2] * ndd[2]))
     return phi, J, gam, phit

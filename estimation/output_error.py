@@ -116,6 +116,12 @@ class Replay:
             return 2.0 * self._simulate(self.half) - self._simulate(eng)
         return self._simulate(eng)
 
+    def batch_outputs(self, engine, parameter_sets) -> np.ndarray:
+        """outputs() for several parameter sets in one parallel call of a
+        ParameterSetSimulator (no Richardson pair: the fast path is not first order)."""
+        _, q, tau = engine.simulate_drive_batch(self.scenario, parameter_sets)
+        return np.concatenate([q[:, self.idx], tau[:, self.idx]], axis=2)
+
     def _simulate(self, eng) -> np.ndarray:
         if isinstance(eng, DriveSimulator):
             _, q, _, tau = eng.simulate_drive(self.scenario)
@@ -295,10 +301,7 @@ class OutputError:
             points = [p] + [p + steps[k] * np.eye(len(p))[k] for k in range(len(p))]
             if isinstance(jac_eng, ParameterSetSimulator):  # all columns in one parallel call
                 sets = [par.parameter_set(pk) for pk in points]
-                runs = []
-                for rp in jac_replays:
-                    _, q, tau = jac_eng.simulate_drive_batch(rp.scenario, sets)
-                    runs.append(np.concatenate([q[:, rp.idx], tau[:, rp.idx]], axis=2))
+                runs = [rp.batch_outputs(jac_eng, sets) for rp in jac_replays]
                 outs = [[run[k] for run in runs] for k in range(len(points))]
             else:
                 outs = [outputs(pk, jac_eng, jac_replays) for pk in points]
@@ -350,10 +353,7 @@ class OutputError:
             # "before" of the report) in one parallel call
             try:
                 sets = [par.parameter_set(pk) for pk in (x * scale, p0)]
-                runs = []
-                for rp in replays:
-                    _, q, tau = eng.simulate_drive_batch(rp.scenario, sets)
-                    runs.append(np.concatenate([q[:, rp.idx], tau[:, rp.idx]], axis=2))
+                runs = [rp.batch_outputs(eng, sets) for rp in replays]
                 cache[(id(eng), (x * scale).tobytes())] = [run[0] for run in runs]
                 prior_out = [run[1] for run in runs]
             except (EngineError, KinematicsError, ConsistencyError, ValueError):

@@ -59,10 +59,11 @@ def reproduce(mode: str = "full", seed: int = 0, engines=None, motion=None, prog
            "initial": dict(zip(MASSES, view.get(init).tolist())),
            "paper": {k: list(v) for k, v in PAPER_TABLE3.items()}, "seed": seed, "data_s": plan["data_s"],
            "experiment": {k: truth[k] for k in ("engine", "sensor", "motion", "seed")}, "runs": [], "measurement": meas}
+    here = installed()
     for engine, method, window in plan["runs"]:
         if engines is not None and engine not in engines:
             continue
-        settings = estimation_settings(engine, method) if engine in installed() else {}
+        settings = estimation_settings(engine, method) if engine in here else {}
         m = meas if window >= plan["data_s"] else meas.window(window)
         label = f"{method} on {engine} ({window:g} s)"
         rec = {"engine": engine, "method": method, "data_s": window, "engine_settings": settings}
