@@ -5,37 +5,46 @@ Every number is measured in the run that reports it."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import time
 from pathlib import Path
 
 
 from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.model.scenario import paper_pd_scenario, paper_scenario
-from deltabench.engines.registry import available, create, estimation_settings, exact_engine, trait
+from deltabench.engines.registry import available, create, estimation_settings, exact_engine, installed, trait
 from deltabench.reports.plots import save, plt
 from deltabench.reports.report import Section, Table, write_report
 
 
-# The issue's budgets, stated for a machine whose pybullet 3 s paper path (kinematic) takes
-# REFERENCE_PYBULLET_S; on another machine every budget scales with its own pybullet time.
-REFERENCE_PYBULLET_S = 2.85
-BUDGETS = {  # name -> (budget there, unit, what the bench measures it with, or None)
+# The issue's budgets, stated for a machine whose yardstick engine's 3 s paper path takes its
+# yardstick_paper_s (engine trait); on another machine every budget scales with its own time.
+# name -> (budget there, unit, what the bench measures it with, or None)
+BUDGETS: dict[str, tuple[float, str, str | None]] = {
     "deltabench run": (480.0, "s", None),
     "deltabench run --quick": (90.0, "s", None),
     "test suite (python -m pytest -q)": (600.0, "s", None),
-    "reference DAE, wall s per simulated s": (3.0, "s/s", "reference_s_per_s"),
     "IDIM, base parameters, 8 s of data": (1.0, "s", "idim_base_8s"),
     "output error, base parameters, 8 s of data": (15.0, "s", "output_error_base_8s"),
 }
-# the budgets' machine yardstick: its 3 s paper path (kinematic), as the issues state them
-YARDSTICK_ENGINE = "pybullet"
+
+
+def yardstick() -> tuple[str, float] | None:
+    """(engine, its 3 s paper path at the budgets' machine) of the installed yardstick engine."""
+    for name in installed():
+        s = trait(name, "yardstick_paper_s")
+        if s is not None:
+            return name, float(s)
+    return None
 
 
 def _engines(quick, prog):
     """Each engine on the 3 s paper path (kinematic and PD): the first run of a fresh engine
     (compilation, caches) timed apart from the steady-state run that the figures quote."""
     dur = 0.5 if quick else 3.0
-    rows, res = [], {}
+    rows: list[list] = []
+    res: dict[str, Any] = {}
     desc = RobotDescription.default()
     for name in available():
         try:
@@ -58,6 +67,7 @@ def _engines(quick, prog):
         res[name] = rec
         rows.append([name, dur, rec["build_s"], rec["first_run_s"], rec["paper"], dur / rec["paper"], rec["paper_pd"],
                      dur / rec["paper_pd"]])
+    timed = list(res)
     ratios = {}
     fp = res.get(exact_engine())
     for other in res:
@@ -66,8 +76,8 @@ def _engines(quick, prog):
             ratios[other] = {"paper": res[other]["paper"] / fp["paper"],
                              "paper_pd": res[other]["paper_pd"] / fp["paper_pd"], "target": target}
     res["ratios"] = ratios
-    if "reference" in res:
-        res["reference_s_per_s"] = {k: res["reference"][k] / dur for k in ("paper", "paper_pd")}
+    res["s_per_simulated_s"] = {n: {k: res[n][k] / dur for k in ("paper", "paper_pd")} for n in timed
+                                if trait(n, "s_per_simulated_s_budget") is not None}
     return rows, res
 
 
@@ -84,7 +94,7 @@ def _base_estimation(quick, prog):
     meas, _ = VirtualExperiment(mismatched_truth(cad), motion=random_motion(500),
                                 duration=dur).run()
     meas.path = f"mismatch_{dur:g}s"
-    out = {"data_s": dur}
+    out: dict[str, Any] = {"data_s": dur}
     t0 = time.perf_counter()
     IDIM(description=cad).fit([meas])
     out["idim_first_s"] = time.perf_counter() - t0
@@ -110,8 +120,8 @@ def _output_error_engines(quick, prog):
     init = RobotDescription.paper()
     meas = experiment(window, 0).run()[0]
     meas.path = f"table3_{window:g}s"
-    out = {"data_s": window, "engines": {}}
-    before = {"start": "prior", "jacobian_reuse": 0.0, "reuse_replays": False, "reweight_always": True,
+    out: dict[str, Any] = {"data_s": window, "engines": {}}
+    before: dict[str, Any] = {"start": "prior", "jacobian_reuse": 0.0, "reuse_replays": False, "reweight_always": True,
               "step_tol_sigma": 0.0}
     for name in available():
         try:
@@ -138,19 +148,25 @@ def _output_error_engines(quick, prog):
 
 
 def budgets(eres: dict, base: dict, full: bool = True) -> dict:
-    """Each budget at the reference machine, scaled by this machine's pybullet time (the 3 s
+    """Each budget at the reference machine, scaled by this machine's yardstick time (the 3 s
     paper path: full runs only), with what this run measured where the bench measures it."""
-    pb = eres.get(YARDSTICK_ENGINE, {}).get("paper") if full else None
-    scale = None if pb is None else pb / REFERENCE_PYBULLET_S
-    measured = {"reference_s_per_s": max(eres.get("reference_s_per_s", {}).values(), default=None),
-                "idim_base_8s": base.get("idim_base_8s"), "output_error_base_8s": base.get("output_error_base_8s")}
+    ys = yardstick()
+    here_s = eres.get(ys[0], {}).get("paper") if (full and ys is not None) else None
+    scale = None if (here_s is None or ys is None) else here_s / ys[1]
+    measured = {"idim_base_8s": base.get("idim_base_8s"), "output_error_base_8s": base.get("output_error_base_8s")}
+    table: dict[str, tuple[float, str, str | None]] = dict(BUDGETS)
+    for name, r in eres.get("s_per_simulated_s", {}).items():
+        key = f"{name}_s_per_s"
+        table[f"{name}, wall s per simulated s"] = (float(trait(name, "s_per_simulated_s_budget")), "s/s", key)
+        measured[key] = max(r.values())
     rows = []
-    for name, (b, unit, key) in BUDGETS.items():
+    for label, (b, unit, what) in table.items():
         here = None if scale is None else b * scale
-        m = None if key is None else measured.get(key)
-        rows.append({"budget": name, "at_reference_machine": b, "unit": unit, "scaled_here": here, "measured": m,
+        m = None if what is None else measured.get(what)
+        rows.append({"budget": label, "at_reference_machine": b, "unit": unit, "scaled_here": here, "measured": m,
                      "met": None if m is None or here is None else m <= here})
-    return {"pybullet_paper_s": pb, "reference_pybullet_s": REFERENCE_PYBULLET_S, "scale": scale, "rows": rows}
+    return {"yardstick_engine": None if ys is None else ys[0], "yardstick_paper_s": here_s,
+            "yardstick_paper_s_reference": None if ys is None else ys[1], "scale": scale, "rows": rows}
 
 
 def scaling(quick, prog):
@@ -163,7 +179,7 @@ def scaling(quick, prog):
     init = RobotDescription.paper()
     lengths = (1.0, 2.0, 4.0) if quick else (2.0, 4.0, 8.0)
     meas = {L: experiment(L, 0).run()[0] for L in lengths}
-    out = {"length": {}, "params": {}, "experiments": {}}
+    out: dict[str, Any] = {"length": {}, "params": {}, "experiments": {}}
     for L, m in meas.items():
         m.path = f"{L:g}s"
         rec = {}
@@ -241,10 +257,11 @@ def baselines(engine: str = "fastpath", window_s: float = 1.0, minimize_iter: in
     rows = [{"method": f"deltabench output error ({engine})", "wall_s": ours, "nfev": est.fit.get("nfev"),
              "ratio": 1.0, "values": est.values.tolist()}]
     for label, fn in (("scipy least_squares, finite differences", baseline_least_squares),
-                      ("exudyn.processing.Minimize (Nelder-Mead)", baseline_exudyn_minimize)):
+                      ("exudyn.processing.Minimize (Nelder-Mead)",
+                       lambda e, m: baseline_exudyn_minimize(e, m, minimize_iter))):
         eng = create(engine, init, **settings)
         try:
-            wall, vals, nfev = fn(eng, meas) if fn is baseline_least_squares else fn(eng, meas, minimize_iter)
+            wall, vals, nfev = fn(eng, meas)
         except ImportError as exc:
             rows.append({"method": label, "wall_s": None, "nfev": None, "ratio": None, "error": str(exc)})
             continue
@@ -337,10 +354,10 @@ def run_bench(out, quick: bool = False) -> int:
                         r["after"]["evaluations"], r["speedup"], f"{r['largest_change_in_sigma']:.2g} sigma"])
     sections = [
         Section("Machine and budgets", [
-            f"This machine's pybullet 3 s paper path: {bud['pybullet_paper_s']} s (budgets are stated for "
-            f"{REFERENCE_PYBULLET_S} s; scale {bud['scale']}). Run and test-suite times are measured outside the "
-            "bench (README); the others below are measured in this run." if bud["scale"] else
-            "No pybullet time (quick mode or pybullet missing): budgets are not scaled."],
+            f"This machine's {bud['yardstick_engine']} 3 s paper path: {bud['yardstick_paper_s']} s (budgets are "
+            f"stated for {bud['yardstick_paper_s_reference']} s; scale {bud['scale']}). Run and test-suite times are "
+            "measured outside the bench (README); the others below are measured in this run." if bud["scale"] else
+            "No yardstick time (quick mode, or the yardstick engine is not installed): budgets are not scaled."],
             [Table(["budget", "there", "unit", "scaled here", "measured here", "met"],
                    [[r["budget"], r["at_reference_machine"], r["unit"], r["scaled_here"], r["measured"], r["met"]]
                     for r in bud["rows"]])]),
@@ -366,10 +383,10 @@ def run_bench(out, quick: bool = False) -> int:
     write_report(out, "deltabench bench", sections,
                  {"engines": eres, "base_estimation": base, "output_error_engines": oe, "budgets": bud,
                   "scaling": sc, "workers": wk, "baselines": base_lines, "quick": quick})
-    prog.note(f"pybullet 3 s paper path {bud['pybullet_paper_s']} s -> budgets x {bud['scale']}")
+    prog.note(f"{bud['yardstick_engine']} 3 s paper path {bud['yardstick_paper_s']} s -> budgets x {bud['scale']}")
     for o, r in eres.get("ratios", {}).items():
-        prog.note(f"fast path {r['paper']:.0f}x faster than {o} on the paper path (target {r['target']:.0f}x)")
-    if "reference_s_per_s" in eres:
-        prog.note(f"reference DAE {max(eres['reference_s_per_s'].values()):.2f} s per simulated s")
+        prog.note(f"{exact_engine()} {r['paper']:.0f}x faster than {o} on the paper path (target {r['target']:.0f}x)")
+    for name, r in eres.get("s_per_simulated_s", {}).items():
+        prog.note(f"{name} {max(r.values()):.2f} s per simulated s")
     prog.note(f"bench: {out / 'index.html'}")
     return 0

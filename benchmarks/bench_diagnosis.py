@@ -7,6 +7,8 @@ re-estimated), longer than the tests can afford.
 
 from __future__ import annotations
 
+from typing import Any
+
 import argparse
 import json
 import time
@@ -28,7 +30,7 @@ def main(argv=None):
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     nominal = RobotDescription.paper()
-    res = {"target_s": TARGET_S, "speed": {}, "sweep": {}}
+    res: dict[str, Any] = {"target_s": TARGET_S, "speed": {}, "sweep": {}}
     for ids in ([], ["viscous_friction", "payload_mass"], ["time_delay"]):
         meas, _ = hidden_effect_experiment(ids, engine="fastpath", duration=8.0, seed=3).run()
         meas.path = f"fastpath_8s_{'_'.join(ids) or 'clean'}.csv"

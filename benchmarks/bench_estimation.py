@@ -115,9 +115,10 @@ def main(argv=None):
         win = meas if exact else meas.window(a.baseline_s)
         scale = 1.0 if exact else a.duration / a.baseline_s
         e = create(eng, init, **estimation_settings(eng, "output_error"))
-        for label, fn in (("least_squares_fd", baseline_least_squares), ("exudyn_minimize", baseline_exudyn_minimize)):
+        for label, fn in (("least_squares_fd", baseline_least_squares),
+                          ("exudyn_minimize", lambda e, m: baseline_exudyn_minimize(e, m, a.minimize_iter))):
             try:
-                wall, vals, nfev = fn(e, win) if label == "least_squares_fd" else fn(e, win, a.minimize_iter)
+                wall, vals, nfev = fn(e, win)
             except Exception as exc:  # noqa: BLE001 - a baseline failing is a result too
                 interrupt.reraise_if_requested(exc)
                 res["runs"][f"baseline_{label}_{eng}"] = {"error": f"{type(exc).__name__}: {exc}"}

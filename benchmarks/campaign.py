@@ -12,6 +12,8 @@ canonical JSON and written atomically; a task found there is not run again.
 
 from __future__ import annotations
 
+from typing import Any
+
 import hashlib
 import itertools
 import json
@@ -56,7 +58,7 @@ def run_task(task: dict) -> dict:
     meas, truth = exp.run()
     meas.path = f"seed{task['seed']}"
     nominal = RobotDescription.paper()
-    out = {"task": task, "key": task_key(task)}
+    out: dict[str, Any] = {"task": task, "key": task_key(task)}
     if task["method"] == "diagnose":
         # the workflow a user runs: a baseline estimated on a clean run of the same robot
         # (another seed), then the run with the hidden effects diagnosed against it
@@ -189,7 +191,7 @@ class DaskExecutor:
 
 
 def make_executor(kind: str = "process", address: str | None = None, workers: int | None = None,
-                  timeout_s: float = None):
+                  timeout_s: float | None = None):
     if address or kind == "dask":
         return DaskExecutor(address, workers or 2, timeout_s=SCHEDULER_TIMEOUT_S if timeout_s is None else timeout_s)
     if kind == "serial":
@@ -257,11 +259,11 @@ def run_campaign(tasks, out, executor=None, progress=None, stop_after: int | Non
 def summarise(results) -> dict:
     """Per (engine, method, effects): coverage of the 95 % intervals, bias and spread of the
     estimates, or how often the hidden effect was named."""
-    groups = {}
+    groups: dict[tuple, list] = {}
     for r in results:
         t = r["task"]
         groups.setdefault((t["engine"], t["method"], ",".join(t["effects"]) or "none"), []).append(r)
-    out = {}
+    out: dict[str, Any] = {}
     for (eng, meth, eff), rs in groups.items():
         key = f"{meth} on {eng}, hidden {eff}"
         if meth == "diagnose":

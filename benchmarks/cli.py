@@ -118,8 +118,8 @@ def cmd_cad(args) -> int:
     for p in res["paths"].values():
         print(p)
     if args.update:
-        for p in build.install(out):
-            print(f"updated {p}")
+        for path in build.install(out):
+            print(f"updated {path}")
     prog.note(f"cad: done in {time.perf_counter() - t0:.1f} s")
     return 0
 
@@ -164,9 +164,9 @@ def cmd_experiment(args) -> int:
     prog = Progress()
     if args.optimise:
         with prog.task("optimising the excitation") as cb:
-            exc = excitation.optimise(MASSES, base, seed=args.seed, starts=2, maxiter=150, progress=cb)
-        motion = exc.motion
-        prog.note(f"excitation: condition number {exc.initial_condition_number:.1f} -> {exc.condition_number:.1f}")
+            opt = excitation.optimise(MASSES, base, seed=args.seed, starts=2, maxiter=150, progress=cb)
+        motion = opt.motion
+        prog.note(f"excitation: condition number {opt.initial_condition_number:.1f} -> {opt.condition_number:.1f}")
     else:
         motion = excitation.random_motion(args.seed)
     exp = VirtualExperiment(truth, motion=motion, duration=args.duration, engine=engine,
@@ -540,6 +540,16 @@ def cmd_info(args) -> int:
     return 0
 
 
+def _add_out(p, verb: str) -> None:
+    p.add_argument("--out", default=f"{verb}-out", help=f"output folder (default {verb}-out)")
+
+
+def _add_engine(p, what: str = "engine") -> None:
+    from deltabench.engines.registry import exact_engine
+
+    p.add_argument("--engine", default=exact_engine(), help=f"{what} (default {exact_engine()})")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from deltabench import __version__
     from deltabench.estimation.virtual import DEFAULT_COUNTS, DEFAULT_TORQUE_NOISE
@@ -567,7 +577,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--duration", type=_positive(), default=None, help="seconds (default: the scenario's)")
     s.add_argument("--rate", type=_positive(), default=None, help="output rate, Hz (kinematic/zero-torque)")
     s.add_argument("--mass-properties", default=None, help="mass-properties JSON (default: built-in)")
-    s.add_argument("--out", default="simulate-out", help="output folder (default simulate-out)")
+    _add_out(s, "simulate")
     s.set_defaults(func=cmd_simulate)
 
     k = sub.add_parser("compare", help="run scenarios on several engines and compare them",
@@ -577,14 +587,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated; the first is the reference (default reference,fastpath,exudyn,pybullet)")
     k.add_argument("--scenarios", default="paper,exciting,free_swing", help="comma-separated scenario names")
     k.add_argument("--duration", type=_positive(), default=None, help="seconds (default: each scenario's)")
-    k.add_argument("--out", default="compare-out", help="output folder (default compare-out)")
+    _add_out(k, "compare")
     k.set_defaults(func=cmd_compare)
 
     c = sub.add_parser("cad", help="regenerate the CAD parts and their mass properties",
                        description="Build the D3S-800 parts with CadQuery, export STEP/STL, the assembly "
                                    "(STEP, GLB, PNG), mass properties from the STEP files and the table "
                                    "CAD vs Table 2, to --out.")
-    c.add_argument("--out", default="cad-out", help="output folder (default cad-out)")
+    _add_out(c, "cad")
     c.add_argument("--check", action="store_true",
                    help="regenerate in a temporary folder and compare with the committed files; "
                         "exit 1 with the differences")
@@ -597,7 +607,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Run an engine as a virtual D3S-800 under the sampled PD drive with "
                                    "encoder quantisation and torque noise; write NAME.csv/.json (the "
                                    "measurement contract) and NAME.truth.json to --out.")
-    x.add_argument("--engine", default="fastpath", help="engine of the virtual robot (default fastpath)")
+    _add_engine(x, "engine of the virtual robot")
     x.add_argument("--truth", choices=["table3", "default"], default="table3",
                    help="true masses: the paper's Table 3 estimates (default) or the description's")
     x.add_argument("--set", nargs="*", metavar="NAME=VALUE", help="override true parameters, e.g. m_rod=0.31")
@@ -611,7 +621,7 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--seed", type=int, default=0, help="seed of the motion and the noise (recorded)")
     x.add_argument("--name", type=_file_stem, default="virtual", help="file stem inside --out (default virtual)")
     x.add_argument("--mass-properties", default=None, help="base description (default built-in)")
-    x.add_argument("--out", default="experiment-out", help="output folder (default experiment-out)")
+    _add_out(x, "experiment")
     x.set_defaults(func=cmd_experiment)
 
     e = sub.add_parser("estimate", help="estimate parameters from measurement files",
@@ -619,7 +629,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "several files share the parameters). Writes estimate.json, figures "
                                    "and a report to --out.")
     e.add_argument("files", nargs="+", help="measurement CSV files")
-    e.add_argument("--engine", default="fastpath", help="engine (default fastpath)")
+    _add_engine(e)
     e.add_argument("--method", default="idim", help="idim or output_error (default idim)")
     e.add_argument("--params", default="",
                    help="comma-separated parameter names to fit with everything else held at the prior "
@@ -633,7 +643,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--mass-properties", default=None,
                    help="prior description (default built-in CAD); a model.json of an earlier estimate works too")
     _add_data_options(e)
-    e.add_argument("--out", default="estimate-out", help="output folder (default estimate-out)")
+    _add_out(e, "estimate")
     e.set_defaults(func=cmd_estimate)
 
     v = sub.add_parser("validate", help="predict held-out data with an estimated model",
@@ -641,9 +651,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "report the residual against the initial model.")
     v.add_argument("model", help="estimate.json written by deltabench estimate")
     v.add_argument("files", nargs="+", help="held-out measurement CSV files")
-    v.add_argument("--engine", default="fastpath", help="engine (default fastpath)")
+    _add_engine(v)
     _add_data_options(v)
-    v.add_argument("--out", default="validate-out", help="output folder (default validate-out)")
+    _add_out(v, "validate")
     v.set_defaults(func=cmd_validate)
 
     d = sub.add_parser("diagnose", help="find the effects the model misses in measurement files",
@@ -651,8 +661,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "the missing effects one by one (library of spec ids) until none is "
                                    "significant; writes diagnosis.json, figures and a report to --out.")
     d.add_argument("files", nargs="+", help="measurement CSV files")
-    d.add_argument("--engine", default="fastpath",
-                   help="engine on which the final model is verified (the search runs on the regressor)")
+    _add_engine(d, "engine on which the final model is verified (the search runs on the regressor)")
     d.add_argument("--baseline", default=None, metavar="ESTIMATE_JSON",
                    help="an estimate.json of this robot (deltabench estimate on a clean run): its rigid-body "
                         "parameters are held, so a payload, rotor inertia ... are named as effects with their size")
@@ -662,7 +671,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "re-identified first and their moves reported as rigid_body_changes")
     _add_prior_options(d)
     _add_data_options(d)
-    d.add_argument("--out", default="diagnose-out", help="output folder (default diagnose-out)")
+    _add_out(d, "diagnose")
     d.set_defaults(func=cmd_diagnose)
 
     g = sub.add_parser("campaign", help="Monte Carlo / sweep studies over seeds, engines, methods, effects",
@@ -680,7 +689,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--workers", type=_positive(int), default=None, help="workers of the local pool or cluster")
     g.add_argument("--scheduler-timeout", type=_positive(), default=None,
                    help="seconds to reach a dask scheduler before giving up (default 10)")
-    g.add_argument("--out", default="campaign-out", help="output folder (default campaign-out)")
+    _add_out(g, "campaign")
     g.set_defaults(func=cmd_campaign)
 
     b = sub.add_parser("bench", help="performance figures: engines, estimation and diagnosis scaling, workers",
@@ -688,7 +697,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "and diagnosis against trajectory length, number of parameters and of "
                                    "experiments, and a campaign against its workers; report with plots in --out.")
     b.add_argument("--quick", action="store_true", help="short scenarios")
-    b.add_argument("--out", default="bench-out", help="output folder (default bench-out)")
+    _add_out(b, "bench")
     b.set_defaults(func=cmd_bench)
 
     i = sub.add_parser("info", help="print the robot description and the engines",

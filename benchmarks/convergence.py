@@ -11,6 +11,8 @@ convergence.json and convergence.png (log-log error against setting, with the fi
 
 from __future__ import annotations
 
+from typing import Any
+
 import argparse
 import warnings
 from pathlib import Path
@@ -60,7 +62,7 @@ def main(argv=None) -> int:
     warnings.simplefilter("ignore", DeprecationWarning)
     desc = RobotDescription.default()
     exact = FastPath(desc, integrator="DOP853", rtol=1e-13, atol=1e-14)
-    results = {}
+    results: dict[str, dict[str, Any]] = {}
     for case, make, metric in CASES:
         sc = make()
         ref = exact.run(sc)

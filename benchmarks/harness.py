@@ -7,6 +7,8 @@ components (motor-revolute moments normal to the axis) are never compared.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 COMPARED = {
@@ -30,7 +32,7 @@ def compare(ref, other) -> dict:
     n = min(ref.n, other.n)
     if not np.allclose(ref.t[:n], other.t[:n], atol=1e-12):
         raise ValueError(f"compare: {ref.engine} and {other.engine} are sampled at different times")
-    out = {}
+    out: dict[str, Any] = {}
     for name, get in COMPARED.items():
         a, b = get(ref), get(other)
         if a is None or b is None:

@@ -7,6 +7,8 @@ interrupted run (Ctrl-C: exit 130) keeps what finished.
 
 from __future__ import annotations
 
+from typing import Any
+
 import time
 import traceback
 from pathlib import Path
@@ -229,7 +231,8 @@ def _stage_identifiability(ctx):
     runs = [r for r in res["runs"] if r.get("estimate")]
     base_runs = [r for r in runs if r["estimate"].get("mode") == "base_parameters"]
     head = ["base parameter", "truth"] + [f"{r['method']}" for r in base_runs]
-    rows, worst = [], {}
+    rows: list[list] = []
+    worst: dict[str, Any] = {}
     for k, bt in enumerate(beta_true):
         row = [base_runs[0]["estimate"]["base_parameters"]["items"][k]["name"] if base_runs else k, bt]
         for r in base_runs:
@@ -569,7 +572,9 @@ def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINE
     ]
     if not quick:
         stages.append(("performance", lambda: _stage_performance(ctx)))
-    sections, results, failed = [], {"quick": quick, "seed": seed}, []
+    sections: list = []
+    failed: list[str] = []
+    results: dict[str, Any] = {"quick": quick, "seed": seed}
     interrupted = None
 
     def report(done_stages):

@@ -130,7 +130,7 @@ def render_png(shapes, path) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # type: ignore[import-untyped]
 
     from deltabench.engines.model.files import atomic_savefig
 
@@ -163,11 +163,11 @@ def render_png(shapes, path) -> Path:
     return Path(path)
 
 
-def _table2(kind):
+def table2(kind):
     if kind == "base":
-        from .sizing import TABLE2_BASE
+        from .sizing import TABLE2_BASE_DIAG, TABLE2_BASE_MASS
 
-        return TABLE2_BASE["mass"], np.diag(TABLE2_BASE["diag"])
+        return TABLE2_BASE_MASS, np.diag(TABLE2_BASE_DIAG)
     b = RobotDescription.paper().bodies[kind]
     return b.mass, (b.inertia_about([0, 0, 0]) if TABLE2_ABOUT.get(kind) == "origin" else b.inertia_matrix)
 
@@ -220,7 +220,7 @@ def _plain(p):
 def table_rows(data) -> list:
     rows = []
     for kind, rec in data["bodies"].items():
-        m2, I2 = _table2(kind)
+        m2, I2 = table2(kind)
         about = TABLE2_ABOUT.get(kind, "com")
         I = np.array(rec["inertia_origin"] if about == "origin" else rec["inertia"])
         ref = "motor joint" if about == "origin" else "centre of mass"

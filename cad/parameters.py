@@ -107,5 +107,6 @@ def validate(params) -> None:
             raise ValueError(f"CAD part {part}: parameter {f.name} must be a positive length in mm, got {v!r}")
 
 
-DEFAULTS = {"base": BaseParams(), "arm": ArmParams(), "forearm": ForearmParams(), "rod": RodParams(),
-            "platform": PlatformParams()}
+PartParams = BaseParams | ArmParams | ForearmParams | RodParams | PlatformParams
+DEFAULTS: dict[str, PartParams] = {"base": BaseParams(), "arm": ArmParams(), "forearm": ForearmParams(),
+                                   "rod": RodParams(), "platform": PlatformParams()}

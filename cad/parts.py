@@ -12,6 +12,8 @@ so that mass properties computed from the parts are directly in the frames the e
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 import cadquery as cq
 
@@ -25,8 +27,9 @@ class CadError(ValueError):
     """A parameter set that yields an invalid part."""
 
 
-def _single_solid(part: str, wp: cq.Workplane, hint: str) -> cq.Solid:
+def single_solid(part: str, wp: cq.Workplane, hint: str) -> cq.Solid:
     shape = wp.val() if isinstance(wp, cq.Workplane) else wp
+    assert isinstance(shape, cq.Shape), type(shape)
     solids = shape.Solids()
     if len(solids) != 1:
         raise CadError(f"CAD part {part}: the union gives {len(solids)} separate solids, not one "
@@ -62,7 +65,7 @@ def arm(p: ArmParams = ArmParams()) -> cq.Solid:
             .union(_ycyl(p.elbow_radius, p.ball_spacing, x=p.length))
             .union(_sphere(p.ball_radius, (p.length, -p.ball_spacing / 2, 0)))
             .union(_sphere(p.ball_radius, (p.length, p.ball_spacing / 2, 0))))
-    return _single_solid("arm", body, "hub, beam, elbow bar and balls must touch")
+    return single_solid("arm", body, "hub, beam, elbow bar and balls must touch")
 
 
 def forearm(p: ForearmParams = ForearmParams()) -> cq.Solid:
@@ -81,7 +84,7 @@ def forearm(p: ForearmParams = ForearmParams()) -> cq.Solid:
         body = body.union(_zcyl(p.boss_radius, p.boss_length, y=y))
     for y in (-half, half):
         body = body.cut(_sphere(p.socket_bore, (0, y, 0)))
-    return _single_solid("forearm", body, "tube, sockets and bosses must touch")
+    return single_solid("forearm", body, "tube, sockets and bosses must touch")
 
 
 def rod(p: RodParams = RodParams()) -> cq.Solid:
@@ -93,7 +96,7 @@ def rod(p: RodParams = RodParams()) -> cq.Solid:
         body = body.union(_zcyl(p.eye_radius, p.eye_length, x=x))
     for x in (-p.length / 2, p.length / 2):
         body = body.cut(_zcyl(p.eye_bore, p.eye_length * 1.01, x=x))
-    return _single_solid("rod", body, "bar and eyes must touch")
+    return single_solid("rod", body, "bar and eyes must touch")
 
 
 def platform(p: PlatformParams = PlatformParams()) -> cq.Solid:
@@ -110,7 +113,7 @@ def platform(p: PlatformParams = PlatformParams()) -> cq.Solid:
             u = (-s, c)
             at = (r * c + sg * p.ball_spacing / 2 * u[0], r * s + sg * p.ball_spacing / 2 * u[1], 0)
             body = body.union(_sphere(p.ball_radius, at))
-    return _single_solid("platform", body, "disc, lugs and ball studs must touch")
+    return single_solid("platform", body, "disc, lugs and ball studs must touch")
 
 
 def base(p: BaseParams = BaseParams()) -> cq.Solid:
@@ -127,7 +130,8 @@ def base(p: BaseParams = BaseParams()) -> cq.Solid:
         fl = (_ycyl(p.flange_radius, p.flange_length).rotate((0, 0, 0), (0, 0, 1), phi)
               .translate((R * c, R * s, 0)))
         body = body.union(fl)
-    return _single_solid("base", body, "plate and motor flanges must touch")
+    return single_solid("base", body, "plate and motor flanges must touch")
 
 
-BUILDERS = {"base": base, "arm": arm, "forearm": forearm, "rod": rod, "platform": platform}
+BUILDERS: dict[str, Callable[[Any], cq.Solid]] = {"base": base, "arm": arm, "forearm": forearm, "rod": rod,
+                                                  "platform": platform}

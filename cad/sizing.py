@@ -18,12 +18,13 @@ from deltabench.engines.model.description import RobotDescription
 from . import massprops, parts
 from .parameters import DEFAULTS, MATERIALS
 
-TABLE2_BASE = {"mass": 30.0, "diag": (0.52202, 0.52202, 0.88497)}
+# the base is not in Table 2's body list: its mass (kg) and principal inertias (kg m^2)
+TABLE2_BASE_MASS, TABLE2_BASE_DIAG = 30.0, (0.52202, 0.52202, 0.88497)
 
 
 def targets(kind: str):
     if kind == "base":
-        return TABLE2_BASE["mass"], np.array(TABLE2_BASE["diag"])
+        return TABLE2_BASE_MASS, np.array(TABLE2_BASE_DIAG)
     b = RobotDescription.paper().bodies[kind]
     I = b.inertia_about([0, 0, 0]) if kind == "arm" else b.inertia_matrix
     return b.mass, np.diag(I)

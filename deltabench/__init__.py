@@ -1,8 +1,9 @@
 """deltabench: multibody models of the D3S-800 delta robot, cross-validated across engines.
 
 The repository folders ``engines/``, ``estimation/``, ``cad/``, ``benchmarks/`` and
-``reports/`` are installed as the sub-packages ``deltabench.engines`` ... (see
-pyproject.toml), so no generic top-level module lands in site-packages.
+``reports/`` are the sub-packages ``deltabench.engines`` ... through the symbolic links of
+this folder (``engines -> ../engines``, ...), so no generic top-level module lands in
+site-packages and static tools resolve the package from the source tree.
 """
 
 __version__ = "0.1.0"

@@ -79,6 +79,8 @@ def gmat(p):
     return G
 
 
+# rot_many and gmat_many share their shape: a loop taking the per-sample kernel as an
+# argument would dispatch through a function pointer at every sample (as jets.ik_traj/fk_traj).
 @njit(cache=True)
 def rot_many(P):
     out = np.empty((P.shape[0], 3, 3))

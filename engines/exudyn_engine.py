@@ -47,6 +47,10 @@ OVT = exu.OutputVariableType
 TORQUE_LOCAL_SIGNS = np.array([-1.0, 1.0, 1.0])  # joint-frame moment on the arm = signs * TorqueLocal
 
 
+SPHERICAL_EQUATIONS, REVOLUTE_EQUATIONS = 3, 5
+LOCKED_MOBILITY = 0  # degrees of freedom left with the three motors locked
+
+
 class ExudynEngine:
     name = "exudyn"
     # Order of the error in ``step`` under a sampled (held-torque) drive, measured against
@@ -109,7 +113,7 @@ class ExudynEngine:
         # Python callbacks were ~80 % of a kinematic run). The prescribed angle is one cubic
         # Hermite segment per step whose coefficients a pre-step function sets; the motor
         # torque is a held value the drive sets at each sample.
-        esym = exu.symbolic
+        esym = exu.symbolic  # type: ignore[attr-defined]  # a C++ submodule its __init__.pyi omits
         tag = f"{id(self):x}"
         self._seg_t0 = esym.Real(f"t0_{tag}", 0.0)
         self._seg_c = [[esym.Real(f"c{k}_{i}_{tag}", 0.0) for k in range(4)] for i in range(3)]
@@ -120,7 +124,11 @@ class ExudynEngine:
                                                        itemTypeName="LoadTorqueVector") for i in range(3)]
         self._py_torque = [self._torque_uf(i) for i in range(3)]
         self.motors, self._loads = [], []
+        # Gruebler's count, kept as the joints are added: the redundancy Exudyn's SVD must find
+        # (a misplaced or misaligned joint changes the rank, not the count)
+        equations = 0
         for i in range(3):
+            equations += 6  # the motor joint, all axes constrained while its angle is prescribed
             self.motors.append(mbs.CreateGenericJoint(
                 itemNumbers=[ground, self.bodies[i]], position=g.R * g.e[i],
                 rotationMatrixAxes=self._motor_frames[i], constrainedAxes=[1] * 6,
@@ -132,6 +140,7 @@ class ExudynEngine:
         for i in range(3):
             for j, sg in enumerate((-0.5, 0.5)):
                 f = forearm_index(i, j)
+                equations += 2 * SPHERICAL_EQUATIONS
                 mbs.CreateSphericalJoint(itemNumbers=[self.bodies[i], self.bodies[f]],
                                          position=b_[i] + sg * g.w * g.u[i], show=False)
                 mbs.CreateSphericalJoint(itemNumbers=[self.bodies[f], self.bodies[PLATFORM]],
@@ -143,17 +152,20 @@ class ExudynEngine:
             for lower in (0, 1):
                 rod = rod_index(i, lower)
                 d = g.L_forearm - g.s if lower else g.s
+                equations += REVOLUTE_EQUATIONS
                 mbs.CreateRevoluteJoint(itemNumbers=[self.bodies[rod], self.bodies[forearm_index(i, 0)]],
                                         position=b_[i] - 0.5 * g.w * g.u[i] + d * v, axis=n,
                                         useGlobalFrame=True, show=False)
                 xb = b_[i] + 0.5 * g.w * g.u[i] + d * v
                 if self.joint_set == "paper":
+                    equations += REVOLUTE_EQUATIONS
                     mbs.CreateRevoluteJoint(itemNumbers=[self.bodies[rod], self.bodies[forearm_index(i, 1)]],
                                             position=xb, axis=n, useGlobalFrame=True, show=False)
                 else:
+                    axes = [0, 1, 0, 0, 0, 0] if lower else [0, 1, 1, 0, 1, 0]
+                    equations += sum(axes)
                     mbs.CreateGenericJoint(itemNumbers=[self.bodies[rod], self.bodies[forearm_index(i, 1)]],
-                                           position=xb, rotationMatrixAxes=rod_axes,
-                                           constrainedAxes=[0, 1, 0, 0, 0, 0] if lower else [0, 1, 1, 0, 1, 0],
+                                           position=xb, rotationMatrixAxes=rod_axes, constrainedAxes=axes,
                                            useGlobalFrame=True, show=False)
         S = eu.SensorObject
         self._s_torque = [mbs.AddSensor(S(objectNumber=j, storeInternal=True, outputVariableType=OVT.TorqueLocal))
@@ -177,7 +189,8 @@ class ExudynEngine:
         dof = exu.solver.ComputeSystemDegreeOfFreedom(mbs, useSVD=True)
         self.redundant_constraints = int(dof["redundantConstraints"])
         self.dof_driven = int(dof["degreeOfFreedom"])
-        expected = 18 if self.joint_set == "paper" else 0
+        # the motors locked, the robot is a structure: 6 coordinates per body, all fixed
+        self.gruebler_redundant = expected = equations - (6 * len(self.bodies) - LOCKED_MOBILITY)
         if self.redundant_constraints != expected or self.dof_driven != 0:
             raise EngineError(self.name, 0.0, f"model check ({self.joint_set} joint set): "
                               f"{self.redundant_constraints} redundant constraints and {self.dof_driven} "
@@ -263,7 +276,7 @@ class ExudynEngine:
         self._ref_h = h
         if kinematic:
             fine = np.arange(int(round(scenario.duration / h)) + 1) * h
-            q, qd, _ = drive.motion.evaluate(fine)
+            q, qd, _ = scenario.reference(fine)
             # cubic Hermite coefficients of every step (k, motor, power of t - t_k): exact at the
             # step ends, where generalized-alpha evaluates the constraint
             dq, v0, v1 = (q[1:] - q[:-1]) / h, qd[:-1], qd[1:]
@@ -292,7 +305,6 @@ class ExudynEngine:
         # the PD scenario), second order for smooth loads.
         self._tau_log = np.zeros((len(t), 3))  # the held torque of each sample, as applied
         if kinematic:
-            poststep = 0
             nseg = len(self._coef) - 1
 
             def prestep(mbs_, tnow):  # called with the end time of the coming step
@@ -301,8 +313,9 @@ class ExudynEngine:
                 if progress is not None and k % 500 == 0:
                     progress(k / nseg)
                 return True
+
+            mbs.SetPreStepUserFunction(prestep)
         else:
-            prestep = 0
             sampler = DriveSampler(scenario)
             sampler.reset(self._th0)
 
@@ -328,8 +341,8 @@ class ExudynEngine:
                 if progress is not None and n % 100 == 0:
                     progress(n / len(t))
                 return True
-        mbs.SetPostStepUserFunction(poststep)
-        mbs.SetPreStepUserFunction(prestep)
+
+            mbs.SetPostStepUserFunction(poststep)
         ss = exu.SimulationSettings()
         ss.timeIntegration.numberOfSteps = int(round(scenario.duration / h))
         ss.timeIntegration.endTime = scenario.duration
@@ -349,8 +362,9 @@ class ExudynEngine:
         except Exception as exc:  # the solver raises on divergence
             ok, msg = False, f": {exc}"
         finally:
-            mbs.SetPostStepUserFunction(0)
-            mbs.SetPreStepUserFunction(0)
+            # 0 (an integer) erases a user function, as Exudyn documents; its stubs list callables only
+            mbs.SetPostStepUserFunction(0)  # type: ignore[arg-type]
+            mbs.SetPreStepUserFunction(0)  # type: ignore[arg-type]
         wall = time.perf_counter() - wall0
         if progress is not None:
             progress(1.0)
@@ -365,11 +379,11 @@ class ExudynEngine:
         return traj
 
     def _stored(self, sensors, n):
-        return np.stack([self.mbs.GetSensorStoredData(s)[:n, 1:] for s in sensors], axis=1)
+        return np.stack([np.asarray(self.mbs.GetSensorStoredData(s))[:n, 1:] for s in sensors], axis=1)
 
     def _trajectory(self, scenario, t, kinematic, diag):
         g = self.description.geometry
-        n = min(len(t), len(self.mbs.GetSensorStoredData(self._s_pos[0])))
+        n = min(len(t), len(np.asarray(self.mbs.GetSensorStoredData(self._s_pos[0]))))
         if n == 0:
             return None
         t = t[:n]

@@ -15,10 +15,11 @@ from scipy.integrate import solve_ivp
 
 from .model import kernels, kinematics, mechanics
 from .model.description import RobotDescription
-from .model.effects import friction, rotor_inertia
+from .model.effects import joint_array_torque, rotor_inertia
 from .model.engine import AccuracySweep, DynamicParameters, EngineError, require_same_geometry
 from .model.kinematics import KinematicsError
 from .model.layout import PLATFORM, Status
+from .model.parameters import N_STANDARD
 from .model.scenario import PD, DriveSampler, Kinematic, Scenario, TorqueTable, ZeroTorque
 from .model.trajectory import Trajectory
 
@@ -64,8 +65,8 @@ class FastPath:
 
     def _set(self, dp: DynamicParameters) -> None:
         pi = np.ascontiguousarray(dp.pi, dtype=float)
-        if pi.shape != (kernels.N_KIND * kernels.PARAMS_PER_KIND,) or not np.isfinite(pi).all():
-            raise ValueError(f"fastpath: standard parameters must be 40 finite values, got shape {pi.shape}")
+        if pi.shape != (N_STANDARD,) or not np.isfinite(pi).all():
+            raise ValueError(f"fastpath: standard parameters must be {N_STANDARD} finite values, got shape {pi.shape}")
         self._pi = pi
         self._g = np.asarray(dp.gravity, float)
         self._joint = np.asarray(dp.joint, float)
@@ -95,7 +96,7 @@ class FastPath:
         """Drive torques (T, 3) that produce the motion, joint effects included."""
         tau = self.generalized_forces(q, qd, qdd, t, reactions=False)
         qd, qdd = np.atleast_2d(qd), np.atleast_2d(qdd)
-        return tau + rotor_inertia(self._joint) * qdd + friction(self._joint, qd)
+        return tau + joint_array_torque(self._joint, qd, qdd)
 
     def regressor(self, q, qd, qdd, t=None, reactions: bool = False) -> np.ndarray:
         """Y (T, 3 [+9], 40) with generalised forces = Y @ standard_parameters()."""
@@ -124,10 +125,11 @@ class FastPath:
         t0 = time.perf_counter()
         t = scenario.times()
         drive = scenario.drive
-        diag = {"integrator": None}
+        diag: dict[str, object] = {"integrator": None}
         ref = scenario.reference(t) if isinstance(drive, (Kinematic, PD)) else None
         scenario.validate(ref)
         if isinstance(drive, Kinematic):
+            assert ref is not None
             q, qd, qdd = ref
             diag["integrator"] = "none (closed-form kinematics)"
             status, n_done = 0, len(t)
@@ -251,7 +253,7 @@ class FastPath:
             q, qd, qdd, self._geo, self._E, self._U, self._g, self._pi, m, np.ascontiguousarray(c),
             np.ascontiguousarray(I), kernels.N_VIRTUAL)
         self._check(st, q, t, "trajectory")
-        tau = gf[:, :3] + rotor_inertia(self._joint) * qdd + friction(self._joint, qd)
+        tau = gf[:, :3] + joint_array_torque(self._joint, qd, qdd)
         diag["constraint_residual_max"] = 0.0  # closed-form kinematics: closure holds exactly
         return Trajectory(
             engine=self.name, scenario=scenario.describe(), t=t, q=q, qd=qd, qdd=qdd, tau=tau,

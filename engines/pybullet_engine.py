@@ -87,6 +87,9 @@ class _Chain:
         for k in (0, 1):
             d = geo.L_forearm - geo.s if k else geo.s
             self.frames[f"r{k}"] = (b_[i] - 0.5 * geo.w * geo.u[i] + d * v, R[rod_index(i, k)])
+        # per link: centre of mass in the link frame and principal axes (set once the inertias are known)
+        self.com_link: dict[str, np.ndarray] = {}
+        self.com_axes: dict[str, np.ndarray] = {}
 
     def local(self, name, x):
         o, Rf = self.frames[name]
@@ -120,6 +123,7 @@ class PybulletEngine:
     }
     speed_ratio_target = 50.0
     paper_path_target_s = 1.0
+    yardstick_paper_s = 2.85
 
     # Solver passes per step: ``iterations`` outer sweeps of ``inner_iterations`` passes over the
     # joint constraints each (numNonContactInnerIterations). A step costs 0.06 ms + 2.4 us per
@@ -279,7 +283,7 @@ class PybulletEngine:
             for uid in self.uids:
                 self._position_target(uid, 0.0)
             pb.stepSimulation(physicsClientId=cl)
-        self._state0 = pb.saveState(physicsClientId=cl)
+        self.home_state = pb.saveState(physicsClientId=cl)
 
     def refined(self, factor: int = 2) -> "PybulletEngine":
         """The same engine and description at step / factor (Richardson extrapolation)."""
@@ -353,7 +357,7 @@ class PybulletEngine:
         scenario.validate()
         wall0 = time.perf_counter()
         cl = self.client
-        pb.restoreState(self._state0, physicsClientId=cl)
+        pb.restoreState(self.home_state, physicsClientId=cl)
         drive = scenario.drive
         t = scenario.times()
         Ts = 1.0 / scenario.sample_rate_hz
@@ -375,7 +379,7 @@ class PybulletEngine:
         if kinematic:
             # the motor lands each step on the next step's angle (_position_target)
             fine = np.arange(N * nsub + 1) * h
-            qr = drive.motion.evaluate(fine + h)[0] - self._th0
+            qr = scenario.reference(fine + h)[0] - self._th0
         else:
             for uid in self.uids:
                 pb.setJointMotorControl2(uid, 0, pb.VELOCITY_CONTROL, force=0, physicsClientId=cl)

@@ -45,7 +45,7 @@ from .model.effects import friction, joint_array
 from .model.engine import AccuracySweep, EngineError, require_same_geometry
 from .model.geometry import N_BODIES, PLATFORM, arm_index, forearm_index, rod_index
 from .model.mechanics import body_inertias
-from .model.scenario import DriveSampler, Kinematic, Scenario
+from .model.scenario import PD, DriveSampler, Kinematic, Motion, Scenario
 from .model.trajectory import Trajectory
 
 NQ = dae_kernels.NQ
@@ -163,6 +163,7 @@ class ReferenceDAE:
     # the paper's formulation, independent of the fast path's, integrated to 1e-10: the
     # virtual robot whose data the estimators have not been written against
     virtual_data_rank = 2
+    s_per_simulated_s_budget = 3.0
     # its segments are the 1 ms samples, where DOP853 stays at round-off whatever the
     # tolerance: only the free swing's long segments show it
     accuracy_sweeps = {"reference": AccuracySweep("rtol", (1e-4, 1e-6, 1e-8, 1e-10),
@@ -240,7 +241,7 @@ class ReferenceDAE:
             res = row - basis.T @ (basis @ row)
             res = res - basis.T @ (basis @ res)
             nr = np.linalg.norm(res)
-            if nr > 1e-9 * max(np.linalg.norm(row), 1.0):
+            if nr > 1e-9 * max(float(np.linalg.norm(row)), 1.0):
                 basis = np.vstack([basis, res / nr])
                 keep.append(r)
         self._keep = np.array(sorted(keep))
@@ -291,6 +292,12 @@ class ReferenceDAE:
         q = np.concatenate([r, p], axis=1).ravel()
         qd = np.concatenate([rd, pd], axis=1).ravel()
         return q, qd
+
+    def constraint_jacobian(self, angles) -> np.ndarray:
+        """Phi_q of every joint row and normalisation (redundant rows kept) at the configuration
+        of motor ``angles``: what the rank analysis of the joint set reads."""
+        q, qd = self._home_state(self.description, angles)
+        return self._assemble(q, qd, None, full=True)[1]
 
     def _assemble(self, q, qd, drive, full=False):
         """Phi, Phi_q, gamma (and Phi_t) for the kept rows (or all rows with full=True),
@@ -364,15 +371,21 @@ class ReferenceDAE:
                 break
             q = q - Jm.T @ sla.cho_solve(sla.cho_factor(Jm @ Jm.T), phi)
         phi, Jm, g = self._assemble(q, qd, drive)
-        phit = g[1] if drive is not None else 0.0
+        phit = g[1] if drive is not None else np.zeros(len(phi))
         qd = qd - Jm.T @ sla.cho_solve(sla.cho_factor(Jm @ Jm.T), Jm @ qd + phit)
         phi_full, Jfull, _ = self._assemble(q, qd, drive, full=True)
         vres = Jfull @ qd + (np.concatenate([np.zeros(len(phi_full) - 3), phit[-3:]]) if drive is not None else 0.0)
         return q, qd, float(np.abs(phi_full).max()), float(np.abs(vres).max())
 
     # -- runs -------------------------------------------------------------------------------
+    @property
+    def _prescribed(self) -> Motion:
+        if self._motion is None:
+            raise RuntimeError("reference: the run's drive prescribes no motion")
+        return self._motion
+
     def _ref(self, t):
-        q, qd, qdd = self._motion.evaluate(np.array([t]))
+        q, qd, qdd = self._prescribed.evaluate(np.array([t]))
         return q[0], qd[0], qdd[0]
 
     def run(self, scenario: Scenario, progress=None) -> Trajectory:
@@ -388,7 +401,7 @@ class ReferenceDAE:
         t = scenario.times()
         N = len(t)
         mode = "kinematic" if isinstance(drive, Kinematic) else "torque"
-        self._motion = getattr(drive, "motion", None)
+        self._motion: Motion | None = drive.motion if isinstance(drive, (Kinematic, PD)) else None
         q0a, qd0a = scenario.initial_state()
         q, qd = self._home_state(self.description, q0a, qd0a)
         out = {k: np.zeros((N, 3)) for k in ("q", "qd", "qdd", "tau", "P", "Pd")}
@@ -537,10 +550,10 @@ class ReferenceDAE:
         Ts = float(t[1] - t[0]) if len(t) > 1 else 1e-3
         dt = Ts / dae_step.REF_SUBSAMPLES
         grid = t[0] + dt * np.arange(int(round((t[-1] - t[0]) / dt)) + 2)
-        q, qd, qdd = self._motion.evaluate(grid)
+        q, qd, qdd = self._prescribed.evaluate(grid)
         frac = np.concatenate([dae_step.C, [1.0]])
         st = (t[:, None] + Ts * frac[None, :]).ravel()
-        sq, sqd, sqdd = self._motion.evaluate(st)
+        sq, sqd, sqdd = self._prescribed.evaluate(st)
         stage = np.stack([sq, sqd, sqdd], axis=1).reshape(len(t), len(frac), 3, 3)
         return (np.ascontiguousarray(q), np.ascontiguousarray(qd), np.ascontiguousarray(qdd), float(t[0]), float(dt),
                 np.ascontiguousarray(stage), Ts)

@@ -23,6 +23,7 @@ import numpy as np
 from deltabench.engines.model import base_parameters as bp
 from deltabench.engines.model import parameters as registry
 from deltabench.engines.model.effects import JOINT_SLOTS
+from deltabench.engines.model.parameters import N_STANDARD
 from deltabench.engines.model.engine import DynamicParameters, ParameterSetSimulator
 from deltabench.engines.model.description import RobotDescription
 
@@ -60,7 +61,8 @@ class BaseParameterModel:
         self.cov0 = self.uncertainty.covariance(prior, self.columns)
         self.beta0 = self.basis.values(self.pi0)
         self.names = list(self.basis.names)
-        self._last = None  # (beta, realisation) of the last consistent realisation
+        # (beta, realisation) of the last consistent realisation
+        self._last: tuple[tuple, consistent.Realisation] | None = None
 
     @property
     def count(self) -> int:
@@ -72,9 +74,8 @@ class BaseParameterModel:
         pi = self.basis.realise(beta, self.pi0)
         joint = self.prior.joint_effects().copy()
         for j, n in enumerate(self.effect_columns):
-            p = registry.parameter(n)
-            joint[JOINT_SLOTS[p.effect][0].start + p.slot] = pi[40 + j]
-        return DynamicParameters(pi[:40], self.prior.gravity_vector(), joint)
+            joint[registry.parameter(n).joint_array_index] = pi[N_STANDARD + j]
+        return DynamicParameters(pi[:N_STANDARD], self.prior.gravity_vector(), joint)
 
     def apply(self, engine, beta, cov_beta=None) -> None:
         """Give ``engine`` the dynamics of beta."""

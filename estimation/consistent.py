@@ -28,8 +28,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from deltabench.engines.model import parameters as registry
+from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.model.geometry import KINDS
-from deltabench.engines.model.inertia import PARAMS_PER_BODY, pseudo_inertia
+from deltabench.engines.model.inertia import pseudo_inertia
+from deltabench.engines.model.layout import PARAMS_PER_BODY
 
 MARGIN = 1e-3
 SOLVER = "CLARABEL"
@@ -42,7 +44,7 @@ class ConsistencyError(RuntimeError):
 @dataclass
 class Realisation:
     pi: np.ndarray  # over the columns of the base parameters
-    description: object  # RobotDescription
+    description: RobotDescription
     exact: bool  # the base parameters are reproduced exactly
     moved_sigma: float  # largest move of a base parameter, in its sigmas (0 when exact)
     note: str

@@ -47,11 +47,13 @@ from scipy import optimize, signal, stats
 from deltabench.engines.model import parameters as registry
 from deltabench.engines.model import regressor
 from deltabench.engines.model.description import RobotDescription
-from deltabench.engines.model.effects import EFFECTS, Effect, gravity_with
+from deltabench.engines.model.effects import (EFFECTS, Effect, SensorTransform, coulomb_friction, gravity_with,
+                                              joint_array, joint_array_torque)
 
 from .base_model import BaseParameterModel
 from .idim import DEFAULT_CUTOFF_HZ, Prepared, engine_torques, torque_timing
 from .measurement import Measurement, lowpassed_noise_floor
+from .prior import PriorUncertainty
 from .uncertainty import RCOND, analyse
 
 ALPHA = 1e-3  # family-wise false-alarm level of one step (Bonferroni over the candidates)
@@ -91,7 +93,8 @@ class Model:
         self._platform = bm.columns.index("m_platform")
 
     def initial(self, rigid_values=None) -> np.ndarray:
-        rig = (self.bm.beta0 if rigid_values is None else np.asarray(rigid_values, float)) if self.rigid_free else []
+        rig = (self.bm.beta0 if rigid_values is None else np.asarray(rigid_values, float)) if self.rigid_free \
+            else np.zeros(0)
         return np.concatenate([rig, [registry.neutral(n) for n in self.effect_names]])
 
     def scales(self, x) -> np.ndarray:
@@ -107,30 +110,28 @@ class Model:
     def _columns(self, pr: Prepared, q, qd, qdd, g, moved: bool) -> np.ndarray:
         return pr.columns(self.bm.columns, self.nominal.geometry, g, (q, qd, qdd) if moved else None)
 
+    def effects(self, x) -> list[Effect]:
+        """The effect terms at x, as Effects (every hook: sensor ones included)."""
+        e = dict(zip(self.effect_names, x[len(self.rigid_names):]))
+        return [Effect(t.id, {n: e[n] for n in t.names()}, t.joints) for t in self.terms]
+
     def predict(self, x) -> np.ndarray:
-        nr = len(self.rigid_names)
-        beta = x[:nr]
-        e = dict(zip(self.effect_names, x[nr:]))
-        dq = np.array([e.get(f"dq{i}", 0.0) for i in (1, 2, 3)])
-        k = np.array([e.get(f"k{i}", 1.0) for i in (1, 2, 3)])
-        d = e.get("delay", 0.0)
-        tilt = [Effect("gravity_tilt", {"tilt_x": e["tilt_x"], "tilt_y": e["tilt_y"]})] if "tilt_x" in e else []
-        g = gravity_with(self.nominal.gravity_vector(), tilt)
-        J = np.array([e.get(f"J{i}", 0.0) for i in (1, 2, 3)])
-        b = np.array([e.get(f"b{i}", 0.0) for i in (1, 2, 3)])
-        fc = np.array([e.get(f"fc{i}", 0.0) for i in (1, 2, 3)])
-        mp = e.get("m_payload", 0.0)
+        beta = x[:len(self.rigid_names)]
+        effs = self.effects(x)
+        sensor = SensorTransform.of(effs)
+        g = gravity_with(self.nominal.gravity_vector(), effs)
+        ja = joint_array(effs)
+        mp = sum(e.parameters["m_payload"] for e in effs if e.id == "payload_mass")
         out = []
         for pr in self.preps:
+            d = sensor.delay
             q, qd, qdd = pr.motion.evaluate(pr.t_fit - d) if d else (pr.q, pr.qd, pr.qdd)
-            Y = self._columns(pr, q - dq, qd, qdd, g, moved=bool(d) or bool(dq.any()))
+            Y = self._columns(pr, sensor.true_angles(q), qd, qdd, g, moved=sensor.moves_angles)
             tau = self.bm.basis.design(Y) @ beta if self.rigid_free else Y @ self.bm.pi0
             if mp:
                 tau = tau + mp * Y[:, :, self._platform]
-            tau = tau + J * qdd + b * qd
-            if fc.any():
-                tau = tau + fc * pr.coulomb_sign()
-            out.append(tau / k)
+            sign = pr.coulomb_sign() if np.any(coulomb_friction(ja)) else 0.0
+            out.append(sensor.logged(tau + joint_array_torque(ja, qd, qdd, sign)))
         return np.concatenate(out)
 
     def gravity_load(self, pr: Prepared) -> np.ndarray:
@@ -144,10 +145,7 @@ class Model:
         parameters (or the nominal) with the dynamic effects found."""
         nr = len(self.rigid_names)
         desc = self.bm.realise(x[:nr]).description if self.rigid_free else self.nominal
-        e = dict(zip(self.effect_names, x[nr:]))
-        effs = [Effect(t.id, {n: e[n] for n in t.names()}, t.joints) for t in self.terms
-                if EFFECTS[t.id].hook != "sensor"]
-        return desc.with_merged_effects(*effs)
+        return desc.with_merged_effects(*(e for e in self.effects(x) if e.hook != "sensor"))
 
 
 def separable(preps, bm, rigid_free: bool, term: Term, y=None) -> tuple[bool, list]:
@@ -271,7 +269,7 @@ def residual_analysis(fit_: Fit, floor: float) -> dict:
     grav = fit_.model.gravity_load(pr)
     feats = {"velocity": pr.qd, "velocity sign": np.sign(pr.qd), "acceleration": pr.qdd,
              "gravity load": grav, "position": pr.q - pr.q.mean(axis=0)}
-    out = {"motors": []}
+    out: dict[str, list] = {"motors": []}
     win = max(3, int(round(0.25 * fs)))
     for i in range(3):
         ri = r[:, i]
@@ -319,7 +317,7 @@ class Diagnosis:
     alpha: float = ALPHA
     min_dbic: float = MIN_DBIC
     max_effects: int = 4
-    prior: object = None  # PriorUncertainty of the rigid-body scales (default estimation/prior.py)
+    prior: PriorUncertainty | None = None  # of the rigid-body scales (default estimation/prior.py)
 
     def __post_init__(self) -> None:
         if self.rigid not in ("base", "held"):
@@ -385,7 +383,9 @@ class Diagnosis:
         dof = max(full.residual.size - len(full.values), 1)
         floor = float(np.sqrt(np.sum(full.residual**2) / dof))
         where = residual_analysis(nominal, floor)
-        terms, current, steps = [], nominal, []
+        terms: list[Term] = []
+        steps: list[dict] = []
+        current = nominal
         n_cand = max(len(cands), 1)
         rig = lambda f: f.values[:nr] if nr else None  # noqa: E731
         while len(terms) < self.max_effects:

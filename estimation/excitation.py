@@ -11,6 +11,7 @@ as penalties; scipy's Powell search runs from several seeded random starts.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import optimize
@@ -20,6 +21,9 @@ from deltabench.engines.model import kinematics
 from deltabench.engines.model.description import ParameterView, RobotDescription
 from deltabench.engines.model.kinematics import KinematicsError
 from deltabench.engines.model.scenario import FourierMotion
+
+if TYPE_CHECKING:
+    from .base_model import BaseParameterModel
 
 # The random excitation of our virtual experiments and estimation studies: four harmonics of
 # 0.8 Hz, 0.15 rad for the first (the paths stay inside the workspace with margin), falling
@@ -84,6 +88,7 @@ def optimise(params=None, description: RobotDescription | None = None, harmonics
              maxiter: int = 400, progress=None) -> ExcitationResult:
     """``params``: names, or None for the base parameters of the description (the default)."""
     desc = description or RobotDescription.default()
+    view: BaseParameterModel | ParameterView
     if params is None:
         from .base_model import BaseParameterModel
 

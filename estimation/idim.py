@@ -35,10 +35,11 @@ from scipy import optimize, signal
 from deltabench.engines.model import parameters as registry
 from deltabench.engines.model import regressor
 from deltabench.engines.model.description import ParameterView, RobotDescription
-from deltabench.engines.model.effects import COULOMB_VELOCITY_SCALE
+from deltabench.engines.model.effects import COULOMB_VELOCITY_SCALE, coulomb_friction, joint_array_torque
 from deltabench.engines.model.engine import DynamicParameters, InverseDynamics, Regressor
 from deltabench.engines.model.geometry import KINDS
-from deltabench.engines.model.inertia import PARAMS_PER_BODY, pseudo_inertia
+from deltabench.engines.model.inertia import pseudo_inertia
+from deltabench.engines.model.layout import PARAMS_PER_BODY
 from deltabench.engines.model.scenario import Kinematic, SampledMotion, Scenario
 from deltabench.engines.registry import create
 
@@ -91,7 +92,8 @@ class Prepared:
         self.q, self.qd, self.qdd = self.motion.evaluate(self.t_fit)
         self.tau = tf[self.idx]
         self.rate, self.timing, self.step, self.cutoff_hz = rate, timing, step, cutoff_hz
-        self._sign, self._Y = None, {}
+        self._sign: np.ndarray | None = None
+        self._Y: dict[tuple, np.ndarray] = {}
 
 
     def coulomb_sign(self) -> np.ndarray:
@@ -126,8 +128,8 @@ class Prepared:
             Y = self.standard_regressor(geometry, gravity)
             qd, qdd = self.qd, self.qdd
         else:
-            Y = regressor.standard_regressor(*motion, geometry, gravity)
-            qd, qdd = motion[1], motion[2]
+            q, qd, qdd = motion
+            Y = regressor.standard_regressor(q, qd, qdd, geometry, gravity)
         out = []
         for n in names:
             if n in std:
@@ -144,9 +146,9 @@ class Prepared:
     def torques(self, dp: DynamicParameters, geometry) -> np.ndarray:
         """Drive torques (S, 3) of dynamic parameters at the fit samples: the model side of
         tau = Y(q) p, the joint effects with the filtered Coulomb sign."""
-        J, visc, fc = dp.joint[0:3], dp.joint[3:6], dp.joint[6:9]
-        tau = self.standard_regressor(geometry, dp.gravity) @ dp.pi + J * self.qdd + visc * self.qd
-        return tau + fc * self.coulomb_sign() if np.any(fc) else tau
+        sign = self.coulomb_sign() if np.any(coulomb_friction(dp.joint)) else 0.0
+        return self.standard_regressor(geometry, dp.gravity) @ dp.pi + joint_array_torque(dp.joint, self.qd, self.qdd,
+                                                                                         sign)
 
 
 def standard_parameter_jacobian(view: ParameterView, desc: RobotDescription, p) -> np.ndarray:
@@ -439,6 +441,8 @@ class IDIM:
 
     def _fit_direct(self, eng, preps, progress) -> Estimate:
         desc, view = self.description, self.view
+        if view is None:
+            raise ValueError("IDIM: a direct fit needs named parameters")
         analytic = isinstance(eng, Regressor)
         p0 = view.get(desc)
         p = p0.copy()

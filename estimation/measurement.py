@@ -12,8 +12,9 @@ import csv
 import io
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 
@@ -74,10 +75,11 @@ class Measurement:
         if k < MIN_SAMPLES:
             raise MeasurementError(f"{self.path}: a window of {t_end} s keeps {k} samples; at least "
                                    f"{MIN_SAMPLES} are needed")
-        cut = {key: (None if getattr(self, key) is None else getattr(self, key)[:k]) for key in OPTIONAL_GROUPS}
-        return Measurement(path=label or f"{self.path}[0:{t_end:g} s]", t=self.t[:k], q=self.q[:k],
-                           tau=self.tau[:k], extra={n: v[:k] for n, v in self.extra.items()},
-                           meta=dict(self.meta), **cut)
+        return replace(self, path=label or f"{self.path}[0:{t_end:g} s]", t=self.t[:k], q=self.q[:k],
+                       tau=self.tau[:k], extra={n: v[:k] for n, v in self.extra.items()}, meta=dict(self.meta),
+                       notes=list(self.notes),
+                       **{key: (None if getattr(self, key) is None else getattr(self, key)[:k])
+                          for key in OPTIONAL_GROUPS})
 
     def save(self, path) -> dict:
         """Write ``stem.csv`` and ``stem.json`` (atomically)."""
@@ -94,7 +96,7 @@ class Measurement:
         return out
 
 
-def _fail(path, where, what):
+def _fail(path, where, what) -> NoReturn:
     raise MeasurementError(f"{path}: {where}: {what}")
 
 
@@ -240,14 +242,14 @@ def load(path, angle_unit: str = "rad", torque_unit: str = "Nm", columns: dict |
         k = int(bad[0]) + 1
         _fail(path, f"line {rows[k][0]}, column 't'",
               f"time not strictly increasing ({float(t[k - 1]):.9g} then {float(t[k]):.9g})")
-    notes = []
+    notes: list[str] = []
     meta = _read_sidecar(path, notes)
     rate = meta.get("sample_rate_hz")
     if rate is not None and np.max(np.abs(dt * rate - 1.0)) > 1e-3:
         k = int(np.argmax(np.abs(dt * rate - 1.0))) + 1
         _fail(path.with_suffix(".json"), "field 'sample_rate_hz'",
               f"{rate} Hz does not match the time column (step {dt[k - 1]:.6g} s at line {rows[k][0]})")
-    groups = {}
+    groups: dict[str, np.ndarray | None] = {}
     for key, names in OPTIONAL_GROUPS.items():
         present = [n for n in names if n in col]
         if present and len(present) != 3:
@@ -260,8 +262,9 @@ def load(path, angle_unit: str = "rad", torque_unit: str = "Nm", columns: dict |
     ka, kt = ANGLE_UNITS[angle_unit], TORQUE_UNITS[torque_unit]
     if ka != 1.0:
         for key in ("qd", "qref"):
-            if groups[key] is not None:
-                groups[key] = groups[key] * ka
+            g = groups[key]
+            if g is not None:
+                groups[key] = g * ka
         notes.append(f"angles converted from {angle_unit} to rad (x {ka:.9g})")
     if kt != 1.0:
         notes.append(f"torques converted from {torque_unit} to N m (x {kt:g})")

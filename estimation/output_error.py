@@ -10,28 +10,28 @@ Residuals are weighted by their noise, estimated from the data: first from the s
 themselves (the encoder resolution; the high-frequency torque jitter), then from the
 residuals of a first fit (a second, reweighted fit starts from the first).
 
-Jacobian: an engine that offers ``simulate_drive`` (the fast path) differentiates itself by
+Jacobian: an engine that simulates parameter sets (the fast path) differentiates itself by
 forward differences on its fixed-step RK4 (deterministic, so differences are clean);
-another engine takes the fast path's Jacobian at the same parameters ("fastpath") -- the
+another engine takes the exact engine's Jacobian at the same parameters ("exact") -- the
 same physics, agreeing with the engine to its tested error -- so each iteration costs one
-engine run; ``jacobian="fd"`` differences the engine itself (the baseline a user would write).
+engine run; ``jacobian="engine"`` differences the engine itself (the baseline a user would write).
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import optimize
 
 from deltabench import interrupt
-from deltabench.engines.fastpath import FastPath
 from deltabench.engines.model import parameters as registry
 from deltabench.engines.model.description import ParameterView, RobotDescription
 from deltabench.engines.model.engine import DriveSimulator, EngineError, ParameterSetSimulator, Refinable
 from deltabench.engines.model.kinematics import KinematicsError
 from deltabench.engines.model.scenario import PD, SampledMotion, Scenario
-from deltabench.engines.registry import create
+from deltabench.engines.registry import create, exact_engine
 
 from .base_model import DEFAULT_DERIVED, BaseParameterModel
 from .consistent import ConsistencyError
@@ -41,6 +41,9 @@ from .measurement import Measurement, channel_noise as a_priori_noise
 from .prior import PriorUncertainty
 from .uncertainty import analyse
 
+# where the Jacobian comes from: auto, the exact engine's at the same parameters, or the
+# fitted engine's own forward differences
+JACOBIANS = ("auto", "exact", "engine")
 PAPER_TOL = 1e-6  # the paper's tolerance, used for ftol, xtol and gtol
 FD_STEP = 1e-6  # relative forward-difference step on the deterministic RK4 fast path
 # ... and, from a warm start, this fraction of each parameter's std there: a step by its prior
@@ -178,7 +181,7 @@ class OutputError:
     when ``start`` is "idim") and reports ``derive`` as derived values; a list of names fits
     exactly those, the rest held at the description. ``engine``: name or built engine;
     ``jacobian``: "auto" (the engine's own differences if it simulates parameter sets, else
-    the fast path's), "fastpath" or "fd"; ``outputs``: which logged signals enter ("q", "tau").
+    the exact engine's), "exact" or "engine"; ``outputs``: which logged signals enter ("q", "tau").
     :meth:`fit` returns an :class:`Estimate`."""
 
     method = "output_error"
@@ -187,15 +190,15 @@ class OutputError:
                  jacobian: str = "auto", outputs=("q", "tau"), tol: float = PAPER_TOL, max_nfev: int = 40,
                  reweight: bool = True, richardson: bool = True, engine_settings=None,
                  prior: PriorUncertainty | None = None, derive=DEFAULT_DERIVED, start: str = "idim",
-                 jacobian_reuse: float = None, reuse_replays: bool = True, reweight_always: bool = False,
+                 jacobian_reuse: float | None = None, reuse_replays: bool = True, reweight_always: bool = False,
                  step_tol_sigma: float = GN_STEP_TOL_SIGMA):
         """``start``, ``jacobian_reuse`` (default JAC_REUSE), ``reuse_replays``,
         ``reweight_always`` and ``step_tol_sigma`` (the Gauss-Newton stop; 0: ftol/xtol/gtol
         alone) choose the speed measures; start="prior", jacobian_reuse=0, reuse_replays=False,
         reweight_always=True, step_tol_sigma=0 is the algorithm before them (the benchmark
         runs both)."""
-        if jacobian not in ("auto", "fastpath", "fd"):
-            raise ValueError(f"jacobian must be 'auto', 'fastpath' or 'fd', got {jacobian!r}")
+        if jacobian not in JACOBIANS:
+            raise ValueError(f"jacobian must be one of {', '.join(map(repr, JACOBIANS))}, got {jacobian!r}")
         bad = set(outputs) - {"q", "tau"}
         if bad or not outputs:
             raise ValueError(f"outputs must be some of 'q', 'tau', got {outputs!r}")
@@ -222,15 +225,20 @@ class OutputError:
         eng = (create(self.engine, self.description, **self.engine_settings) if isinstance(self.engine, str)
                else self.engine)
         desc = self.description
-        bm = BaseParameterModel(desc, self.prior, self.derive) if self.params is None else None
-        par = _Base(bm) if bm is not None else _Direct(self.view, desc)
+        view, bm = self.view, None
+        par: _Base | _Direct
+        if view is None:
+            bm = BaseParameterModel(desc, self.prior, self.derive)
+            par = _Base(bm)
+        else:
+            par = _Direct(view, desc)
         own_fd = isinstance(eng, ParameterSetSimulator)
         half = None
         if self.richardson and isinstance(eng, Refinable) and eng.sampled_drive_order == 1:
             half = eng.refined(2)
         extrapolated = half is not None
-        mode = self.jacobian if self.jacobian != "auto" else ("fd" if own_fd else "fastpath")
-        jac_eng = eng if mode == "fd" else FastPath(desc)
+        mode = self.jacobian if self.jacobian != "auto" else ("engine" if own_fd else "exact")
+        jac_eng = eng if mode == "engine" else create(exact_engine(), desc)
         replays = [Replay(eng, m, half) for m in meas]
         jac_replays = [Replay(jac_eng, m) for m in meas] if jac_eng is not eng else replays
         cols = ([0, 1, 2] if "q" in self.outputs else []) + ([3, 4, 5] if "tau" in self.outputs else [])
@@ -252,9 +260,9 @@ class OutputError:
             np.maximum(np.sqrt(np.einsum("ki,ij,kj->k", bm.basis.K, bm.cov0, bm.basis.K)), 1e-6)
         # the path starts at the prior (and, warm-started, the IDIM estimate is its next point)
         history = [{"iteration": 0, "values": p0.tolist(), "cost": None, "point": "prior"}]
-        state = {"nfev": 0, "last": None, "last_good": p0.copy(), "failed_trials": []}
+        state = _FitState(last_good=p0.copy())
 
-        cache = {}  # the last replay of the engine, by parameter values: the residual at the
+        cache: dict[tuple, list] = {}  # the last replay of the engine, by parameter values: the residual at the
         # solution, the noise estimate there and the final outputs are the same replay
 
         def outputs(p, engine, reps):
@@ -274,27 +282,27 @@ class OutputError:
                 out = outputs(p, eng, replays)
             except (EngineError, KinematicsError, ConsistencyError, ValueError) as exc:
                 interrupt.reraise_if_requested(exc)  # Exudyn turns a Ctrl-C in its callbacks into an error
-                if state["last"] is None:  # the starting point itself cannot be replayed
+                if state.last is None:  # the starting point itself cannot be replayed
                     raise _Stop(p, f"replay failed at {dict(zip(par.names, p.round(6)))}: {exc}") from None
                 # a trial point the engine cannot simulate: a cost far above the last one,
                 # so the trust region rejects the step and shrinks
-                state["failed_trials"].append({"values": p.tolist(), "error": str(exc)[:200]})
+                state.failed_trials.append({"values": p.tolist(), "error": str(exc)[:200]})
                 n = sum(rp.n for rp in replays) * len(cols)
-                return np.full(n, np.sqrt(2.0 * max(state["last"][1], 1.0) * 1e3 / n))
-            state["nfev"] += 1
-            state["last_good"] = p.copy()
+                return np.full(n, np.sqrt(2.0 * max(state.last[1], 1.0) * 1e3 / n))
+            state.nfev += 1
+            state.last_good = p.copy()
             if progress is not None:
-                progress(min(0.99, state["nfev"] / self.max_nfev))
+                progress(min(0.99, state.nfev / self.max_nfev))
             r = np.concatenate([((o - r.y)[:, cols] / s).ravel() for o, r, s in zip(out, replays, sig)])
-            state["last"] = (x.copy(), float(0.5 * r @ r))
+            state.last = (x.copy(), float(0.5 * r @ r))
             return r
 
         def jac(x, sig):
-            held = state.get("J")
+            held = state.J
             if held is not None and held[2] is sig and self.jacobian_reuse > 0:
                 if np.max(np.abs(x - held[0])) < self.jacobian_reuse:
-                    state["jac_reused"] = state.get("jac_reused", 0) + 1
-                    state["J_at"] = x.copy()
+                    state.jac_reused += 1
+                    state.J_at = x.copy()
                     return held[1]
             p = x * scale
             steps = fd_steps
@@ -308,12 +316,12 @@ class OutputError:
             base = outs[0]
             J = np.array([np.concatenate([((a - b)[:, cols] / s).ravel() for a, b, s in zip(outs[k + 1], base, sig)])
                           / steps[k] * scale[k] for k in range(len(p))]).T
-            last = state["last"]
+            last = state.last
             cost = last[1] if last is not None and np.array_equal(last[0], x) else None
             history.append({"iteration": len(history), "values": p.tolist(), "cost": cost})
-            state["J"] = (x.copy(), J, sig)
-            state["J_at"] = x.copy()
-            state["jacobians"] = state.get("jacobians", 0) + 1
+            state.J = (x.copy(), J, sig)
+            state.J_at = x.copy()
+            state.jacobians += 1
             return J
 
         x = np.clip(x_start, lo, hi) / scale
@@ -331,8 +339,8 @@ class OutputError:
         def small_step(intermediate_result):
             """least_squares' per-iteration callback (the Jacobian at the new point is already
             computed): StopIteration once the Gauss-Newton step left is statistically nothing."""
-            held = state.get("J")
-            if self.step_tol_sigma == 0 or held is None or not np.array_equal(state["J_at"], intermediate_result.x):
+            held, at = state.J, state.J_at
+            if self.step_tol_sigma == 0 or held is None or at is None or not np.array_equal(at, intermediate_result.x):
                 return
             u, sv, vt = np.linalg.svd(held[1], full_matrices=False)
             keep = sv > sv[0] * 1e-12
@@ -370,7 +378,7 @@ class OutputError:
                                              max_nfev=self.max_nfev, x_scale=ls_scale, callback=small_step)
                 x = sol.x
                 Jw_final = sol.jac
-                state["termination"] = "Gauss-Newton step below {:g} sigma".format(self.step_tol_sigma) \
+                state.termination = "Gauss-Newton step below {:g} sigma".format(self.step_tol_sigma) \
                     if sol.status == -2 else sol.message
                 if sol.status == 0 or (not sol.success and sol.status != -2):
                     converged, message = False, f"least_squares stopped: {sol.message}"
@@ -387,10 +395,10 @@ class OutputError:
             converged, message = False, stop.message
             x = stop.p / scale
         p = x * scale
-        if state["failed_trials"] and np.allclose(p, x_start):
+        if state.failed_trials and np.allclose(p, x_start):
             converged = False
             message = (f"every trial step failed to replay on {getattr(eng, 'name', eng)} "
-                       f"({len(state['failed_trials'])} failures, first: {state['failed_trials'][0]['error']})")
+                       f"({len(state.failed_trials)} failures, first: {state.failed_trials[0]['error']})")
         # final residuals and Jacobian (weighted, unscaled parameters) for the uncertainty
         try:
             out = outputs(p, eng, replays)
@@ -399,7 +407,7 @@ class OutputError:
             out = out0 = None
             message += f"; final replay failed: {exc}"
         ana, fit, series = {}, {}, {}
-        if out is not None:
+        if out is not None and out0 is not None:
             r = np.concatenate([((o - rp.y)[:, cols] / s).ravel() for o, rp, s in zip(out, replays, sigma)])
             if Jw_final is not None and sol is not None and np.array_equal(sol.x, x):
                 # least_squares' Jacobian at its solution (or within JAC_REUSE of it), with the
@@ -422,10 +430,10 @@ class OutputError:
                    "final": float(np.sqrt(np.mean(tau_res**2))),
                    "angle_rms_initial_rad": float(np.sqrt(np.mean(q_res0**2))),
                    "angle_rms_final_rad": float(np.sqrt(np.mean(q_res**2))),
-                   "weighted_cost_final": float(0.5 * r @ r), "nfev": state["nfev"],
-                   "jacobians": state.get("jacobians", 0), "jacobians_reused": state.get("jac_reused", 0),
-                   "termination": state.get("termination"),
-                   "failed_trial_points": state["failed_trials"]}
+                   "weighted_cost_final": float(0.5 * r @ r), "nfev": state.nfev,
+                   "jacobians": state.jacobians, "jacobians_reused": state.jac_reused,
+                   "termination": state.termination,
+                   "failed_trial_points": state.failed_trials}
             step = max(1, replays[0].n // 2000)
             rp = replays[0]
             series = {"t": (rp.meas.t[: rp.n:step] - rp.meas.t[0]).tolist(),
@@ -451,9 +459,9 @@ class OutputError:
             assumptions = base_assumptions(base, desc)
         else:
             assumptions = assumptions_for(par.names, desc)
-            if ana:
+            if ana and view is not None:
                 try:
-                    prior_std = held_prior_std(self.view, desc, self.prior, p, meas)
+                    prior_std = held_prior_std(view, desc, self.prior, p, meas)
                     assumptions.append("Each std adds to the data's the spread that the prior uncertainty of the "
                                        "held parameters would cause (a consider covariance, linearised through the "
                                        "inverse-dynamics design along the measured motion).")
@@ -474,8 +482,8 @@ class OutputError:
                 "the residuals.", f"Started from {start_note}.",
                 *(["Engine replays extrapolated from steps h and h/2 (Richardson; the engine is first "
                    "order under a held torque)."] if extrapolated else []),
-                "Jacobian: " + ("forward differences on " + jac_eng.name if mode == "fd"
-                                else "fast path (same physics) at the same parameters") + "."],
+                "Jacobian: " + ("forward differences on " + jac_eng.name if mode == "engine"
+                                else f"{jac_eng.name} (exact, same physics) at the same parameters") + "."],
             settings={"jacobian": mode, "richardson": extrapolated, "outputs": list(self.outputs), "tol": self.tol,
                       "max_nfev": self.max_nfev, "reweight": self.reweight, "step_tol_sigma": self.step_tol_sigma,
                       "hac_window_s": HAC_WINDOW_S,
@@ -498,6 +506,21 @@ class OutputError:
             if est.failure:
                 raise EstimationError(f"output error on {est.engine}: {est.failure}", partial=est)
         return est
+
+
+@dataclass
+class _FitState:
+    """What the residual, Jacobian and stop callbacks of one fit share."""
+
+    last_good: np.ndarray  # the last parameter values the engine replayed
+    nfev: int = 0
+    last: tuple[np.ndarray, float] | None = None  # (scaled x, cost) of the last replay
+    failed_trials: list[dict] = field(default_factory=list)
+    J: tuple[np.ndarray, np.ndarray, object] | None = None  # (x, J, the weights it was taken with)
+    J_at: np.ndarray | None = None  # where least_squares last asked for the Jacobian
+    jacobians: int = 0
+    jac_reused: int = 0
+    termination: str | None = None
 
 
 class _Stop(Exception):

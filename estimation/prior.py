@@ -32,7 +32,8 @@ import numpy as np
 
 from deltabench.engines.model import parameters as registry
 from deltabench.engines.model.geometry import KINDS
-from deltabench.engines.model.inertia import PARAMS_PER_BODY, TENSOR_INDEX, entries, steiner, tensor
+from deltabench.engines.model.inertia import TENSOR_INDEX, entries, steiner, tensor
+from deltabench.engines.model.layout import PARAMS_PER_BODY
 
 NOT_IN_DATA = 0.99  # a derived value whose prior variance the data reduce by < 1 %: "not in the data"
 

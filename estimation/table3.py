@@ -6,14 +6,15 @@ benchmarks/bench_estimation.py."""
 from __future__ import annotations
 
 import time
+from typing import Any, TypedDict
 
 import numpy as np
 
+from deltabench import interrupt
 from deltabench.engines.model.description import PAPER_TABLE3, ParameterView, RobotDescription
 from deltabench.engines.registry import estimation_settings, exact_engine, installed
 
 from .estimate import EstimationError
-from deltabench import interrupt
 
 from .excitation import random_motion
 from .idim import IDIM
@@ -24,8 +25,14 @@ from .workflow import METHODS
 # estimation_settings). The reference DAE, the slowest engine, only supplies an IDIM design
 # on a short window; the first-order engines replay at 1 ms and 0.5 ms, extrapolated (Richardson; the
 # remaining error is propagated in tests/test_estimation_engines.py).
+class Plan(TypedDict):
+    data_s: float  # seconds of virtual data
+    seeds: int  # the calibration's extra realisations (0: none)
+    runs: list[tuple[str, str, float]]  # (engine, method, seconds of the file it uses)
+
+
 MISMATCH_PLAN = {"full": {"data_s": 8.0}, "quick": {"data_s": 1.0}}
-PLAN = {
+PLAN: dict[str, Plan] = {
     "full": {"data_s": 8.0, "seeds": 20,
              "runs": [("fastpath", "idim", 8.0), ("fastpath", "output_error", 8.0),
                       ("exudyn", "idim", 8.0), ("exudyn", "output_error", 2.0),
@@ -55,7 +62,7 @@ def reproduce(mode: str = "full", seed: int = 0, engines=None, motion=None, prog
     meas.path = f"{exp.name}.csv"
     init = RobotDescription.paper()
     view = ParameterView(MASSES)
-    out = {"truth": dict(zip(MASSES, view.get(exp.truth).tolist())),
+    out: dict[str, Any] = {"truth": dict(zip(MASSES, view.get(exp.truth).tolist())),
            "initial": dict(zip(MASSES, view.get(init).tolist())),
            "paper": {k: list(v) for k, v in PAPER_TABLE3.items()}, "seed": seed, "data_s": plan["data_s"],
            "experiment": {k: truth[k] for k in ("engine", "sensor", "motion", "seed")}, "runs": [], "measurement": meas}
@@ -69,12 +76,8 @@ def reproduce(mode: str = "full", seed: int = 0, engines=None, motion=None, prog
         rec = {"engine": engine, "method": method, "data_s": window, "engine_settings": settings}
         t0 = time.perf_counter()
         try:
-            est_obj = METHODS[method](MASSES, engine=engine, description=init, engine_settings=settings)
-            if task is not None:
-                with task(label) as cb:
-                    est = est_obj.fit([m], progress=cb)
-            else:
-                est = est_obj.fit([m])
+            est = _fit(METHODS[method](MASSES, engine=engine, description=init, engine_settings=settings), [m],
+                       task, label)
             rec["estimate"] = est.to_json()
         except EstimationError as exc:
             rec["error"] = str(exc)
@@ -90,6 +93,14 @@ def reproduce(mode: str = "full", seed: int = 0, engines=None, motion=None, prog
     if plan["seeds"]:
         out["calibration"] = calibration(plan["seeds"], plan["data_s"], seed)
     return out
+
+
+def _fit(estimator, meas, task, label: str):
+    """estimator.fit(meas), under a progress task when the caller gave ``task``."""
+    if task is None:
+        return estimator.fit(meas)
+    with task(label) as cb:
+        return estimator.fit(meas, progress=cb)
 
 
 def calibration(n_seeds: int, duration: float, seed0: int = 0) -> dict:
@@ -132,19 +143,15 @@ def mismatched_prior(duration: float = 8.0, seed: int = 0, data_engine: str = "r
     meas.path = f"{exp.name}.csv"
     beta_true = bp.for_description(prior).values(truth.standard_parameters())
     masses_true = dict(zip(MASSES, ParameterView(MASSES).get(truth).tolist()))
-    out = {"data_engine": data_engine, "data_s": duration, "seed": seed, "data_wall_s": time.perf_counter() - t0,
-           "truth": {"masses": masses_true, "base_parameters": beta_true.tolist(), "description": truth.to_dict()},
-           "prior": prior.source, "runs": []}
+    out: dict[str, Any] = {
+        "data_engine": data_engine, "data_s": duration, "seed": seed, "data_wall_s": time.perf_counter() - t0,
+        "truth": {"masses": masses_true, "base_parameters": beta_true.tolist(), "description": truth.to_dict()},
+        "prior": prior.source, "runs": []}
     for method in methods:
         rec = {"method": method, "mode": "base_parameters"}
         t1 = time.perf_counter()
         try:
-            est = METHODS[method](description=prior)
-            if task is not None:
-                with task(f"mismatched prior: {method} (base parameters)") as cb:
-                    e = est.fit([meas], progress=cb)
-            else:
-                e = est.fit([meas])
+            e = _fit(METHODS[method](description=prior), [meas], task, f"mismatched prior: {method} (base parameters)")
             rec["estimate"] = e.to_json()
         except EstimationError as exc:
             rec["error"] = str(exc)

@@ -15,10 +15,11 @@ from pathlib import Path
 import numpy as np
 
 from deltabench.engines.model import kernels
+from deltabench.engines.model.effects import SensorTransform
 from deltabench.engines.model.description import PAPER_TABLE3, ParameterView, RobotDescription
 from deltabench.engines.model.files import atomic_write_json
 from deltabench.engines.model.scenario import (DEFAULT_KD, DEFAULT_KP, DEFAULT_VELOCITY_CUTOFF, PD,
-                                               FourierMotion, Scenario)
+                                               FourierMotion, Motion, Scenario)
 from deltabench.engines.registry import create
 
 from .base_model import DEFAULT_DERIVED
@@ -54,7 +55,7 @@ class VirtualExperiment:
     the motion is the PD reference; ``seed`` draws the torque noise."""
 
     truth: RobotDescription
-    motion: object = field(default_factory=FourierMotion)
+    motion: Motion = field(default_factory=FourierMotion)
     duration: float = 8.0
     engine: str = "fastpath"
     engine_settings: dict = field(default_factory=dict)
@@ -66,21 +67,13 @@ class VirtualExperiment:
     cutoff_hz: float | None = DEFAULT_VELOCITY_CUTOFF
     name: str = "virtual"
 
-    def sensor_effects(self) -> tuple[np.ndarray, np.ndarray, float]:
-        """(encoder offset dq (3), torque gain k (3), logging delay d) of the truth's
-        sensor-hook effects (spec ids encoder_offset, torque_gain, time_delay)."""
-        dq, k, d = np.zeros(3), np.ones(3), 0.0
-        for e in self.truth.effects:
-            if e.id == "encoder_offset":
-                dq += [e.parameters[f"dq{i}"] for i in (1, 2, 3)]
-            elif e.id == "torque_gain":
-                k *= [e.parameters[f"k{i}"] for i in (1, 2, 3)]
-            elif e.id == "time_delay":
-                d += e.parameters["delay"]
-        return dq, k, d
+    def sensor_transform(self) -> SensorTransform:
+        """The truth's sensor-hook effects (spec ids encoder_offset, torque_gain, time_delay)."""
+        return SensorTransform.of(self.truth.effects)
 
     def scenario(self) -> Scenario:
-        dq, k, _ = self.sensor_effects()
+        st = self.sensor_transform()
+        dq, k = st.offset, st.gain
         # the drive reads q + dq, so tracking qref it holds the true angle at qref - dq; its
         # amplifier applies k x the commanded torque (gains and all)
         motion = self.motion if not dq.any() else OffsetMotion(self.motion, tuple(-dq))
@@ -103,14 +96,17 @@ class VirtualExperiment:
         k = self.sensor.log_every
         sel = slice(None, None, k)
         counts = self.sensor.counts_per_rev
-        dq, gain, delay = self.sensor_effects()
-        q_read = np.array([kernels.quantise(np.ascontiguousarray(row + dq), counts) for row in traj.q])
-        tau_cmd = traj.tau / gain  # what the drive commanded (and logs)
-        lag = int(round(delay * self.rate_hz))
+        st = self.sensor_transform()
+        q_read = np.array([kernels.quantise(np.ascontiguousarray(row), counts) for row in st.read(traj.q)])
+        tau_cmd = st.logged(traj.tau)  # what the drive commanded (and logs)
+        lag = int(round(st.delay * self.rate_hz))
         if lag:  # the logger stamps the torque late by whole samples
             tau_cmd = np.vstack([np.repeat(tau_cmd[:1], lag, axis=0), tau_cmd[:-lag]])
         tau_log = tau_cmd + rng.normal(0.0, self.sensor.torque_noise, traj.tau.shape)
         qref, _, _ = self.motion.evaluate(traj.t)
+        notes = (f"virtual experiment '{self.name}' on engine {engine.name}, seed {self.seed}; "
+                 "tau is the commanded (held) torque plus white noise; truth kept separately"
+                 + (f"; logged every {k}th drive sample" if k > 1 else ""))
         meta = {
             "robot": "D3S-800", "sample_rate_hz": self.rate_hz / k,
             "encoder_counts_per_rev": counts or None,
@@ -119,11 +115,8 @@ class VirtualExperiment:
                            **({"velocity_filter": {"type": "lowpass1", "cutoff_hz": self.cutoff_hz}}
                               if self.cutoff_hz else {})},
             "payload_kg": None,
-            "notes": f"virtual experiment '{self.name}' on engine {engine.name}, seed {self.seed}; "
-                     "tau is the commanded (held) torque plus white noise; truth kept separately",
+            "notes": notes,
         }
-        if k > 1:
-            meta["notes"] += f"; logged every {k}th drive sample"
         meas = Measurement(path="", t=traj.t[sel].copy(), q=q_read[sel], tau=tau_log[sel], qref=qref[sel],
                            meta=meta)
         truth = {
@@ -159,7 +152,7 @@ LINK_MASSES_TABLE3 = {k: PAPER_TABLE3[k][1] for k in ("m_arm", "m_forearm", "m_r
 class OffsetMotion:
     """A motion shifted by constant motor angles."""
 
-    motion: object
+    motion: Motion
     offset: tuple
 
     def evaluate(self, t):

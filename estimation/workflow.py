@@ -69,14 +69,16 @@ def validate(model_file, files, engine="fastpath", progress=None) -> dict:
     initial = initial_from_json(record, model, str(path))
     meas = files if files and isinstance(files[0], Measurement) else load_many(files)
     eng = create(engine, model)
-    per_file, series = [], {}
+    per_file: list[dict] = []
+    series: dict[str, list] = {}
     for m in meas:
         try:
             rp = Replay(eng, m)
             how = "closed-loop replay"
         except EstimationError:
             rp, how = None, "inverse dynamics along the measured motion"
-        res = {}
+        # per model: torque residual, angle residual and outputs (the last two of a replay only)
+        res: dict[str, tuple[np.ndarray, np.ndarray | None, np.ndarray | None]] = {}
         for label, desc in (("estimated", model), ("initial", initial)):
             eng.set_description(desc)
             if rp is not None:
@@ -94,20 +96,22 @@ def validate(model_file, files, engine="fastpath", progress=None) -> dict:
                "rms_torque_residual_Nm": float(np.sqrt(np.mean(tr_e**2))),
                "rms_torque_residual_initial_Nm": float(np.sqrt(np.mean(tr_i**2))),
                "per_motor_Nm": np.sqrt(np.mean(tr_e**2, axis=0)).tolist()}
-        if res["estimated"][1] is not None:
+        (_, est_angles, est_out), (_, ini_angles, ini_out) = res["estimated"], res["initial"]
+        if rp is not None and est_angles is not None and ini_angles is not None and est_out is not None \
+                and ini_out is not None:
             # the logged torque carries the drive's encoder jitter (~0.7 N m) that no model
             # predicts; its low-passed residual shows the model error
             sos = signal.butter(FILTER_ORDER, DEFAULT_CUTOFF_HZ, fs=m.sample_rate_hz, output="sos")
             for label, key in (("estimated", "rms_torque_residual_lowpass_Nm"),
                                ("initial", "rms_torque_residual_lowpass_initial_Nm")):
                 rec[key] = float(np.sqrt(np.mean(signal.sosfiltfilt(sos, res[label][0], axis=0) ** 2)))
-            rec["rms_angle_residual_rad"] = float(np.sqrt(np.mean(res["estimated"][1] ** 2)))
-            rec["rms_angle_residual_initial_rad"] = float(np.sqrt(np.mean(res["initial"][1] ** 2)))
+            rec["rms_angle_residual_rad"] = float(np.sqrt(np.mean(est_angles ** 2)))
+            rec["rms_angle_residual_initial_rad"] = float(np.sqrt(np.mean(ini_angles ** 2)))
             if not series:
                 step = max(1, rp.n // 2000)
                 series = {"t": (m.t[: rp.n:step] - m.t[0]).tolist(), "tau_measured": rp.y[::step, 3:].tolist(),
-                          "tau_model_final": res["estimated"][2][::step, 3:].tolist(),
-                          "tau_model_initial": res["initial"][2][::step, 3:].tolist()}
+                          "tau_model_final": est_out[::step, 3:].tolist(),
+                          "tau_model_initial": ini_out[::step, 3:].tolist()}
         per_file.append(rec)
     return {"format": "deltabench.validation/1", "model": str(path), "engine": eng.name,
             "method": record.get("method"), "estimated_on": record.get("engine"),

@@ -54,6 +54,15 @@ def platform_path(trajs, out, name="fig09_platform_path.png"):
     return save(fig, out, name)
 
 
+def _time_axes(axs, titles_units) -> None:
+    """Title, unit, time axis and grid of each panel of a time-series figure."""
+    for a, (title, unit) in zip(axs, titles_units):
+        a.set_title(title)
+        a.set_ylabel(unit)
+        a.set_xlabel("t s")
+        a.grid(alpha=0.3)
+
+
 def motors(trajs, out, name="fig12_13_motors.png"):
     fig, axs = plt.subplots(1, 3, figsize=(14, 3.8))
     for k, tr in enumerate(trajs):
@@ -63,15 +72,8 @@ def motors(trajs, out, name="fig12_13_motors.png"):
             axs[0].plot(tr.t, np.rad2deg(tr.q[:, i]), label=lab, **kw)
             axs[1].plot(tr.t, np.rad2deg(tr.qd[:, i]), **kw)
             axs[2].plot(tr.t, tr.tau[:, i], **kw)
-    axs[0].set_title("Fig. 12: motor angles")
-    axs[0].set_ylabel("deg")
-    axs[1].set_title("Fig. 13: motor velocities")
-    axs[1].set_ylabel("deg/s")
-    axs[2].set_title("motor torques (about u_i, on the arm)")
-    axs[2].set_ylabel("N m")
-    for a in axs:
-        a.set_xlabel("t s")
-        a.grid(alpha=0.3)
+    _time_axes(axs, [("Fig. 12: motor angles", "deg"), ("Fig. 13: motor velocities", "deg/s"),
+                     ("motor torques (about u_i, on the arm)", "N m")])
     axs[0].legend(fontsize=7)
     fig.tight_layout()
     return save(fig, out, name)
@@ -91,15 +93,10 @@ def reactions(trajs, out, name="fig10_11_base_reactions.png"):
             for i in range(3):
                 axs[2].plot(tr.t, np.linalg.norm(tr.motor_force[:, i], axis=1), color=CHAIN_COLORS[i],
                             ls=STYLES[k % 4], label=f"|F| motor {i + 1} ({_label(tr)})")
-    axs[0].set_title("Fig. 10: force of the moving bodies on the base")
-    axs[0].set_ylabel("N")
-    axs[1].set_title("Fig. 11: moment on the base (about its origin)")
-    axs[1].set_ylabel("N m")
-    axs[2].set_title("motor revolute reaction force magnitude")
-    axs[2].set_ylabel("N")
+    _time_axes(axs, [("Fig. 10: force of the moving bodies on the base", "N"),
+                     ("Fig. 11: moment on the base (about its origin)", "N m"),
+                     ("motor revolute reaction force magnitude", "N")])
     for a in axs:
-        a.set_xlabel("t s")
-        a.grid(alpha=0.3)
         a.legend(fontsize=6)
     fig.tight_layout()
     return save(fig, out, name)

@@ -39,7 +39,7 @@ def _source_commit() -> str | None:
 
 
 def provenance() -> dict:
-    versions = {}
+    versions: dict[str, str | None] = {}
     for p in PACKAGES:
         try:
             versions[p] = metadata.version(p)

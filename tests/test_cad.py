@@ -41,7 +41,7 @@ def test_check_reports_a_changed_value(fresh, tmp_path):
 def test_masses_within_two_percent_of_table2():
     data = json.loads((build.PACKAGE_DIR / "mass_properties.json").read_text())
     for kind, rec in data["bodies"].items():
-        m2, _ = build._table2(kind)
+        m2, _ = build.table2(kind)
         assert abs(rec["mass"] / m2 - 1) < 0.02, kind
 
 
@@ -84,7 +84,7 @@ def test_invalid_parameters_name_part_and_parameter():
         parts.arm(ArmParams(beam_wall=30.0))
     two = cq.Workplane().box(1, 1, 1).union(cq.Workplane().box(1, 1, 1).translate((5, 0, 0)))
     with pytest.raises(parts.CadError, match=r"CAD part test: the union gives 2 separate solids"):
-        parts._single_solid("test", two, "hint")
+        parts.single_solid("test", two, "hint")
 
 
 def test_mass_properties_of_a_box_are_exact(tmp_path):

@@ -37,7 +37,7 @@ def fastpath_fit(measured):
 @pytest.mark.parametrize("engine", ["exudyn", "pybullet"])
 def test_output_error_on_engine_agrees_within_its_known_error(engine, measured, fastpath_fit):
     est = OutputError(MASSES, engine=engine, description=PAPER, engine_settings={"step": STEP}).fit([measured])
-    assert est.converged and est.settings["jacobian"] == "fastpath"
+    assert est.converged and est.settings["jacobian"] == "exact"
     # the engine's known error: its replay minus the exact one, at the fast-path solution
     assert est.settings["richardson"]
     model = fastpath_fit.model()

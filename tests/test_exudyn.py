@@ -114,8 +114,11 @@ def test_paper_joint_set_redundant_but_determinate_outputs_agree(paper_desc, exu
     from deltabench.engines.exudyn_engine import ExudynEngine
 
     paper = ExudynEngine(paper_desc, joint_set="paper")
-    # Exudyn's SVD count against our own rank analysis of the same 111 joint equations
-    assert paper.redundant_constraints == reference.n_redundant
+    # three counts of one fact: Gruebler's (joint equations less the locked structure's 96
+    # coordinates) that the build checks Exudyn's SVD against, and our own rank analysis of
+    # the paper's 111 joint equations in the reference DAE
+    assert paper.gruebler_redundant == paper.redundant_constraints == reference.n_redundant
+    assert exudyn_engine.gruebler_redundant == exudyn_engine.redundant_constraints == 0
     sc = S.paper_scenario(0.5)
     c = compare(exudyn_engine.run(sc), paper.run(sc))
     assert c["platform_position_m"]["max"] < 1e-10

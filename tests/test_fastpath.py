@@ -7,7 +7,7 @@ from deltabench.engines.fastpath import FastPath
 from deltabench.engines.model import checks, kinematics, scenario as S
 from deltabench.engines.model.description import PAPER_TABLE3
 from deltabench.engines.model.effects import Effect
-from deltabench.engines.model.engine import EngineError
+from deltabench.engines.model.engine import DynamicParameters, EngineError
 
 ZERO = np.zeros(3)
 
@@ -36,7 +36,7 @@ def test_regressor_is_linear_and_mass_matrix_consistent(fastpath, rng):
     thdd = rng.normal(0, 5, (5, 3))
     Y = fastpath.regressor(th, thd, thdd, reactions=True)
     gf = fastpath.generalized_forces(th, thd, thdd)
-    assert np.abs(Y @ fastpath._pi - gf).max() < 1e-11
+    assert np.abs(Y @ DynamicParameters.of(fastpath.description).pi - gf).max() < 1e-11
     for n in range(5):
         M = fastpath.mass_matrix(th[n])
         assert np.allclose(M, M.T, atol=1e-13)
@@ -137,10 +137,10 @@ def test_newton_euler_equals_regressor_times_parameters(fastpath, rng):
     by identification) and direct Newton-Euler (used for simulation)."""
     th = kinematics.home_angles() + rng.uniform(-0.3, 0.3, (20, 3))
     thd, thdd = rng.normal(0, 1, (20, 3)), rng.normal(0, 5, (20, 3))
-    pi = fastpath._pi * rng.uniform(0.5, 1.5, fastpath._pi.shape)  # any parameter vector
-    from deltabench.engines.model import kernels
-
-    g = fastpath._g
-    Y, _ = kernels.regressor_traj(th, thd, thdd, fastpath._geo, fastpath._E, fastpath._U, g, 12)
-    ne, _ = kernels.inverse_dynamics_traj(th, thd, thdd, fastpath._geo, fastpath._E, fastpath._U, g, pi, 12)
+    dp = DynamicParameters.of(fastpath.description)
+    pi = dp.pi * rng.uniform(0.5, 1.5, dp.pi.shape)  # any parameter vector
+    fp = FastPath(fastpath.description)
+    fp.set_parameters(DynamicParameters(pi, dp.gravity, dp.joint))
+    Y = fp.regressor(th, thd, thdd, reactions=True)
+    ne = fp.generalized_forces(th, thd, thdd, reactions=True)
     assert np.abs(Y @ pi - ne).max() < 1e-10

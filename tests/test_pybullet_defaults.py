@@ -125,7 +125,7 @@ def test_pivots_meet_at_home(paper_desc):
             p, o = st[0], st[1]
         return np.array(p) + np.array(pb.getMatrixFromQuaternion(o)).reshape(3, 3) @ np.array(local)
 
-    pb.restoreState(e._state0, physicsClientId=cl)
+    pb.restoreState(e.home_state, physicsClientId=cl)
     for cid in e.constraints:
         info = pb.getConstraintInfo(cid, physicsClientId=cl)
         a = world(info[0], info[1], info[6])

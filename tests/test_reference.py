@@ -33,8 +33,7 @@ def test_redundancy_of_table1_joint_set(reference):
     structural, the same away from home, and only rod-revolute rows are dropped."""
     assert reference.n_redundant == 18 and reference.dof == 3
     assert all(r.startswith("rod") for r in reference.dropped_rows)
-    q, qd = reference._home_state(reference.description, kinematics.home_angles() + [0.2, -0.1, 0.3])
-    _, J, _ = reference._assemble(q, qd, None, full=True)
+    J = reference.constraint_jacobian(kinematics.home_angles() + [0.2, -0.1, 0.3])
     sv = np.linalg.svd(J, compute_uv=False)
     assert J.shape == (127, NQ)
     assert np.sum(sv > 1e-10 * sv[0]) == 109

@@ -1,6 +1,7 @@
-"""The linter over the whole tree, as CI runs it (ruff, configured in pyproject.toml; installed
-with the test extra): unused imports, undefined names, closures over loop variables, lines
-past 120 characters."""
+"""The static checks, as CI runs them (configured in pyproject.toml; installed with the test
+extra): the linter over the whole tree (ruff: unused imports, undefined names, closures over
+loop variables, lines past 120 characters) and the type checker (mypy) over the packages
+pyproject.toml lists, resolved from the source tree through the links in deltabench/."""
 
 import subprocess
 import sys
@@ -13,6 +14,20 @@ def test_ruff_finds_nothing():
     p = subprocess.run([sys.executable, "-m", "ruff", "check", "--no-cache", str(ROOT)], capture_output=True,
                        text=True, cwd=ROOT)
     assert p.returncode == 0, (p.stdout + p.stderr)[-4000:]
+
+
+def test_mypy_finds_nothing():
+    p = subprocess.run([sys.executable, "-m", "mypy", "--no-incremental", "--cache-dir", "/dev/null"],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 0, (p.stdout + p.stderr)[-4000:]
+
+
+def test_the_package_resolves_from_the_source_tree():
+    """Static tools see what the interpreter imports: each folder of the layout is linked
+    under deltabench/ (a copied folder would go stale, a missing link hides the package)."""
+    for name in ("engines", "estimation", "cad", "benchmarks", "reports"):
+        link = ROOT / "deltabench" / name
+        assert link.is_symlink() and link.resolve() == (ROOT / name).resolve(), link
 
 
 def test_compiled_cache_cleared_when_any_source_of_its_group_changes(tmp_path):

@@ -73,7 +73,7 @@ def workspace_samples(geometry: Geometry = D3S800, n: int = SAMPLES, seed: int =
     measures above MARGIN x the engines' limits), random velocities and accelerations."""
     rng = np.random.default_rng(seed)
     home = np.asarray(geometry.home)
-    qs = []
+    qs: list[np.ndarray] = []
     while sum(len(q) for q in qs) < n:
         q, ok = kinematics.inverse_reachable(home + rng.uniform(-1, 1, (2 * n, 3)) * BOX, geometry)
         q = q[ok]

@@ -93,7 +93,7 @@ def momentum_balance(traj, desc: RobotDescription) -> dict:
             "expected": expected, "reported": reported}
 
 
-def closure_residual(traj, geometry=None) -> np.ndarray:
+def closure_residual(traj, geometry=None) -> np.ndarray | None:
     """Largest gap (m) per sample between the two sides of every joint of Table 1, computed
     from the body poses alone: an engine-independent measure of constraint drift."""
     from .geometry import D3S800

@@ -20,7 +20,8 @@ import numpy as np
 from . import parameters as registry
 from .effects import Effect, apply_inertial_effects, gravity_with, joint_array
 from .geometry import D3S800, GRAVITY, KINDS, Geometry
-from .inertia import PARAMS_PER_BODY, TENSOR_INDEX, BodyInertia, steiner
+from .inertia import TENSOR_INDEX, BodyInertia, steiner
+from .layout import PARAMS_PER_BODY
 
 MASS_PROPERTIES_FORMAT = "deltabench.mass_properties/1"
 
@@ -139,7 +140,8 @@ class RobotDescription:
                 effects.append(Effect(e["id"], dict(e.get("parameters", {})), tuple(e.get("joints", (1, 2, 3)))))
             except (KeyError, ValueError, TypeError) as exc:
                 raise ValueError(f"{where}: effects[{k}]: {exc}") from None
-        grav = tuple(float(x) for x in data.get("gravity", GRAVITY))
+        gx, gy, gz = (float(x) for x in data.get("gravity", GRAVITY))
+        grav = (gx, gy, gz)
         return cls(bodies=bodies, gravity=grav, effects=tuple(effects), name=data.get("name", "D3S-800"),
                    source=data.get("source", where))
 
@@ -274,7 +276,7 @@ class ParameterView:
                 i, j = TENSOR_INDEX[p.name.rsplit("_", 1)[1]]
                 out.append(b.inertia[i][j])
             else:
-                out.append(b.standard()[p.standard_index % PARAMS_PER_BODY])
+                out.append(b.standard()[p.body_column])
         return np.array(out, dtype=float)
 
     def dynamic(self, desc: RobotDescription, values):
@@ -294,7 +296,7 @@ class ParameterView:
             if p.family == "effect":
                 eff[p.name] = v
             elif p.kind in self.standard_kinds:
-                std[p.kind][p.standard_index % PARAMS_PER_BODY] = v
+                std[p.kind][p.body_column] = v
             elif p.family == "m":
                 phys[p.kind][0] = v
             elif p.family == "c":
@@ -302,14 +304,14 @@ class ParameterView:
             else:
                 idx = TENSOR_INDEX[p.name.rsplit("_", 1)[1]]
                 phys[p.kind][2][idx] = phys[p.kind][2][idx[::-1]] = v
-        pi = []
+        per_body = []
         for k in KINDS:
             if k in std:
-                pi.append(std[k])
+                per_body.append(std[k])
             else:
                 m, c, Ic = phys[k]
-                pi.append(np.concatenate([[m], m * c, entries(Ic + steiner(m, c))]))
-        pi = np.concatenate(pi)
+                per_body.append(np.concatenate([[m], m * c, entries(Ic + steiner(m, c))]))
+        pi = np.concatenate(per_body)
         effects = list(desc.effects)
         for n, v in eff.items():
             effects = _set_effect_value(effects, n, float(v))
@@ -330,7 +332,7 @@ class ParameterView:
             if p.family == "effect":
                 effects = _set_effect_value(effects, p.name, float(v))
             elif p.kind in self.standard_kinds:
-                std[p.kind][p.standard_index % PARAMS_PER_BODY] = v
+                std[p.kind][p.body_column] = v
             else:
                 b = bodies[p.kind]
                 if p.family == "m":
@@ -339,7 +341,7 @@ class ParameterView:
                     bodies[p.kind] = replace(b, mass=float(v))
                 elif p.family == "c":
                     c = list(b.com)
-                    c[p.slot] = float(v)
+                    c[p.entry] = float(v)
                     bodies[p.kind] = replace(b, com=tuple(c))
                 else:
                     I = np.array(b.inertia)

@@ -100,8 +100,13 @@ def joint_array(effects) -> np.ndarray:
 
 def joint_torque(effects, qd, qdd) -> np.ndarray:
     """Torque the joint effects take from the drive (so tau_drive = tau_rigid + this)."""
-    ja = joint_array(effects)
-    return rotor_inertia(ja) * np.asarray(qdd, float) + friction(ja, qd)
+    return joint_array_torque(joint_array(effects), qd, qdd)
+
+
+def joint_array_torque(ja, qd, qdd, sign=None) -> np.ndarray:
+    """joint_torque() of a joint array; ``sign``: the Coulomb sign to use instead of
+    tanh(qd / scale) (an inverse-dynamics design takes it filtered like the torque)."""
+    return rotor_inertia(ja) * np.asarray(qdd, float) + friction(ja, qd, sign)
 
 
 def rotor_inertia(ja) -> np.ndarray:
@@ -109,16 +114,23 @@ def rotor_inertia(ja) -> np.ndarray:
     return ja[ROTOR:ROTOR + 3]
 
 
+def coulomb_friction(ja) -> np.ndarray:
+    """The Coulomb friction torques (3,) of a joint array (joint_array)."""
+    return ja[COULOMB:COULOMB + 3]
+
+
 def has_friction(ja) -> bool:
     """Whether a joint array (joint_array) carries viscous or Coulomb friction."""
     return bool(np.any(ja[VISCOUS:VISCOUS + 3] != 0.0) or np.any(ja[COULOMB:COULOMB + 3] != 0.0))
 
 
-def friction(ja, qd):
+def friction(ja, qd, sign=None):
     """Viscous + Coulomb torque the joints take from the drive at joint velocities qd (..., 3),
-    from a joint array (joint_array)."""
+    from a joint array (joint_array); ``sign`` as in joint_array_torque."""
     qd = np.asarray(qd, float)
-    return ja[VISCOUS:VISCOUS + 3] * qd + ja[COULOMB:COULOMB + 3] * np.tanh(qd / ja[COULOMB_SCALE])
+    if sign is None:
+        sign = np.tanh(qd / ja[COULOMB_SCALE])
+    return ja[VISCOUS:VISCOUS + 3] * qd + coulomb_friction(ja) * sign
 
 
 def friction_at(ja, joint: int, qd: float) -> float:
@@ -137,6 +149,43 @@ def apply_inertial_effects(bodies: dict, effects) -> dict:
             I = p.inertia_matrix + steiner(p.mass, d) + steiner(e.parameters["m_payload"], c)
             bodies["platform"] = replace(BodyInertia(m, tuple(c), tuple(map(tuple, I)), p.source))
     return bodies
+
+
+@dataclass(frozen=True)
+class SensorTransform:
+    """What the sensor-hook effects do between the true state and the log: the encoder reads
+    the true angle + ``offset``, the logged torque is the applied one / ``gain`` (the
+    amplifier applies gain x the command, which is what is logged), stamped ``delay`` s late."""
+
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    gain: np.ndarray = field(default_factory=lambda: np.ones(3))
+    delay: float = 0.0
+
+    @classmethod
+    def of(cls, effects) -> "SensorTransform":
+        dq, k, d = np.zeros(3), np.ones(3), 0.0
+        for e in effects:
+            if e.id == "encoder_offset":
+                dq += [e.parameters[f"dq{i}"] for i in (1, 2, 3)]
+            elif e.id == "torque_gain":
+                k *= [e.parameters[f"k{i}"] for i in (1, 2, 3)]
+            elif e.id == "time_delay":
+                d += e.parameters["delay"]
+        return cls(dq, k, float(d))
+
+    @property
+    def moves_angles(self) -> bool:
+        """Whether the true motion differs from the encoder's (an offset or a delay)."""
+        return bool(self.delay) or bool(np.any(self.offset))
+
+    def read(self, q_true) -> np.ndarray:
+        return np.asarray(q_true, float) + self.offset
+
+    def true_angles(self, q_read) -> np.ndarray:
+        return np.asarray(q_read, float) - self.offset
+
+    def logged(self, tau_applied) -> np.ndarray:
+        return np.asarray(tau_applied, float) / self.gain
 
 
 def gravity_with(g: np.ndarray, effects) -> np.ndarray:

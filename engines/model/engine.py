@@ -62,6 +62,10 @@ TRAITS = {
     "speed_ratio_target": None,  # the exact engine is to be at least this much faster (issue 14)
     "paper_path_target_s": None,  # wall-time target of the 3 s paper path (issue 4)
     "sampled_drive_order": None,  # order of the error in the step under a held torque (1: Richardson)
+    # the machine's speed yardstick (issue 14): this engine's 3 s paper path (kinematic) took
+    # this many seconds on the machine the budgets are stated for; elsewhere they scale with it
+    "yardstick_paper_s": None,
+    "s_per_simulated_s_budget": None,  # wall s per simulated s at the budgets' machine (issue 14)
 }
 
 

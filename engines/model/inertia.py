@@ -18,7 +18,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-PARAMS_PER_BODY = 10  # [m, mc_x, mc_y, mc_z, Io_xx, Io_xy, Io_xz, Io_yy, Io_yz, Io_zz]
 TENSOR_ENTRIES = ("xx", "xy", "xz", "yy", "yz", "zz")
 TENSOR_INDEX = {"xx": (0, 0), "xy": (0, 1), "xz": (0, 2), "yy": (1, 1), "yz": (1, 2), "zz": (2, 2)}
 
@@ -109,7 +108,7 @@ class BodyInertia:
             raise ValueError(f"mass must be positive and finite, got {m:.6g} ({source})")
         c = np.asarray(p[1:4], dtype=float) / m
         Ic = tensor(p[4:10]) - steiner(m, c)
-        return cls(m, tuple(map(float, c)), tuple(map(tuple, Ic)), source)
+        return cls(m, (float(c[0]), float(c[1]), float(c[2])), tuple(map(tuple, Ic)), source)
 
     def to_dict(self) -> dict:
         return {"mass": self.mass, "com": list(self.com),

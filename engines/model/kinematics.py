@@ -15,10 +15,10 @@ import numpy as np
 from .geometry import BODY_NAMES, D3S800, Geometry
 from .layout import PLATFORM, Status
 
-STATUS_TEXT = {Status.OUT_OF_REACH: "out of reach (no real solution)",
-               Status.SINGULAR: "singular closure Jacobian",
-               Status.FOREARM_PARALLEL: "forearm parallel to the motor axis",
-               Status.PLATFORM_SINGULAR: "platform singularity (forearm directions nearly coplanar)"}
+STATUS_TEXT: dict[int, str] = {Status.OUT_OF_REACH: "out of reach (no real solution)",
+                               Status.SINGULAR: "singular closure Jacobian",
+                               Status.FOREARM_PARALLEL: "forearm parallel to the motor axis",
+                               Status.PLATFORM_SINGULAR: "platform singularity (forearm directions nearly coplanar)"}
 
 
 class KinematicsError(ValueError):

@@ -10,6 +10,10 @@ from enum import IntEnum
 # the platform.
 FIRST_ARM, FIRST_FOREARM, FIRST_ROD, PLATFORM, N_BODIES = 0, 3, 9, 15, 16
 
+# Standard parameters per body kind: [m, mc_x, mc_y, mc_z, Io_xx, Io_xy, Io_xz, Io_yy, Io_yz, Io_zz]
+# (first moment m c, inertia about the body-frame origin).
+PARAMS_PER_BODY = 10
+
 # The joint-effect array (effects.joint_array): per joint rotor inertia, viscous and Coulomb
 # friction, then the velocity that regularises Coulomb's sign.
 ROTOR, VISCOUS, COULOMB, COULOMB_SCALE, JOINT_ARRAY_SIZE = 0, 3, 6, 9, 10

@@ -25,11 +25,13 @@ from functools import lru_cache
 
 import numpy as np
 
-from .effects import EFFECTS
+from .effects import EFFECTS, JOINT_SLOTS
 from .geometry import KINDS
-from .inertia import PARAMS_PER_BODY, TENSOR_ENTRIES
+from .inertia import TENSOR_ENTRIES
+from .layout import PARAMS_PER_BODY
 
 AXES = ("x", "y", "z")
+N_STANDARD = len(KINDS) * PARAMS_PER_BODY  # the standard parameters of the four body kinds
 # families: m mass; c centre of mass; I inertia about it; mc first moment; Io inertia about
 # the body-frame origin; effect
 PHYSICAL = ("m", "c", "I")
@@ -66,11 +68,33 @@ class Parameter:
         """Column in the 40 standard parameters (kernels' order), or None."""
         if self.family == "m":
             return KINDS.index(self.kind) * PARAMS_PER_BODY
-        if self.family == "mc":
+        if self.family == "mc" and self.slot is not None:
             return KINDS.index(self.kind) * PARAMS_PER_BODY + 1 + self.slot
-        if self.family == "Io":
+        if self.family == "Io" and self.slot is not None:
             return KINDS.index(self.kind) * PARAMS_PER_BODY + 4 + self.slot
         return None
+
+    @property
+    def body_column(self) -> int:
+        """Column among its body's PARAMS_PER_BODY standard parameters (m, mc, Io only)."""
+        i = self.standard_index
+        if i is None:
+            raise ValueError(f"parameter {self.name} is not a standard parameter")
+        return i % PARAMS_PER_BODY
+
+    @property
+    def entry(self) -> int:
+        """The axis or tensor entry of a parameter that has one (c, mc, I, Io, per-joint effects)."""
+        if self.slot is None:
+            raise ValueError(f"parameter {self.name} has no axis or entry")
+        return self.slot
+
+    @property
+    def joint_array_index(self) -> int:
+        """Index in the packed joint-effect array (layout.py) of a per-joint effect parameter."""
+        if self.effect not in JOINT_SLOTS or self.slot is None:
+            raise ValueError(f"parameter {self.name} is not a per-joint effect")
+        return JOINT_SLOTS[self.effect][0].start + self.slot
 
     def clip_note(self, value: float) -> str | None:
         """A one-line note when ``value`` sits on a bound (within 1e-9 of its span)."""

@@ -7,7 +7,9 @@ PD law of measurement-format.md, a torque table held between samples, or zero to
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -25,6 +27,14 @@ DEFAULT_KP = 4000.0  # N m/rad
 DEFAULT_KD = 60.0  # N m s/rad
 DEFAULT_DRIVE_RATE = 1000.0  # Hz
 DEFAULT_VELOCITY_CUTOFF = 150.0  # Hz
+
+
+class Motion(Protocol):
+    """Motor angles and their first two derivatives at any time, exactly."""
+
+    def evaluate(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+    def describe(self) -> dict: ...
 
 
 def quintic_ramp(tau):
@@ -137,6 +147,7 @@ class SampledMotion:
     q: np.ndarray = field(repr=False)
     shift: float = 0.0
     label: str = "samples"
+    _spline: Any = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         from scipy.interpolate import make_interp_spline
@@ -181,7 +192,7 @@ class Hold:
 class Kinematic:
     """Prescribed motor angles; engines return the torques that produce them."""
 
-    motion: object
+    motion: Motion
 
     def describe(self) -> dict:
         return {"type": "kinematic", "motion": self.motion.describe()}
@@ -193,13 +204,14 @@ class PD:
     computed at each sample from the encoder reading, zero-order hold between samples;
     qd is the backward difference of q through a first-order low-pass (``cutoff_hz``)."""
 
-    motion: object
-    kp: float = DEFAULT_KP
-    kd: float = DEFAULT_KD
+    motion: Motion
+    kp: float | tuple[float, ...] = DEFAULT_KP  # a scalar applies to all three joints
+    kd: float | tuple[float, ...] = DEFAULT_KD
     rate_hz: float = DEFAULT_DRIVE_RATE
     cutoff_hz: float | None = DEFAULT_VELOCITY_CUTOFF
     counts_per_rev: int = 0  # 0: the drive reads the exact angle
-    feedforward: object = None  # None, or callable t -> (T, 3) torque added to the PD law
+    # None, or t -> (T, 3) torque added to the PD law
+    feedforward: Callable[[np.ndarray], Any] | None = None
 
     @property
     def gains(self) -> tuple[np.ndarray, np.ndarray]:
@@ -240,6 +252,9 @@ class ZeroTorque:
         return {"type": "zero_torque"}
 
 
+Drive = Kinematic | PD | TorqueTable | ZeroTorque
+
+
 @dataclass(frozen=True)
 class Scenario:
     """A run: drive, duration, output rate and initial state (default: home at rest, or the
@@ -247,7 +262,7 @@ class Scenario:
 
     name: str
     duration: float
-    drive: object
+    drive: Drive
     output_rate_hz: float = 1000.0
     initial_angles: tuple | None = None
     initial_velocities: tuple | None = None
@@ -284,6 +299,8 @@ class Scenario:
 
     def reference(self, t=None):
         """(q, qd, qdd) of the drive's motion at the sample times (kinematic and PD drives)."""
+        if not isinstance(self.drive, (Kinematic, PD)):
+            raise TypeError(f"scenario {self.name}: a {type(self.drive).__name__} drive has no reference motion")
         t = self.times() if t is None else t
         return self.drive.motion.evaluate(t)
 
@@ -326,8 +343,8 @@ def exciting_scenario(duration: float = 3.0, rate_hz: float = 1000.0, motion=Non
     return Scenario("exciting", duration, Kinematic(motion or FourierMotion()), output_rate_hz=rate_hz)
 
 
-SCENARIOS = {"paper": paper_scenario, "paper_pd": paper_pd_scenario, "free_swing": free_swing,
-             "exciting": exciting_scenario}
+SCENARIOS: dict[str, Callable[..., Scenario]] = {
+    "paper": paper_scenario, "paper_pd": paper_pd_scenario, "free_swing": free_swing, "exciting": exciting_scenario}
 
 
 class DriveSampler:
@@ -360,10 +377,10 @@ class DriveSampler:
 
     def __call__(self, n: int, q) -> np.ndarray:
         d = self.drive
-        if isinstance(d, ZeroTorque):
-            return np.zeros(3)
         if isinstance(d, TorqueTable):
             return self.table[n].copy()
+        if not isinstance(d, PD):
+            return np.zeros(3)
         from .kernels import pd_update
 
         tau, self.qprev, self.vf = pd_update(np.asarray(q, float), self.qprev, self.vf, self.qref[n],

@@ -12,7 +12,7 @@ Conventions (spec/d3s800.md):
     rod ik     origin at its middle; x = u_i, z = n_i, y = z × x (k = 0 upper, 1 lower)
     platform   origin P, base axes
 Inertial parameters per kind, in the body frame about the body origin, linear order
-``[m, m cx, m cy, m cz, Ixx, Ixy, Ixz, Iyy, Iyz, Izz]`` (PARAMS_PER_KIND = 10).
+``[m, m cx, m cy, m cz, Ixx, Ixy, Ixz, Iyy, Iyz, Izz]`` (PARAMS_PER_BODY = 10).
 
 Singular or out-of-reach configurations return a non-zero status (layout.Status) instead
 of NaN: out of reach (no real inverse/forward solution), closure Jacobian singular, forearm
@@ -34,7 +34,7 @@ refresh(_HERE, "kernels", _MODULES, [_HERE / f"{m}.py" for m in _MODULES]
 
 # after the refresh: the submodules' compiled functions load their cache on first call
 from .drive import forward_rhs, pd_forward, pd_forward_batch, pd_update, quantise  # noqa: E402
-from .dynamics import (N_KIND, N_VIRTUAL, PARAMS_PER_KIND, TRAJECTORY_CHUNKS,  # noqa: E402
+from .dynamics import (N_KIND, N_VIRTUAL, PARAMS_PER_BODY, TRAJECTORY_CHUNKS,  # noqa: E402
                        body_mechanics_traj, body_regressor, forces_from_motion, inverse_dynamics_traj, mass_bias,
                        partials, regressor_from_motion, regressor_sample, regressor_traj, trajectory_outputs)
 from .jets import (SINGULAR_TOL, bodies_traj, body_buffers, elbows, fk_sample, fk_traj,  # noqa: E402
@@ -42,7 +42,7 @@ from .jets import (SINGULAR_TOL, bodies_traj, body_buffers, elbows, fk_sample, f
 
 __all__ = [
     "forward_rhs", "pd_forward", "pd_forward_batch", "pd_update", "quantise",
-    "N_KIND", "N_VIRTUAL", "PARAMS_PER_KIND", "TRAJECTORY_CHUNKS", "body_mechanics_traj", "body_regressor",
+    "N_KIND", "N_VIRTUAL", "PARAMS_PER_BODY", "TRAJECTORY_CHUNKS", "body_mechanics_traj", "body_regressor",
     "forces_from_motion", "inverse_dynamics_traj", "mass_bias", "partials", "regressor_from_motion",
     "regressor_sample", "regressor_traj", "trajectory_outputs",
     "SINGULAR_TOL", "bodies_traj", "body_buffers", "elbows", "fk_sample", "fk_traj", "ik_sample", "ik_traj", "jet",

@@ -7,12 +7,9 @@ import numpy as np
 from numba import njit, prange
 
 from ..geometry import BODY_KIND, KINDS
-from ..layout import N_BODIES
+from ..layout import N_BODIES, PARAMS_PER_BODY
 from .vec3 import add3, dot3, matvec3, scale3, sub3, tcross3, tmatvec3, tuple3
 from .jets import body_buffers, fk_sample, jet_multi, jet_multi_into, rate_buffers
-
-
-PARAMS_PER_KIND = 10
 
 
 N_KIND = len(KINDS)
@@ -85,10 +82,10 @@ def body_regressor(Rb, a_o, alpha, omega, g, Vb, Wb, out, col0):
 def regressor_from_motion(Rm, acc, alp, omg, g, V, W):
     """Y (nvirt, 40): generalised forces = Y @ pi for the motion (acc, alp, omg)."""
     nk = V.shape[0]
-    Y = np.zeros((nk, N_KIND * PARAMS_PER_KIND))
+    Y = np.zeros((nk, N_KIND * PARAMS_PER_BODY))
     for bdy in range(N_BODIES):
         body_regressor(Rm[bdy], acc[bdy], alp[bdy], omg[bdy], g, V[:, bdy], W[:, bdy],
-                       Y, PARAMS_PER_KIND * BODY_KIND[bdy])
+                       Y, PARAMS_PER_BODY * BODY_KIND[bdy])
     return Y
 
 
@@ -100,7 +97,7 @@ def forces_from_motion(Rm, acc, alp, omg, g, V, W, pi):
     nk = V.shape[0]
     out = np.zeros(nk)
     for bdy in range(N_BODIES):
-        c0 = PARAMS_PER_KIND * BODY_KIND[bdy]
+        c0 = PARAMS_PER_BODY * BODY_KIND[bdy]
         Rb = Rm[bdy]
         m = pi[c0]
         hb = (pi[c0 + 1], pi[c0 + 2], pi[c0 + 3])
@@ -147,7 +144,7 @@ def regressor_sample(theta, thd, thdd, geo, E, U, g, nvirt):
     forces) at one sample of a prescribed motion. Returns (Y, P, status)."""
     P, Rm, vel, omg, acc, alp, st = _motion_and_partials(theta, thd, thdd, geo, E, U, nvirt)
     if st != 0:
-        return np.zeros((nvirt, N_KIND * PARAMS_PER_KIND)), P, st
+        return np.zeros((nvirt, N_KIND * PARAMS_PER_BODY)), P, st
     return regressor_from_motion(Rm, acc[0], alp[0], omg[0], g, vel[1:], omg[1:]), P, st
 
 
@@ -270,7 +267,7 @@ def trajectory_outputs(theta, thd, thdd, geo, E, U, g, pi, m, c, I, nvirt):
 @njit(cache=True, parallel=True)
 def regressor_traj(theta, thd, thdd, geo, E, U, g, nvirt):
     T = theta.shape[0]
-    out = np.zeros((T, nvirt, N_KIND * PARAMS_PER_KIND))
+    out = np.zeros((T, nvirt, N_KIND * PARAMS_PER_BODY))
     status = np.zeros(T, dtype=np.int64)
     for n in prange(T):
         Y, _, st = regressor_sample(theta[n], thd[n], thdd[n], geo, E, U, g, nvirt)
