@@ -325,6 +325,8 @@ class Diagnosis:
         unknown = set(self.candidates) - set(EFFECTS)
         if unknown:
             raise ValueError(f"unknown effect ids {sorted(unknown)}; known: {sorted(EFFECTS)}")
+        # a repeated id would enter the model twice (its parameters added or multiplied twice)
+        self.candidates = tuple(dict.fromkeys(self.candidates))
 
     def _terms(self, preps, bm, rigid_free):
         """Per candidate: the separable joint subsets (largest first) and, for what is not

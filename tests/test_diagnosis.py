@@ -17,7 +17,7 @@ import pytest
 
 from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.model.scenario import FourierMotion
-from deltabench.estimation.diagnosis import diagnose
+from deltabench.estimation.diagnosis import Diagnosis, diagnose
 from deltabench.reports.diagnosis_plots import write_diagnosis
 from deltabench.estimation.virtual import HIDDEN_EFFECTS, hidden_effect_experiment
 
@@ -124,3 +124,9 @@ def test_realistic_sampling_with_sticking_dry_friction():
     motion = FourierMotion.random(7, amplitude=0.15, harmonics=4, fade=0.4)
     res = run(["coulomb_friction"], engine="fastpath", duration=4.0, motion=motion, masses_differ=True)
     check_named(res, ["coulomb_friction"])
+
+
+def test_a_repeated_candidate_enters_the_model_once():
+    """Two terms of one effect would add its friction (or multiply its gain) twice."""
+    d = Diagnosis(candidates=("viscous_friction", "torque_gain", "viscous_friction"))
+    assert d.candidates == ("viscous_friction", "torque_gain")
