@@ -16,7 +16,8 @@ from scipy.integrate import solve_ivp
 from .model import kernels, kinematics, mechanics
 from .model.description import RobotDescription
 from .model.effects import joint_array_torque, rotor_inertia
-from .model.engine import AccuracySweep, DynamicParameters, EngineError, require_same_geometry
+from .model.description import DynamicParameters
+from .model.engine import AccuracySweep, EngineError, require_same_geometry
 from .model.kinematics import KinematicsError
 from .model.layout import PLATFORM, Status
 from .model.parameters import N_STANDARD

@@ -24,7 +24,8 @@ from deltabench.engines.model import base_parameters as bp
 from deltabench.engines.model import parameters as registry
 from deltabench.engines.model.effects import JOINT_SLOTS
 from deltabench.engines.model.parameters import N_STANDARD
-from deltabench.engines.model.engine import DynamicParameters, ParameterSetSimulator
+from deltabench.engines.model.description import DynamicParameters
+from deltabench.engines.model.engine import ParameterSetSimulator
 from deltabench.engines.model.description import RobotDescription
 
 from . import consistent

@@ -36,7 +36,8 @@ from deltabench.engines.model import parameters as registry
 from deltabench.engines.model import regressor
 from deltabench.engines.model.description import ParameterView, RobotDescription
 from deltabench.engines.model.effects import COULOMB_VELOCITY_SCALE, coulomb_friction, joint_array_torque
-from deltabench.engines.model.engine import DynamicParameters, InverseDynamics, Regressor
+from deltabench.engines.model.description import DynamicParameters
+from deltabench.engines.model.engine import InverseDynamics, Regressor
 from deltabench.engines.model.geometry import KINDS
 from deltabench.engines.model.inertia import pseudo_inertia
 from deltabench.engines.model.layout import PARAMS_PER_BODY

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from deltabench.benchmarks.cli import build_parser, main
+from deltabench.engines.fastpath import FastPath
 
 
 def run_cli(*args):
@@ -30,7 +31,7 @@ def test_simulate_writes_trajectory_and_figures(tmp_path):
     assert main(["simulate", "--scenario", "paper", "--engine", "fastpath", "--duration", "0.2",
                  "--out", str(out)]) == 0
     meta = json.loads((out / "paper_fastpath.json").read_text())
-    assert meta["samples"] == 201 and meta["engine"] == "fastpath"
+    assert meta["samples"] == 201 and meta["engine"] == FastPath.name
     assert "motor_moment_normal" in meta["indeterminate"]
     header = [l for l in (out / "paper_fastpath.csv").read_text().splitlines() if not l.startswith("#")][0]
     for col in ("t", "q1", "q2", "q3", "tau1", "tau2", "tau3", "x", "y", "z", "F1x", "base_Mz"):

@@ -27,15 +27,15 @@ def test_rotor_keeps_the_arm_inertia_physical():
         assert ev[0] + ev[1] >= ev[2]  # pybullet zeroes an inertia that breaks this
 
 
-@pytest.mark.parametrize("engine", ["exudyn", "pybullet", "reference"])
-def test_effects_kinematic_torques(engine):
+@pytest.mark.parametrize("engine, bound", [("exudyn", 0.05), ("pybullet", 0.05), ("reference", 1e-6)])
+def test_effects_kinematic_torques(engine, bound):
     """Tolerances: each engine's known torque error on the paper scenario without effects
     (test_exudyn / test_pybullet: <= 0.05 N m RMS), the reference its DAE tolerance."""
     sc = paper_scenario(0.3)
     a = create("fastpath", DESC).run(sc).tau
     b = create(engine, DESC).run(sc).tau
     rms = np.sqrt(np.mean((a - b) ** 2))
-    assert rms < (1e-6 if engine == "reference" else 0.05), rms
+    assert rms < bound, rms
     # and the effects are large enough to matter: the same run without them differs
     c = create("fastpath", RobotDescription.paper()).run(sc).tau
     assert np.sqrt(np.mean((a - c) ** 2)) > 20 * rms

@@ -7,7 +7,8 @@ from deltabench.engines.fastpath import FastPath
 from deltabench.engines.model import checks, kinematics, scenario as S
 from deltabench.engines.model.description import PAPER_TABLE3
 from deltabench.engines.model.effects import Effect
-from deltabench.engines.model.engine import DynamicParameters, EngineError
+from deltabench.engines.model.description import DynamicParameters
+from deltabench.engines.model.engine import EngineError
 
 ZERO = np.zeros(3)
 
@@ -127,7 +128,7 @@ def test_engine_error_keeps_partial_result():
     with pytest.raises(EngineError) as ei:
         FastPath().run(S.free_swing(1.5))
     err = ei.value
-    assert err.engine == "fastpath" and "platform singularity" in str(err)
+    assert err.engine == FastPath.name and "platform singularity" in str(err)
     assert err.partial is not None and err.partial.n > 100
     assert np.isfinite(err.partial.q).all()
 

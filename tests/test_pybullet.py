@@ -128,5 +128,5 @@ def test_constraint_drift_past_the_bound_fails_naming_it(paper_desc):
     with pytest.raises(EngineError) as err:
         PybulletEngine(paper_desc, erp=0.0, inner_iterations=5).run(S.paper_scenario(0.5))
     e = err.value
-    assert e.engine == "pybullet" and "drift" in str(e) and e.residual > PybulletEngine.DRIFT_LIMIT
+    assert e.engine == PybulletEngine.name and "drift" in str(e) and e.residual > PybulletEngine.DRIFT_LIMIT
     assert 0 < e.t < 0.5 and e.partial is not None and e.partial.t[-1] < e.t

@@ -283,7 +283,6 @@ class ParameterView:
         """The DynamicParameters of ``desc`` with these values, for any values (a negative
         mass included): what the reduced dynamics see, without building bodies. Inertial
         effects (a payload at the platform origin) are applied, as standard_parameters does."""
-        from .engine import DynamicParameters
         from .inertia import entries
 
         values = np.asarray(values, dtype=float).ravel()
@@ -362,3 +361,19 @@ def _set_effect_value(effects, pname, value):
             effects[k] = replace(e, parameters={**e.parameters, pname: value})
             return effects
     raise KeyError(f"unknown parameter {pname!r}")
+
+
+@dataclass(frozen=True)
+class DynamicParameters:
+    """What the dynamics read from a description: standard parameters pi (40,), gravity (3,)
+    and the packed joint-effect array (effects.joint_array). A pi need not belong to a
+    physical robot (a base-parameter realisation): engines that integrate the reduced
+    equations accept it, body-based engines need a description."""
+
+    pi: np.ndarray
+    gravity: np.ndarray
+    joint: np.ndarray
+
+    @classmethod
+    def of(cls, description: RobotDescription) -> "DynamicParameters":
+        return cls(description.standard_parameters(), description.gravity_vector(), description.joint_effects())

@@ -3,12 +3,11 @@ the optional abilities an engine may declare (checked with ``isinstance``)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Callable, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
-from .description import RobotDescription
+from .description import DynamicParameters, RobotDescription
 from .scenario import Scenario
 from .trajectory import Trajectory
 
@@ -82,22 +81,6 @@ class Engine(Protocol):
     def run(self, scenario: Scenario, progress=None) -> Trajectory:
         """``progress``, if given, is called with the fraction done (0..1) as the run goes."""
         ...
-
-
-@dataclass(frozen=True)
-class DynamicParameters:
-    """What the dynamics read from a description: standard parameters pi (40,), gravity (3,)
-    and the packed joint-effect array (effects.joint_array). A pi need not belong to a
-    physical robot (a base-parameter realisation): engines that integrate the reduced
-    equations accept it, body-based engines need a description."""
-
-    pi: np.ndarray
-    gravity: np.ndarray
-    joint: np.ndarray
-
-    @classmethod
-    def of(cls, description: RobotDescription) -> "DynamicParameters":
-        return cls(description.standard_parameters(), description.gravity_vector(), description.joint_effects())
 
 
 @runtime_checkable
