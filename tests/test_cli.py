@@ -1,13 +1,14 @@
 """The command line: every verb has --help, writes to --out, and fails with a clear message."""
 
 import json
+import re
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 
-from deltabench.benchmarks.cli import build_parser, main
+from deltabench.benchmarks.cli import main
 from deltabench.engines.fastpath import FastPath
 
 
@@ -16,14 +17,21 @@ def run_cli(*args):
                           timeout=300)
 
 
-def test_every_verb_has_help():
-    verbs = build_parser()._subparsers._group_actions[0].choices
+def test_every_verb_has_help(capsys):
+    """The entry point once (a subprocess), then each verb's help in this process (a
+    subprocess per verb cost 15 s of imports for the same parser)."""
+    r = run_cli("--help")
+    assert r.returncode == 0
+    listed = r.stdout.split("positional arguments:", 1)[1]
+    verbs = re.findall(r"^    ([a-z_]+)\s", listed, flags=re.M)
     assert {"run", "simulate", "info"} <= set(verbs)
     for v in verbs:
-        r = run_cli(v, "--help")
-        assert r.returncode == 0 and "usage: deltabench" in r.stdout, v
+        with pytest.raises(SystemExit) as done:
+            main([v, "--help"])
+        out = capsys.readouterr().out
+        assert done.value.code == 0 and "usage: deltabench" in out, v
         if v != "info":
-            assert "--out" in r.stdout, v
+            assert "--out" in out, v
 
 
 def test_simulate_writes_trajectory_and_figures(tmp_path):
