@@ -139,16 +139,8 @@ def singularity_measures(theta, geometry: Geometry = D3S800, t=None):
     coplanar (the platform gains a freedom). The Jacobian's condition number alone misses
     the first kind when all chains degenerate together (J then shrinks uniformly)."""
     th, _ = as_samples(theta, "motor angles", t)
-    P = np.atleast_2d(forward(th, geometry, t))
-    g = geometry
-    c, s = np.cos(th)[..., None], np.sin(th)[..., None]
-    z = np.array([0.0, 0.0, 1.0])
-    xa = c * g.e - s * z
-    b = g.R * g.e + g.L_arm * xa
-    d = P[:, None, :] + g.r * g.e - b
-    tt = g.L_arm * (-s * g.e - c * z)
-    transmission = np.abs(np.sum(d * tt, axis=-1)) / (g.L_forearm * g.L_arm)
-    platform = np.abs(np.linalg.det(d / g.L_forearm))
+    transmission, platform, st = _kernels().singularity_traj(th, geometry.kernel_array(), geometry.e)
+    raise_status(st, "forward kinematics", th, t)
     return transmission, platform
 
 

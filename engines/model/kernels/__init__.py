@@ -38,7 +38,7 @@ from .dynamics import (N_KIND, N_VIRTUAL, PARAMS_PER_BODY, TRAJECTORY_CHUNKS,  #
                        body_mechanics_traj, body_regressor, forces_from_motion, inverse_dynamics_traj, mass_bias,
                        partials, regressor_from_motion, regressor_sample, regressor_traj, trajectory_outputs)
 from .jets import (SINGULAR_TOL, bodies_traj, body_buffers, elbows, fk_sample, fk_traj,  # noqa: E402
-                   ik_sample, ik_traj, jet, jet_multi, jet_multi_into, motor_rates_traj)
+                   ik_sample, ik_traj, jet, jet_multi, jet_multi_into, motor_rates_traj, singularity_traj)
 
 __all__ = [
     "forward_rhs", "pd_forward", "pd_forward_batch", "pd_update", "quantise",
@@ -46,5 +46,5 @@ __all__ = [
     "forces_from_motion", "inverse_dynamics_traj", "mass_bias", "partials", "regressor_from_motion",
     "regressor_sample", "regressor_traj", "trajectory_outputs",
     "SINGULAR_TOL", "bodies_traj", "body_buffers", "elbows", "fk_sample", "fk_traj", "ik_sample", "ik_traj", "jet",
-    "jet_multi", "jet_multi_into", "motor_rates_traj",
+    "jet_multi", "jet_multi_into", "motor_rates_traj", "singularity_traj",
 ]

@@ -4,7 +4,7 @@ and second time derivatives (jets) propagated alongside, at one sample or along 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from ..layout import FIRST_FOREARM, FIRST_ROD, FOREARM_PARALLEL, N_BODIES, OK, OUT_OF_REACH, PLATFORM, SINGULAR
 from .vec3 import add3, axpy3, cross3, dot3, inv3, put3, put_frame, scale3, sub3, tcross3, tuple3
@@ -298,24 +298,24 @@ def bodies_traj(theta, thd, thdd, geo, E, U):
 
 # ik_traj and fk_traj share their shape (a per-sample loop with a status): a loop that took the
 # sample kernel as an argument would dispatch through a function pointer at every sample.
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def ik_traj(P, geo, E):
     T = P.shape[0]
     out = np.zeros((T, 3))
     status = np.zeros(T, dtype=np.int64)
-    for n in range(T):
+    for n in prange(T):
         th, st = ik_sample(P[n], geo, E)
         out[n] = th
         status[n] = st
     return out, status
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def fk_traj(theta, geo, E):
     T = theta.shape[0]
     out = np.zeros((T, 3))
     status = np.zeros(T, dtype=np.int64)
-    for n in range(T):
+    for n in prange(T):
         p, st = fk_sample(theta[n], geo, E)
         out[n] = p
         status[n] = st
@@ -323,29 +323,67 @@ def fk_traj(theta, geo, E):
 
 
 @njit(cache=True)
+def _arm(theta_i, e, geo):
+    """Arm axis xa, elbow b and the elbow's rate direction t1 = d b / d theta of one chain
+    (e: its azimuth unit vector as a tuple)."""
+    R, La = geo[0], geo[1]
+    c, sn = np.cos(theta_i), np.sin(theta_i)
+    xa = (c * e[0], c * e[1], c * e[2] - sn)
+    b = axpy3(La, xa, scale3(R, e))
+    t1 = (-La * sn * e[0], -La * sn * e[1], -La * (sn * e[2] + c))
+    return xa, b, t1
+
+
+@njit(cache=True, parallel=True)
 def motor_rates_traj(P, Pd, Pdd, theta, geo, E):
     """Motor velocities and accelerations for a platform path (P, Pd, Pdd) with IK angles
     theta: differentiated closure d_i . (P - b_i) terms, exact."""
-    R, La, Lf, r = geo[0], geo[1], geo[2], geo[4]
+    La, Lf, r = geo[1], geo[2], geo[4]
     T = P.shape[0]
     thd = np.zeros((T, 3))
     thdd = np.zeros((T, 3))
     status = np.zeros(T, dtype=np.int64)
-    zhat = np.array([0.0, 0.0, 1.0])
-    for n in range(T):
+    for n in prange(T):
+        Pn, Pdn, Pddn = tuple3(P[n]), tuple3(Pd[n]), tuple3(Pdd[n])
         for i in range(3):
-            c, sn = np.cos(theta[n, i]), np.sin(theta[n, i])
-            e = E[i]
-            xa = c * e - sn * zhat
-            t1 = La * (-sn * e - c * zhat)
-            t2 = -La * xa
-            d = P[n] + r * e - R * e - La * xa
+            e = tuple3(E[i])
+            xa, b, t1 = _arm(theta[n, i], e, geo)
+            t2 = scale3(-La, xa)
+            d = sub3(axpy3(r, e, Pn), b)
             dt = dot3(d, t1)
             if abs(dt) < SINGULAR_TOL * Lf * La:
                 status[n] = SINGULAR
                 break
-            thd[n, i] = dot3(d, Pd[n]) / dt
-            bd = thd[n, i] * t1
-            rel = Pd[n] - bd
-            thdd[n, i] = (dot3(d, Pdd[n]) + dot3(rel, rel) - thd[n, i] ** 2 * dot3(d, t2)) / dt
+            w = dot3(d, Pdn) / dt
+            rel = sub3(Pdn, scale3(w, t1))
+            thd[n, i] = w
+            thdd[n, i] = (dot3(d, Pddn) + dot3(rel, rel) - w * w * dot3(d, t2)) / dt
     return thd, thdd, status
+
+
+@njit(cache=True, parallel=True)
+def singularity_traj(theta, geo, E):
+    """kinematics.singularity_measures along a trajectory: transmission (T, 3) =
+    |d_i . t_i| / (L_f L_a) and platform (T,) = |det(D / L_f)| of the forearm vectors d_i =
+    P + r e_i - b_i, with P from fk_sample; status per sample (FK's)."""
+    La, Lf, r = geo[1], geo[2], geo[4]
+    T = theta.shape[0]
+    tr = np.zeros((T, 3))
+    pl = np.zeros(T)
+    status = np.zeros(T, dtype=np.int64)
+    for n in prange(T):
+        P, st = fk_sample(theta[n], geo, E)
+        status[n] = st
+        if st != OK:
+            continue
+        Pn = tuple3(P)
+        e0, e1, e2 = tuple3(E[0]), tuple3(E[1]), tuple3(E[2])
+        _, b0, t0 = _arm(theta[n, 0], e0, geo)
+        _, b1, t1 = _arm(theta[n, 1], e1, geo)
+        _, b2, t2 = _arm(theta[n, 2], e2, geo)
+        d0, d1, d2 = sub3(axpy3(r, e0, Pn), b0), sub3(axpy3(r, e1, Pn), b1), sub3(axpy3(r, e2, Pn), b2)
+        tr[n, 0] = abs(dot3(d0, t0)) / (Lf * La)
+        tr[n, 1] = abs(dot3(d1, t1)) / (Lf * La)
+        tr[n, 2] = abs(dot3(d2, t2)) / (Lf * La)
+        pl[n] = abs(dot3(d0, tcross3(d1, d2))) / (Lf * Lf * Lf)
+    return tr, pl, status
