@@ -39,9 +39,15 @@ def yardstick() -> tuple[str, float] | None:
     return None
 
 
+# A steady-state figure is the fastest of REPEATS runs (one run of a 20 ms engine varied by
+# 40 % between processes on a shared machine: thread wake-ups, caches); an engine slower
+# than REPEAT_BELOW_S per run is timed once.
+REPEATS, REPEAT_BELOW_S = 3, 2.0
+
+
 def _engines(quick, prog):
     """Each engine on the 3 s paper path (kinematic and PD): the first run of a fresh engine
-    (compilation, caches) timed apart from the steady-state run that the figures quote."""
+    (compilation, caches) timed apart from the steady-state runs that the figures quote."""
     dur = 0.5 if quick else 3.0
     rows: list[list] = []
     res: dict[str, Any] = {}
@@ -54,16 +60,20 @@ def _engines(quick, prog):
         except ImportError as exc:
             rows.append([name, "-", "-", "-", "-", "-", "-", f"skipped: {exc}"])
             continue
-        rec = {"build_s": build}
+        rec: dict[str, Any] = {"build_s": build}
         t0 = time.perf_counter()
         eng.run(paper_scenario(0.01))  # warm-up: compiled kernels and caches, timed apart
         eng.run(paper_pd_scenario(0.01))
         rec["first_run_s"] = time.perf_counter() - t0
         for sc in (paper_scenario(dur), paper_pd_scenario(dur)):
+            walls: list[float] = []
             with prog.task(f"{sc.name} on {name}") as cb:
-                t0 = time.perf_counter()
-                eng.run(sc, progress=cb)
-                rec[sc.name] = time.perf_counter() - t0
+                while len(walls) < REPEATS and (not walls or walls[0] < REPEAT_BELOW_S):
+                    t0 = time.perf_counter()
+                    eng.run(sc, progress=cb)
+                    walls.append(time.perf_counter() - t0)
+            rec[sc.name] = min(walls)
+            rec[f"{sc.name}_runs_s"] = walls
         res[name] = rec
         rows.append([name, dur, rec["build_s"], rec["first_run_s"], rec["paper"], dur / rec["paper"], rec["paper_pd"],
                      dur / rec["paper_pd"]])
@@ -363,7 +373,8 @@ def run_bench(out, quick: bool = False) -> int:
                     for r in bud["rows"]])]),
         Section("Engines: wall time and real-time factor", [
             "First run: a fresh engine's first two 10 ms runs (compiled kernels, caches), timed apart from the "
-            "steady-state runs."], [Table(
+            f"steady-state runs; a wall time is the fastest of {REPEATS} runs (one run for an engine slower than "
+            f"{REPEAT_BELOW_S:g} s)."], [Table(
             ["engine", "simulated s", "build s", "first run s", "kinematic wall s", "RTF", "PD wall s", "RTF"], erows),
             Table(["engine", "fast path faster on the paper path (x)", "on the PD path (x)", "target (x)", ""],
                   ratio_rows, "the fast path with all outputs (poses, reactions, energy, base wrench)")]),
