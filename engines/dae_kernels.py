@@ -251,25 +251,39 @@ def mass_forces_into(K, F, q, qd, m, Jb, g, tau, U):
     entries are left as they are) and the generalised forces into F (NQ,): gravity on the
     centres of mass, motor torques tau_i about U_i on arms 0-2, and the quadratic-velocity
     vector 8 G(pd)^T J' G(pd) p on the Euler parameters (paper Eq. 5)."""
+    # the 3 x 4 products written out: a BLAS call per small block cost more than the physics
+    G = np.empty((3, 4))
+    Gd = np.empty((3, 4))
+    JG = np.empty((3, 4))
+    w = np.empty(3)
+    Jw = np.empty(3)
+    nb = np.empty(3)
     for b in range(NB):
         o = 7 * b
         p = q[o + 3:o + 7]
         pd = qd[o + 3:o + 7]
-        G = gmat(p)
-        Gd = gmat(pd)
-        JG = Jb[b] @ G
+        G[:, :] = gmat(p)
+        Gd[:, :] = gmat(pd)
+        Jm = Jb[b]
+        for i in range(3):
+            for c in range(4):
+                JG[i, c] = Jm[i, 0] * G[0, c] + Jm[i, 1] * G[1, c] + Jm[i, 2] * G[2, c]
         for r in range(4):
             for c in range(4):
                 K[o + 3 + r, o + 3 + c] = 4.0 * (G[0, r] * JG[0, c] + G[1, r] * JG[1, c] + G[2, r] * JG[2, c])
         for c in range(3):
             K[o + c, o + c] = m[b]
             F[o + c] = m[b] * g[c]
-        w = Gd @ p
-        Jw = Jb[b] @ w
+        for i in range(3):
+            w[i] = Gd[i, 0] * p[0] + Gd[i, 1] * p[1] + Gd[i, 2] * p[2] + Gd[i, 3] * p[3]
+        for i in range(3):
+            Jw[i] = Jm[i, 0] * w[0] + Jm[i, 1] * w[1] + Jm[i, 2] * w[2]
         for r in range(4):
             F[o + 3 + r] = 8.0 * (Gd[0, r] * Jw[0] + Gd[1, r] * Jw[1] + Gd[2, r] * Jw[2])
         if b < 3:
-            nb = rot(p).T @ (tau[b] * U[b])
+            A = rot(p)
+            for i in range(3):
+                nb[i] = tau[b] * (A[0, i] * U[b, 0] + A[1, i] * U[b, 1] + A[2, i] * U[b, 2])
             for r in range(4):
                 F[o + 3 + r] += 2.0 * (G[0, r] * nb[0] + G[1, r] * nb[1] + G[2, r] * nb[2])
 

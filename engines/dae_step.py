@@ -9,7 +9,10 @@ multipliers); what is compiled is the loop around them:
   each refinement gains ~3 digits at the cost of two matrix-vector products instead of an
   O(n^3) factorisation). The refinement runs to the rounding level of the residual and the
   inverse is rebuilt whenever it contracts too slowly, so the result is the solution of the
-  current K to working precision, as a fresh LU gives.
+  current K to working precision, as a fresh LU gives. The earlier K's inverse is kept by
+  block elimination: per body the 8 x 8 block of its coordinates and its Euler-parameter
+  normalisation, and the Schur complement over the joint rows (~95 x 95), so applying it costs
+  a quarter of a dense inverse of K (~220 x 220).
 * ``dop853_segment``: scipy's DOP853 (solve_ivp) as it runs on one sample interval -- the
   same tableau, initial-step selection, error norm and step control (scipy 1.11+ rk.py) --
   so the compiled run takes the steps the Python one takes.
@@ -31,10 +34,12 @@ from .dae_kernels import NB, NQ, assemble, gmat, mass_forces_into, rot
 from .model.layout import COULOMB, COULOMB_SCALE, VISCOUS
 
 REF_SUBSAMPLES = 16  # Hermite nodes per sample interval of a prescribed motion
+LOCAL = 8  # a body's block in the elimination: its 7 coordinates and its normalisation multiplier
 REFINE_TOL = 1e-13  # refinement stops when a correction is below this x |x| (rounding)
-# An iteration costs ~8 us, a new inverse ~1.8 ms (221 x 221; LAPACK's LU with triangular
-# solves was tried: 0.55 ms to factor but 16 us per iteration, slower overall): the inverse
-# is kept while the corrections shrink by REFINE_CONTRACTION per iteration.
+# A new inverse by blocks costs ~0.45 ms (the dense inverse of the 221 x 221 K took 1.8 ms;
+# LAPACK's LU with triangular solves: 0.55 ms to factor but 16 us per iteration), an
+# iteration a few us: the inverse is kept while the corrections shrink by REFINE_CONTRACTION
+# per iteration. (REBUILD_AFTER 4 and 6 measured equal with the cheaper rebuild, 3 slower.)
 REFINE_MAX = 40
 REFINE_CONTRACTION = 0.8
 REBUILD_AFTER = 6  # a solve that needed more iterations renews the inverse for the next (measured optimum)
@@ -165,21 +170,110 @@ def _kmul(K, x, rows_bodies, nq):
 
 
 @njit(cache=True)
+def _joint_blocks(row_bodies):
+    """(joint row j, body) of every body each joint row (the kept rows after the NB
+    normalisations) touches: the nonzero 7-column blocks of C."""
+    nc = row_bodies.shape[0] - NB
+    out = np.empty((2 * nc, 2), dtype=np.int64)
+    n = 0
+    for j in range(nc):
+        for k in range(2):
+            if row_bodies[NB + j, k] >= 0:
+                out[n, 0], out[n, 1] = j, row_bodies[NB + j, k]
+                n += 1
+    return out[:n]
+
+
+@njit(cache=True)
+def _factor(K, Kold, Binv, Sinv, blocks):
+    """Keep K (as Kold) and its inverse by block elimination: Binv (NB, 8, 8) the inverses of
+    the bodies' blocks [[M_b, n_b^T], [n_b, 0]] (n_b: the body's normalisation row, the b-th
+    kept row), Sinv the inverse of the Schur complement C B^-1 C^T over the joint rows
+    (``blocks``: _joint_blocks)."""
+    Kold[:, :] = K
+    nc = K.shape[0] - NQ - NB
+    L = np.zeros((LOCAL, LOCAL))
+    for bd in range(NB):
+        o = 7 * bd
+        L[:7, :7] = K[o:o + 7, o:o + 7]
+        L[:7, 7] = K[o:o + 7, NQ + bd]
+        L[7, :7] = K[NQ + bd, o:o + 7]
+        L[7, 7] = 0.0
+        Binv[bd] = np.linalg.inv(L)
+    Y = np.zeros((len(blocks), LOCAL))  # B^-1 C_jb^T of each block
+    c = np.zeros(LOCAL)
+    for p in range(len(blocks)):
+        j, body = blocks[p, 0], blocks[p, 1]
+        c[:7] = K[NQ + NB + j, 7 * body:7 * body + 7]
+        Y[p] = Binv[body] @ c
+    S = np.zeros((nc, nc))  # S_ij = sum over the bodies both rows touch of C_ib B_b^-1 C_jb^T
+    for p in range(len(blocks)):
+        j, bj = blocks[p, 0], blocks[p, 1]
+        for p2 in range(len(blocks)):
+            if blocks[p2, 1] != bj:
+                continue
+            i = blocks[p2, 0]
+            acc = 0.0
+            for cc in range(7):
+                acc += K[NQ + NB + i, 7 * bj + cc] * Y[p, cc]
+            S[i, j] += acc
+    Sinv[:, :] = np.linalg.inv(S)
+
+
+@njit(cache=True)
+def _apply_inverse(Kold, Binv, Sinv, blocks, r):
+    """Kold^-1 r by block elimination (_factor): z = B^-1 (r1 - C^T mu), mu = S^-1 (C B^-1 r1 - r2)."""
+    n = Kold.shape[0]
+    W = np.zeros((NB, LOCAL))  # small products written out: a BLAS call per 8 x 8 block costs more
+    for bd in range(NB):
+        o = 7 * bd
+        for i in range(LOCAL):
+            acc = Binv[bd, i, 7] * r[NQ + bd]
+            for cc in range(7):
+                acc += Binv[bd, i, cc] * r[o + cc]
+            W[bd, i] = acc
+    t = -r[NQ + NB:]  # C w - r2
+    for p in range(len(blocks)):
+        j, body = blocks[p, 0], blocks[p, 1]
+        for cc in range(7):
+            t[j] += Kold[NQ + NB + j, 7 * body + cc] * W[body, cc]
+    mu = Sinv @ t
+    G = np.zeros((NB, LOCAL))  # C^T mu
+    for p in range(len(blocks)):
+        j, body = blocks[p, 0], blocks[p, 1]
+        for cc in range(7):
+            G[body, cc] += Kold[NQ + NB + j, 7 * body + cc] * mu[j]
+    x = np.empty(n)
+    for bd in range(NB):
+        for i in range(LOCAL):
+            acc = W[bd, i]
+            for cc in range(7):
+                acc -= Binv[bd, i, cc] * G[bd, cc]
+            if i < 7:
+                x[7 * bd + i] = acc
+            else:
+                x[NQ + bd] = acc
+    x[NQ + NB:] = mu
+    return x
+
+
+@njit(cache=True)
 def _refined_solve(K, b, state, row_bodies):
     """x with K x = b by iterative refinement on the inverse of an earlier K (state =
-    (Kinv, flags [valid, rebuilds, iterations])), rebuilt when needed."""
-    Kinv, flags = state
+    (Kold, Binv, Sinv, flags [valid, rebuilds, iterations])), rebuilt when needed."""
+    Kold, Binv, Sinv, flags = state
+    blocks = _joint_blocks(row_bodies)
     for attempt in range(2):
         if flags[0] == 0.0:
-            Kinv[:, :] = np.linalg.inv(K)
+            _factor(K, Kold, Binv, Sinv, blocks)
             flags[0] = 1.0
             flags[1] += 1.0
-        x = Kinv @ b
+        x = _apply_inverse(Kold, Binv, Sinv, blocks, b)
         prev = np.inf
         ok = False
         for it in range(REFINE_MAX):
             flags[2] += 1.0
-            dx = Kinv @ (b - _kmul(K, x, row_bodies, NQ))
+            dx = _apply_inverse(Kold, Binv, Sinv, blocks, b - _kmul(K, x, row_bodies, NQ))
             x += dx
             nd = np.abs(dx).max()
             nx = np.abs(x).max()
@@ -205,8 +299,9 @@ def accelerations(q, qd, t, kinematic, tau, tab_q, tab_qd, tab_qdd, tab_t0, tab_
                   pt_sj, dt_i, dt_h, dt_j, dt_f, rows, row_bodies, m, Jb, g, U, E, joint, state):
     """(qdd (NQ,), lambda) of the augmented system at (q, qd, t), as reference._solve.
     ``row_bodies`` (rows, 2): the bodies each kept row touches (-1: none), the only columns
-    of Phi_q it can fill; ``state`` = (K inverse, [valid, rebuilds], K buffer)."""
-    Kinv, flags, K = state
+    of Phi_q it can fill; ``state`` = (earlier K, [valid, rebuilds, iterations], K buffer, its
+    bodies' block inverses, its Schur complement's inverse): _refined_solve's workspace."""
+    Kold, flags, K, Binv, Sinv = state
     if kinematic:
         ref = reference_at(tab_q, tab_qd, tab_qdd, tab_t0, tab_dt, stage_q, Ts, t)
         phi, Jf, gam, _ = assemble(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, True, ref, E)
@@ -231,7 +326,7 @@ def accelerations(q, qd, t, kinematic, tau, tab_q, tab_qd, tab_qdd, tab_t0, tab_
                 K[NQ + r, c] = v
                 K[c, NQ + r] = v
         b[NQ + r] = gam[row]
-    x = _refined_solve(K, b, (Kinv, flags), row_bodies)
+    x = _refined_solve(K, b, (Kold, Binv, Sinv, flags), row_bodies)
     return x[:NQ].copy(), x[NQ:].copy()
 
 
@@ -349,8 +444,28 @@ def dop853_segment(t0, t1, y0, rtol, atol, max_nfev, kinematic, tau, tab_q, tab_
 
 
 @njit(cache=True)
+def _gram(Jm, row_bodies):
+    """Jm Jm^T from the rows' body pattern (a row fills the 7 columns of at most two bodies):
+    the dense product cost more than the rest of the projection."""
+    n = Jm.shape[0]
+    out = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            acc = 0.0
+            for k in range(2):
+                b = row_bodies[i, k]
+                if b < 0 or (row_bodies[j, 0] != b and row_bodies[j, 1] != b):
+                    continue
+                for c in range(7 * b, 7 * b + 7):
+                    acc += Jm[i, c] * Jm[j, c]
+            out[i, j] = acc
+            out[j, i] = acc
+    return out
+
+
+@njit(cache=True)
 def project(q, qd, t, kinematic, tab_q, tab_qd, tab_qdd, tab_t0, tab_dt, stage_q, Ts, pt_i, pt_si, pt_j, pt_sj,
-            dt_i, dt_h, dt_j, dt_f, rows, E, projection_tol):
+            dt_i, dt_h, dt_j, dt_f, rows, row_bodies, E, projection_tol):
     """reference._project: Newton onto the position constraints of the kept rows, then the
     velocity projection; residuals over the full row set. Returns (q, qd, res_pos, res_vel)."""
     ref = reference_at(tab_q, tab_qd, tab_qdd, tab_t0, tab_dt, stage_q, Ts, t) if kinematic else np.zeros((3, 3))
@@ -361,10 +476,10 @@ def project(q, qd, t, kinematic, tab_q, tab_qd, tab_qdd, tab_t0, tab_dt, stage_q
         pm = phi[rows]
         if np.abs(pm).max() < projection_tol:
             break
-        q = q - Jm.T @ np.linalg.solve(Jm @ Jm.T, pm)
+        q = q - Jm.T @ np.linalg.solve(_gram(Jm, row_bodies), pm)
     phi, Jf, _, phit = assemble(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, kinematic, ref, E)
     Jm = Jf[rows]
-    qd = qd - Jm.T @ np.linalg.solve(Jm @ Jm.T, Jm @ qd + phit[rows])
+    qd = qd - Jm.T @ np.linalg.solve(_gram(Jm, row_bodies), Jm @ qd + phit[rows])
     phi, Jf, _, phit = assemble(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, kinematic, ref, E)
     vres = Jf @ qd + phit
     return q, qd, np.abs(phi).max(), np.abs(vres).max()

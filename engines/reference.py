@@ -417,7 +417,9 @@ class ReferenceDAE:
         table = self._reference_table(t) if mode == "kinematic" else \
             (np.zeros((2, 3)),) * 3 + (0.0, 1.0, np.zeros((0, dae_step.N_STAGES + 1, 3, 3)), 1.0)
         nk = NQ + len(self._kept(mode)[0])
-        state = (np.zeros((nk, nk)), np.zeros(3), np.zeros((nk, nk)))  # inverse, [valid, rebuilds, iterations], K
+        # earlier K, [valid, rebuilds, iterations], K, block inverses, Schur complement inverse
+        state = (np.zeros((nk, nk)), np.zeros(3), np.zeros((nk, nk)), np.zeros((N_BODIES, dae_step.LOCAL,
+                 dae_step.LOCAL)), np.zeros((nk - NQ - N_BODIES, nk - NQ - N_BODIES)))
         if self.compiled:
             rows, row_bodies = self._kept(mode)
             tabs = self._tables()
@@ -429,7 +431,7 @@ class ReferenceDAE:
         for n in range(N):
             if self.compiled:
                 q, qd, res_pos[n], res_vel[n] = dae_step.project(q, qd, t[n], mode == "kinematic", *table, *tabs,
-                                                                 rows, self._E, self.projection_tol)
+                                                                 rows, row_bodies, self._E, self.projection_tol)
                 th, thd = dae_step.arm_rates(q, qd, self._E, self._U)
             else:
                 q, qd, res_pos[n], res_vel[n] = self._project(q, qd, t[n], mode)
@@ -537,6 +539,10 @@ class ReferenceDAE:
                 rb[nb + 3 * self.n_point + k] = (self._di[k], self._dbj[k])
             rb[self.n_rows_full:, 0] = [arm_index(i) for i in range(3)]
             self._row_bodies = rb
+        # the compiled solve eliminates body by body: the first kept rows are the bodies'
+        # normalisations, in body order
+        if not np.array_equal(rows[:N_BODIES], np.arange(N_BODIES)):
+            raise RuntimeError("reference: the kept rows do not start with the bodies' normalisations")
         return rows, np.ascontiguousarray(self._row_bodies[rows])
 
     def _tables(self):
