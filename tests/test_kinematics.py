@@ -88,3 +88,21 @@ def test_singular_and_bad_input_refused():
         kinematics.check_workspace(th)
     tr, pl = kinematics.singularity_measures(kinematics.home_angles())
     assert tr.min() > 0.8 and pl[0] > 0.4  # home is far from both kinds
+
+
+def test_singularity_measures_are_their_definitions(rng):
+    """The compiled measures against their definitions written out from the spec geometry:
+    transmission |d_i . db_i/dtheta_i| / (L_f L_a), platform |det(D / L_f)| with the forearm
+    vectors d_i = P + r e_i - b_i and P from the forward kinematics."""
+    g = D3S800
+    th = kinematics.home_angles() + rng.uniform(-0.4, 0.4, (400, 3))
+    tr, pl = kinematics.singularity_measures(th)
+    P = kinematics.forward(th)
+    z = np.array([0.0, 0.0, 1.0])
+    c, s = np.cos(th)[..., None], np.sin(th)[..., None]
+    b = g.R * g.e + g.L_arm * (c * g.e - s * z)
+    d = P[:, None, :] + g.r * g.e - b
+    db = g.L_arm * (-s * g.e - c * z)
+    assert np.abs(tr - np.abs(np.sum(d * db, axis=-1)) / (g.L_forearm * g.L_arm)).max() < 1e-14
+    assert np.abs(pl - np.abs(np.linalg.det(d / g.L_forearm))).max() < 1e-14
+    assert tr.min() > 0.1 and pl.min() > 0.1  # the sampled box stays in the working region
