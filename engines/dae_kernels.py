@@ -145,11 +145,20 @@ def assemble(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, drive, ref
     ref = [[theta], [thetadot], [thetaddot]] (3, 3) of the reference motion.
     Small vectors and matrices are scalars and tuples: the loops allocate nothing (an
     array version took 69 us a call, this one 7.5 us, results equal to rounding)."""
+    nrow = NB + 3 * pt_i.shape[0] + dt_i.shape[0] + (3 if drive else 0)
+    return assemble_into(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, drive, ref, E,
+                         np.zeros((nrow, NQ)))
+
+
+@njit(cache=True)
+def assemble_into(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, drive, ref, E, J):
+    """assemble() with Phi_q written into ``J``, a buffer zeroed once for these tables: every
+    call writes the same entries (each once) and leaves the others at zero, so the buffer
+    needs no clearing (clearing the 127 x 112 matrix cost ~10 % of a right-hand side)."""
     npt = pt_i.shape[0]
     ndt = dt_i.shape[0]
     nrow = NB + 3 * npt + ndt + (3 if drive else 0)
     phi = np.zeros(nrow)
-    J = np.zeros((nrow, NQ))
     gam = np.zeros(nrow)
     phit = np.zeros(nrow)
     A = np.empty((NB, 9))
@@ -193,11 +202,11 @@ def assemble(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, drive, ref
             gam[row] = -(2.0 * qi[c] - 2.0 * qj[c])
             J[row, oi + c] = 1.0
             for m in range(4):
-                J[row, oi + 3 + m] += Ji[4 * c + m]
-            if j >= 0:
-                J[row, 7 * j + c] -= 1.0
+                J[row, oi + 3 + m] = Ji[4 * c + m]
+            if j >= 0:  # j != i: these entries are distinct from body i's
+                J[row, 7 * j + c] = -1.0
                 for m in range(4):
-                    J[row, 7 * j + 3 + m] -= Jj[4 * c + m]
+                    J[row, 7 * j + 3 + m] = -Jj[4 * c + m]
     base = NB + 3 * npt
     for k in range(ndt):
         i = dt_i[k]
@@ -218,10 +227,10 @@ def assemble(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, drive, ref
                      + 2.0 * (ad[0] * bd[0] + ad[1] * bd[1] + ad[2] * bd[2])
                      + (a[0] * bdd[0] + a[1] * bdd[1] + a[2] * bdd[2]))
         for m in range(4):
-            J[row, oi + 3 + m] += bv[0] * Ja[m] + bv[1] * Ja[4 + m] + bv[2] * Ja[8 + m]
+            J[row, oi + 3 + m] = bv[0] * Ja[m] + bv[1] * Ja[4 + m] + bv[2] * Ja[8 + m]
         if j >= 0:
             for m in range(4):
-                J[row, 7 * j + 3 + m] += a[0] * Jb[m] + a[1] * Jb[4 + m] + a[2] * Jb[8 + m]
+                J[row, 7 * j + 3 + m] = a[0] * Jb[m] + a[1] * Jb[4 + m] + a[2] * Jb[8 + m]
     if drive:
         for i in range(3):
             th, thd, thdd = ref[0, i], ref[1, i], ref[2, i]

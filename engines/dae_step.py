@@ -30,7 +30,7 @@ from numba import njit
 # these coefficients in a private module only; they are data, read as they are.
 from scipy.integrate._ivp import dop853_coefficients as _dop
 
-from .dae_kernels import NB, NQ, assemble, gmat, mass_forces_into, rot
+from .dae_kernels import NB, NQ, assemble, assemble_into, gmat, mass_forces_into, rot
 from .model.layout import COULOMB, COULOMB_SCALE, VISCOUS
 
 REF_SUBSAMPLES = 16  # Hermite nodes per sample interval of a prescribed motion
@@ -300,15 +300,16 @@ def accelerations(q, qd, t, kinematic, tau, tab_q, tab_qd, tab_qdd, tab_t0, tab_
     """(qdd (NQ,), lambda) of the augmented system at (q, qd, t), as reference._solve.
     ``row_bodies`` (rows, 2): the bodies each kept row touches (-1: none), the only columns
     of Phi_q it can fill; ``state`` = (earlier K, [valid, rebuilds, iterations], K buffer, its
-    bodies' block inverses, its Schur complement's inverse): _refined_solve's workspace."""
-    Kold, flags, K, Binv, Sinv = state
+    bodies' block inverses, its Schur complement's inverse, a zeroed Phi_q buffer for
+    assemble_into): the workspace of the run's solves."""
+    Kold, flags, K, Binv, Sinv, Jbuf = state
     if kinematic:
         ref = reference_at(tab_q, tab_qd, tab_qdd, tab_t0, tab_dt, stage_q, Ts, t)
-        phi, Jf, gam, _ = assemble(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, True, ref, E)
+        phi, Jf, gam, _ = assemble_into(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, True, ref, E, Jbuf)
         tm = np.zeros(3)
     else:
         ref = np.zeros((3, 3))
-        phi, Jf, gam, _ = assemble(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, False, ref, E)
+        phi, Jf, gam, _ = assemble_into(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, False, ref, E, Jbuf)
         _, thd = arm_rates(q, qd, E, U)
         tm = tau - _friction(joint, thd)
     nr = rows.shape[0]

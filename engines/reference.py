@@ -417,9 +417,11 @@ class ReferenceDAE:
         table = self._reference_table(t) if mode == "kinematic" else \
             (np.zeros((2, 3)),) * 3 + (0.0, 1.0, np.zeros((0, dae_step.N_STAGES + 1, 3, 3)), 1.0)
         nk = NQ + len(self._kept(mode)[0])
-        # earlier K, [valid, rebuilds, iterations], K, block inverses, Schur complement inverse
+        # earlier K, [valid, rebuilds, iterations], K, block inverses, Schur complement inverse,
+        # the Phi_q buffer of the mode's rows
         state = (np.zeros((nk, nk)), np.zeros(3), np.zeros((nk, nk)), np.zeros((N_BODIES, dae_step.LOCAL,
-                 dae_step.LOCAL)), np.zeros((nk - NQ - N_BODIES, nk - NQ - N_BODIES)))
+                 dae_step.LOCAL)), np.zeros((nk - NQ - N_BODIES, nk - NQ - N_BODIES)),
+                 np.zeros((self.n_rows_full + (3 if mode == "kinematic" else 0), NQ)))
         if self.compiled:
             rows, row_bodies = self._kept(mode)
             tabs = self._tables()
