@@ -547,7 +547,8 @@ def _add_out(p, verb: str) -> None:
 def _add_engine(p, what: str = "engine") -> None:
     from deltabench.engines.registry import exact_engine
 
-    p.add_argument("--engine", default=exact_engine(), help=f"{what} (default {exact_engine()})")
+    default = exact_engine()
+    p.add_argument("--engine", default=default, help=f"{what} (default {default})")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -257,12 +257,22 @@ def _apply_inverse(Kold, Binv, Sinv, blocks, r):
     return x
 
 
+def workspace(row_bodies, n_assembled: int) -> tuple:
+    """The solves' state for one run over kept rows with these bodies (reference._kept) and
+    ``n_assembled`` rows of Phi_q: (earlier K, flags [valid, rebuilds, iterations], K, the
+    bodies' block inverses, the Schur complement's inverse, the zeroed Phi_q buffer of
+    assemble_into, the joint blocks (_joint_blocks), fixed for the run)."""
+    nk = NQ + len(row_bodies)
+    nc = len(row_bodies) - NB
+    return (np.zeros((nk, nk)), np.zeros(3), np.zeros((nk, nk)), np.zeros((NB, LOCAL, LOCAL)), np.zeros((nc, nc)),
+            np.zeros((n_assembled, NQ)), _joint_blocks(row_bodies))
+
+
 @njit(cache=True)
 def _refined_solve(K, b, state, row_bodies):
     """x with K x = b by iterative refinement on the inverse of an earlier K (state =
-    (Kold, Binv, Sinv, flags [valid, rebuilds, iterations])), rebuilt when needed."""
-    Kold, Binv, Sinv, flags = state
-    blocks = _joint_blocks(row_bodies)
+    (Kold, Binv, Sinv, flags [valid, rebuilds, iterations], joint blocks)), rebuilt when needed."""
+    Kold, Binv, Sinv, flags, blocks = state
     for attempt in range(2):
         if flags[0] == 0.0:
             _factor(K, Kold, Binv, Sinv, blocks)
@@ -299,10 +309,8 @@ def accelerations(q, qd, t, kinematic, tau, tab_q, tab_qd, tab_qdd, tab_t0, tab_
                   pt_sj, dt_i, dt_h, dt_j, dt_f, rows, row_bodies, m, Jb, g, U, E, joint, state):
     """(qdd (NQ,), lambda) of the augmented system at (q, qd, t), as reference._solve.
     ``row_bodies`` (rows, 2): the bodies each kept row touches (-1: none), the only columns
-    of Phi_q it can fill; ``state`` = (earlier K, [valid, rebuilds, iterations], K buffer, its
-    bodies' block inverses, its Schur complement's inverse, a zeroed Phi_q buffer for
-    assemble_into): the workspace of the run's solves."""
-    Kold, flags, K, Binv, Sinv, Jbuf = state
+    of Phi_q it can fill; ``state``: workspace()."""
+    Kold, flags, K, Binv, Sinv, Jbuf, blocks = state
     if kinematic:
         ref = reference_at(tab_q, tab_qd, tab_qdd, tab_t0, tab_dt, stage_q, Ts, t)
         phi, Jf, gam, _ = assemble_into(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, True, ref, E, Jbuf)
@@ -327,7 +335,7 @@ def accelerations(q, qd, t, kinematic, tau, tab_q, tab_qd, tab_qdd, tab_t0, tab_
                 K[NQ + r, c] = v
                 K[c, NQ + r] = v
         b[NQ + r] = gam[row]
-    x = _refined_solve(K, b, (Kold, Binv, Sinv, flags), row_bodies)
+    x = _refined_solve(K, b, (Kold, Binv, Sinv, flags, blocks), row_bodies)
     return x[:NQ].copy(), x[NQ:].copy()
 
 

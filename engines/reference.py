@@ -416,14 +416,9 @@ class ReferenceDAE:
         n_done = 0
         table = self._reference_table(t) if mode == "kinematic" else \
             (np.zeros((2, 3)),) * 3 + (0.0, 1.0, np.zeros((0, dae_step.N_STAGES + 1, 3, 3)), 1.0)
-        nk = NQ + len(self._kept(mode)[0])
-        # earlier K, [valid, rebuilds, iterations], K, block inverses, Schur complement inverse,
-        # the Phi_q buffer of the mode's rows
-        state = (np.zeros((nk, nk)), np.zeros(3), np.zeros((nk, nk)), np.zeros((N_BODIES, dae_step.LOCAL,
-                 dae_step.LOCAL)), np.zeros((nk - NQ - N_BODIES, nk - NQ - N_BODIES)),
-                 np.zeros((self.n_rows_full + (3 if mode == "kinematic" else 0), NQ)))
         if self.compiled:
             rows, row_bodies = self._kept(mode)
+            state = dae_step.workspace(row_bodies, self.n_rows_full + (3 if mode == "kinematic" else 0))
             tabs = self._tables()
             mr = self._motor_rows_kept()
             motor_rows = np.full((3, max(len(r) for r in mr)), -1, dtype=np.int64)
