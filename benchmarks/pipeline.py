@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import contextlib
 import time
 import traceback
 from pathlib import Path
@@ -20,7 +21,7 @@ from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.model.geometry import KINDS
 from deltabench.engines.model.scenario import free_swing, paper_pd_scenario, paper_scenario
 from deltabench.engines.registry import available, create, data_engine, exact_engine, is_exact
-from deltabench.reports import plots
+from deltabench.reports import plots, render
 from deltabench.reports.report import Section, Table, write_report
 
 from deltabench import interrupt
@@ -51,27 +52,32 @@ def _stage_model(desc, ctx):
     return sec, res
 
 
-def _stage_cad(desc, ctx):
+def _cad_job(out, pictures: bool):
+    """The CAD regeneration and its check against the committed files (a worker process runs
+    it while the engines' stages compute: 5-7 s of CadQuery/OCP, independent of them)."""
     from deltabench.cad import build
 
+    res = build.regenerate(out, progress=lambda m: None, pictures=pictures)
+    return res, build.check(out), build.tables(res["data"]), build.table_rows(res["data"])
+
+
+def _stage_cad(desc, ctx):
     out = ctx["out"] / "cad"
-    with ctx["progress"].task("CAD regeneration") as cb:
-        res = build.regenerate(out, progress=lambda m: None, pictures=not ctx["quick"])
+    with ctx["progress"].task("CAD regeneration" + (" (in a worker process)" if "cad_job" in ctx else "")) as cb:
+        res, problems, tables, rows = (ctx["cad_job"].result() if "cad_job" in ctx
+                                       else _cad_job(out, not ctx["quick"]))
         cb(1.0)
-    problems = build.check(out)
     sec = Section("CAD model and mass properties", [
         "Parts generated with CadQuery in their engine body frames; mass properties from the "
         "re-imported STEP files (OCP), cross-checked on the shape and on the STL (trimesh). "
         + ("The committed mass-properties file and STEP files match this regeneration."
            if not problems else f"MISMATCH with the committed files: {problems[:5]}"),
         f"The engines in this run use: {desc.name} ({desc.source})."],
-        build.tables(res["data"]),
-        [res["paths"]["assembly_png"]] if "assembly_png" in res["paths"] else [],
+        tables, [res["paths"]["assembly_png"]] if "assembly_png" in res["paths"] else [],
         status="ok" if not problems else "failed")
     if problems:
         raise RuntimeError(f"CAD check failed: {problems[:3]}")
-    return sec, {"check_problems": problems, "table": build.table_rows(res["data"]),
-                 "checks": res["data"]["checks"]}
+    return sec, {"check_problems": problems, "table": rows, "checks": res["data"]["checks"]}
 
 
 def _stage_statics(desc, ctx):
@@ -508,8 +514,8 @@ def _headline(key: str, res: dict) -> str:
     return ""
 
 
-def _summary(stages, sections, results) -> Section:
-    rows = [[sec.title, sec.status, _headline(key, results.get(key, {}))] for (key, _), sec in zip(stages, sections)]
+def _summary(done, results) -> Section:
+    rows = [[sec.title, sec.status, _headline(key, results.get(key, {}))] for key, sec in done]
     n_bad = sum(r[1] != "ok" for r in rows)
     return Section("Summary", [f"{len(rows) - n_bad} of {len(rows)} stages ok; each stage's figures below."],
                    [Table(["stage", "verdict", "headline"], rows)])
@@ -518,15 +524,35 @@ def _summary(stages, sections, results) -> Section:
 DEFAULT_ENGINES = tuple(available())
 
 
+# the CAD stage is reported first but collected after the scenario stages: its job runs in a
+# worker process from the start, so by then it is done
+RUN_AFTER = {"cad": "free_swing"}
+
+
 def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINES) -> int:
     out = Path(out)
+    with render.in_background() as figures:
+        return _run_pipeline(out, quick, seed, engines, figures)
+
+
+def _run_pipeline(out, quick, seed, engines, figures) -> int:
     t_start = time.perf_counter()
     desc = RobotDescription.default()
     prog = Progress()
-    ctx = {"out": out, "seed": seed, "engines": list(engines), "progress": prog, "quick": quick}
+    ctx: dict[str, Any] = {"out": out, "seed": seed, "engines": list(engines), "progress": prog, "quick": quick,
+                           "cad_job": render.Job(_cad_job, out / "cad", not quick)}
+    try:
+        return _stages(ctx, desc, figures, t_start)
+    finally:
+        ctx["cad_job"].close()
+
+
+def _stages(ctx, desc, figures, t_start) -> int:
+    prog, out, quick = ctx["progress"], ctx["out"], ctx["quick"]
     warm = {}
     with prog.task("building and warming the engines (compiled kernels, caches)") as cb:
         ctx["engine"] = {}
+        engines = list(ctx["engines"])
         for k, n in enumerate(engines):
             t0 = time.perf_counter()
             try:
@@ -572,14 +598,19 @@ def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINE
     ]
     if not quick:
         stages.append(("performance", lambda: _stage_performance(ctx)))
-    sections: list = []
+    order = [key for key, _ in stages if key not in RUN_AFTER]
+    for key, after in RUN_AFTER.items():
+        order.insert(order.index(after) + 1, key)
+    fns = dict(stages)
+    sections: dict[str, Section] = {}  # finished stages, by key
     failed: list[str] = []
-    results: dict[str, Any] = {"quick": quick, "seed": seed}
+    results: dict[str, Any] = {"quick": quick, "seed": ctx["seed"]}
     interrupted = None
 
-    def report(done_stages):
-        summary = _summary(done_stages, sections, results)
-        secs = [summary, *sections, _timing_section(results)]
+    def report(final=False):
+        done = [(key, sections[key]) for key, _ in stages if key in sections]  # in report order
+        summary = _summary(done, results)
+        secs = [summary, *(sec for _, sec in done), _timing_section(results)]
         if interrupted:
             secs.insert(1, Section("Interrupted", [f"The run was interrupted during stage {interrupted}; the "
                                                    "stages above it finished and are reported."], status="failed"))
@@ -588,30 +619,37 @@ def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINE
         results["failed_stages"] = failed
         results["engine_failures"] = ctx.get("engine_failures", [])
         results["interrupted_in_stage"] = interrupted
-        return write_report(out, "deltabench: D3S-800 main job", secs, results)
+        if final:  # the page embeds every figure: wait for the ones still being drawn
+            results["figure_failures"] = figures.wait()
+        return write_report(out, "deltabench: D3S-800 main job", secs, results,
+                            pending=frozenset() if final else frozenset(figures.pending()))
 
-    for k, (key, fn) in enumerate(stages):
+    for key in order:
         prog.note(f"stage {key}")
         try:
-            sec, res = fn()
+            sec, res = fns[key]()
         except (KeyboardInterrupt, Exception) as exc:  # a failed stage keeps the others' results
             if isinstance(exc, KeyboardInterrupt) or interrupt.requested():
                 interrupted = key
-                paths = report(stages[:k])
-                prog.note(f"interrupted in stage {key}: the {k} finished stages are in {paths['index']}")
+                paths = report(final=True)
+                prog.note(f"interrupted in stage {key}: the {len(sections)} finished stages are in {paths['index']}")
                 return 130
             failed.append(key)
             sec = Section(key, [f"{type(exc).__name__}: {exc}", traceback.format_exc(limit=3)],
                           status="failed")
             res = {"error": f"{type(exc).__name__}: {exc}"}
-        sections.append(sec)
+        sections[key] = sec
         results[key] = res
-        report(stages[:k + 1])  # what has finished is on disk after every stage
-    paths = report(stages)
-    bad = [s_.title for s_ in sections if s_.status == "failed"]
+        report()  # what has finished is on disk after every stage
+    left = len(figures.pending())
+    with prog.task(f"drawing the last {left} figures") if left else contextlib.nullcontext():
+        paths = report(final=True)
+    bad = [s_.title for s_ in sections.values() if s_.status == "failed"]
+    for f in results["figure_failures"]:
+        prog.note(f"figure FAILED: {f}")
     prog.note(f"report: {paths['index']}  ({results['wall_time_s']:.1f} s)"
               + (f"; FAILED: {', '.join(bad)}" if bad else ""))
-    return 1 if failed or bad or ctx.get("engine_failures") else 0
+    return 1 if failed or bad or ctx.get("engine_failures") or results["figure_failures"] else 0
 
 
 def run_compare(out, engines, scenarios, duration=None) -> int:

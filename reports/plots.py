@@ -16,6 +16,8 @@ import numpy as np  # noqa: E402
 
 from deltabench.engines.model.files import atomic_savefig  # noqa: E402
 
+from . import render  # noqa: E402
+
 STYLES = ["-", "--", ":", "-."]
 CHAIN_COLORS = ["tab:blue", "tab:orange", "tab:green"]
 
@@ -30,7 +32,11 @@ def save(fig, out, name):
     # every figure twice (a quarter of the main job's figure time, measured)
     if fig.get_layout_engine() is None:
         fig.set_layout_engine("tight")
-    atomic_savefig(fig, path, dpi=110)
+    queue = render.current()
+    if queue is not None:
+        queue.submit(fig, path, dpi=110)
+    else:
+        atomic_savefig(fig, path, dpi=110)
     plt.close(fig)
     return path
 
@@ -79,7 +85,6 @@ def motors(trajs, out, name="fig12_13_motors.png"):
     _time_axes(axs, [("Fig. 12: motor angles", "deg"), ("Fig. 13: motor velocities", "deg/s"),
                      ("motor torques (about u_i, on the arm)", "N m")])
     axs[0].legend(fontsize=7)
-    fig.tight_layout()
     return save(fig, out, name)
 
 
@@ -102,7 +107,6 @@ def reactions(trajs, out, name="fig10_11_base_reactions.png"):
                      ("motor revolute reaction force magnitude", "N")])
     for a in axs:
         a.legend(fontsize=6)
-    fig.tight_layout()
     return save(fig, out, name)
 
 
@@ -146,7 +150,6 @@ def errors(ref, others, out, name="errors_vs_time.png"):
         a.set_xlabel("t s")
         a.grid(alpha=0.3, which="both")
         a.legend(fontsize=7)
-    fig.tight_layout()
     return save(fig, out, name)
 
 

@@ -106,7 +106,10 @@ def to_markdown(title: str, sections: list[Section], prov: dict, base: Path) -> 
     return "\n".join(out)
 
 
-def to_html(title: str, sections: list[Section], prov: dict) -> str:
+def to_html(title: str, sections: list[Section], prov: dict, base: Path | None = None,
+            pending: frozenset = frozenset()) -> str:
+    """A self-contained page: figures embedded, except those still being drawn (``pending``),
+    which are linked relative to ``base``, where they will appear."""
     e = html.escape
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{e(title)}</title>",
              "<style>body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}"
@@ -130,14 +133,20 @@ def to_html(title: str, sections: list[Section], prov: dict) -> str:
                 parts.append("<tr>" + "".join(f"<td>{e(_fmt(x))}</td>" for x in r) + "</tr>")
             parts.append("</table>")
         for f in s.figures:
-            data = base64.b64encode(Path(f).read_bytes()).decode()
-            parts.append(f"<figure><img alt='{e(Path(f).stem)}' src='data:image/png;base64,{data}'/>"
+            if Path(f) in pending:
+                src = os.path.relpath(f, base) if base is not None else str(f)
+            else:
+                src = "data:image/png;base64," + base64.b64encode(Path(f).read_bytes()).decode()
+            parts.append(f"<figure><img alt='{e(Path(f).stem)}' src='{e(src)}'/>"
                          f"<figcaption>{e(Path(f).stem)}</figcaption></figure>")
     parts.append("</body></html>")
     return "\n".join(parts)
 
 
-def write_report(out, title: str, sections: list[Section], results: dict) -> dict:
+def write_report(out, title: str, sections: list[Section], results: dict,
+                 pending: frozenset = frozenset()) -> dict:
+    """results.json, summary.md and index.html; figures in ``pending`` are still being drawn
+    and are linked from the page instead of embedded."""
     out = Path(out)
     prov = provenance()
     results = {**results, "provenance": prov,
@@ -145,5 +154,5 @@ def write_report(out, title: str, sections: list[Section], results: dict) -> dic
     return {
         "results": atomic_write_json(out / "results.json", results),
         "summary": atomic_write_text(out / "summary.md", to_markdown(title, sections, prov, out)),
-        "index": atomic_write_text(out / "index.html", to_html(title, sections, prov)),
+        "index": atomic_write_text(out / "index.html", to_html(title, sections, prov, out, pending)),
     }
