@@ -7,12 +7,13 @@ multipliers); what is compiled is the loop around them:
 * ``accelerations``: the augmented matrix K = [[M, Phi_q^T], [Phi_q, 0]] solved by iterative
   refinement on an inverse of an earlier K (the state moves little between two stages, so
   each refinement gains ~3 digits at the cost of two matrix-vector products instead of an
-  O(n^3) factorisation). The refinement runs to the rounding level of the residual and the
-  inverse is rebuilt whenever it contracts too slowly, so the result is the solution of the
-  current K to working precision, as a fresh LU gives. The earlier K's inverse is kept by
-  block elimination: per body the 8 x 8 block of its coordinates and its Euler-parameter
-  normalisation, and the Schur complement over the joint rows (~95 x 95), so applying it costs
-  a quarter of a dense inverse of K (~220 x 220).
+  O(n^3) factorisation), started from the previous solve's solution. The refinement runs to
+  the rounding level of the residual and the inverse is rebuilt whenever it contracts too
+  slowly, so the result is the solution of the current K to working precision, as a fresh LU
+  gives. The earlier K's inverse is kept by block elimination: per body the 8 x 8 block of
+  its coordinates and its Euler-parameter normalisation, and the Schur complement over the
+  joint rows (~95 x 95), so applying it costs a quarter of a dense inverse of K (~220 x
+  220).
 * ``dop853_segment``: scipy's DOP853 (solve_ivp) as it runs on one sample interval -- the
   same tableau, initial-step selection, error norm and step control (scipy 1.11+ rk.py) --
   so the compiled run takes the steps the Python one takes.
@@ -39,10 +40,14 @@ REFINE_TOL = 1e-13  # refinement stops when a correction is below this x |x| (ro
 # A new inverse by blocks costs ~0.45 ms (the dense inverse of the 221 x 221 K took 1.8 ms;
 # LAPACK's LU with triangular solves: 0.55 ms to factor but 16 us per iteration), an
 # iteration a few us: the inverse is kept while the corrections shrink by REFINE_CONTRACTION
-# per iteration. (REBUILD_AFTER 4 and 6 measured equal with the cheaper rebuild, 3 slower.)
+# per iteration. Each solve starts from the previous solve's solution (the stages of one step
+# lie within a sample interval): 1 s of the paper path took 65.6k iterations and 8 rebuilds so,
+# against 81.7k and 18 started from the earlier inverse applied to b. With that start,
+# REBUILD_AFTER 5 took 58.1k iterations and 24 rebuilds, 4: 49.9k and 148, 6: 65.6k and 8;
+# at ~4 us an iteration and 0.45 ms a rebuild, 5 is the cheapest.
 REFINE_MAX = 40
 REFINE_CONTRACTION = 0.8
-REBUILD_AFTER = 6  # a solve that needed more iterations renews the inverse for the next (measured optimum)
+REBUILD_AFTER = 5  # a solve that needed more iterations renews the inverse for the next
 STAGNATION_TOL = 1e-12  # ... which is the rounding floor below this x |x|, else the inverse is rebuilt
 
 # scipy's DOP853 (rk.py) and its step control
@@ -259,26 +264,31 @@ def _apply_inverse(Kold, Binv, Sinv, blocks, r):
 
 def workspace(row_bodies, n_assembled: int) -> tuple:
     """The solves' state for one run over kept rows with these bodies (reference._kept) and
-    ``n_assembled`` rows of Phi_q: (earlier K, flags [valid, rebuilds, iterations], K, the
-    bodies' block inverses, the Schur complement's inverse, the zeroed Phi_q buffer of
-    assemble_into, the joint blocks (_joint_blocks), fixed for the run)."""
+    ``n_assembled`` rows of Phi_q: (earlier K, flags [valid, rebuilds, iterations, has a
+    previous solution], K, the bodies' block inverses, the Schur complement's inverse, the
+    zeroed Phi_q buffer of assemble_into, the joint blocks (_joint_blocks), fixed for the run,
+    the previous solve's solution)."""
     nk = NQ + len(row_bodies)
     nc = len(row_bodies) - NB
-    return (np.zeros((nk, nk)), np.zeros(3), np.zeros((nk, nk)), np.zeros((NB, LOCAL, LOCAL)), np.zeros((nc, nc)),
-            np.zeros((n_assembled, NQ)), _joint_blocks(row_bodies))
+    return (np.zeros((nk, nk)), np.zeros(4), np.zeros((nk, nk)), np.zeros((NB, LOCAL, LOCAL)), np.zeros((nc, nc)),
+            np.zeros((n_assembled, NQ)), _joint_blocks(row_bodies), np.zeros(nk))
 
 
 @njit(cache=True)
 def _refined_solve(K, b, state, row_bodies):
-    """x with K x = b by iterative refinement on the inverse of an earlier K (state =
-    (Kold, Binv, Sinv, flags [valid, rebuilds, iterations], joint blocks)), rebuilt when needed."""
-    Kold, Binv, Sinv, flags, blocks = state
+    """x with K x = b by iterative refinement on the inverse of an earlier K, rebuilt when
+    needed, from the previous solution (state = (Kold, Binv, Sinv, flags, joint blocks, previous
+    x): workspace())."""
+    Kold, Binv, Sinv, flags, blocks, xprev = state
     for attempt in range(2):
         if flags[0] == 0.0:
             _factor(K, Kold, Binv, Sinv, blocks)
             flags[0] = 1.0
             flags[1] += 1.0
-        x = _apply_inverse(Kold, Binv, Sinv, blocks, b)
+        if flags[3] == 1.0 and attempt == 0:
+            x = xprev.copy()  # the previous solve's solution: closer than Kold^-1 b (see above)
+        else:
+            x = _apply_inverse(Kold, Binv, Sinv, blocks, b)
         prev = np.inf
         ok = False
         for it in range(REFINE_MAX):
@@ -299,6 +309,8 @@ def _refined_solve(K, b, state, row_bodies):
         if ok and it + 1 > REBUILD_AFTER:
             flags[0] = 0.0  # converged, but slowly: the next call starts from a new inverse
         if ok or attempt == 1:
+            xprev[:] = x
+            flags[3] = 1.0
             return x
         flags[0] = 0.0  # contracting too slowly: a new inverse of this K
     return x
@@ -310,7 +322,7 @@ def accelerations(q, qd, t, kinematic, tau, tab_q, tab_qd, tab_qdd, tab_t0, tab_
     """(qdd (NQ,), lambda) of the augmented system at (q, qd, t), as reference._solve.
     ``row_bodies`` (rows, 2): the bodies each kept row touches (-1: none), the only columns
     of Phi_q it can fill; ``state``: workspace()."""
-    Kold, flags, K, Binv, Sinv, Jbuf, blocks = state
+    Kold, flags, K, Binv, Sinv, Jbuf, blocks, xprev = state
     if kinematic:
         ref = reference_at(tab_q, tab_qd, tab_qdd, tab_t0, tab_dt, stage_q, Ts, t)
         phi, Jf, gam, _ = assemble_into(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, True, ref, E, Jbuf)
@@ -335,7 +347,7 @@ def accelerations(q, qd, t, kinematic, tau, tab_q, tab_qd, tab_qdd, tab_t0, tab_
                 K[NQ + r, c] = v
                 K[c, NQ + r] = v
         b[NQ + r] = gam[row]
-    x = _refined_solve(K, b, (Kold, Binv, Sinv, flags, blocks), row_bodies)
+    x = _refined_solve(K, b, (Kold, Binv, Sinv, flags, blocks, xprev), row_bodies)
     return x[:NQ].copy(), x[NQ:].copy()
 
 
