@@ -10,11 +10,14 @@ from deltabench.engines.reference import ReferenceDAE
 
 def pytest_configure(config):
     """Under pytest-xdist each worker has one core's share: BLAS and numba's parallel kernels
-    with a thread per core in each of two workers oversubscribed the machine and spun (the
-    suite took longer on 2 workers than on one, measured), as the campaign's workers would."""
+    with a thread per core in each of two workers oversubscribed the machine and spun (after
+    4 min two such workers had run 63 tests, one process 140; measured), as the campaign's
+    workers would."""
     if os.environ.get("PYTEST_XDIST_WORKER"):
-        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
-            os.environ[var] = "1"  # the verbs the tests run as subprocesses: the same share
+        # the verbs the tests run as subprocesses: the same share of BLAS (not NUMBA_NUM_THREADS:
+        # numba re-reads it at every compilation and refuses a change once its threads run)
+        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ[var] = "1"
         import numba
         from threadpoolctl import threadpool_limits
 
