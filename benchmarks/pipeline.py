@@ -1,8 +1,10 @@
 """`deltabench run`: the main job on the built-in D3S-800 defaults.
 
-Stages run in order; each returns a report section and its results, a failing stage is
-marked failed and the others still run. The report is rewritten after every stage, so an
-interrupted run (Ctrl-C: exit 130) keeps what finished.
+Stages run in order (the CAD stage's job runs in a worker process from the start and is
+collected later, RUN_AFTER); each returns a report section and its
+results, a failing stage is marked failed and the others still run. Figures are drawn by a
+worker process (reports/render.py) while the next stage computes. The report is rewritten
+after every stage, so an interrupted run (Ctrl-C: exit 130) keeps what finished.
 """
 
 from __future__ import annotations
@@ -61,11 +63,14 @@ def _cad_job(out, pictures: bool):
     return res, build.check(out), build.tables(res["data"]), build.table_rows(res["data"])
 
 
+def _start_cad(ctx):
+    return render.Job(_cad_job, ctx["out"] / "cad", not ctx["quick"])
+
+
 def _stage_cad(desc, ctx):
-    out = ctx["out"] / "cad"
-    with ctx["progress"].task("CAD regeneration" + (" (in a worker process)" if "cad_job" in ctx else "")) as cb:
-        res, problems, tables, rows = (ctx["cad_job"].result() if "cad_job" in ctx
-                                       else _cad_job(out, not ctx["quick"]))
+    job = ctx.get("cad_job")
+    with ctx["progress"].task("CAD regeneration" + (" (in a worker process)" if job else "")) as cb:
+        res, problems, tables, rows = job.result() if job else _cad_job(ctx["out"] / "cad", not ctx["quick"])
         cb(1.0)
     sec = Section("CAD model and mass properties", [
         "Parts generated with CadQuery in their engine body frames; mass properties from the "
@@ -524,9 +529,10 @@ def _summary(done, results) -> Section:
 DEFAULT_ENGINES = tuple(available())
 
 
-# the CAD stage is reported first but collected after the scenario stages: its job runs in a
-# worker process from the start, so by then it is done
-RUN_AFTER = {"cad": "free_swing"}
+# the CAD stage is reported first but collected after the estimation stage: its job runs in a
+# worker process from the start (5-7 s beside the figures' worker); collected after the
+# scenario stages, the quick run still waited 1.9-2.3 s for it (measured)
+RUN_AFTER = {"cad": "estimation"}
 
 
 def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINES) -> int:
@@ -539,12 +545,13 @@ def _run_pipeline(out, quick, seed, engines, figures) -> int:
     t_start = time.perf_counter()
     desc = RobotDescription.default()
     prog = Progress()
-    ctx: dict[str, Any] = {"out": out, "seed": seed, "engines": list(engines), "progress": prog, "quick": quick,
-                           "cad_job": render.Job(_cad_job, out / "cad", not quick)}
+    ctx: dict[str, Any] = {"out": out, "seed": seed, "engines": list(engines), "progress": prog, "quick": quick}
+    ctx["cad_job"] = _start_cad(ctx)
     try:
         return _stages(ctx, desc, figures, t_start)
     finally:
-        ctx["cad_job"].close()
+        if ctx["cad_job"] is not None:
+            ctx["cad_job"].close()
 
 
 def _stages(ctx, desc, figures, t_start) -> int:
@@ -613,7 +620,7 @@ def _stages(ctx, desc, figures, t_start) -> int:
         secs = [summary, *(sec for _, sec in done), _timing_section(results)]
         if interrupted:
             secs.insert(1, Section("Interrupted", [f"The run was interrupted during stage {interrupted}; the "
-                                                   "stages above it finished and are reported."], status="failed"))
+                                                   "stages reported here finished."], status="failed"))
         results["warm_up_s"] = warm
         results["wall_time_s"] = time.perf_counter() - t_start
         results["failed_stages"] = failed
@@ -622,7 +629,7 @@ def _stages(ctx, desc, figures, t_start) -> int:
         if final:  # the page embeds every figure: wait for the ones still being drawn
             results["figure_failures"] = figures.wait()
         return write_report(out, "deltabench: D3S-800 main job", secs, results,
-                            pending=frozenset() if final else frozenset(figures.pending()))
+                            pending=frozenset() if final else frozenset(figures.pending()), failed=figures.failed())
 
     for key in order:
         prog.note(f"stage {key}")

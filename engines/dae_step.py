@@ -277,8 +277,8 @@ def workspace(row_bodies, n_assembled: int) -> tuple:
 @njit(cache=True)
 def _refined_solve(K, b, state, row_bodies):
     """x with K x = b by iterative refinement on the inverse of an earlier K, rebuilt when
-    needed, from the previous solution (state = (Kold, Binv, Sinv, flags, joint blocks, previous
-    x): workspace())."""
+    needed, from the previous solution (state: workspace()'s earlier K, block inverses, Schur
+    inverse, flags, joint blocks and previous solution, as accelerations passes them)."""
     Kold, Binv, Sinv, flags, blocks, xprev = state
     for attempt in range(2):
         if flags[0] == 0.0:
@@ -309,8 +309,11 @@ def _refined_solve(K, b, state, row_bodies):
         if ok and it + 1 > REBUILD_AFTER:
             flags[0] = 0.0  # converged, but slowly: the next call starts from a new inverse
         if ok or attempt == 1:
-            xprev[:] = x
-            flags[3] = 1.0
+            if ok and np.isfinite(x).all():
+                xprev[:] = x
+                flags[3] = 1.0
+            else:
+                flags[3] = 0.0  # no start from a solution that is not one (a rejected trial's NaN)
             return x
         flags[0] = 0.0  # contracting too slowly: a new inverse of this K
     return x

@@ -17,18 +17,33 @@ from __future__ import annotations
 import multiprocessing
 import pickle
 import signal
+import threading
 from collections.abc import Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable
+
+from deltabench.engines.model.files import atomic_savefig
 
 _current: FigureQueue | None = None
 _SPAWN = multiprocessing.get_context("spawn")
 
 
-def _quiet_worker() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the main process reports an interruption
+@contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """Ctrl-C ignored while a worker is started: a spawned child inherits the ignored signal
+    and Python keeps it ignored, so a Ctrl-C during its start-up (imports, unpickling) is not
+    a traceback of the child's; the main process reports the interruption."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _draw(blob: bytes, path: str, kw: dict) -> str:
@@ -36,8 +51,6 @@ def _draw(blob: bytes, path: str, kw: dict) -> str:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from deltabench.engines.model.files import atomic_savefig
 
     fig = pickle.loads(blob)
     try:
@@ -47,31 +60,50 @@ def _draw(blob: bytes, path: str, kw: dict) -> str:
     return path
 
 
+def _ready() -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot  # noqa: F401 - the worker's imports, done while the caller computes
+
+
 class FigureQueue:
-    """Figures drawn, in order, by one worker process (a worker that dies fails the figures
-    it still had, with the pool's error, instead of leaving them waited for)."""
+    """Figures drawn, in order, by one worker process, started (and its matplotlib imported)
+    at once. A worker that dies fails the figures it still had, with the pool's error; the
+    figures saved after that are drawn in this process."""
 
     def __init__(self) -> None:
-        self._pool = ProcessPoolExecutor(1, mp_context=_SPAWN, initializer=_quiet_worker)
+        with _sigint_ignored():
+            self._pool = ProcessPoolExecutor(1, mp_context=_SPAWN)
+            self._pool.submit(_ready)  # spawns the worker now, with Ctrl-C ignored
         self._jobs: dict[Path, Future] = {}
 
     def submit(self, fig, path, **kw) -> Path:
         path = Path(path)
-        self._jobs[path] = self._pool.submit(_draw, pickle.dumps(fig), str(path), kw)
+        blob = pickle.dumps(fig)
+        try:
+            self._jobs[path] = self._pool.submit(_draw, blob, str(path), kw)
+        except (BrokenProcessPool, RuntimeError):  # the worker died earlier: draw here
+            atomic_savefig(fig, path, **kw)
+            self._jobs.pop(path, None)
         return path
 
     def pending(self) -> set[Path]:
         return {p for p, job in self._jobs.items() if not job.done()}
 
+    def failed(self) -> dict[Path, str]:
+        """The figures whose drawing has failed so far, with the error."""
+        return {p: f"{type(job.exception()).__name__}: {job.exception()}" for p, job in self._jobs.items()
+                if job.done() and not job.cancelled() and job.exception() is not None}
+
     def wait(self) -> list[str]:
         """Block until every figure is drawn; the ones that failed, as 'path: error'."""
-        failures = []
-        for path, job in self._jobs.items():
+        for job in self._jobs.values():
             try:
                 job.result()
-            except Exception as exc:  # noqa: BLE001 - reported with its figure, the rest still drawn
-                failures.append(f"{path}: {type(exc).__name__}: {exc}")
-        return failures
+            except Exception:  # noqa: BLE001 - reported by failed(), the rest still drawn
+                pass
+        return [f"{p}: {msg}" for p, msg in self.failed().items()]
 
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
@@ -95,12 +127,14 @@ def in_background() -> Iterator[FigureQueue]:
 
 
 def _run_job(send, fn, args) -> None:
-    _quiet_worker()
     try:
         out = (True, fn(*args))
     except BaseException as exc:  # noqa: BLE001 - handed to the caller, which raises it
         out = (False, f"{type(exc).__name__}: {exc}")
-    send.send(out)
+    try:
+        send.send(out)
+    except Exception as exc:  # noqa: BLE001 - a result that cannot be pickled, said as such
+        send.send((False, f"its result could not be sent back: {type(exc).__name__}: {exc}"))
     send.close()
 
 
@@ -111,9 +145,9 @@ class Job:
     def __init__(self, fn: Callable[..., Any], *args: Any) -> None:
         self._recv, send = _SPAWN.Pipe(duplex=False)
         self._proc = _SPAWN.Process(target=_run_job, args=(send, fn, args), daemon=True)
-        self._proc.start()
+        with _sigint_ignored():
+            self._proc.start()
         send.close()  # the worker holds the only sending end: its death reads as EOF
-
     def result(self) -> Any:
         try:
             ok, value = self._recv.recv()

@@ -107,9 +107,10 @@ def to_markdown(title: str, sections: list[Section], prov: dict, base: Path) -> 
 
 
 def to_html(title: str, sections: list[Section], prov: dict, base: Path | None = None,
-            pending: frozenset = frozenset()) -> str:
+            pending: frozenset = frozenset(), failed: dict | None = None) -> str:
     """A self-contained page: figures embedded, except those still being drawn (``pending``),
-    which are linked relative to ``base``, where they will appear."""
+    linked relative to ``base``, where they will appear, and those that could not be drawn
+    (``failed``: path -> error, or no file), said so in their place."""
     e = html.escape
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{e(title)}</title>",
              "<style>body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}"
@@ -133,20 +134,26 @@ def to_html(title: str, sections: list[Section], prov: dict, base: Path | None =
                 parts.append("<tr>" + "".join(f"<td>{e(_fmt(x))}</td>" for x in r) + "</tr>")
             parts.append("</table>")
         for f in s.figures:
-            if Path(f) in pending:
+            f = Path(f)
+            if f in pending:
                 src = os.path.relpath(f, base) if base is not None else str(f)
+            elif f not in (failed or {}) and f.is_file():
+                src = "data:image/png;base64," + base64.b64encode(f.read_bytes()).decode()
             else:
-                src = "data:image/png;base64," + base64.b64encode(Path(f).read_bytes()).decode()
-            parts.append(f"<figure><img alt='{e(Path(f).stem)}' src='{e(src)}'/>"
-                         f"<figcaption>{e(Path(f).stem)}</figcaption></figure>")
+                why = (failed or {}).get(f, "no such file")
+                parts.append(f"<p class='failed'>Figure {e(f.stem)} was not drawn: {e(why)}</p>")
+                continue
+            parts.append(f"<figure><img alt='{e(f.stem)}' src='{e(src)}'/>"
+                         f"<figcaption>{e(f.stem)}</figcaption></figure>")
     parts.append("</body></html>")
     return "\n".join(parts)
 
 
 def write_report(out, title: str, sections: list[Section], results: dict,
-                 pending: frozenset = frozenset()) -> dict:
+                 pending: frozenset = frozenset(), failed: dict | None = None) -> dict:
     """results.json, summary.md and index.html; figures in ``pending`` are still being drawn
-    and are linked from the page instead of embedded."""
+    and are linked from the page instead of embedded, those in ``failed`` (path -> error)
+    are said to have failed."""
     out = Path(out)
     prov = provenance()
     results = {**results, "provenance": prov,
@@ -154,5 +161,5 @@ def write_report(out, title: str, sections: list[Section], results: dict,
     return {
         "results": atomic_write_json(out / "results.json", results),
         "summary": atomic_write_text(out / "summary.md", to_markdown(title, sections, prov, out)),
-        "index": atomic_write_text(out / "index.html", to_html(title, sections, prov, out, pending)),
+        "index": atomic_write_text(out / "index.html", to_html(title, sections, prov, out, pending, failed)),
     }

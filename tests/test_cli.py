@@ -98,23 +98,23 @@ def test_run_quick_end_to_end(tmp_path):
 
 
 def test_interrupted_run_keeps_the_finished_stages(tmp_path, monkeypatch):
-    """Ctrl-C inside a stage: exit 130, the stages finished before it (the CAD stage, collected
-    from its worker after the scenario stages, among them) are in the report."""
+    """Ctrl-C inside a stage: exit 130, the stages finished before it are in the report."""
     from deltabench.benchmarks import pipeline
     from deltabench.reports.report import Section
 
+    monkeypatch.setattr(pipeline, "_start_cad", lambda ctx: None)
     monkeypatch.setattr(pipeline, "_stage_cad",
                         lambda desc, ctx: (Section("CAD (stand-in)", ["ok"]), {"check_problems": []}))
 
     def interrupt(ctx):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(pipeline, "_stage_estimation", interrupt)
+    monkeypatch.setattr(pipeline, "_stage_identifiability", interrupt)
     out = tmp_path / "run"
     assert pipeline.run_pipeline(out, quick=True, engines=("fastpath",)) == 130
     res = json.loads((out / "results.json").read_text())
-    assert res["interrupted_in_stage"] == "estimation" and "estimation" not in res
-    assert {"cad", "model", "free_swing"} <= set(res) and res["figure_failures"] == []
+    assert res["interrupted_in_stage"] == "identifiability" and "identifiability" not in res
+    assert {"cad", "model", "free_swing", "estimation"} <= set(res) and res["figure_failures"] == []
     html = (out / "index.html").read_text()
     assert html.count("data:image/png;base64,") >= 3  # the finished stages' figures, drawn and embedded
     assert "Interrupted" in html

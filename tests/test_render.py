@@ -2,6 +2,7 @@
 figure drawn in process, failures come back with their file, and a page written while
 figures are still being drawn links them instead of reading half of nothing."""
 
+import json
 import os
 
 import pytest
@@ -46,9 +47,20 @@ def _dies():
     os._exit(3)
 
 
+def _sigint():
+    import signal
+
+    return signal.getsignal(signal.SIGINT)
+
+
 def test_a_job_returns_its_result_or_raises_what_it_raised_or_says_it_died():
+    import signal
+
     job = render.Job(divmod, 7, 2)
     assert job.result() == (3, 1)
+    job.close()
+    job = render.Job(_sigint)  # started with Ctrl-C ignored: the main process reports it
+    assert job.result() == signal.SIG_IGN
     job.close()
     with pytest.raises(RuntimeError, match="ValueError: the field 'x' is negative"):
         render.Job(_raises).result()
@@ -61,3 +73,35 @@ def test_a_page_written_while_a_figure_is_drawn_links_it(tmp_path):
     page = write_report(tmp_path, "t", [Section("s", figures=[png])], {}, pending=frozenset({png}))
     html = page["index"].read_text()
     assert "src='sub/late.png'" in html and "base64" not in html
+
+
+def test_a_page_says_which_figures_failed_and_embeds_no_stale_file(tmp_path):
+    stale, gone = tmp_path / "stale.png", tmp_path / "gone.png"
+    plots.save(_figure(), tmp_path, "stale.png")  # an earlier run's file at the path
+    page = write_report(tmp_path, "t", [Section("s", figures=[stale, gone])], {},
+                        failed={stale: "ValueError: no data"})
+    html = page["index"].read_text()
+    assert "base64" not in html
+    assert "stale was not drawn: ValueError: no data" in html and "gone was not drawn: no such file" in html
+
+
+def test_a_failed_figure_mid_run_fails_the_run_not_the_next_stages(tmp_path, monkeypatch):
+    """A figure that cannot be drawn: the stages after it still run, the page says which one
+    failed, results.json lists it and the exit code is 1."""
+    from deltabench.benchmarks import pipeline
+
+    monkeypatch.setattr(pipeline, "_start_cad", lambda ctx: None)
+    monkeypatch.setattr(pipeline, "_stage_cad",
+                        lambda desc, ctx: (Section("CAD (stand-in)", ["ok"]), {"check_problems": []}))
+    (tmp_path / "run" / "paper").mkdir(parents=True)
+    (tmp_path / "run" / "paper" / "fig09_platform_path.png").mkdir()  # a folder where the file goes
+
+    for key in ("estimation", "identifiability", "diagnosis", "campaign"):  # not what is tested here
+        monkeypatch.setattr(pipeline, f"_stage_{key}", lambda ctx, key=key: (Section(key, ["stand-in"]),
+                                                                             {"error": "stand-in (test)"}))
+    code = pipeline.run_pipeline(tmp_path / "run", quick=True, engines=("fastpath",))
+    res = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert code == 1 and res["failed_stages"] == [] and res["interrupted_in_stage"] is None
+    assert {"paper", "paper_pd", "free_swing", "campaign"} <= set(res)  # the stages after the failed figure ran
+    assert len(res["figure_failures"]) == 1 and "fig09_platform_path.png" in res["figure_failures"][0]
+    assert "fig09_platform_path was not drawn" in (tmp_path / "run" / "index.html").read_text()
