@@ -726,7 +726,12 @@ def main(argv=None) -> int:
     from deltabench import interrupt
 
     os.environ.setdefault("MPLBACKEND", "Agg")
-    args = build_parser().parse_args(argv)
+    try:
+        parser = build_parser()  # imports the kernels its defaults come from: ~1 s
+    except KeyboardInterrupt:
+        print("deltabench: interrupted", file=sys.stderr)
+        return 130
+    args = parser.parse_args(argv)
     stopped = f"deltabench {args.verb}: interrupted; files already written are kept"
     with interrupt.handling():
         try:

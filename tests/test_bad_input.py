@@ -228,9 +228,23 @@ def test_a_swallowed_ctrl_c_still_ends_the_operation_at_its_next_progress_tick()
         signal.signal(signal.SIGINT, outer)
 
 
+def test_ctrl_c_while_the_command_line_is_built_is_an_interruption(monkeypatch, capsys):
+    """build_parser imports the kernels its defaults come from (~1 s): a Ctrl-C there was a
+    KeyboardInterrupt traceback (measured: SIGINT 0.3 s after start)."""
+    from deltabench.benchmarks import cli
+
+    def pressed():
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "build_parser", pressed)
+    assert cli.main(["info"]) == 130
+    assert capsys.readouterr().err.strip() == "deltabench: interrupted"
+
+
 def test_zz_counts(capsys):
     """The tally of this module's probes (printed; -s shows it)."""
     with capsys.disabled():
         print(f"\nbad-input probes: {COUNT['probes']}, refused: {COUNT['refused']}, forced with warnings: "
               f"{COUNT['warned']}")
     assert COUNT["probes"] >= 60
+
