@@ -7,14 +7,16 @@ needs nothing from the caller once the figure is built, so inside :func:`in_back
 the caller gets the path at once. On 2 cores this takes ~10 s of the quick main job's 44 s off
 its critical path (measured: 38 figures, 0.13 s to build and 0.25 s to draw each).
 
-Workers are spawned (a parent that ran numba's parallel kernels must not fork) and ignore
-Ctrl-C: an interrupted run still gets the figures of the stages it finished, and the
-interruption is reported once, by the main process.
+Workers are spawned (a parent that ran numba's parallel kernels must not fork), run at a
+lower priority than the main process (WORKER_NICENESS) and ignore Ctrl-C: an interrupted run
+still gets the figures of the stages it finished, and the interruption is reported once, by
+the main process.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
 import pickle
 import signal
 import threading
@@ -46,6 +48,17 @@ def _sigint_ignored() -> Iterator[None]:
         signal.signal(signal.SIGINT, previous)
 
 
+# Workers run at a lower priority: their work only has to be done by the end, the main process
+# is the critical path. The quick main job, alternating runs: 27.9-30.1 s with niceness 10,
+# 33.0-35.6 s without (IDIM on Exudyn 1.8-1.9 s against 2.8-3.5 s beside the CAD job).
+WORKER_NICENESS = 10
+
+
+def _lower_priority() -> None:
+    if hasattr(os, "nice"):  # POSIX
+        os.nice(WORKER_NICENESS)
+
+
 def _draw(blob: bytes, path: str, kw: dict) -> str:
     import matplotlib
 
@@ -74,7 +87,7 @@ class FigureQueue:
 
     def __init__(self) -> None:
         with _sigint_ignored():
-            self._pool = ProcessPoolExecutor(1, mp_context=_SPAWN)
+            self._pool = ProcessPoolExecutor(1, mp_context=_SPAWN, initializer=_lower_priority)
             self._pool.submit(_ready)  # spawns the worker now, with Ctrl-C ignored
         self._jobs: dict[Path, Future] = {}
 
@@ -127,6 +140,7 @@ def in_background() -> Iterator[FigureQueue]:
 
 
 def _run_job(send, fn, args) -> None:
+    _lower_priority()
     try:
         out = (True, fn(*args))
     except BaseException as exc:  # noqa: BLE001 - handed to the caller, which raises it

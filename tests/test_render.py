@@ -62,6 +62,9 @@ def test_a_job_returns_its_result_or_raises_what_it_raised_or_says_it_died():
     job = render.Job(_sigint)  # started with Ctrl-C ignored: the main process reports it
     assert job.result() == signal.SIG_IGN
     job.close()
+    job = render.Job(os.nice, 0)  # and at a lower priority than the main process
+    assert job.result() == min(19, os.nice(0) + render.WORKER_NICENESS)
+    job.close()
     with pytest.raises(RuntimeError, match="ValueError: the field 'x' is negative"):
         render.Job(_raises).result()
     with pytest.raises(RuntimeError, match="exit code 3"):
