@@ -111,7 +111,7 @@ class SerialExecutor:
         pass
 
 
-def _one_thread_per_worker():
+def one_thread_per_worker():
     """Pool initializer: the workers already use every core; numba's parallel kernels and BLAS
     in each would oversubscribe them (a diagnosis task took 4.3-7.9 s on 2 workers, 0.9-1.4 s
     with one thread each, measured)."""
@@ -131,7 +131,7 @@ class ProcessExecutor:
         # runtime, and forking it kills the children ("fork() called from a process already
         # using GNU OpenMP")
         self.pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=_one_thread_per_worker)
+                                        initializer=one_thread_per_worker)
 
     def map(self, fn, tasks):
         futs = {self.pool.submit(fn, t): t for t in tasks}

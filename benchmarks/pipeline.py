@@ -68,9 +68,8 @@ def _start_cad(ctx):
 
 
 def _stage_cad(desc, ctx):
-    job = ctx.get("cad_job")
-    with ctx["progress"].task("CAD regeneration" + (" (in a worker process)" if job else "")) as cb:
-        res, problems, tables, rows = job.result() if job else _cad_job(ctx["out"] / "cad", not ctx["quick"])
+    with ctx["progress"].task("CAD regeneration (in a worker process)") as cb:
+        res, problems, tables, rows = ctx["cad_job"].result()
         cb(1.0)
     sec = Section("CAD model and mass properties", [
         "Parts generated with CadQuery in their engine body frames; mass properties from the "

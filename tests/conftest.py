@@ -18,11 +18,9 @@ def pytest_configure(config):
         # numba re-reads it at every compilation and refuses a change once its threads run)
         for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
             os.environ[var] = "1"
-        import numba
-        from threadpoolctl import threadpool_limits
+        from deltabench.benchmarks.campaign import one_thread_per_worker
 
-        numba.set_num_threads(1)
-        threadpool_limits(1)
+        one_thread_per_worker()  # what the campaign's process-pool workers do, for the same reason
 
 
 @pytest.fixture(scope="session")
