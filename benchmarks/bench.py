@@ -41,8 +41,19 @@ def yardstick() -> tuple[str, float] | None:
 
 # A steady-state figure is the fastest of REPEATS runs (one run of a 20 ms engine varied by
 # 40 % between processes on a shared machine: thread wake-ups, caches); an engine slower
-# than REPEAT_BELOW_S per run is timed once.
-REPEATS, REPEAT_BELOW_S = 3, 2.0
+# than REPEAT_BELOW_S per run is timed once. A run shorter than that is repeated until the
+# runs add up to MIN_TIMED_S (at most MAX_REPEATS runs): the fast path's 3 s paper run took
+# 7.5-8.4 ms in its first five runs of a process and 4.4-4.8 ms after a few more (the
+# allocator settling on its 9 MB of outputs), so three runs measured the start-up.
+REPEATS, REPEAT_BELOW_S, MIN_TIMED_S, MAX_REPEATS = 3, 2.0, 0.2, 30
+
+
+def _keep_timing(walls: list[float]) -> bool:
+    if not walls:
+        return True
+    if walls[0] >= REPEAT_BELOW_S:
+        return False
+    return len(walls) < REPEATS or (sum(walls) < MIN_TIMED_S and len(walls) < MAX_REPEATS)
 
 
 def _engines(quick, prog):
@@ -68,7 +79,7 @@ def _engines(quick, prog):
         for sc in (paper_scenario(dur), paper_pd_scenario(dur)):
             walls: list[float] = []
             with prog.task(f"{sc.name} on {name}") as cb:
-                while len(walls) < REPEATS and (not walls or walls[0] < REPEAT_BELOW_S):
+                while _keep_timing(walls):
                     t0 = time.perf_counter()
                     eng.run(sc, progress=cb)
                     walls.append(time.perf_counter() - t0)

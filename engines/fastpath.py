@@ -250,9 +250,10 @@ class FastPath:
         same physics as mechanics.energy / base_wrench, which check it in the tests)."""
         q, qd, qdd = (np.ascontiguousarray(a, float) for a in (q, qd, qdd))
         m, c, I = mechanics.body_inertias(self.description)
-        pos, R, vel, omg, acc, alp, gf, kin, pot, wrench, st = kernels.trajectory_outputs(
+        bodies = pos, R, vel, omg, acc, alp = kernels.body_buffers(len(q))
+        gf, kin, pot, wrench, st = kernels.trajectory_outputs(
             q, qd, qdd, self._geo, self._E, self._U, self._g, self._pi, m, np.ascontiguousarray(c),
-            np.ascontiguousarray(I), kernels.N_VIRTUAL)
+            np.ascontiguousarray(I), kernels.N_VIRTUAL, *bodies)
         self._check(st, q, t, "trajectory")
         tau = gf[:, :3] + joint_array_torque(self._joint, qd, qdd)
         diag["constraint_residual_max"] = 0.0  # closed-form kinematics: closure holds exactly

@@ -135,7 +135,9 @@ def test_engine_error_keeps_partial_result():
 
 def test_newton_euler_equals_regressor_times_parameters(fastpath, rng):
     """Two evaluations of the same dynamics: the regressor (linear in the parameters, used
-    by identification) and direct Newton-Euler (used for simulation)."""
+    by identification; one explicit partial velocity per virtual coordinate) and direct
+    Newton-Euler (used for simulation; all 12 generalised forces, motor torques and pivot
+    forces, by the adjoint of the velocity map)."""
     th = kinematics.home_angles() + rng.uniform(-0.3, 0.3, (20, 3))
     thd, thdd = rng.normal(0, 1, (20, 3)), rng.normal(0, 5, (20, 3))
     dp = DynamicParameters.of(fastpath.description)

@@ -115,9 +115,11 @@ def body_states(theta, thd=None, thdd=None, geometry: Geometry = D3S800, t=None)
     th, _ = as_samples(theta, "motor angles", t)
     thd = np.zeros_like(th) if thd is None else as_samples(thd, "motor velocities", t)[0]
     thdd = np.zeros_like(th) if thdd is None else as_samples(thdd, "motor accelerations", t)[0]
-    out = _kernels().bodies_traj(th, thd, thdd, geometry.kernel_array(), geometry.e, geometry.u)
-    raise_status(out[-1], "body kinematics", th, t)
-    return BodyStates(*out[:-1])
+    k = _kernels()
+    out = k.body_buffers(len(th))
+    st = k.bodies_traj(th, thd, thdd, geometry.kernel_array(), geometry.e, geometry.u, *out)
+    raise_status(st, "body kinematics", th, t)
+    return BodyStates(*out)
 
 
 def jacobian(theta, geometry: Geometry = D3S800, t=None) -> np.ndarray:

@@ -7,24 +7,37 @@ import numpy as np
 from numba import njit, prange
 
 from ..layout import COULOMB, COULOMB_SCALE, ROTOR, SINGULAR, VISCOUS
-from .vec3 import solve3
-from .dynamics import mass_bias
+from .vec3 import inv3_into
+from .dynamics import mass_bias_into, reduced_workspace
 
 
 @njit(cache=True)
-def forward_rhs(theta, thd, tau, geo, E, U, g, pi, joint):
-    """thdd of the exact reduction with joint effects: joint = [J_rotor(3), b_visc(3),
-    f_coulomb(3), coulomb_velocity_scale]."""
-    Mm, h, st = mass_bias(theta, thd, geo, E, U, g, pi)
+def forward_rhs_into(theta, thd, tau, geo, E, U, g, pi, joint, ws, out):
+    """thdd of the exact reduction with joint effects into out: joint = [J_rotor(3),
+    b_visc(3), f_coulomb(3), coulomb_velocity_scale]; ws from reduced_workspace. Returns
+    the status."""
+    st = mass_bias_into(theta, thd, geo, E, U, g, pi, ws)
+    Mm, h, Minv = ws[16], ws[17], ws[18]
     for i in range(3):
         Mm[i, i] += joint[ROTOR + i]
         fr = joint[VISCOUS + i] * thd[i]
         if joint[COULOMB + i] != 0.0:
             fr += joint[COULOMB + i] * np.tanh(thd[i] / joint[COULOMB_SCALE])
         h[i] += fr
-    x, det = solve3(Mm, tau - h)
-    if det == 0.0:
+    det = inv3_into(Mm, Minv)
+    for r in range(3):
+        out[r] = (Minv[r, 0] * (tau[0] - h[0]) + Minv[r, 1] * (tau[1] - h[1])
+                  + Minv[r, 2] * (tau[2] - h[2]))
+    if det == 0.0 and st == 0:
         st = SINGULAR
+    return st
+
+
+@njit(cache=True)
+def forward_rhs(theta, thd, tau, geo, E, U, g, pi, joint):
+    """forward_rhs_into with its own workspace: (thdd, status)."""
+    x = np.zeros(3)
+    st = forward_rhs_into(theta, thd, tau, geo, E, U, g, pi, joint, reduced_workspace(), x)
     return x, st
 
 
@@ -76,6 +89,11 @@ def pd_forward(theta0, thd0, qref, qdref, tau_ff, Ts, nsub, kp, kd, alpha_f, cou
     qprev = th.copy()
     vf = np.zeros(3)
     h = Ts / nsub
+    ws = reduced_workspace()
+    # RK4 stages: slopes K1..K4 of the velocity, stage velocities W2..W4, stage angles X
+    stages = np.zeros((8, 3))
+    K1, K2, K3, K4 = stages[0], stages[1], stages[2], stages[3]
+    W2, W3, W4, X = stages[4], stages[5], stages[6], stages[7]
     for n in range(N):
         if n == 0:
             qprev = quantise(th, counts)
@@ -84,27 +102,31 @@ def pd_forward(theta0, thd0, qref, qdref, tau_ff, Ts, nsub, kp, kd, alpha_f, cou
         TH[n] = th
         WD[n] = w
         TAU[n] = tau
-        a0, st = forward_rhs(th, w, tau, geo, E, U, g, pi, joint)
-        AC[n] = a0
+        st = forward_rhs_into(th, w, tau, geo, E, U, g, pi, joint, ws, K1)
+        AC[n] = K1
         if st != 0:
             return TH, WD, AC, TAU, st, n
         if n == N - 1:
             break
         for sub in range(nsub):
-            if sub == 0:
-                k1, s1 = a0, 0  # the sample's acceleration is the first stage
-            else:
-                k1, s1 = forward_rhs(th, w, tau, geo, E, U, g, pi, joint)
-            k2, s2 = forward_rhs(th + 0.5 * h * w, w + 0.5 * h * k1, tau, geo, E, U, g, pi, joint)
-            w2 = w + 0.5 * h * k1
-            k3, s3 = forward_rhs(th + 0.5 * h * w2, w + 0.5 * h * k2, tau, geo, E, U, g, pi, joint)
-            w3 = w + 0.5 * h * k2
-            k4, s4 = forward_rhs(th + h * w3, w + h * k3, tau, geo, E, U, g, pi, joint)
-            w4 = w + h * k3
+            s1 = 0 if sub == 0 else forward_rhs_into(th, w, tau, geo, E, U, g, pi, joint, ws, K1)
+            for i in range(3):  # the sample's acceleration is the first stage of its first step
+                X[i] = th[i] + 0.5 * h * w[i]
+                W2[i] = w[i] + 0.5 * h * K1[i]
+            s2 = forward_rhs_into(X, W2, tau, geo, E, U, g, pi, joint, ws, K2)
+            for i in range(3):
+                X[i] = th[i] + 0.5 * h * W2[i]
+                W3[i] = w[i] + 0.5 * h * K2[i]
+            s3 = forward_rhs_into(X, W3, tau, geo, E, U, g, pi, joint, ws, K3)
+            for i in range(3):
+                X[i] = th[i] + h * W3[i]
+                W4[i] = w[i] + h * K3[i]
+            s4 = forward_rhs_into(X, W4, tau, geo, E, U, g, pi, joint, ws, K4)
             if s1 + s2 + s3 + s4 != 0:
                 return TH, WD, AC, TAU, max(s1, s2, s3, s4), n
-            th = th + h / 6.0 * (w + 2.0 * w2 + 2.0 * w3 + w4)
-            w = w + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            for i in range(3):
+                th[i] = th[i] + h / 6.0 * (w[i] + 2.0 * W2[i] + 2.0 * W3[i] + W4[i])
+                w[i] = w[i] + h / 6.0 * (K1[i] + 2.0 * K2[i] + 2.0 * K3[i] + K4[i])
     return TH, WD, AC, TAU, 0, N
 
 

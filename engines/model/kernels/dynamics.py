@@ -7,9 +7,10 @@ import numpy as np
 from numba import njit, prange
 
 from ..geometry import BODY_KIND, KINDS
-from ..layout import N_BODIES, PARAMS_PER_BODY
-from .vec3 import add3, dot3, matvec3, scale3, sub3, tcross3, tmatvec3, tuple3
-from .jets import body_buffers, fk_sample, jet_multi, jet_multi_into, rate_buffers
+from ..layout import FIRST_FOREARM, FIRST_ROD, N_BODIES, PARAMS_PER_BODY, PLATFORM
+from .vec3 import add3, axpy3, dot3, matvec3, put3, scale3, sub3, tcross3, tmatvec3, tuple3
+from .jets import (TRAJECTORY_CHUNKS, W_BD, W_D, W_DINV, W_N, W_NY, W_SCALARS, W_T1, W_V, W_X, fk_point,
+                   jet_multi, jet_multi_into, jet_work, rate_buffers)
 
 
 N_KIND = len(KINDS)
@@ -90,20 +91,16 @@ def regressor_from_motion(Rm, acc, alp, omg, g, V, W):
 
 
 @njit(cache=True)
-def forces_from_motion(Rm, acc, alp, omg, g, V, W, pi):
-    """Generalised inertia-minus-gravity forces (nvirt,) = regressor_from_motion(...) @ pi,
-    by Newton-Euler on each body directly (one wrench per body, then its partial velocities):
-    the cheaper path when the parameters are known."""
-    nk = V.shape[0]
-    out = np.zeros(nk)
+def body_wrenches(Rm, acc, alp, omg, g, pi, F, Nw):
+    """Inertia-minus-gravity wrench of every body about its origin (world axes), by
+    Newton-Euler with the parameters known, into F and Nw (16, 3):
+        f = m (a_o - g) + alpha x h + omega x (omega x h),  n_o = I_o alpha + omega x I_o omega + h x (a_o - g).
+    The generalised force of a virtual coordinate k is then sum_b f_b . v_bk + n_b . w_bk."""
     for bdy in range(N_BODIES):
         c0 = PARAMS_PER_BODY * BODY_KIND[bdy]
         Rb = Rm[bdy]
         m = pi[c0]
-        hb = (pi[c0 + 1], pi[c0 + 2], pi[c0 + 3])
-        h = (Rb[0, 0] * hb[0] + Rb[0, 1] * hb[1] + Rb[0, 2] * hb[2],
-             Rb[1, 0] * hb[0] + Rb[1, 1] * hb[1] + Rb[1, 2] * hb[2],
-             Rb[2, 0] * hb[0] + Rb[2, 1] * hb[1] + Rb[2, 2] * hb[2])
+        h = matvec3(Rb, (pi[c0 + 1], pi[c0 + 2], pi[c0 + 3]))
         ag = sub3(tuple3(acc[bdy]), tuple3(g))
         al = tuple3(alp[bdy])
         om = tuple3(omg[bdy])
@@ -116,26 +113,95 @@ def forces_from_motion(Rm, acc, alp, omg, g, V, W, pi):
               Ixz * ab[0] + Iyz * ab[1] + Izz * ab[2])
         Iw = (Ixx * wb[0] + Ixy * wb[1] + Ixz * wb[2], Ixy * wb[0] + Iyy * wb[1] + Iyz * wb[2],
               Ixz * wb[0] + Iyz * wb[1] + Izz * wb[2])
-        nb = add3(Ia, tcross3(wb, Iw))
-        nw = (Rb[0, 0] * nb[0] + Rb[0, 1] * nb[1] + Rb[0, 2] * nb[2],
-              Rb[1, 0] * nb[0] + Rb[1, 1] * nb[1] + Rb[1, 2] * nb[2],
-              Rb[2, 0] * nb[0] + Rb[2, 1] * nb[1] + Rb[2, 2] * nb[2])
-        n = add3(nw, tcross3(h, ag))
-        for k in range(nk):
-            out[k] += dot3(f, V[k, bdy]) + dot3(n, W[k, bdy])
+        n = add3(matvec3(Rb, add3(Ia, tcross3(wb, Iw))), tcross3(h, ag))
+        put3(F, bdy, f)
+        put3(Nw, bdy, n)
+
+
+@njit(cache=True)
+def _project(F, Nw, V, W, out):
+    """out[k] = sum_b F_b . V[k, b] + Nw_b . W[k, b]: body wrenches on partial velocities."""
+    for k in range(V.shape[0]):
+        acc = 0.0
+        for bdy in range(N_BODIES):
+            acc += dot3(F[bdy], V[k, bdy]) + dot3(Nw[bdy], W[k, bdy])
+        out[k] = acc
+
+
+@njit(cache=True)
+def forces_from_motion(Rm, acc, alp, omg, g, V, W, pi):
+    """Generalised inertia-minus-gravity forces (nvirt,) = regressor_from_motion(...) @ pi for
+    the partial velocities V, W (nvirt, 16, 3): body_wrenches projected on them."""
+    nk = V.shape[0]
+    F = np.empty((N_BODIES, 3))
+    Nw = np.empty((N_BODIES, 3))
+    body_wrenches(Rm, acc, alp, omg, g, pi, F, Nw)
+    out = np.empty(nk)
+    _project(F, Nw, V, W, out)
     return out
 
 
 @njit(cache=True)
+def generalised_forces(theta, geo, U, work, F, Nw, out):
+    """All N_VIRTUAL generalised forces of the body wrenches F, Nw (body_wrenches) at once:
+    out[k] = sum_b F_b . v_bk + Nw_b . w_bk for the virtual coordinates of _inputs (motor
+    angles, then pivot translations), with the partial velocities v_bk, w_bk never formed.
+    They are linear in the virtual rates, so the sum is propagated backwards through
+    jet_multi_into's velocity map (its adjoint, one pass instead of one per coordinate);
+    ``work`` holds that map's pose-dependent quantities from jet_multi_into at this pose.
+    tests/test_fastpath.py checks it against the regressor, built on the explicit partial
+    velocities."""
+    Lf, s = geo[2], geo[5]
+    inv = 1.0 / Lf
+    D, T1, Dinv = work[W_D], work[W_T1], work[W_DINV]
+    gbd = work[W_BD]  # reused: the adjoint of each elbow velocity
+    SM = work[W_SCALARS, 0]
+    gPd = tuple3(F[PLATFORM])  # the platform translates with Pd and does not rotate
+    for i in range(3):
+        u = tuple3(U[i])
+        v, n, x, ny = tuple3(work[W_V, i]), tuple3(work[W_N, i]), tuple3(work[W_X, i]), tuple3(work[W_NY, i])
+        f0, f1 = FIRST_FOREARM + 2 * i, FIRST_FOREARM + 2 * i + 1
+        r0, r1 = FIRST_ROD + 2 * i, FIRST_ROD + 2 * i + 1
+        Ff = add3(tuple3(F[f0]), tuple3(F[f1]))
+        Nf = add3(tuple3(Nw[f0]), tuple3(Nw[f1]))
+        Fr = add3(tuple3(F[r0]), tuple3(F[r1]))
+        Nr = add3(tuple3(Nw[r0]), tuple3(Nw[r1]))
+        # forearm origins at b + Lf/2 vd, rods at b + s vd and b + (Lf - s) vd
+        gvd = add3(scale3(0.5 * Lf, Ff), add3(scale3(s, tuple3(F[r0])), scale3(Lf - s, tuple3(F[r1]))))
+        # forearm w = (x x xd + v x vd + n x nd) / 2 with xd = vd x n + v x nd
+        gxd = scale3(0.5, tcross3(Nf, x))
+        gvd = add3(add3(gvd, scale3(0.5, tcross3(Nf, v))), tcross3(n, gxd))
+        gnd = add3(scale3(0.5, tcross3(Nf, n)), tcross3(gxd, v))
+        # rod w = (ny x (nd x u) + n x nd) / 2
+        gnd = add3(gnd, scale3(0.5, add3(tcross3(u, tcross3(Nr, ny)), tcross3(Nr, n))))
+        # nd = (md - (n . md) n) / |m|, md = vd x u
+        gmd = scale3(1.0 / SM[i], sub3(gnd, scale3(dot3(n, gnd), n)))
+        gvd = add3(gvd, tcross3(u, gmd))
+        # vd = (Pd - bd) / Lf
+        gPd = axpy3(inv, gvd, gPd)
+        put3(gbd, i, sub3(add3(Ff, Fr), scale3(inv, gvd)))
+    # Pd = D^-1 rhs, rhs_i = D_i . bd_i
+    for i in range(3):
+        grhs = Dinv[0, i] * gPd[0] + Dinv[1, i] * gPd[1] + Dinv[2, i] * gPd[2]
+        gb = axpy3(grhs, tuple3(D[i]), tuple3(gbd[i]))
+        # bd_i = thd_i T1_i + apd_i; the arm turns with thd_i u_i and translates with apd_i
+        out[i] = dot3(gb, tuple3(T1[i])) + dot3(tuple3(Nw[i]), tuple3(U[i]))
+        fa = add3(gb, tuple3(F[i]))
+        out[3 + 3 * i] = fa[0]
+        out[4 + 3 * i] = fa[1]
+        out[5 + 3 * i] = fa[2]
+
+
+@njit(cache=True)
 def _motion_and_partials(theta, thd, thdd, geo, E, U, nvirt):
-    P, st = fk_sample(theta, geo, E)
+    P, st = fk_point(theta, geo, E)
     if st != 0:
         z = np.zeros((nvirt + 1, N_BODIES, 3))
-        return P, np.zeros((N_BODIES, 3, 3)), z, z, z, z, st
+        return np.zeros(3), np.zeros((N_BODIES, 3, 3)), z, z, z, z, st
     THD, THDD, APD, APDD = _inputs(thd, thdd, nvirt)
     # the partial-velocity rows need no accelerations
-    _, Rm, vel, omg, acc, alp, _, _, st = jet_multi(theta, THD, THDD, APD, APDD, P, geo, E, U)
-    return P, Rm, vel, omg, acc, alp, st
+    pos, Rm, vel, omg, acc, alp, _, _, st = jet_multi(theta, THD, THDD, APD, APDD, P, geo, E, U)
+    return pos[PLATFORM], Rm, vel, omg, acc, alp, st
 
 
 @njit(cache=True)
@@ -149,21 +215,75 @@ def regressor_sample(theta, thd, thdd, geo, E, U, g, nvirt):
 
 
 @njit(cache=True)
-def mass_bias(theta, thd, geo, E, U, g, pi):
+def reduced_workspace():
+    """Workspace of mass_bias_into (allocated once per forward run, not at every stage): the
+    motion's rate row and the three motor-angle partials, poses, body wrenches, M, h, M^-1."""
+    THD, THDD, APD, APDD = _inputs(np.zeros(3), np.zeros(3), 3)
+    vel, omg, acc, alp, Pd, Pdd = rate_buffers(4)
+    return (THD, THDD, APD, APDD, np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3, 3)), vel, omg, acc, alp, Pd, Pdd,
+            jet_work(), np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3)), np.zeros((3, 3)),
+            np.zeros(3), np.zeros((3, 3)))
+
+
+@njit(cache=True)
+def mass_bias_into(theta, thd, geo, E, U, g, pi, ws):
     """Mass matrix M(theta) and bias h(theta, thd) (Coriolis, centrifugal, gravity) of the
-    exact 3-DOF reduction: M thdd + h = tau. Returns (M, h, status)."""
-    Mm = np.zeros((3, 3))
-    P, Rm, vel, omg, acc, alp, st = _motion_and_partials(theta, thd, np.zeros(3), geo, E, U, 3)
+    exact 3-DOF reduction, M thdd + h = tau, into the workspace's M and h (reduced_workspace);
+    returns the status (M and h zero when it is not OK)."""
+    THD, THDD, APD, APDD, pos, Rm, vel, omg, acc, alp, Pd, Pdd, work, F, Nw, zero, Mm, h, _ = ws
+    P, st = fk_point(theta, geo, E)
+    if st == 0:
+        THD[0] = thd
+        st = jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg, acc, alp, Pd, Pdd, 1, work)
     if st != 0:
-        return Mm, np.zeros(3), st
+        Mm[:] = 0.0
+        h[:] = 0.0
+        return st
     V, W = vel[1:], omg[1:]
-    h = forces_from_motion(Rm, acc[0], alp[0], omg[0], g, V, W, pi)
-    zero = np.zeros((N_BODIES, 3))
-    z3 = np.zeros(3)
+    body_wrenches(Rm, acc[0], alp[0], omg[0], g, pi, F, Nw)
+    _project(F, Nw, V, W, h)
+    g0 = (0.0, 0.0, 0.0)
     for col in range(3):
         # with thd = 0 the acceleration of a unit thdd_col is the partial velocity itself
-        Mm[:, col] = forces_from_motion(Rm, V[col], W[col], zero, z3, V, W, pi)
-    return Mm, h, st
+        body_wrenches(Rm, V[col], W[col], zero, g0, pi, F, Nw)
+        _project(F, Nw, V, W, Mm[:, col])
+    return st
+
+
+@njit(cache=True)
+def mass_bias(theta, thd, geo, E, U, g, pi):
+    """mass_bias_into with its own workspace: (M, h, status)."""
+    ws = reduced_workspace()
+    st = mass_bias_into(theta, thd, geo, E, U, g, pi, ws)
+    return ws[16].copy(), ws[17].copy(), st
+
+
+@njit(cache=True)
+def _sample_forces(theta, thd, thdd, geo, E, U, g, pi, THD, THDD, APD, APDD, pos, Rm, wv, ww, wa, wl, wPd, wPdd,
+                   work, F, Nw, gf):
+    """One sample of a prescribed motion into the workspace: body poses (pos, Rm), the
+    motion's rates (row 0 of wv, ww, wa, wl), body wrenches F, Nw and all N_VIRTUAL
+    generalised forces gf. Returns the status."""
+    P, st = fk_point(theta, geo, E)
+    if st != 0:
+        return st
+    THD[0] = thd
+    THDD[0] = thdd
+    st = jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, wv, ww, wa, wl, wPd, wPdd, 1, work)
+    if st != 0:
+        return st
+    body_wrenches(Rm, wa[0], wl[0], ww[0], g, pi, F, Nw)
+    generalised_forces(theta, geo, U, work, F, Nw, gf)
+    return st
+
+
+@njit(cache=True)
+def _sample_workspace():
+    """Workspace of _sample_forces: one rate row (the motion), no pivot motion."""
+    THD, THDD, APD, APDD = _inputs(np.zeros(3), np.zeros(3), 0)
+    wv, ww, wa, wl, wPd, wPdd = rate_buffers(1)
+    return (THD, THDD, APD, APDD, np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3, 3)), wv, ww, wa, wl, wPd, wPdd,
+            jet_work(), np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3)), np.zeros(N_VIRTUAL))
 
 
 @njit(cache=True, parallel=True)
@@ -172,21 +292,25 @@ def inverse_dynamics_traj(theta, thd, thdd, geo, E, U, g, pi, nvirt):
     T = theta.shape[0]
     out = np.zeros((T, nvirt))
     status = np.zeros(T, dtype=np.int64)
-    for n in prange(T):
-        _, Rm, vel, omg, acc, alp, st = _motion_and_partials(theta[n], thd[n], thdd[n], geo, E, U, nvirt)
-        status[n] = st
-        if st == 0:
-            out[n] = forces_from_motion(Rm, acc[0], alp[0], omg[0], g, vel[1:], omg[1:], pi)
+    nch = min(T, TRAJECTORY_CHUNKS)
+    for ch in prange(nch):
+        THD, THDD, APD, APDD, pos, Rm, wv, ww, wa, wl, wPd, wPdd, work, F, Nw, gf = _sample_workspace()
+        for n in range((ch * T) // nch, ((ch + 1) * T) // nch):
+            st = _sample_forces(theta[n], thd[n], thdd[n], geo, E, U, g, pi, THD, THDD, APD, APDD, pos, Rm,
+                                wv, ww, wa, wl, wPd, wPdd, work, F, Nw, gf)
+            status[n] = st
+            if st == 0:
+                out[n] = gf[:nvirt]
     return out, status
 
 
 @njit(cache=True)
-def _body_mechanics(pos, Rm, vel, omg, acc, alp, g, m, c, I):
-    """Kinetic and potential energy and the wrench the moving bodies exert on the base
-    (mechanics.energy and mechanics.base_wrench for one sample; per body mass m, centre of
-    mass c in its frame, inertia I about it)."""
+def _body_mechanics(pos, Rm, vel, omg, acc, alp, g, m, c, I, w):
+    """Kinetic and potential energy, and into w (6,) the wrench the moving bodies exert on
+    the base (mechanics.energy and mechanics.base_wrench for one sample; per body mass m,
+    centre of mass c in its frame, inertia I about it). Returns (kin, pot)."""
     kin, pot = 0.0, 0.0
-    w = np.zeros(6)
+    w[:] = 0.0
     for b in range(N_BODIES):
         Rb = Rm[b]
         cb = (c[b, 0], c[b, 1], c[b, 2])
@@ -208,7 +332,7 @@ def _body_mechanics(pos, Rm, vel, omg, acc, alp, g, m, c, I):
         for k in range(3):
             w[k] += f[k]
             w[3 + k] += mo[k]
-    return kin, pot, w
+    return kin, pot
 
 
 @njit(cache=True, parallel=True)
@@ -220,21 +344,18 @@ def body_mechanics_traj(pos, Rm, vel, omg, acc, alp, g, m, c, I):
     pot = np.zeros(T)
     wrench = np.zeros((T, 6))
     for n in prange(T):
-        kin[n], pot[n], wrench[n] = _body_mechanics(pos[n], Rm[n], vel[n], omg[n], acc[n], alp[n], g, m, c, I)
+        kin[n], pot[n] = _body_mechanics(pos[n], Rm[n], vel[n], omg[n], acc[n], alp[n], g, m, c, I, wrench[n])
     return kin, pot, wrench
 
 
-TRAJECTORY_CHUNKS = 64  # work items of trajectory_outputs: a workspace each, reused by its samples
-
-
 @njit(cache=True, parallel=True)
-def trajectory_outputs(theta, thd, thdd, geo, E, U, g, pi, m, c, I, nvirt):
-    """Everything a run reports along a motion, one jet per sample: body poses and twists,
+def trajectory_outputs(theta, thd, thdd, geo, E, U, g, pi, m, c, I, nvirt, pos, Rm, vel, omg, acc, alp):
+    """Everything a run reports along a motion, one jet per sample: body poses and twists
+    into pos, Rm, vel, omg, acc, alp (body_buffers; zero at a failed sample),
     generalised forces (T, nvirt) (motor torques, then pivot forces), kinetic and potential
     energy and the base wrench (T, 6); status per sample. Samples run in chunks, each with
     its own workspace (allocating it per sample cost more than the physics)."""
     T = theta.shape[0]
-    pos, Rm, vel, omg, acc, alp = body_buffers(T)
     gf = np.zeros((T, nvirt))
     kin = np.zeros(T)
     pot = np.zeros(T)
@@ -242,26 +363,18 @@ def trajectory_outputs(theta, thd, thdd, geo, E, U, g, pi, m, c, I, nvirt):
     status = np.zeros(T, dtype=np.int64)
     nch = min(T, TRAJECTORY_CHUNKS)
     for ch in prange(nch):
-        lo, hi = (ch * T) // nch, ((ch + 1) * T) // nch
-        THD, THDD, APD, APDD = _inputs(np.zeros(3), np.zeros(3), nvirt)
-        K = nvirt + 1
-        wv, ww, wa, wl, wPd, wPdd = rate_buffers(K)
-        for n in range(lo, hi):
-            P, st = fk_sample(theta[n], geo, E)
-            if st != 0:
-                status[n] = st
-                continue
-            THD[0] = thd[n]
-            THDD[0] = thdd[n]
-            st = jet_multi_into(theta[n], THD, THDD, APD, APDD, P, geo, E, U, pos[n], Rm[n], wv, ww, wa, wl, wPd,
-                                wPdd, 1)
+        THD, THDD, APD, APDD, _, _, wv, ww, wa, wl, wPd, wPdd, work, F, Nw, g12 = _sample_workspace()
+        for n in range((ch * T) // nch, ((ch + 1) * T) // nch):
+            st = _sample_forces(theta[n], thd[n], thdd[n], geo, E, U, g, pi, THD, THDD, APD, APDD, pos[n], Rm[n],
+                                wv, ww, wa, wl, wPd, wPdd, work, F, Nw, g12)
             status[n] = st
             if st != 0:
+                pos[n], Rm[n], vel[n], omg[n], acc[n], alp[n] = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
                 continue
             vel[n], omg[n], acc[n], alp[n] = wv[0], ww[0], wa[0], wl[0]
-            gf[n] = forces_from_motion(Rm[n], wa[0], wl[0], ww[0], g, wv[1:], ww[1:], pi)
-            kin[n], pot[n], wrench[n] = _body_mechanics(pos[n], Rm[n], wv[0], ww[0], wa[0], wl[0], g, m, c, I)
-    return pos, Rm, vel, omg, acc, alp, gf, kin, pot, wrench, status
+            gf[n] = g12[:nvirt]
+            kin[n], pot[n] = _body_mechanics(pos[n], Rm[n], wv[0], ww[0], wa[0], wl[0], g, m, c, I, wrench[n])
+    return gf, kin, pot, wrench, status
 
 
 @njit(cache=True, parallel=True)

@@ -7,17 +7,16 @@ import numpy as np
 from numba import njit, prange
 
 from ..layout import FIRST_FOREARM, FIRST_ROD, FOREARM_PARALLEL, N_BODIES, OK, OUT_OF_REACH, PLATFORM, SINGULAR
-from .vec3 import add3, axpy3, cross3, dot3, inv3, put3, put_frame, scale3, sub3, tcross3, tuple3
+from .vec3 import add3, axpy3, dot3, inv3_into, put3, put_frame, scale3, sub3, tcross3, tuple3
 
 
 SINGULAR_TOL = 1e-9
 
 
 @njit(cache=True)
-def ik_sample(P, geo, E):
-    """Motor angles (elbow-out) for platform centre P. Returns (theta, status)."""
+def ik_into(P, geo, E, theta):
+    """Motor angles (elbow-out) for platform centre P into theta (3,); returns the status."""
     R, La, Lf, r = geo[0], geo[1], geo[2], geo[4]
-    theta = np.zeros(3)
     for i in range(3):
         d0 = P[0] + (r - R) * E[i, 0]
         d1 = P[1] + (r - R) * E[i, 1]
@@ -27,11 +26,20 @@ def ik_sample(P, geo, E):
         K = (La * La + d0 * d0 + d1 * d1 + d2 * d2 - Lf * Lf) / (2.0 * La)
         rho = np.sqrt(A * A + B * B)
         if rho == 0.0 or abs(K) > rho:
-            return theta, OUT_OF_REACH
+            return OUT_OF_REACH
         th = -np.arctan2(B, A) - np.arccos(K / rho)
         th = (th + np.pi) % (2.0 * np.pi) - np.pi
         theta[i] = th
-    return theta, OK
+    return OK
+
+
+@njit(cache=True)
+def ik_sample(P, geo, E):
+    """Motor angles (elbow-out) for platform centre P. Returns (theta, status); theta is
+    zero past the first unreachable chain."""
+    theta = np.zeros(3)
+    st = ik_into(P, geo, E, theta)
+    return theta, st
 
 
 @njit(cache=True)
@@ -46,39 +54,69 @@ def elbows(theta, geo, E):
     return b
 
 
+@njit(cache=True, inline="always")
+def _centre(theta_i, e, R, La, r):
+    """Centre of chain i's sphere for FK: its elbow moved by -r e_i (the platform offset)."""
+    c, sn = np.cos(theta_i), np.sin(theta_i)
+    return (R * e[0] + La * c * e[0] - r * e[0], R * e[1] + La * c * e[1] - r * e[1], -La * sn - r * e[2])
+
+
 @njit(cache=True)
-def fk_sample(theta, geo, E):
-    """Platform centre from motor angles: the lower intersection of three spheres."""
-    Lf, r = geo[2], geo[4]
-    b = elbows(theta, geo, E)
-    c = np.empty((3, 3))
-    for i in range(3):
-        for k in range(3):
-            c[i, k] = b[i, k] - r * E[i, k]
-    d21 = c[1] - c[0]
-    d31 = c[2] - c[0]
+def fk_point(theta, geo, E):
+    """Platform centre from motor angles, the lower intersection of three spheres, as a
+    tuple: (P, status) with P = 0 on failure. No allocation (it runs at every stage of the
+    forward dynamics and every sample of a trajectory)."""
+    R, La, Lf, r = geo[0], geo[1], geo[2], geo[4]
+    c0 = _centre(theta[0], E[0], R, La, r)
+    c1 = _centre(theta[1], E[1], R, La, r)
+    c2 = _centre(theta[2], E[2], R, La, r)
+    zero = (0.0, 0.0, 0.0)
+    d21 = sub3(c1, c0)
+    d31 = sub3(c2, c0)
     d = np.sqrt(dot3(d21, d21))
-    ex = d21 / d
+    if d == 0.0:
+        return zero, SINGULAR
+    ex = (d21[0] / d, d21[1] / d, d21[2] / d)
     ii = dot3(ex, d31)
-    ey = d31 - ii * ex
+    ey = sub3(d31, scale3(ii, ex))
     ney = np.sqrt(dot3(ey, ey))
-    P = np.zeros(3)
-    if d == 0.0 or ney < SINGULAR_TOL:
-        return P, SINGULAR
-    ey = ey / ney
-    ez = cross3(ex, ey)
+    if ney < SINGULAR_TOL:
+        return zero, SINGULAR
+    ey = (ey[0] / ney, ey[1] / ney, ey[2] / ney)
+    ez = tcross3(ex, ey)
     jj = dot3(ey, d31)
     x = 0.5 * d
     y = (ii * ii + jj * jj - 2.0 * ii * x) / (2.0 * jj)
     z2 = Lf * Lf - x * x - y * y
     if z2 < 0.0:
-        return P, OUT_OF_REACH
+        return zero, OUT_OF_REACH
     z = np.sqrt(z2)
-    P1 = c[0] + x * ex + y * ey + z * ez
-    P2 = c[0] + x * ex + y * ey - z * ez
-    if P1[2] < P2[2]:
-        return P1, OK
-    return P2, OK
+    base = add3(add3(c0, scale3(x, ex)), scale3(y, ey))
+    P1 = add3(base, scale3(z, ez))
+    P2 = sub3(base, scale3(z, ez))
+    return (P1, OK) if P1[2] < P2[2] else (P2, OK)
+
+
+@njit(cache=True)
+def fk_sample(theta, geo, E):
+    """fk_point as an array: (P, status)."""
+    p, st = fk_point(theta, geo, E)
+    P = np.empty(3)
+    P[0], P[1], P[2] = p
+    return P, st
+
+
+# jet_multi_into's workspace: per chain i (row i of each 3 x 3 slot) the elbow b_i, forearm
+# vector D_i = P + r e_i - b_i, elbow rate directions T1_i = d b_i / d theta_i and T2_i =
+# d T1_i / d theta_i, the closure inverse D^-1, the forearm frame (v_i, n_i, x_i), the rod's
+# y axis ny_i, the last rate row's elbow velocity and acceleration, |v_i x u_i| and scratch.
+W_B, W_D, W_T1, W_T2, W_DINV, W_V, W_N, W_X, W_NY, W_BD, W_BDD, W_SCALARS = range(12)
+JET_WORK = 12
+
+
+@njit(cache=True)
+def jet_work():
+    return np.zeros((JET_WORK, 3, 3))
 
 
 @njit(cache=True, inline="always")
@@ -91,7 +129,7 @@ def _rates(c0, c1, c2, d0, d1, d2, dd0, dd1, dd2):
 
 
 @njit(cache=True)
-def jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg, acc, alp, Pd, Pdd, acc_rows):
+def jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg, acc, alp, Pd, Pdd, acc_rows, work):
     """Pose of all 16 bodies at motor angles theta, and their velocities and accelerations
     for K sets of input rates at once (the pose-dependent part is computed once).
 
@@ -101,15 +139,16 @@ def jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg,
     (fk_sample). Writes pos (16, 3), Rm (16, 3, 3), the rates (K, 16, 3), Pd and Pdd (K, 3)
     -- every entry, so the outputs may be reused workspace -- and returns the status
     (jet_multi allocates them). Accelerations are computed for the first ``acc_rows`` rate
-    sets only (zero for the others: a partial velocity needs none).
+    sets only (zero for the others: a partial velocity needs none). ``work``
+    (jet_work()): the pose-dependent per-chain quantities, left there for
+    generalised_forces (its layout: the W_* indices).
     """
     R, La, Lf, w, r, s = geo[0], geo[1], geo[2], geo[3], geo[4], geo[5]
     K = THD.shape[0]
     zhat = (0.0, 0.0, 1.0)
-    b = np.empty((3, 3))
-    D = np.empty((3, 3))
-    T1 = np.empty((3, 3))
-    T2 = np.empty((3, 3))
+    b, D, T1, T2, Dinv = work[W_B], work[W_D], work[W_T1], work[W_T2], work[W_DINV]
+    V_, N_, X_, NY = work[W_V], work[W_N], work[W_X], work[W_NY]
+    bd, bdd, SM, rhs = work[W_BD], work[W_BDD], work[W_SCALARS, 0], work[W_SCALARS, 1]
     Pv = tuple3(P)
     for i in range(3):
         c, sn = np.cos(theta[i]), np.sin(theta[i])
@@ -125,7 +164,7 @@ def jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg,
         put3(T2, i, scale3(-La, xa))
         put3(pos, i, a)
         put_frame(Rm, i, xa, u, za)
-    Dinv, det = inv3(D)
+    det = inv3_into(D, Dinv)
     if abs(det) < SINGULAR_TOL * Lf * Lf * Lf:
         return SINGULAR
     put3(pos, PLATFORM, Pv)
@@ -134,11 +173,6 @@ def jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg,
             Rm[PLATFORM, k, k2] = 1.0 if k == k2 else 0.0
     inv = 1.0 / Lf
     # pose-dependent forearm and rod frames
-    V_ = np.empty((3, 3))
-    N_ = np.empty((3, 3))
-    X_ = np.empty((3, 3))
-    NY = np.empty((3, 3))
-    SM = np.empty(3)
     for i in range(3):
         u = tuple3(U[i])
         v = scale3(inv, tuple3(D[i]))
@@ -164,9 +198,6 @@ def jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg,
             rr = FIRST_ROD + 2 * i + kk
             put3(pos, rr, axpy3(s if kk == 0 else Lf - s, v, bi))
             put_frame(Rm, rr, u, ny, n)
-    bd = np.empty((3, 3))
-    bdd = np.empty((3, 3))
-    rhs = np.empty(3)
     z3 = (0.0, 0.0, 0.0)
     for kd in range(K):
         thd = THD[kd]
@@ -243,7 +274,8 @@ def jet_multi(theta, THD, THDD, APD, APDD, P, geo, E, U):
     pos = np.zeros((N_BODIES, 3))
     Rm = np.zeros((N_BODIES, 3, 3))
     vel, omg, acc, alp, Pd, Pdd = rate_buffers(K)
-    st = jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg, acc, alp, Pd, Pdd, K)
+    st = jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg, acc, alp, Pd, Pdd, K,
+                        jet_work())
     return pos, Rm, vel, omg, acc, alp, Pd, Pdd, st
 
 
@@ -271,29 +303,44 @@ def rate_buffers(K):
             np.zeros((K, N_BODIES, 3)), np.zeros((K, 3)), np.zeros((K, 3)))
 
 
-@njit(cache=True)
-def body_buffers(T):
-    """Zeroed poses, rotations and the four rate arrays of all bodies over T samples."""
-    return (np.zeros((T, N_BODIES, 3)), np.zeros((T, N_BODIES, 3, 3)), np.zeros((T, N_BODIES, 3)),
-            np.zeros((T, N_BODIES, 3)), np.zeros((T, N_BODIES, 3)), np.zeros((T, N_BODIES, 3)))
+def body_buffers(T: int) -> tuple:
+    """Poses, rotations and the four rate arrays of all bodies over T samples, for the
+    trajectory kernels to fill (NumPy's allocation, uninitialised: the kernels write every
+    entry). The same six arrays allocated in compiled code and freed after a run cost 2.2 ms
+    against 0.3 ms here for the 3 s paper path (9 MB; glibc gave them back to the system at
+    every free, so every run page-faulted them in again)."""
+    return (np.empty((T, N_BODIES, 3)), np.empty((T, N_BODIES, 3, 3)), np.empty((T, N_BODIES, 3)),
+            np.empty((T, N_BODIES, 3)), np.empty((T, N_BODIES, 3)), np.empty((T, N_BODIES, 3)))
 
 
-@njit(cache=True)
-def bodies_traj(theta, thd, thdd, geo, E, U):
-    """Poses and twists of all bodies along a motor-angle trajectory."""
+TRAJECTORY_CHUNKS = 64  # work items of the trajectory kernels: a workspace each, reused by its samples
+
+
+@njit(cache=True, parallel=True)
+def bodies_traj(theta, thd, thdd, geo, E, U, pos, Rm, vel, omg, acc, alp):
+    """Poses and twists of all bodies along a motor-angle trajectory into pos, Rm, vel, omg,
+    acc, alp (body_buffers; zero at a sample whose status is not OK). Returns the status."""
     T = theta.shape[0]
-    pos, Rm, vel, omg, acc, alp = body_buffers(T)
     status = np.zeros(T, dtype=np.int64)
-    z33 = np.zeros((3, 3))
-    for n in range(T):
-        P, st = fk_sample(theta[n], geo, E)
-        if st != 0:
+    nch = min(T, TRAJECTORY_CHUNKS)
+    for ch in prange(nch):
+        THD, THDD = np.zeros((1, 3)), np.zeros((1, 3))
+        APD, APDD = np.zeros((1, 3, 3)), np.zeros((1, 3, 3))
+        wv, ww, wa, wl, wPd, wPdd = rate_buffers(1)
+        work = jet_work()
+        for n in range((ch * T) // nch, ((ch + 1) * T) // nch):
+            P, st = fk_point(theta[n], geo, E)
+            if st == OK:
+                THD[0] = thd[n]
+                THDD[0] = thdd[n]
+                st = jet_multi_into(theta[n], THD, THDD, APD, APDD, P, geo, E, U, pos[n], Rm[n], wv, ww, wa, wl,
+                                    wPd, wPdd, 1, work)
             status[n] = st
-            continue
-        p_, R_, v_, w_, a_, al_, _, _, st = jet(theta[n], thd[n], thdd[n], z33, z33, P, geo, E, U)
-        status[n] = st
-        pos[n], Rm[n], vel[n], omg[n], acc[n], alp[n] = p_, R_, v_, w_, a_, al_
-    return pos, Rm, vel, omg, acc, alp, status
+            if st == OK:
+                vel[n], omg[n], acc[n], alp[n] = wv[0], ww[0], wa[0], wl[0]
+            else:
+                pos[n], Rm[n], vel[n], omg[n], acc[n], alp[n] = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    return status
 
 
 # ik_traj and fk_traj share their shape (a per-sample loop with a status): a loop that took the
@@ -304,9 +351,7 @@ def ik_traj(P, geo, E):
     out = np.zeros((T, 3))
     status = np.zeros(T, dtype=np.int64)
     for n in prange(T):
-        th, st = ik_sample(P[n], geo, E)
-        out[n] = th
-        status[n] = st
+        status[n] = ik_into(P[n], geo, E, out[n])
     return out, status
 
 
@@ -316,8 +361,8 @@ def fk_traj(theta, geo, E):
     out = np.zeros((T, 3))
     status = np.zeros(T, dtype=np.int64)
     for n in prange(T):
-        p, st = fk_sample(theta[n], geo, E)
-        out[n] = p
+        p, st = fk_point(theta[n], geo, E)
+        out[n, 0], out[n, 1], out[n, 2] = p
         status[n] = st
     return out, status
 
@@ -365,18 +410,17 @@ def motor_rates_traj(P, Pd, Pdd, theta, geo, E):
 def singularity_traj(theta, geo, E):
     """kinematics.singularity_measures along a trajectory: transmission (T, 3) =
     |d_i . t_i| / (L_f L_a) and platform (T,) = |det(D / L_f)| of the forearm vectors d_i =
-    P + r e_i - b_i, with P from fk_sample; status per sample (FK's)."""
+    P + r e_i - b_i, with P from fk_point; status per sample (FK's)."""
     La, Lf, r = geo[1], geo[2], geo[4]
     T = theta.shape[0]
     tr = np.zeros((T, 3))
     pl = np.zeros(T)
     status = np.zeros(T, dtype=np.int64)
     for n in prange(T):
-        P, st = fk_sample(theta[n], geo, E)
+        Pn, st = fk_point(theta[n], geo, E)
         status[n] = st
         if st != OK:
             continue
-        Pn = tuple3(P)
         e0, e1, e2 = tuple3(E[0]), tuple3(E[1]), tuple3(E[2])
         _, b0, t0 = _arm(theta[n, 0], e0, geo)
         _, b1, t1 = _arm(theta[n, 1], e1, geo)

@@ -8,15 +8,6 @@ from numba import njit
 
 
 @njit(cache=True)
-def cross3(a, b):
-    out = np.empty(3)
-    out[0] = a[1] * b[2] - a[2] * b[1]
-    out[1] = a[2] * b[0] - a[0] * b[2]
-    out[2] = a[0] * b[1] - a[1] * b[0]
-    return out
-
-
-@njit(cache=True)
 def dot3(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
@@ -38,15 +29,16 @@ def tmatvec3(R, v):
 
 
 @njit(cache=True)
-def inv3(A):
-    """Inverse by the adjugate; returns (inverse, determinant)."""
+def inv3_into(A, inv):
+    """Inverse by the adjugate written into inv (3, 3), zero when singular; returns the
+    determinant."""
     c00 = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
     c01 = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
     c02 = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
     det = A[0, 0] * c00 + A[0, 1] * c01 + A[0, 2] * c02
-    inv = np.zeros((3, 3))
     if det == 0.0:
-        return inv, det
+        inv[:] = 0.0
+        return det
     inv[0, 0] = c00 / det
     inv[1, 0] = c01 / det
     inv[2, 0] = c02 / det
@@ -56,6 +48,14 @@ def inv3(A):
     inv[0, 2] = (A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]) / det
     inv[1, 2] = (A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]) / det
     inv[2, 2] = (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]) / det
+    return det
+
+
+@njit(cache=True)
+def inv3(A):
+    """Inverse by the adjugate; returns (inverse, determinant)."""
+    inv = np.zeros((3, 3))
+    det = inv3_into(A, inv)
     return inv, det
 
 
