@@ -8,7 +8,7 @@ from numba import njit, prange
 
 from ..layout import COULOMB, COULOMB_SCALE, ROTOR, SINGULAR, VISCOUS
 from .vec3 import inv3_into
-from .dynamics import mass_bias_into, reduced_workspace
+from .dynamics import WS_H, WS_M, WS_MINV, mass_bias_into, reduced_workspace
 
 
 @njit(cache=True)
@@ -17,7 +17,7 @@ def forward_rhs_into(theta, thd, tau, geo, E, U, g, pi, joint, ws, out):
     b_visc(3), f_coulomb(3), coulomb_velocity_scale]; ws from reduced_workspace. Returns
     the status."""
     st = mass_bias_into(theta, thd, geo, E, U, g, pi, ws)
-    Mm, h, Minv = ws[16], ws[17], ws[18]
+    Mm, h, Minv = ws[WS_M], ws[WS_H], ws[WS_MINV]
     for i in range(3):
         Mm[i, i] += joint[ROTOR + i]
         fr = joint[VISCOUS + i] * thd[i]

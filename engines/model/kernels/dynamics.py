@@ -214,6 +214,9 @@ def regressor_sample(theta, thd, thdd, geo, E, U, g, nvirt):
     return regressor_from_motion(Rm, acc[0], alp[0], omg[0], g, vel[1:], omg[1:]), P, st
 
 
+WS_M, WS_H, WS_MINV = 16, 17, 18  # where reduced_workspace() holds M, h and a slot for M^-1
+
+
 @njit(cache=True)
 def reduced_workspace():
     """Workspace of mass_bias_into (allocated once per forward run, not at every stage): the
@@ -255,7 +258,7 @@ def mass_bias(theta, thd, geo, E, U, g, pi):
     """mass_bias_into with its own workspace: (M, h, status)."""
     ws = reduced_workspace()
     st = mass_bias_into(theta, thd, geo, E, U, g, pi, ws)
-    return ws[16].copy(), ws[17].copy(), st
+    return ws[WS_M].copy(), ws[WS_H].copy(), st
 
 
 @njit(cache=True)
