@@ -39,10 +39,10 @@ def yardstick() -> tuple[str, float] | None:
     return None
 
 
-# A steady-state figure is the fastest of REPEATS runs (one run of a 20 ms engine varied by
-# 40 % between processes on a shared machine: thread wake-ups, caches); an engine slower
-# than REPEAT_BELOW_S per run is timed once. A run shorter than that is repeated until the
-# runs add up to MIN_TIMED_S (at most MAX_REPEATS runs): the fast path's 3 s paper run took
+# A steady-state figure is the fastest of at least REPEATS runs (one run of a 20 ms engine
+# varied by 40 % between processes on a shared machine: thread wake-ups, caches); an engine
+# slower than REPEAT_BELOW_S per run is timed once. A faster one is repeated until its runs
+# add up to MIN_TIMED_S (at most MAX_REPEATS runs): the fast path's 3 s paper run took
 # 7.5-8.4 ms in its first five runs of a process and 4.4-4.8 ms after a few more (the
 # allocator settling on its 9 MB of outputs), so three runs measured the start-up.
 REPEATS, REPEAT_BELOW_S, MIN_TIMED_S, MAX_REPEATS = 3, 2.0, 0.2, 30
@@ -384,8 +384,9 @@ def run_bench(out, quick: bool = False) -> int:
                     for r in bud["rows"]])]),
         Section("Engines: wall time and real-time factor", [
             "First run: a fresh engine's first two 10 ms runs (compiled kernels, caches), timed apart from the "
-            f"steady-state runs; a wall time is the fastest of {REPEATS} runs (one run for an engine slower than "
-            f"{REPEAT_BELOW_S:g} s)."], [Table(
+            f"steady-state runs; a wall time is the fastest of at least {REPEATS} runs, of as many as add up to "
+            f"{MIN_TIMED_S:g} s (at most {MAX_REPEATS}), or of one run for an engine slower than {REPEAT_BELOW_S:g} s "
+            "(every run's time is in the JSON)."], [Table(
             ["engine", "simulated s", "build s", "first run s", "kinematic wall s", "RTF", "PD wall s", "RTF"], erows),
             Table(["engine", "fast path faster on the paper path (x)", "on the PD path (x)", "target (x)", ""],
                   ratio_rows, "the fast path with all outputs (poses, reactions, energy, base wrench)")]),

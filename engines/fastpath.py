@@ -1,6 +1,6 @@
 """The fast exact path: the same physics as the reference DAE in the three motor angles.
 
-Every body pose is a closed-form function of the motor angles (kernels.jet), so the
+Every body pose is a closed-form function of the motor angles (kernels.jets), so the
 closed-chain dynamics reduce exactly to M(q) qdd + h(q, qd) = tau with no constraint
 drift. Inverse dynamics and the regression matrix run vectorised over whole
 trajectories; forward dynamics integrates the sampled PD drive in compiled code.

@@ -35,16 +35,16 @@ refresh(_HERE, "kernels", _MODULES, [_HERE / f"{m}.py" for m in _MODULES]
 # after the refresh: the submodules' compiled functions load their cache on first call
 from .drive import forward_rhs, pd_forward, pd_forward_batch, pd_update, quantise  # noqa: E402
 from .dynamics import (N_KIND, N_VIRTUAL, PARAMS_PER_BODY, TRAJECTORY_CHUNKS,  # noqa: E402
-                       body_mechanics_traj, body_regressor, forces_from_motion, inverse_dynamics_traj, mass_bias,
-                       partials, regressor_from_motion, regressor_sample, regressor_traj, trajectory_outputs)
-from .jets import (SINGULAR_TOL, bodies_traj, body_buffers, elbows, fk_sample, fk_traj,  # noqa: E402
-                   ik_sample, ik_traj, jet, jet_multi, jet_multi_into, motor_rates_traj, singularity_traj)
+                       body_mechanics_traj, body_regressor, inverse_dynamics_traj, mass_bias,
+                       regressor_from_motion, regressor_sample, regressor_traj, trajectory_outputs)
+from .jets import (SINGULAR_TOL, bodies_traj, body_buffers, elbows, fk_point, fk_traj,  # noqa: E402
+                   ik_traj, jet_multi, jet_multi_into, motor_rates_traj, singularity_traj)
 
 __all__ = [
     "forward_rhs", "pd_forward", "pd_forward_batch", "pd_update", "quantise",
     "N_KIND", "N_VIRTUAL", "PARAMS_PER_BODY", "TRAJECTORY_CHUNKS", "body_mechanics_traj", "body_regressor",
-    "forces_from_motion", "inverse_dynamics_traj", "mass_bias", "partials", "regressor_from_motion",
+    "inverse_dynamics_traj", "mass_bias", "regressor_from_motion",
     "regressor_sample", "regressor_traj", "trajectory_outputs",
-    "SINGULAR_TOL", "bodies_traj", "body_buffers", "elbows", "fk_sample", "fk_traj", "ik_sample", "ik_traj", "jet",
+    "SINGULAR_TOL", "bodies_traj", "body_buffers", "elbows", "fk_point", "fk_traj", "ik_traj",
     "jet_multi", "jet_multi_into", "motor_rates_traj", "singularity_traj",
 ]

@@ -43,7 +43,8 @@ def forward_rhs(theta, thd, tau, geo, E, U, g, pi, joint):
 
 @njit(cache=True)
 def quantise(q, counts):
-    """Encoder reading: q rounded to 2 pi / counts (no rounding when counts <= 0)."""
+    """Encoder reading: q rounded to 2 pi / counts (no rounding when counts <= 0), always a
+    new array (pd_forward updates its state in place)."""
     if counts <= 0:
         return q.copy()
     step = 2.0 * np.pi / counts
@@ -124,7 +125,7 @@ def pd_forward(theta0, thd0, qref, qdref, tau_ff, Ts, nsub, kp, kd, alpha_f, cou
             s4 = forward_rhs_into(X, W4, tau, geo, E, U, g, pi, joint, ws, K4)
             if s1 + s2 + s3 + s4 != 0:
                 return TH, WD, AC, TAU, max(s1, s2, s3, s4), n
-            for i in range(3):
+            for i in range(3):  # in place: quantise and pd_update keep copies, nothing aliases th or w
                 th[i] = th[i] + h / 6.0 * (w[i] + 2.0 * W2[i] + 2.0 * W3[i] + W4[i])
                 w[i] = w[i] + h / 6.0 * (K1[i] + 2.0 * K2[i] + 2.0 * K3[i] + K4[i])
     return TH, WD, AC, TAU, 0, N

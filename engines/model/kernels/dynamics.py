@@ -39,15 +39,6 @@ def _inputs(thd, thdd, nvirt):
 
 
 @njit(cache=True)
-def partials(theta, P, geo, E, U, nvirt):
-    """Partial velocities (origin velocity, angular velocity) of all bodies, shape
-    (nvirt, 16, 3), for the virtual coordinates of _inputs."""
-    THD, THDD, APD, APDD = _inputs(np.zeros(3), np.zeros(3), nvirt)
-    _, _, vel, omg, _, _, _, _, st = jet_multi(theta, THD[1:], THDD[1:], APD[1:], APDD[1:], P, geo, E, U)
-    return vel, omg, st
-
-
-@njit(cache=True)
 def body_regressor(Rb, a_o, alpha, omega, g, Vb, Wb, out, col0):
     """Add to out[:, col0:col0+10] the generalised inertia-minus-gravity forces of one body,
     linear in its parameters [m, h' (3), I' (6)] (body frame, about the origin):
@@ -129,20 +120,7 @@ def _project(F, Nw, V, W, out):
 
 
 @njit(cache=True)
-def forces_from_motion(Rm, acc, alp, omg, g, V, W, pi):
-    """Generalised inertia-minus-gravity forces (nvirt,) = regressor_from_motion(...) @ pi for
-    the partial velocities V, W (nvirt, 16, 3): body_wrenches projected on them."""
-    nk = V.shape[0]
-    F = np.empty((N_BODIES, 3))
-    Nw = np.empty((N_BODIES, 3))
-    body_wrenches(Rm, acc, alp, omg, g, pi, F, Nw)
-    out = np.empty(nk)
-    _project(F, Nw, V, W, out)
-    return out
-
-
-@njit(cache=True)
-def generalised_forces(theta, geo, U, work, F, Nw, out):
+def generalised_forces(geo, U, work, F, Nw, out):
     """All N_VIRTUAL generalised forces of the body wrenches F, Nw (body_wrenches) at once:
     out[k] = sum_b F_b . v_bk + Nw_b . w_bk for the virtual coordinates of _inputs (motor
     angles, then pivot translations), with the partial velocities v_bk, w_bk never formed.
@@ -199,7 +177,6 @@ def _motion_and_partials(theta, thd, thdd, geo, E, U, nvirt):
         z = np.zeros((nvirt + 1, N_BODIES, 3))
         return np.zeros(3), np.zeros((N_BODIES, 3, 3)), z, z, z, z, st
     THD, THDD, APD, APDD = _inputs(thd, thdd, nvirt)
-    # the partial-velocity rows need no accelerations
     pos, Rm, vel, omg, acc, alp, _, _, st = jet_multi(theta, THD, THDD, APD, APDD, P, geo, E, U)
     return pos[PLATFORM], Rm, vel, omg, acc, alp, st
 
@@ -276,7 +253,7 @@ def _sample_forces(theta, thd, thdd, geo, E, U, g, pi, THD, THDD, APD, APDD, pos
     if st != 0:
         return st
     body_wrenches(Rm, wa[0], wl[0], ww[0], g, pi, F, Nw)
-    generalised_forces(theta, geo, U, work, F, Nw, gf)
+    generalised_forces(geo, U, work, F, Nw, gf)
     return st
 
 

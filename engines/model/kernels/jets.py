@@ -34,15 +34,6 @@ def ik_into(P, geo, E, theta):
 
 
 @njit(cache=True)
-def ik_sample(P, geo, E):
-    """Motor angles (elbow-out) for platform centre P. Returns (theta, status); theta is
-    zero past the first unreachable chain."""
-    theta = np.zeros(3)
-    st = ik_into(P, geo, E, theta)
-    return theta, st
-
-
-@njit(cache=True)
 def elbows(theta, geo, E):
     R, La = geo[0], geo[1]
     b = np.empty((3, 3))
@@ -97,19 +88,11 @@ def fk_point(theta, geo, E):
     return (P1, OK) if P1[2] < P2[2] else (P2, OK)
 
 
-@njit(cache=True)
-def fk_sample(theta, geo, E):
-    """fk_point as an array: (P, status)."""
-    p, st = fk_point(theta, geo, E)
-    P = np.empty(3)
-    P[0], P[1], P[2] = p
-    return P, st
-
-
 # jet_multi_into's workspace: per chain i (row i of each 3 x 3 slot) the elbow b_i, forearm
 # vector D_i = P + r e_i - b_i, elbow rate directions T1_i = d b_i / d theta_i and T2_i =
 # d T1_i / d theta_i, the closure inverse D^-1, the forearm frame (v_i, n_i, x_i), the rod's
-# y axis ny_i, the last rate row's elbow velocity and acceleration, |v_i x u_i| and scratch.
+# y axis ny_i, the last rate row's elbow velocity and acceleration (generalised_forces then
+# keeps its adjoint there), |v_i x u_i| and scratch.
 W_B, W_D, W_T1, W_T2, W_DINV, W_V, W_N, W_X, W_NY, W_BD, W_BDD, W_SCALARS = range(12)
 JET_WORK = 12
 
@@ -136,7 +119,7 @@ def jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg,
     THD, THDD (K, 3): motor angle rates; APD, APDD (K, 3, 3): velocity and acceleration of
     the three motor pivots, zero for the real robot and unit vectors when a partial
     velocity for a pivot reaction is wanted; P: platform centre consistent with theta
-    (fk_sample). Writes pos (16, 3), Rm (16, 3, 3), the rates (K, 16, 3), Pd and Pdd (K, 3)
+    (fk_point). Writes pos (16, 3), Rm (16, 3, 3), the rates (K, 16, 3), Pd and Pdd (K, 3)
     -- every entry, so the outputs may be reused workspace -- and returns the status
     (jet_multi allocates them). Accelerations are computed for the first ``acc_rows`` rate
     sets only (zero for the others: a partial velocity needs none). ``work``
@@ -226,6 +209,8 @@ def jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg,
         put3(Pdd, kd, Pddv)
         put3(vel[kd], PLATFORM, Pdv)
         put3(acc[kd], PLATFORM, Pddv)
+        put3(omg[kd], PLATFORM, z3)  # the platform keeps its orientation
+        put3(alp[kd], PLATFORM, z3)
         for i in range(3):
             u = tuple3(U[i])
             v, n, x, ny, sm = tuple3(V_[i]), tuple3(N_[i]), tuple3(X_[i]), tuple3(NY[i]), SM[i]
@@ -268,8 +253,7 @@ def jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg,
 @njit(cache=True)
 def jet_multi(theta, THD, THDD, APD, APDD, P, geo, E, U):
     """jet_multi_into with fresh outputs, accelerations of every rate set: (pos, Rm, vel,
-    omg, acc, alp, Pd, Pdd, status). (Skipping the partial rows' accelerations here made
-    mass_bias slower, 6.0 -> 8.5 us, measured; trajectory_outputs skips them: 15.7 -> 13.3 ms.)"""
+    omg, acc, alp, Pd, Pdd, status)."""
     K = THD.shape[0]
     pos = np.zeros((N_BODIES, 3))
     Rm = np.zeros((N_BODIES, 3, 3))
@@ -277,22 +261,6 @@ def jet_multi(theta, THD, THDD, APD, APDD, P, geo, E, U):
     st = jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg, acc, alp, Pd, Pdd, K,
                         jet_work())
     return pos, Rm, vel, omg, acc, alp, Pd, Pdd, st
-
-
-@njit(cache=True)
-def jet(theta, thd, thdd, apd, apdd, P, geo, E, U):
-    """jet_multi for one set of rates: (pos, Rm, vel, omg, acc, alp, Pd, Pdd, status) with
-    the rates of shape (16, 3)."""
-    THD = np.empty((1, 3))
-    THDD = np.empty((1, 3))
-    APD = np.empty((1, 3, 3))
-    APDD = np.empty((1, 3, 3))
-    THD[0] = thd
-    THDD[0] = thdd
-    APD[0] = apd
-    APDD[0] = apdd
-    pos, Rm, vel, omg, acc, alp, Pd, Pdd, st = jet_multi(theta, THD, THDD, APD, APDD, P, geo, E, U)
-    return pos, Rm, vel[0], omg[0], acc[0], alp[0], Pd[0], Pdd[0], st
 
 
 @njit(cache=True)

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 from numba import njit
 
 
@@ -49,24 +48,6 @@ def inv3_into(A, inv):
     inv[1, 2] = (A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]) / det
     inv[2, 2] = (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]) / det
     return det
-
-
-@njit(cache=True)
-def inv3(A):
-    """Inverse by the adjugate; returns (inverse, determinant)."""
-    inv = np.zeros((3, 3))
-    det = inv3_into(A, inv)
-    return inv, det
-
-
-@njit(cache=True)
-def solve3(A, b):
-    """A x = b by the adjugate inverse (inv3); returns (x, det), x = 0 when det is 0."""
-    inv, det = inv3(A)
-    x = np.zeros(3)
-    for r in range(3):
-        x[r] = inv[r, 0] * b[0] + inv[r, 1] * b[1] + inv[r, 2] * b[2]
-    return x, det
 
 
 # Small vectors are tuples (stack values in compiled code): the kinematics below would
