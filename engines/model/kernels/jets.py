@@ -273,12 +273,17 @@ def rate_buffers(K):
 
 def body_buffers(T: int) -> tuple:
     """Poses, rotations and the four rate arrays of all bodies over T samples, for the
-    trajectory kernels to fill (NumPy's allocation, uninitialised: the kernels write every
-    entry). The same six arrays allocated in compiled code and freed after a run cost 2.2 ms
-    against 0.3 ms here for the 3 s paper path (9 MB; glibc gave them back to the system at
-    every free, so every run page-faulted them in again)."""
-    return (np.empty((T, N_BODIES, 3)), np.empty((T, N_BODIES, 3, 3)), np.empty((T, N_BODIES, 3)),
-            np.empty((T, N_BODIES, 3)), np.empty((T, N_BODIES, 3)), np.empty((T, N_BODIES, 3)))
+    trajectory kernels to fill: C-contiguous views of one NumPy block, uninitialised (the
+    kernels write every entry). Why one block: glibc raises its mmap and trim thresholds to
+    the largest block freed, so six separate arrays (the largest 3.5 MB of the 9 MB for the
+    3 s paper path) were given back to the system after every run and page-faulted in again
+    (2.4 ms a run against 0.5 ms, measured); numba's own allocation of them cost the same."""
+    n3 = T * N_BODIES * 3
+    block = np.empty(12 * n3)
+    pos = block[:n3].reshape(T, N_BODIES, 3)
+    Rm = block[n3:4 * n3].reshape(T, N_BODIES, 3, 3)
+    rates = tuple(block[(4 + k) * n3:(5 + k) * n3].reshape(T, N_BODIES, 3) for k in range(4))
+    return (pos, Rm) + rates
 
 
 TRAJECTORY_CHUNKS = 64  # work items of the trajectory kernels: a workspace each, reused by its samples
