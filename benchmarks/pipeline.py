@@ -20,6 +20,7 @@ import numpy as np
 
 from deltabench.engines.model import checks, kinematics
 from deltabench.engines.model.description import RobotDescription
+from deltabench.engines.model.engine import Warmable
 from deltabench.engines.model.geometry import KINDS
 from deltabench.engines.model.scenario import free_swing, paper_pd_scenario, paper_scenario
 from deltabench.engines.registry import available, create, data_engine, exact_engine, is_exact
@@ -570,6 +571,8 @@ def _stages(ctx, desc, figures, t_start) -> int:
             try:
                 ctx["engine"][n].run(paper_scenario(0.01))
                 ctx["engine"][n].run(paper_pd_scenario(0.01))
+                if isinstance(ctx["engine"][n], Warmable):
+                    ctx["engine"][n].warm_up()
             except Exception as exc:  # noqa: BLE001 - an engine that cannot run is left out, said
                 interrupt.reraise_if_requested(exc)
                 ctx.setdefault("engine_failures", []).append(f"warm-up on {n}: {type(exc).__name__}: {exc}")

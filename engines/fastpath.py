@@ -121,6 +121,27 @@ class FastPath:
             raise KinematicsError(f"fastpath forward dynamics: {kinematics.STATUS_TEXT[st]} at {q}")
         return a
 
+    def warm_up(self) -> None:
+        """The compiled paths of runs, inverse dynamics, the regressor and the drive batches
+        on two samples (in a fresh clone the estimation stages otherwise compiled ~16 s of
+        kernels inside their timed calls)."""
+        from .model.scenario import free_swing, paper_pd_scenario, paper_scenario
+
+        q = np.tile(kinematics.home_angles(), (2, 1))
+        z = np.zeros_like(q)
+        self.generalized_forces(q, z, z)
+        self.inverse_dynamics(q, z, z)
+        self.regressor(q, z, z)
+        self.regressor(q, z, z, reactions=True)
+        self.mass_matrix(q[0])
+        self.forward_acceleration(q[0], z[0], z[0])
+        for sc in (paper_scenario(0.002), paper_pd_scenario(0.002), free_swing(0.002)):
+            self.run(sc)
+        pd = paper_pd_scenario(0.002)
+        self.simulate_drive(pd)
+        self.simulate_drive_batch(pd, [DynamicParameters.of(self.description)] * 2)
+        kinematics.body_states(q)
+
     # -- runs --------------------------------------------------------------------------------
     def run(self, scenario: Scenario, progress=None) -> Trajectory:
         t0 = time.perf_counter()

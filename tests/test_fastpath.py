@@ -147,3 +147,15 @@ def test_newton_euler_equals_regressor_times_parameters(fastpath, rng):
     Y = fp.regressor(th, thd, thdd, reactions=True)
     ne = fp.generalized_forces(th, thd, thdd, reactions=True)
     assert np.abs(Y @ pi - ne).max() < 1e-10
+
+
+def test_warm_up_leaves_the_engine_as_it_was(fastpath):
+    """The pipeline and the bench call warm_up before their timed runs: it must not change
+    what the engine computes afterwards."""
+    from deltabench.engines.model.engine import Warmable
+
+    assert isinstance(fastpath, Warmable)
+    th = kinematics.home_angles() + np.array([0.1, -0.05, 0.2])
+    before = fastpath.generalized_forces(th, ZERO + 0.3, ZERO - 1.0)
+    fastpath.warm_up()
+    assert np.array_equal(fastpath.generalized_forces(th, ZERO + 0.3, ZERO - 1.0), before)

@@ -116,6 +116,14 @@ class ParameterSetSimulator(Protocol):
 
 
 @runtime_checkable
+class Warmable(Protocol):
+    def warm_up(self) -> None:
+        """Call, once on tiny inputs, every compiled path that runs and the estimators use, so
+        that the first run of a process compiles (or loads) them where it is timed apart."""
+        ...
+
+
+@runtime_checkable
 class Refinable(Protocol):
     """An engine whose error under a sampled drive is of order ``sampled_drive_order`` in its
     step, and which can build a copy at a finer step (Richardson extrapolation)."""
