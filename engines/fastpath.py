@@ -135,9 +135,9 @@ class FastPath:
         self.regressor(q, z, z, reactions=True)
         self.mass_matrix(q[0])
         self.forward_acceleration(q[0], z[0], z[0])
-        for sc in (paper_scenario(0.002), paper_pd_scenario(0.002), free_swing(0.002)):
-            self.run(sc)
         pd = paper_pd_scenario(0.002)
+        for sc in (paper_scenario(0.002), pd, free_swing(0.002)):
+            self.run(sc)
         self.simulate_drive(pd)
         self.simulate_drive_batch(pd, [DynamicParameters.of(self.description)] * 2)
         kinematics.body_states(q)

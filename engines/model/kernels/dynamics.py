@@ -10,7 +10,7 @@ from ..geometry import BODY_KIND, KINDS
 from ..layout import FIRST_FOREARM, FIRST_ROD, N_BODIES, PARAMS_PER_BODY, PLATFORM
 from .vec3 import add3, axpy3, dot3, matvec3, put3, scale3, sub3, tcross3, tmatvec3, tuple3
 from .jets import (TRAJECTORY_CHUNKS, W_BD, W_D, W_DINV, W_N, W_NY, W_SCALARS, W_T1, W_V, W_X, fk_point,
-                   jet_multi, jet_multi_into, jet_work, rate_buffers)
+                   jet_multi, jet_multi_into, jet_work, motion_jet, motion_workspace, rate_buffers, store_motion)
 
 
 N_KIND = len(KINDS)
@@ -239,31 +239,24 @@ def mass_bias(theta, thd, geo, E, U, g, pi):
 
 
 @njit(cache=True)
-def _sample_forces(theta, thd, thdd, geo, E, U, g, pi, THD, THDD, APD, APDD, pos, Rm, wv, ww, wa, wl, wPd, wPdd,
-                   work, F, Nw, gf):
-    """One sample of a prescribed motion into the workspace: body poses (pos, Rm), the
-    motion's rates (row 0 of wv, ww, wa, wl), body wrenches F, Nw and all N_VIRTUAL
-    generalised forces gf. Returns the status."""
-    P, st = fk_point(theta, geo, E)
+def _sample_forces(theta, thd, thdd, geo, E, U, g, pi, pos, Rm, sws):
+    """One sample of a prescribed motion: body poses (into pos, Rm), the motion's rates (in
+    the motion workspace), body wrenches and all N_VIRTUAL generalised forces (into the last
+    slot of sws, _sample_workspace). Returns the status."""
+    mws, F, Nw, gf = sws
+    st = motion_jet(theta, thd, thdd, geo, E, U, pos, Rm, mws)
     if st != 0:
         return st
-    THD[0] = thd
-    THDD[0] = thdd
-    st = jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, wv, ww, wa, wl, wPd, wPdd, 1, work)
-    if st != 0:
-        return st
-    body_wrenches(Rm, wa[0], wl[0], ww[0], g, pi, F, Nw)
+    _, _, _, _, _, omg, acc, alp, _, _, work = mws
+    body_wrenches(Rm, acc[0], alp[0], omg[0], g, pi, F, Nw)
     generalised_forces(geo, U, work, F, Nw, gf)
     return st
 
 
 @njit(cache=True)
 def _sample_workspace():
-    """Workspace of _sample_forces: one rate row (the motion), no pivot motion."""
-    THD, THDD, APD, APDD = _inputs(np.zeros(3), np.zeros(3), 0)
-    wv, ww, wa, wl, wPd, wPdd = rate_buffers(1)
-    return (THD, THDD, APD, APDD, np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3, 3)), wv, ww, wa, wl, wPd, wPdd,
-            jet_work(), np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3)), np.zeros(N_VIRTUAL))
+    """Workspace of _sample_forces: the motion's, body wrenches, generalised forces."""
+    return motion_workspace(), np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3)), np.zeros(N_VIRTUAL)
 
 
 @njit(cache=True, parallel=True)
@@ -274,13 +267,13 @@ def inverse_dynamics_traj(theta, thd, thdd, geo, E, U, g, pi, nvirt):
     status = np.zeros(T, dtype=np.int64)
     nch = min(T, TRAJECTORY_CHUNKS)
     for ch in prange(nch):
-        THD, THDD, APD, APDD, pos, Rm, wv, ww, wa, wl, wPd, wPdd, work, F, Nw, gf = _sample_workspace()
+        sws = _sample_workspace()
+        pos, Rm = np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3, 3))
         for n in range((ch * T) // nch, ((ch + 1) * T) // nch):
-            st = _sample_forces(theta[n], thd[n], thdd[n], geo, E, U, g, pi, THD, THDD, APD, APDD, pos, Rm,
-                                wv, ww, wa, wl, wPd, wPdd, work, F, Nw, gf)
+            st = _sample_forces(theta[n], thd[n], thdd[n], geo, E, U, g, pi, pos, Rm, sws)
             status[n] = st
             if st == 0:
-                out[n] = gf[:nvirt]
+                out[n] = sws[-1][:nvirt]
     return out, status
 
 
@@ -343,17 +336,15 @@ def trajectory_outputs(theta, thd, thdd, geo, E, U, g, pi, m, c, I, nvirt, pos, 
     status = np.zeros(T, dtype=np.int64)
     nch = min(T, TRAJECTORY_CHUNKS)
     for ch in prange(nch):
-        THD, THDD, APD, APDD, _, _, wv, ww, wa, wl, wPd, wPdd, work, F, Nw, g12 = _sample_workspace()
+        sws = _sample_workspace()
         for n in range((ch * T) // nch, ((ch + 1) * T) // nch):
-            st = _sample_forces(theta[n], thd[n], thdd[n], geo, E, U, g, pi, THD, THDD, APD, APDD, pos[n], Rm[n],
-                                wv, ww, wa, wl, wPd, wPdd, work, F, Nw, g12)
+            st = _sample_forces(theta[n], thd[n], thdd[n], geo, E, U, g, pi, pos[n], Rm[n], sws)
             status[n] = st
-            if st != 0:
-                pos[n], Rm[n], vel[n], omg[n], acc[n], alp[n] = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-                continue
-            vel[n], omg[n], acc[n], alp[n] = wv[0], ww[0], wa[0], wl[0]
-            gf[n] = g12[:nvirt]
-            kin[n], pot[n] = _body_mechanics(pos[n], Rm[n], wv[0], ww[0], wa[0], wl[0], g, m, c, I, wrench[n])
+            store_motion(st, sws[0], pos[n], Rm[n], vel[n], omg[n], acc[n], alp[n])
+            if st == 0:
+                gf[n] = sws[-1][:nvirt]
+                kin[n], pot[n] = _body_mechanics(pos[n], Rm[n], vel[n], omg[n], acc[n], alp[n], g, m, c, I,
+                                                 wrench[n])
     return gf, kin, pot, wrench, status
 
 

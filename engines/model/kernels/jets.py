@@ -45,22 +45,17 @@ def elbows(theta, geo, E):
     return b
 
 
-@njit(cache=True, inline="always")
-def _centre(theta_i, e, R, La, r):
-    """Centre of chain i's sphere for FK: its elbow moved by -r e_i (the platform offset)."""
-    c, sn = np.cos(theta_i), np.sin(theta_i)
-    return (R * e[0] + La * c * e[0] - r * e[0], R * e[1] + La * c * e[1] - r * e[1], -La * sn - r * e[2])
-
-
 @njit(cache=True)
 def fk_point(theta, geo, E):
     """Platform centre from motor angles, the lower intersection of three spheres, as a
     tuple: (P, status) with P = 0 on failure. No allocation (it runs at every stage of the
     forward dynamics and every sample of a trajectory)."""
-    R, La, Lf, r = geo[0], geo[1], geo[2], geo[4]
-    c0 = _centre(theta[0], E[0], R, La, r)
-    c1 = _centre(theta[1], E[1], R, La, r)
-    c2 = _centre(theta[2], E[2], R, La, r)
+    Lf, r = geo[2], geo[4]
+    # sphere centres: the elbows moved by -r e_i (the platform offset)
+    e0, e1, e2 = tuple3(E[0]), tuple3(E[1]), tuple3(E[2])
+    c0 = sub3(_arm(theta[0], e0, geo)[1], scale3(r, e0))
+    c1 = sub3(_arm(theta[1], e1, geo)[1], scale3(r, e1))
+    c2 = sub3(_arm(theta[2], e2, geo)[1], scale3(r, e2))
     zero = (0.0, 0.0, 0.0)
     d21 = sub3(c1, c0)
     d31 = sub3(c2, c0)
@@ -289,6 +284,40 @@ def body_buffers(T: int) -> tuple:
 TRAJECTORY_CHUNKS = 64  # work items of the trajectory kernels: a workspace each, reused by its samples
 
 
+@njit(cache=True)
+def motion_workspace():
+    """Workspace of motion_jet: one rate row (the motion itself), no pivot motion."""
+    return (np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3, 3)), np.zeros((1, 3, 3))) + rate_buffers(1) \
+        + (jet_work(),)
+
+
+# motion_jet and store_motion run at every sample inside the parallel loops: inlined, as a
+# call each cost the 3 s paper path 2 ms (4.7 -> 6.7 ms, measured; the workspace views passed
+# through it are reference-counted at every call)
+@njit(cache=True, inline="always")
+def motion_jet(theta, thd, thdd, geo, E, U, pos, Rm, mws):
+    """Poses (into pos, Rm) and the motion's rates (row 0 of mws's rate buffers) at one sample
+    of a motor-angle motion; returns the status."""
+    THD, THDD, APD, APDD, vel, omg, acc, alp, Pd, Pdd, work = mws
+    P, st = fk_point(theta, geo, E)
+    if st != OK:
+        return st
+    THD[0] = thd
+    THDD[0] = thdd
+    return jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg, acc, alp, Pd, Pdd, 1, work)
+
+
+@njit(cache=True, inline="always")
+def store_motion(st, mws, pos, Rm, vel, omg, acc, alp):
+    """One sample's rates from motion_jet's workspace into a trajectory's rows; every row of
+    the sample zero when its status is not OK."""
+    if st == OK:
+        _, _, _, _, wv, ww, wa, wl, _, _, _ = mws
+        vel[:], omg[:], acc[:], alp[:] = wv[0], ww[0], wa[0], wl[0]
+    else:
+        pos[:], Rm[:], vel[:], omg[:], acc[:], alp[:] = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+
+
 @njit(cache=True, parallel=True)
 def bodies_traj(theta, thd, thdd, geo, E, U, pos, Rm, vel, omg, acc, alp):
     """Poses and twists of all bodies along a motor-angle trajectory into pos, Rm, vel, omg,
@@ -297,22 +326,11 @@ def bodies_traj(theta, thd, thdd, geo, E, U, pos, Rm, vel, omg, acc, alp):
     status = np.zeros(T, dtype=np.int64)
     nch = min(T, TRAJECTORY_CHUNKS)
     for ch in prange(nch):
-        THD, THDD = np.zeros((1, 3)), np.zeros((1, 3))
-        APD, APDD = np.zeros((1, 3, 3)), np.zeros((1, 3, 3))
-        wv, ww, wa, wl, wPd, wPdd = rate_buffers(1)
-        work = jet_work()
+        mws = motion_workspace()
         for n in range((ch * T) // nch, ((ch + 1) * T) // nch):
-            P, st = fk_point(theta[n], geo, E)
-            if st == OK:
-                THD[0] = thd[n]
-                THDD[0] = thdd[n]
-                st = jet_multi_into(theta[n], THD, THDD, APD, APDD, P, geo, E, U, pos[n], Rm[n], wv, ww, wa, wl,
-                                    wPd, wPdd, 1, work)
+            st = motion_jet(theta[n], thd[n], thdd[n], geo, E, U, pos[n], Rm[n], mws)
             status[n] = st
-            if st == OK:
-                vel[n], omg[n], acc[n], alp[n] = wv[0], ww[0], wa[0], wl[0]
-            else:
-                pos[n], Rm[n], vel[n], omg[n], acc[n], alp[n] = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            store_motion(st, mws, pos[n], Rm[n], vel[n], omg[n], acc[n], alp[n])
     return status
 
 
