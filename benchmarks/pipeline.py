@@ -18,9 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
+from deltabench.cad import job as cad_job
 from deltabench.engines.model import checks, kinematics
 from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.model.engine import Warmable
+from deltabench.engines.model.files import json_text
 from deltabench.engines.model.geometry import KINDS
 from deltabench.engines.model.scenario import free_swing, paper_pd_scenario, paper_scenario
 from deltabench.engines.registry import available, create, data_engine, exact_engine, is_exact
@@ -55,17 +57,9 @@ def _stage_model(desc, ctx):
     return sec, res
 
 
-def _cad_job(out, pictures: bool):
-    """The CAD regeneration and its check against the committed files (a worker process runs
-    it while the engines' stages compute: 5-7 s of CadQuery/OCP, independent of them)."""
-    from deltabench.cad import build
-
-    res = build.regenerate(out, progress=lambda m: None, pictures=pictures)
-    return res, build.check(out), build.tables(res["data"]), build.table_rows(res["data"])
-
-
 def _start_cad(ctx):
-    return render.Job(_cad_job, ctx["out"] / "cad", not ctx["quick"])
+    # a worker process from the start: 5-7 s of CadQuery/OCP, independent of the engines' stages
+    return render.Job(cad_job.regenerate_and_check, ctx["out"] / "cad", not ctx["quick"])
 
 
 def _stage_cad(desc, ctx):
@@ -614,6 +608,7 @@ def _stages(ctx, desc, figures, t_start) -> int:
     sections: dict[str, Section] = {}  # finished stages, by key
     failed: list[str] = []
     results: dict[str, Any] = {"quick": quick, "seed": ctx["seed"]}
+    frozen: dict[str, str] = {}
     interrupted = None
 
     def report(final=False):
@@ -631,7 +626,8 @@ def _stages(ctx, desc, figures, t_start) -> int:
         if final:  # the page embeds every figure: wait for the ones still being drawn
             results["figure_failures"] = figures.wait()
         return write_report(out, "deltabench: D3S-800 main job", secs, results,
-                            pending=frozenset() if final else frozenset(figures.pending()), failed=figures.failed())
+                            pending=frozenset() if final else frozenset(figures.pending()), failed=figures.failed(),
+                            fragments=frozen)
 
     for key in order:
         prog.note(f"stage {key}")
@@ -649,6 +645,7 @@ def _stages(ctx, desc, figures, t_start) -> int:
             res = {"error": f"{type(exc).__name__}: {exc}"}
         sections[key] = sec
         results[key] = res
+        frozen[key] = json_text(res)  # a finished stage's results, serialised once
         report()  # what has finished is on disk after every stage
     left = len(figures.pending())
     with prog.task(f"drawing the last {left} figures") if left else contextlib.nullcontext():

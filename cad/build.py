@@ -27,9 +27,14 @@ from .parameters import DEFAULTS, MATERIALS
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 STEP_TIMESTAMP = "2026-01-01T00:00:00"  # fixed: STEP files are byte-stable run to run
-# STL tessellation for the trimesh cross-check: absolute chord deviation in mm, angle in rad
+# STL tessellation for the trimesh cross-check: absolute chord deviation in mm, angle in rad.
+# The angle decides the check: a round face cut into chords of angle a holds a volume
+# 1 - a^2/12 relative short of the true one, and trimesh's deviation from the STEP is that
+# (measured on the base: 2.1e-4 at 0.05 rad, 3.0e-4 at 0.06, 4.0e-4 at 0.07, predicted 2.1,
+# 3.0, 4.1e-4). 0.07 keeps 2.5x inside TRIMESH_AGREEMENT at 0.4 of the meshing CPU of 0.05
+# (export and trimesh 1.7 s against 4.4 s; the CAD job is the main job's second-core load).
 STL_TOLERANCE_MM = 0.01
-STL_ANGULAR = 0.05
+STL_ANGULAR = 0.07
 TRIMESH_AGREEMENT = 1e-3  # the 0.1 %
 CHECK_RTOL = 1e-9
 

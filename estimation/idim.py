@@ -27,6 +27,7 @@ violates it, with a note naming the body.
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -171,8 +172,15 @@ def engine_torques(engine, prep: Prepared) -> np.ndarray:
     kinematically driven run."""
     if isinstance(engine, InverseDynamics):
         return engine.inverse_dynamics(prep.q, prep.qd, prep.qdd)
-    sc = Scenario("along_measured_motion", float(prep.t[-1]), Kinematic(prep.motion), output_rate_hz=prep.rate)
-    return engine.run(sc).tau[prep.idx]
+    # A kinematically driven run depends neither on its future nor on where it is sampled: it
+    # stops at the last fit sample and returns the coarsest grid that holds every fit sample.
+    # Against the full-rate run to the end of the file (0.6 and 2 s of table3 data): pybullet
+    # bitwise equal, Exudyn within 2e-9 N m, the reference DAE 3e-12 N m (its steps between
+    # samples are its own); 1.3-1.6x faster on pybullet and Exudyn, 4-5x on the reference DAE.
+    stride = math.gcd(int(prep.idx[0]), prep.step)
+    sc = Scenario("along_measured_motion", float(prep.t[prep.idx[-1]]), Kinematic(prep.motion),
+                  output_rate_hz=prep.rate / stride)
+    return engine.run(sc).tau[prep.idx // stride]
 
 
 def _weighted_step(A, res, weights):

@@ -24,6 +24,7 @@ from collections.abc import Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
+from functools import partial
 from pathlib import Path
 from typing import Any, Callable
 
@@ -63,6 +64,10 @@ def _draw(blob: bytes, path: str, kw: dict) -> str:
     import matplotlib
 
     matplotlib.use("Agg")
+    return _draw_figure(blob, path, kw)
+
+
+def _draw_figure(blob: bytes, path: str, kw: dict) -> str:
     import matplotlib.pyplot as plt
 
     fig = pickle.loads(blob)
@@ -90,16 +95,40 @@ class FigureQueue:
             self._pool = ProcessPoolExecutor(1, mp_context=_SPAWN, initializer=_lower_priority)
             self._pool.submit(_ready)  # spawns the worker now, with Ctrl-C ignored
         self._jobs: dict[Path, Future] = {}
+        self._blobs: dict[Path, tuple[bytes, dict]] = {}  # the figures not drawn yet
 
     def submit(self, fig, path, **kw) -> Path:
         path = Path(path)
         blob = pickle.dumps(fig)
         try:
-            self._jobs[path] = self._pool.submit(_draw, blob, str(path), kw)
+            job = self._pool.submit(_draw, blob, str(path), kw)
         except (BrokenProcessPool, RuntimeError):  # the worker died earlier: draw here
             atomic_savefig(fig, path, **kw)
             self._jobs.pop(path, None)
+            return path
+        self._jobs[path] = job
+        self._blobs[path] = (blob, kw)
+        job.add_done_callback(partial(self._forget, path))
         return path
+
+    def _forget(self, path: Path, _job: Future) -> None:
+        self._blobs.pop(path, None)  # in the pool's thread: a dict pop is atomic
+
+    def _draw_rest_here(self) -> None:
+        """The caller has nothing left to do but wait: it draws, from the end of the queue, the
+        figures the worker has not taken yet (the pool hands them over in order, so the first
+        one it has taken ends the search). The quick main job waited 2.6 s for its last 12
+        figures with the worker alone."""
+        for path in reversed(list(self._jobs)):
+            todo = self._blobs.get(path)
+            if todo is None or not self._jobs[path].cancel():
+                break
+            here: Future = Future()
+            try:
+                here.set_result(_draw_figure(todo[0], str(path), todo[1]))
+            except Exception as exc:  # noqa: BLE001 - reported by failed(), as the worker's are
+                here.set_exception(exc)
+            self._jobs[path] = here
 
     def pending(self) -> set[Path]:
         return {p for p, job in self._jobs.items() if not job.done()}
@@ -111,6 +140,7 @@ class FigureQueue:
 
     def wait(self) -> list[str]:
         """Block until every figure is drawn; the ones that failed, as 'path: error'."""
+        self._draw_rest_here()
         for job in self._jobs.values():
             try:
                 job.result()

@@ -150,16 +150,17 @@ def to_html(title: str, sections: list[Section], prov: dict, base: Path | None =
 
 
 def write_report(out, title: str, sections: list[Section], results: dict,
-                 pending: frozenset = frozenset(), failed: dict | None = None) -> dict:
+                 pending: frozenset = frozenset(), failed: dict | None = None,
+                 fragments: dict[str, str] | None = None) -> dict:
     """results.json, summary.md and index.html; figures in ``pending`` are still being drawn
     and are linked from the page instead of embedded, those in ``failed`` (path -> error)
-    are said to have failed."""
+    are said to have failed; ``fragments``: results' values already as JSON text."""
     out = Path(out)
     prov = provenance()
     results = {**results, "provenance": prov,
                "stages": {s.title: s.status for s in sections}}
     return {
-        "results": atomic_write_json(out / "results.json", results),
+        "results": atomic_write_json(out / "results.json", results, fragments),
         "summary": atomic_write_text(out / "summary.md", to_markdown(title, sections, prov, out)),
         "index": atomic_write_text(out / "index.html", to_html(title, sections, prov, out, pending, failed)),
     }

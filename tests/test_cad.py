@@ -49,7 +49,7 @@ def test_step_round_trip_and_trimesh_agree(fresh):
     _, data = fresh
     for kind, c in data["checks"].items():
         assert max(c["step_vs_shape"].values()) < 1e-9, kind  # measured ~1e-13
-        assert max(c["trimesh_vs_step"].values()) < build.TRIMESH_AGREEMENT, kind  # measured <= 2.1e-4
+        assert max(c["trimesh_vs_step"].values()) < build.TRIMESH_AGREEMENT, kind  # measured <= 4.0e-4
 
 
 def test_step_files_are_byte_stable(fresh, tmp_path):

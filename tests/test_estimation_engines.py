@@ -66,3 +66,20 @@ def test_richardson_is_what_makes_engine_replays_exact(engine, measured):
     rms = [float(np.sqrt(np.mean(e[:, :3] ** 2))) for e in (e1, e2, 2 * e2 - e1)]
     assert 1.8 < rms[0] / rms[1] < 2.2  # first order
     assert rms[2] < 0.02 * rms[0]
+
+
+@pytest.mark.parametrize("engine, tol", [("pybullet", 0.0), ("reference", 1e-10)])
+def test_idim_engine_torques_equal_a_full_rate_run(engine, tol, measured):
+    """IDIM's kinematically driven runs stop at the last fit sample and return only the fit
+    grid; the torques there must be those of a full-rate run to the end of the file. pybullet
+    steps the same fixed steps either way (bitwise equal); the reference DAE's adaptive steps
+    between samples differ, within its integration tolerance (3e-12 N m measured)."""
+    from deltabench.engines.model.scenario import Kinematic, Scenario
+    from deltabench.estimation.idim import DEFAULT_CUTOFF_HZ, Prepared, engine_torques
+
+    m = measured.window(0.6)
+    prep = Prepared(m, DEFAULT_CUTOFF_HZ, "zoh", None)
+    assert prep.idx[-1] < len(prep.t) - 1 and prep.step > 1  # the shortened run is shorter and coarser
+    eng = create(engine, PAPER)
+    full = eng.run(Scenario("full", float(prep.t[-1]), Kinematic(prep.motion), output_rate_hz=prep.rate)).tau[prep.idx]
+    np.testing.assert_allclose(engine_torques(eng, prep), full, rtol=0, atol=tol * np.abs(full).max())

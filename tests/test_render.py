@@ -28,6 +28,21 @@ def test_a_figure_drawn_in_the_worker_is_the_figure_drawn_in_process(tmp_path):
     assert there.read_bytes() == here.read_bytes()
 
 
+def test_figures_the_worker_has_not_taken_are_drawn_by_the_waiting_caller(tmp_path):
+    """wait() draws, from the end of the queue, what the worker has not started: each file is
+    the one drawn in process, and a failure there is reported as the worker's are."""
+    here = plots.save(_figure(), tmp_path, "here.png")
+    blocked = tmp_path / "blocked"
+    blocked.write_text("a file where a folder should be")
+    with render.in_background() as queue:
+        there = [plots.save(_figure(), tmp_path, f"there{k}.png") for k in range(6)]
+        plots.save(_figure(), blocked, "last.png")  # drawn by the caller: the worker is still starting
+        failures = queue.wait()
+        assert not queue.pending()
+    assert len(failures) == 1 and str(blocked / "last.png") in failures[0]
+    assert all(p.read_bytes() == here.read_bytes() for p in there)
+
+
 def test_a_failing_figure_is_reported_with_its_path_and_the_others_still_drawn(tmp_path):
     blocked = tmp_path / "blocked"
     blocked.write_text("a file where a folder should be")
@@ -108,3 +123,18 @@ def test_a_failed_figure_mid_run_fails_the_run_not_the_next_stages(tmp_path, mon
     assert {"paper", "paper_pd", "free_swing", "campaign"} <= set(res)  # the stages after the failed figure ran
     assert len(res["figure_failures"]) == 1 and "fig09_platform_path.png" in res["figure_failures"][0]
     assert "fig09_platform_path was not drawn" in (tmp_path / "run" / "index.html").read_text()
+
+
+def test_results_written_from_fragments_are_the_file_written_whole(tmp_path):
+    """The main job serialises a finished stage's results once and writes results.json from
+    the fragments after every stage: byte for byte the file json would write."""
+    import numpy as np
+
+    from deltabench.engines.model.files import atomic_write_json, json_text
+
+    res = {"quick": True, "stage": {"a": np.arange(3), "text": "two\nlines", "empty": {}, "none": None},
+           "other": [1.5, {"x": []}], "last": "s"}
+    whole = atomic_write_json(tmp_path / "whole.json", res).read_bytes()
+    parts = atomic_write_json(tmp_path / "parts.json", res,
+                              {"stage": json_text(res["stage"]), "last": json_text("s")}).read_bytes()
+    assert parts == whole and json.loads(parts)["stage"]["text"] == "two\nlines"

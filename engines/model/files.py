@@ -49,8 +49,22 @@ def canonical_json(obj) -> str:
     return json.dumps(obj, sort_keys=True, default=_jsonable, allow_nan=False)
 
 
-def atomic_write_json(path, obj) -> Path:
-    return atomic_write_text(path, json.dumps(obj, indent=2, default=_jsonable, allow_nan=False) + "\n")
+def json_text(obj) -> str:
+    """The JSON text atomic_write_json writes (indented: json's pure-Python encoder, ~1 s for
+    the quick main job's 3.5 MB of results)."""
+    return json.dumps(obj, indent=2, default=_jsonable, allow_nan=False)
+
+
+def atomic_write_json(path, obj, fragments: dict[str, str] | None = None) -> Path:
+    """``fragments``: json_text of some of a dict's values, already made (a long run rewrites
+    its results after every stage; a finished stage's do not change). The file is the same."""
+    if not fragments:
+        return atomic_write_text(path, json_text(obj) + "\n")
+    if not isinstance(obj, dict) or not obj:
+        raise TypeError("fragments are values of a non-empty dict")
+    items = (f"  {json.dumps(k)}: " + (fragments[k] if k in fragments else json_text(v)).replace("\n", "\n  ")
+             for k, v in obj.items())  # a JSON string holds no raw newline: only the layout's are indented
+    return atomic_write_text(path, "{\n" + ",\n".join(items) + "\n}\n")
 
 
 def atomic_savez(path, **arrays) -> Path:
