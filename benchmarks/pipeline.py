@@ -371,7 +371,10 @@ def _stage_campaign(ctx):
     out = ctx["out"] / "campaign"
     for p in (out / "cache").glob("*.json"):
         p.unlink()  # this run's numbers are computed in this run
-    ex = campaign.ProcessExecutor(2)
+    # the quick job's campaign on one worker: a second one spent its 1.8 s of start-up (imports,
+    # compiled kernels loaded) for no gain on 2 cores already busy with the figures (its stage took
+    # 3.2 s either way; the whole job 23.8-24.0 -> 22.5-22.8 s, measured); the full job keeps two
+    ex = campaign.ProcessExecutor(1 if quick else 2)
     half = len(tasks) // 2
     try:
         with ctx["progress"].task(f"campaign: {len(tasks)} tasks, interrupted after {half}") as cb:
@@ -402,11 +405,12 @@ def _stage_campaign(ctx):
             rows.append([k, v["runs"], f"named exactly {v['named_exactly']}/{v['runs']}",
                          f"false alarms {v['false_alarms']}"])
     res = {k: rec[k] for k in ("executor", "tasks", "from_cache", "run_now", "wall_s", "summary")}
-    res.update({"interrupted_after": half, "rerun_identical": identical, "seeds": list(seeds)})
+    res.update({"interrupted_after": half, "rerun_identical": identical, "seeds": list(seeds), "workers": ex.workers})
     sec = Section("Campaign: Monte Carlo and hidden-effect sweep", [
         f"{len(tasks)} tasks (seeds {seeds.start}-{seeds.stop - 1}, 2 s of virtual data each) on a process "
-        f"pool of 2 workers, stopped after {half} finished tasks and resumed: {rec['from_cache']} came from "
-        f"the cache, {rec['run_now']} ran on resuming ({rec['wall_s']:.1f} s). Two tasks rerun from scratch "
+        f"pool of {ex.workers} worker{'s' if ex.workers > 1 else ''}, stopped after {half} finished tasks and "
+        f"resumed: {rec['from_cache']} came from the cache, {rec['run_now']} ran on resuming "
+        f"({rec['wall_s']:.1f} s). Two tasks rerun from scratch "
         f"(one from each side of the interruption) {'match' if identical else 'DO NOT match'} the resumed "
         "campaign bit for bit. `deltabench campaign` runs larger studies, on dask.distributed with --scheduler."],
         [Table(["study", "runs", "inside 95 % / named", "mean error kg / alarms"], rows)], [fig],

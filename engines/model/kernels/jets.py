@@ -35,13 +35,11 @@ def ik_into(P, geo, E, theta):
 
 @njit(cache=True)
 def elbows(theta, geo, E):
-    R, La = geo[0], geo[1]
+    """The three elbow points (3, 3) of motor angles theta: _arm's, for the engines' initial
+    states."""
     b = np.empty((3, 3))
     for i in range(3):
-        c, s = np.cos(theta[i]), np.sin(theta[i])
-        b[i, 0] = R * E[i, 0] + La * c * E[i, 0]
-        b[i, 1] = R * E[i, 1] + La * c * E[i, 1]
-        b[i, 2] = -La * s
+        put3(b, i, _arm(theta[i], tuple3(E[i]), geo)[1])
     return b
 
 
