@@ -58,7 +58,8 @@ def _stage_model(desc, ctx):
 
 
 def _start_cad(ctx):
-    # a worker process from the start: 5-7 s of CadQuery/OCP, independent of the engines' stages
+    # a worker process from the start: 4.7 s of CadQuery/OCP alone (6.3 s of CPU), independent of
+    # the engines' stages
     return render.Job(cad_job.regenerate_and_check, ctx["out"] / "cad", not ctx["quick"])
 
 
@@ -528,8 +529,8 @@ DEFAULT_ENGINES = tuple(available())
 
 
 # the CAD stage is reported first but collected after the estimation stage: its job runs in a
-# worker process from the start (5-7 s beside the figures' worker); collected after the
-# scenario stages, the quick run still waited 1.9-2.3 s for it (measured)
+# worker process from the start (then 5-7 s beside the figures' worker); collected after the
+# scenario stages, the quick run still waited 1.9-2.3 s for it (measured at 3041bc0)
 RUN_AFTER = {"cad": "estimation"}
 
 

@@ -38,7 +38,7 @@ from deltabench.engines.model import regressor
 from deltabench.engines.model.description import ParameterView, RobotDescription
 from deltabench.engines.model.effects import COULOMB_VELOCITY_SCALE, coulomb_friction, joint_array_torque
 from deltabench.engines.model.description import DynamicParameters
-from deltabench.engines.model.engine import InverseDynamics, Regressor
+from deltabench.engines.model.engine import InverseDynamics, Refinable, Regressor
 from deltabench.engines.model.geometry import KINDS
 from deltabench.engines.model.inertia import pseudo_inertia
 from deltabench.engines.model.layout import PARAMS_PER_BODY
@@ -172,15 +172,32 @@ def engine_torques(engine, prep: Prepared) -> np.ndarray:
     kinematically driven run."""
     if isinstance(engine, InverseDynamics):
         return engine.inverse_dynamics(prep.q, prep.qd, prep.qdd)
-    # A kinematically driven run depends neither on its future nor on where it is sampled: it
-    # stops at the last fit sample and returns the coarsest grid that holds every fit sample.
-    # Against the full-rate run to the end of the file (0.6 and 2 s of table3 data): pybullet
-    # bitwise equal, Exudyn within 2e-9 N m, the reference DAE 3e-12 N m (its steps between
-    # samples are its own); 1.3-1.6x faster on pybullet and Exudyn, 4-5x on the reference DAE.
-    stride = math.gcd(int(prep.idx[0]), prep.step)
-    sc = Scenario("along_measured_motion", float(prep.t[prep.idx[-1]]), Kinematic(prep.motion),
-                  output_rate_hz=prep.rate / stride)
+    # A kinematically driven run does not depend on its future: it stops one output interval
+    # after the last fit sample (Exudyn's last sample of a run differs by 2e-9 N m) and returns
+    # the coarsest grid that holds every fit sample and keeps the engine's steps. Against the
+    # full-rate run to the end of the file (0.6 and 2 s of table3 data at 1 kHz): pybullet and
+    # Exudyn bitwise equal, the reference DAE within 3e-12 N m (its steps between samples are
+    # its own); 1.3-1.6x faster on pybullet and Exudyn, 4-5x on the reference.
+    stride = output_stride(engine, prep)
+    # the grid is k / rate, as the fit's samples are counted
+    n_end = min(int(prep.idx[-1]) + stride, len(prep.t) - 1)
+    n_end -= n_end % stride
+    sc = Scenario("along_measured_motion", n_end / prep.rate, Kinematic(prep.motion), output_rate_hz=prep.rate / stride)
     return engine.run(sc).tau[prep.idx // stride]
+
+
+def output_stride(engine, prep: Prepared) -> int:
+    """Every how many samples an engine run along the prepared motion needs to return one: the
+    largest that divides the first fit index and the decimation (so the grid holds every fit
+    sample), and 1 for an engine of fixed step (Refinable) unless a sample interval is a whole
+    number of its steps -- it splits each output interval into round(Ts / step) steps, which a
+    longer interval would change (at 1 kHz, 0.5 ms and 1 ms steps: unchanged)."""
+    stride = math.gcd(int(prep.idx[0]), int(prep.step))
+    if stride > 1 and isinstance(engine, Refinable):
+        per_sample = 1.0 / (prep.rate * engine.step)
+        if abs(per_sample - round(per_sample)) > 1e-9 * per_sample:
+            return 1
+    return stride
 
 
 def _weighted_step(A, res, weights):

@@ -4,8 +4,8 @@ picklable job (the main job's CAD regeneration).
 Drawing a figure to PNG (text layout, rasterising, compressing) is two thirds of its cost and
 needs nothing from the caller once the figure is built, so inside :func:`in_background` every
 :func:`deltabench.reports.plots.save` pickles the built figure and a spawned worker draws it;
-the caller gets the path at once. On 2 cores this takes ~10 s of the quick main job's 44 s off
-its critical path (measured: 38 figures, 0.13 s to build and 0.25 s to draw each).
+the caller gets the path at once. On 2 cores this takes the drawing of the quick main job's 38
+figures (~0.28 s each, ~11 s in all, measured) off its main process.
 
 Workers are spawned (a parent that ran numba's parallel kernels must not fork), run at a
 lower priority than the main process (WORKER_NICENESS) and ignore Ctrl-C: an interrupted run
@@ -20,11 +20,11 @@ import os
 import pickle
 import signal
 import threading
+from collections import Counter
 from collections.abc import Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
-from functools import partial
 from pathlib import Path
 from typing import Any, Callable
 
@@ -50,8 +50,9 @@ def _sigint_ignored() -> Iterator[None]:
 
 
 # Workers run at a lower priority: their work only has to be done by the end, the main process
-# is the critical path. The quick main job, alternating runs: 27.9-30.1 s with niceness 10,
-# 33.0-35.6 s without (IDIM on Exudyn 1.8-1.9 s against 2.8-3.5 s beside the CAD job).
+# is the critical path. The quick main job, alternating runs (as of 3041bc0, with a 7 s CAD job):
+# 27.9-30.1 s with niceness 10, 33.0-35.6 s without (IDIM on Exudyn 1.8-1.9 s against 2.8-3.5 s
+# beside the CAD job).
 WORKER_NICENESS = 10
 
 
@@ -87,15 +88,17 @@ def _ready() -> None:
 
 class FigureQueue:
     """Figures drawn, in order, by one worker process, started (and its matplotlib imported)
-    at once. A worker that dies fails the figures it still had, with the pool's error; the
+    at once; at the end, the caller waiting in wait() draws those the worker has not been
+    handed yet. A worker that dies fails the figures it still had, with the pool's error; the
     figures saved after that are drawn in this process."""
 
     def __init__(self) -> None:
         with _sigint_ignored():
             self._pool = ProcessPoolExecutor(1, mp_context=_SPAWN, initializer=_lower_priority)
             self._pool.submit(_ready)  # spawns the worker now, with Ctrl-C ignored
-        self._jobs: dict[Path, Future] = {}
-        self._blobs: dict[Path, tuple[bytes, dict]] = {}  # the figures not drawn yet
+        self._jobs: dict[Path, Future] = {}  # the latest of each path
+        self._order: list[tuple[Path, Future]] = []  # every one, as submitted
+        self._blobs: dict[Future, tuple[bytes, dict]] = {}  # those not drawn yet
 
     def submit(self, fig, path, **kw) -> Path:
         path = Path(path)
@@ -107,28 +110,33 @@ class FigureQueue:
             self._jobs.pop(path, None)
             return path
         self._jobs[path] = job
-        self._blobs[path] = (blob, kw)
-        job.add_done_callback(partial(self._forget, path))
+        self._order.append((path, job))
+        self._blobs[job] = (blob, kw)
+        job.add_done_callback(self._forget)
         return path
 
-    def _forget(self, path: Path, _job: Future) -> None:
-        self._blobs.pop(path, None)  # in the pool's thread: a dict pop is atomic
+    def _forget(self, job: Future) -> None:
+        self._blobs.pop(job, None)  # in the pool's thread: a dict pop is atomic
 
     def _draw_rest_here(self) -> None:
         """The caller has nothing left to do but wait: it draws, from the end of the queue, the
-        figures the worker has not taken yet (the pool hands them over in order, so the first
-        one it has taken ends the search). The quick main job waited 2.6 s for its last 12
-        figures with the worker alone."""
-        for path in reversed(list(self._jobs)):
-            todo = self._blobs.get(path)
-            if todo is None or not self._jobs[path].cancel():
+        figures the pool has not handed to the worker (it hands them over in order, so the
+        first one handed over ends the search; a path saved twice is left to the worker, which
+        keeps their order). The quick main job waited 2.6 s for its last 12 figures with the
+        worker alone, 1.1-1.7 s so."""
+        saved = Counter(p for p, _ in self._order)
+        for path, job in reversed(self._order):
+            todo = self._blobs.get(job)
+            if saved[path] > 1 or todo is None or not job.cancel():
                 break
             here: Future = Future()
+            self._jobs[path] = here
             try:
                 here.set_result(_draw_figure(todo[0], str(path), todo[1]))
-            except Exception as exc:  # noqa: BLE001 - reported by failed(), as the worker's are
+            except BaseException as exc:  # reported by failed(), as the worker's are; Ctrl-C goes on
                 here.set_exception(exc)
-            self._jobs[path] = here
+                if not isinstance(exc, Exception):
+                    raise
 
     def pending(self) -> set[Path]:
         return {p for p, job in self._jobs.items() if not job.done()}
@@ -141,7 +149,7 @@ class FigureQueue:
     def wait(self) -> list[str]:
         """Block until every figure is drawn; the ones that failed, as 'path: error'."""
         self._draw_rest_here()
-        for job in self._jobs.values():
+        for job in self._jobs.values():  # the worker draws in order: a path's latest job done, all are
             try:
                 job.result()
             except Exception:  # noqa: BLE001 - reported by failed(), the rest still drawn

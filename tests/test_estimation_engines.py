@@ -68,12 +68,13 @@ def test_richardson_is_what_makes_engine_replays_exact(engine, measured):
     assert rms[2] < 0.02 * rms[0]
 
 
-@pytest.mark.parametrize("engine, tol", [("pybullet", 0.0), ("reference", 1e-10)])
+@pytest.mark.parametrize("engine, tol", [("pybullet", 0.0), ("exudyn", 0.0), ("reference", 1e-10)])
 def test_idim_engine_torques_equal_a_full_rate_run(engine, tol, measured):
-    """IDIM's kinematically driven runs stop at the last fit sample and return only the fit
+    """IDIM's kinematically driven runs stop after the last fit sample and return only the fit
     grid; the torques there must be those of a full-rate run to the end of the file. pybullet
-    steps the same fixed steps either way (bitwise equal); the reference DAE's adaptive steps
-    between samples differ, within its integration tolerance (3e-12 N m measured)."""
+    and Exudyn step the same fixed steps either way (bitwise equal); the reference DAE's
+    adaptive steps between samples differ, within its integration tolerance (3e-12 N m
+    measured, against ~100 N m)."""
     from deltabench.engines.model.scenario import Kinematic, Scenario
     from deltabench.estimation.idim import DEFAULT_CUTOFF_HZ, Prepared, engine_torques
 
@@ -83,3 +84,37 @@ def test_idim_engine_torques_equal_a_full_rate_run(engine, tol, measured):
     eng = create(engine, PAPER)
     full = eng.run(Scenario("full", float(prep.t[-1]), Kinematic(prep.motion), output_rate_hz=prep.rate)).tau[prep.idx]
     np.testing.assert_allclose(engine_torques(eng, prep), full, rtol=0, atol=tol * np.abs(full).max())
+
+
+def test_output_stride_holds_every_fit_sample_and_the_engines_steps():
+    """The shortened runs' grid: every fit sample on it, and a fixed-step engine (Refinable)
+    coarsened only where a sample interval is a whole number of its steps (it splits each
+    output interval into round(Ts / step) steps: 2 kHz data at Exudyn's 1 ms would go from
+    0.5 ms steps to 1 ms)."""
+    from types import SimpleNamespace
+
+    from deltabench.estimation.idim import output_stride
+
+    class FixedStep:
+        sampled_drive_order = 1
+
+        def __init__(self, step):
+            self.step = step
+
+        def refined(self, factor=2):
+            return FixedStep(self.step / factor)
+
+    def prep(rate, lo, step):
+        return SimpleNamespace(rate=rate, idx=np.arange(lo, lo + 10 * step, step), step=step)
+
+    adaptive = object()  # steps of its own between samples (the reference DAE)
+    assert output_stride(adaptive, prep(1000.0, 150, 25)) == 25
+    assert output_stride(adaptive, prep(1000.0, 0, 25)) == 25
+    assert output_stride(adaptive, prep(1000.0, 200, 33)) == 1  # gcd(200, 33): full rate
+    assert output_stride(adaptive, prep(1000.0, 200, 25)) == 25
+    assert output_stride(adaptive, prep(1000.0, 140, 12)) == 4
+    assert output_stride(FixedStep(5e-4), prep(1000.0, 150, 25)) == 25  # two steps a sample
+    assert output_stride(FixedStep(1e-3), prep(1000.0, 150, 25)) == 25
+    assert output_stride(FixedStep(1e-3), prep(2000.0, 150, 50)) == 1  # half a step a sample
+    assert output_stride(FixedStep(1e-3), prep(1200.0, 150, 30)) == 1  # 0.83 ms samples
+    assert output_stride(FixedStep(5e-4), prep(2000.0, 150, 50)) == 50

@@ -60,8 +60,8 @@ def atomic_write_json(path, obj, fragments: dict[str, str] | None = None) -> Pat
     its results after every stage; a finished stage's do not change). The file is the same."""
     if not fragments:
         return atomic_write_text(path, json_text(obj) + "\n")
-    if not isinstance(obj, dict) or not obj:
-        raise TypeError("fragments are values of a non-empty dict")
+    if not isinstance(obj, dict) or not obj or not all(isinstance(k, str) for k in obj):
+        raise TypeError("fragments are values of a non-empty dict with string keys")
     items = (f"  {json.dumps(k)}: " + (fragments[k] if k in fragments else json_text(v)).replace("\n", "\n  ")
              for k, v in obj.items())  # a JSON string holds no raw newline: only the layout's are indented
     return atomic_write_text(path, "{\n" + ",\n".join(items) + "\n}\n")
