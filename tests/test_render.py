@@ -43,6 +43,24 @@ def test_figures_the_worker_has_not_taken_are_drawn_by_the_waiting_caller(tmp_pa
     assert all(p.read_bytes() == here.read_bytes() for p in there)
 
 
+def test_a_path_saved_twice_holds_the_last_figure(tmp_path):
+    """The caller draws only what the worker was not handed, from the end: a path saved twice
+    is left to the worker, which draws in order, so the later figure is the one on disk."""
+    def titled(title):
+        fig = _figure()
+        fig.axes[0].set_title(title)
+        return fig
+
+    want = plots.save(titled("second"), tmp_path, "want.png")
+    with render.in_background() as queue:
+        plots.save(titled("first"), tmp_path, "same.png")
+        for k in range(3):
+            plots.save(_figure(), tmp_path, f"other{k}.png")
+        same = plots.save(titled("second"), tmp_path, "same.png")
+        assert queue.wait() == []
+    assert same.read_bytes() == want.read_bytes()
+
+
 def test_a_failing_figure_is_reported_with_its_path_and_the_others_still_drawn(tmp_path):
     blocked = tmp_path / "blocked"
     blocked.write_text("a file where a folder should be")
