@@ -12,9 +12,8 @@ from pathlib import Path
 
 
 from deltabench.engines.model.description import RobotDescription
-from deltabench.engines.model.engine import Warmable
 from deltabench.engines.model.scenario import paper_pd_scenario, paper_scenario
-from deltabench.engines.registry import available, create, estimation_settings, exact_engine, installed, trait
+from deltabench.engines.registry import available, create, estimation_settings, exact_engine, installed, trait, warm
 from deltabench.reports.plots import save, plt
 from deltabench.reports.report import Section, Table, write_report
 
@@ -74,10 +73,7 @@ def _engines(quick, prog):
             continue
         rec: dict[str, Any] = {"build_s": build}
         t0 = time.perf_counter()
-        eng.run(paper_scenario(0.01))  # warm-up: compiled kernels and caches, timed apart
-        eng.run(paper_pd_scenario(0.01))
-        if isinstance(eng, Warmable):
-            eng.warm_up()
+        warm(eng)  # compiled kernels and caches, timed apart
         rec["first_run_s"] = time.perf_counter() - t0
         for sc in (paper_scenario(dur), paper_pd_scenario(dur)):
             walls: list[float] = []

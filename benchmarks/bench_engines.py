@@ -14,7 +14,7 @@ from pathlib import Path
 from deltabench.engines.model import scenario as S
 from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.model.files import atomic_write_json, atomic_write_text
-from deltabench.engines.registry import available, create, exact_engine, is_exact, trait
+from deltabench.engines.registry import available, create, exact_engine, is_exact, trait, warm
 from deltabench.reports.report import provenance
 
 
@@ -36,8 +36,7 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         eng = create(name, desc)
         build = time.perf_counter() - t0
-        eng.run(S.paper_scenario(0.01))  # warm-up (compiled kernels, caches), once per engine
-        eng.run(S.paper_pd_scenario(0.01))
+        warm(eng)  # compiled kernels, caches, once per engine
         for sc in (S.paper_scenario(args.duration), S.paper_pd_scenario(args.duration)):
             t0 = time.perf_counter()
             tr = eng.run(sc)

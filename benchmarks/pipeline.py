@@ -21,11 +21,11 @@ import numpy as np
 from deltabench.cad import job as cad_job
 from deltabench.engines.model import checks, kinematics
 from deltabench.engines.model.description import RobotDescription
-from deltabench.engines.model.engine import Warmable
 from deltabench.engines.model.files import json_text
 from deltabench.engines.model.geometry import KINDS
 from deltabench.engines.model.scenario import free_swing, paper_pd_scenario, paper_scenario
 from deltabench.engines.registry import available, create, data_engine, exact_engine, is_exact
+from deltabench.engines.registry import warm as warm_engine  # the stage loop's `warm` is its timings
 from deltabench.reports import plots, render
 from deltabench.reports.report import Section, Table, write_report
 
@@ -568,10 +568,7 @@ def _stages(ctx, desc, figures, t_start) -> int:
                 continue
             # the first runs compile and fill caches: timed here, apart from the stages' runs
             try:
-                ctx["engine"][n].run(paper_scenario(0.01))
-                ctx["engine"][n].run(paper_pd_scenario(0.01))
-                if isinstance(ctx["engine"][n], Warmable):
-                    ctx["engine"][n].warm_up()
+                warm_engine(ctx["engine"][n])
             except Exception as exc:  # noqa: BLE001 - an engine that cannot run is left out, said
                 interrupt.reraise_if_requested(exc)
                 ctx.setdefault("engine_failures", []).append(f"warm-up on {n}: {type(exc).__name__}: {exc}")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 
 from .model.description import RobotDescription
-from .model.engine import TRAITS
+from .model.engine import TRAITS, Warmable
 
 ENGINES = {
     "reference": ("deltabench.engines.reference", "ReferenceDAE"),
@@ -32,6 +32,18 @@ def engine_class(name: str):
 
 def create(name: str, description: RobotDescription | None = None, **settings):
     return engine_class(name)(description or RobotDescription.default(), **settings)
+
+
+def warm(engine) -> None:
+    """A fresh engine's first runs (compiled kernels, caches), for a caller that times the runs
+    after it as steady state: 10 ms of the paper path and of the PD drive, then the engine's
+    own warm_up() where it has one (engine.Warmable)."""
+    from .model.scenario import paper_pd_scenario, paper_scenario
+
+    engine.run(paper_scenario(0.01))
+    engine.run(paper_pd_scenario(0.01))
+    if isinstance(engine, Warmable):
+        engine.warm_up()
 
 
 def installed(names=None) -> list[str]:

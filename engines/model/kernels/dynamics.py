@@ -10,7 +10,7 @@ from ..geometry import BODY_KIND, KINDS
 from ..layout import FIRST_FOREARM, FIRST_ROD, N_BODIES, PARAMS_PER_BODY, PLATFORM
 from .vec3 import add3, axpy3, dot3, matvec3, put3, scale3, sub3, tcross3, tmatvec3, tuple3
 from .jets import (TRAJECTORY_CHUNKS, W_BD, W_D, W_DINV, W_N, W_NY, W_SCALARS, W_T1, W_V, W_X, fk_point,
-                   jet_multi, jet_multi_into, jet_work, motion_jet, motion_workspace, rate_buffers, store_motion)
+                   jet_multi, jet_work, motion_jet, motion_workspace, rate_buffers, store_motion)
 
 
 N_KIND = len(KINDS)
@@ -191,18 +191,17 @@ def regressor_sample(theta, thd, thdd, geo, E, U, g, nvirt):
     return regressor_from_motion(Rm, acc[0], alp[0], omg[0], g, vel[1:], omg[1:]), P, st
 
 
-WS_M, WS_H, WS_MINV = 16, 17, 18  # where reduced_workspace() holds M, h and a slot for M^-1
+WS_M, WS_H, WS_MINV = 6, 7, 8  # where reduced_workspace() holds M, h and a slot for M^-1
 
 
 @njit(cache=True)
 def reduced_workspace():
-    """Workspace of mass_bias_into (allocated once per forward run, not at every stage): the
-    motion's rate row and the three motor-angle partials, poses, body wrenches, M, h, M^-1."""
-    THD, THDD, APD, APDD = _inputs(np.zeros(3), np.zeros(3), 3)
-    vel, omg, acc, alp, Pd, Pdd = rate_buffers(4)
-    return (THD, THDD, APD, APDD, np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3, 3)), vel, omg, acc, alp, Pd, Pdd,
-            jet_work(), np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3)), np.zeros((3, 3)),
-            np.zeros(3), np.zeros((3, 3)))
+    """Workspace of mass_bias_into (allocated once per forward run, not at every stage): a
+    motion workspace (motion_jet's) of the motion's rate row and the three motor-angle
+    partials, poses, body wrenches, zero accelerations, M, h, M^-1."""
+    mws = _inputs(np.zeros(3), np.zeros(3), 3) + rate_buffers(4) + (jet_work(),)
+    return (mws, np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3, 3)), np.zeros((N_BODIES, 3)),
+            np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3)), np.zeros((3, 3)), np.zeros(3), np.zeros((3, 3)))
 
 
 @njit(cache=True)
@@ -210,15 +209,14 @@ def mass_bias_into(theta, thd, geo, E, U, g, pi, ws):
     """Mass matrix M(theta) and bias h(theta, thd) (Coriolis, centrifugal, gravity) of the
     exact 3-DOF reduction, M thdd + h = tau, into the workspace's M and h (reduced_workspace);
     returns the status (M and h zero when it is not OK)."""
-    THD, THDD, APD, APDD, pos, Rm, vel, omg, acc, alp, Pd, Pdd, work, F, Nw, zero, Mm, h, _ = ws
-    P, st = fk_point(theta, geo, E)
-    if st == 0:
-        THD[0] = thd
-        st = jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg, acc, alp, Pd, Pdd, 1, work)
+    mws, pos, Rm, F, Nw, zero, Mm, h, _ = ws
+    # the motion's accelerations at thdd = 0 (the bias); the partial rows need none
+    st = motion_jet(theta, thd, zero[0], geo, E, U, pos, Rm, mws)
     if st != 0:
         Mm[:] = 0.0
         h[:] = 0.0
         return st
+    _, _, _, _, vel, omg, acc, alp, _, _, _ = mws
     V, W = vel[1:], omg[1:]
     body_wrenches(Rm, acc[0], alp[0], omg[0], g, pi, F, Nw)
     _project(F, Nw, V, W, h)
