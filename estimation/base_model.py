@@ -112,7 +112,10 @@ class BaseParameterModel:
             for h in (0.1 * prior_std[k], -0.1 * prior_std[k], 0.01 * prior_std[k], -0.01 * prior_std[k]):
                 beta = self.beta0.copy()
                 beta[k] += h
-                r = self.realise(beta)
+                try:
+                    r = self.realise(beta)
+                except consistent.ConsistencyError:  # not even a body near the step: a smaller one
+                    continue
                 if r.exact:  # a column is only right where the step is a physical body's
                     break
             else:
