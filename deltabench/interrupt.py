@@ -13,6 +13,7 @@ error that follows a request as the interruption it is.
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 from contextlib import contextmanager
 
@@ -22,6 +23,18 @@ _requested = threading.Event()
 def _handler(signum, frame):
     _requested.set()
     raise KeyboardInterrupt
+
+
+def _unraisable_hook(previous):
+    """A Ctrl-C whose KeyboardInterrupt lands in a finalizer (llvmlite's, while numba compiles
+    a kernel on a cold cache) cannot propagate, and Python prints it with a traceback: it is
+    the recorded request, which ends the verb at the next tick, so it is not printed. Every
+    other unraisable exception goes to the previous hook."""
+    def hook(unraisable):
+        if _requested.is_set() and isinstance(unraisable.exc_value, KeyboardInterrupt):
+            return
+        previous(unraisable)
+    return hook
 
 
 @contextmanager
@@ -35,10 +48,13 @@ def handling():
         yield
         return
     previous = signal.signal(signal.SIGINT, _handler)
+    previous_hook = sys.unraisablehook
+    sys.unraisablehook = _unraisable_hook(previous_hook)
     try:
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
+        sys.unraisablehook = previous_hook
         _requested.clear()
 
 

@@ -248,3 +248,36 @@ def test_zz_counts(capsys):
               f"{COUNT['warned']}")
     assert COUNT["probes"] >= 60
 
+
+
+def test_ctrl_c_in_a_finalizer_prints_no_traceback():
+    """A KeyboardInterrupt raised in a finalizer (where Ctrl-C landed in llvmlite's while numba
+    compiled on a cold cache, seen once in CI-like runs of the test above) is the recorded
+    request: not handed to the hook that prints it with a traceback. Any other exception
+    there still is."""
+    from deltabench import interrupt
+
+    class Dies:
+        def __init__(self, exc):
+            self.exc = exc
+
+        def __del__(self):
+            raise self.exc
+
+    printed: list = []
+
+    def recorder(unraisable):
+        printed.append(unraisable.exc_value)
+
+    hook, sys.unraisablehook = sys.unraisablehook, recorder
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)  # as from a terminal
+    try:
+        with interrupt.handling():
+            interrupt._requested.set()  # what the handler does before raising
+            Dies(KeyboardInterrupt())
+            Dies(ValueError("the field 'x' is negative"))
+        assert sys.unraisablehook is recorder  # handling() restored the one it found
+    finally:
+        signal.signal(signal.SIGINT, before)
+        sys.unraisablehook = hook
+    assert [type(e) for e in printed] == [ValueError]
