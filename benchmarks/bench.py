@@ -350,7 +350,7 @@ def scaling_figure(sc, wk, out):
 
 
 def run_bench(out, quick: bool = False) -> int:
-    from .progress import Progress
+    from deltabench.progress import Progress
 
     out = Path(out)
     prog = Progress()

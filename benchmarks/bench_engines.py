@@ -13,8 +13,8 @@ from pathlib import Path
 
 from deltabench.engines.model import scenario as S
 from deltabench.engines.model.description import RobotDescription
-from deltabench.engines.model.files import atomic_write_json, atomic_write_text
 from deltabench.engines.registry import available, create, exact_engine, is_exact, trait, warm
+from deltabench.files import atomic_write_json, atomic_write_text
 from deltabench.reports.report import provenance
 
 
@@ -27,7 +27,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore", DeprecationWarning)
     desc = RobotDescription.default()
-    from deltabench.benchmarks.harness import compare
+    from deltabench.engines.harness import compare
 
     exact = create(exact_engine(), desc)
     refs = {sc.name: exact.run(sc) for sc in (S.paper_scenario(args.duration), S.paper_pd_scenario(args.duration))}

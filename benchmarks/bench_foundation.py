@@ -21,8 +21,8 @@ import numpy as np
 from deltabench.engines.fastpath import FastPath
 from deltabench.engines.model import scenario as S
 from deltabench.engines.model.description import RobotDescription
-from deltabench.engines.model.files import atomic_write_json, atomic_write_text
 from deltabench.engines.reference import ReferenceDAE
+from deltabench.files import atomic_write_json, atomic_write_text
 from deltabench.reports.report import provenance
 
 TARGETS = {"fastpath_inverse_dynamics_10s_1kHz": 0.020, "fastpath_pd_forward_3s_1kHz": 0.3}

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from deltabench import interrupt
-from deltabench.engines.model.files import atomic_write_json
+from deltabench.files import atomic_write_json
 
 TASK_FORMAT = "deltabench.campaign_task/1"
 

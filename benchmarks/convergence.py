@@ -19,12 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
-from deltabench.benchmarks.harness import compare
 from deltabench.engines.fastpath import FastPath
+from deltabench.engines.harness import compare
 from deltabench.engines.model import scenario as S
 from deltabench.engines.model.description import RobotDescription
-from deltabench.engines.model.files import atomic_savefig, atomic_write_json
 from deltabench.engines.registry import create, installed, trait
+from deltabench.files import atomic_write_json
+from deltabench.reports.figures import atomic_savefig, pyplot
 from deltabench.reports.report import provenance
 
 # the free swing is sampled at 10 Hz: between 1 ms samples DOP853's error stays at round-off
@@ -86,11 +87,7 @@ def main(argv=None) -> int:
                                     "order": order(sw.values, [e["max"] for e in errs]) if sw.fit_order else None}
     out = Path(args.out)
     atomic_write_json(out / "convergence.json", {"results": results, "provenance": provenance()})
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     # iteration counts (no order): a panel each, with platform, torque and force errors
     counts = [(case, label, r) for case in results for label, r in results[case].items()
               if label != "metric" and not r["fit_order"]]

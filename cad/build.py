@@ -20,7 +20,7 @@ import numpy as np
 
 from deltabench.engines.model import kinematics
 from deltabench.engines.model.description import MASS_PROPERTIES_FORMAT, RobotDescription
-from deltabench.engines.model.files import atomic_write_bytes, atomic_write_json, atomic_write_text
+from deltabench.files import atomic_write_bytes, atomic_write_json, atomic_write_text
 
 from . import massprops, parts
 from .parameters import DEFAULTS, MATERIALS
@@ -132,13 +132,10 @@ def assembly(shapes):
 
 def render_png(shapes, path) -> Path:
     """Headless picture of the robot at home (matplotlib on the tessellated parts)."""
-    import matplotlib
+    from deltabench.reports.figures import atomic_savefig, pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # type: ignore[import-untyped]
-
-    from deltabench.engines.model.files import atomic_savefig
 
     colors = {"base": "#8c8c96", "arm": "#3366cc", "forearm": "#555555", "rod": "#cc8022",
               "platform": "#33b24d"}
@@ -154,7 +151,7 @@ def render_png(shapes, path) -> Path:
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         n /= np.linalg.norm(n, axis=1, keepdims=True) + 1e-12
         shade = 0.45 + 0.55 * np.abs(n @ light)
-        base = np.array(matplotlib.colors.to_rgb(colors[k]))
+        base = np.array([int(colors[k][i:i + 2], 16) / 255 for i in (1, 3, 5)])  # matplotlib's to_rgb
         pc = Poly3DCollection(tri, facecolors=np.clip(base[None] * shade[:, None], 0, 1), linewidths=0)
         ax.add_collection3d(pc)
     ax.set_xlim(-450, 450)

@@ -1,3 +1,3 @@
-from deltabench.benchmarks.cli import main
+from deltabench.app.main import main
 
 raise SystemExit(main())

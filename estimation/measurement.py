@@ -18,7 +18,7 @@ from typing import NoReturn
 
 import numpy as np
 
-from deltabench.engines.model.files import atomic_write_json, atomic_write_text
+from deltabench.files import atomic_write_json, atomic_write_text
 
 REQUIRED = ("t", "q1", "q2", "q3", "tau1", "tau2", "tau3")
 OPTIONAL_GROUPS = {"qd": ("qd1", "qd2", "qd3"), "qref": ("qref1", "qref2", "qref3"), "xyz": ("x", "y", "z")}

@@ -17,7 +17,7 @@ import numpy as np
 from deltabench.engines.model import kernels
 from deltabench.engines.model.effects import SensorTransform
 from deltabench.engines.model.description import PAPER_TABLE3, ParameterView, RobotDescription
-from deltabench.engines.model.files import atomic_write_json
+from deltabench.files import atomic_write_json
 from deltabench.engines.model.scenario import (DEFAULT_KD, DEFAULT_KP, DEFAULT_VELOCITY_CUTOFF, PD,
                                                FourierMotion, Motion, Scenario)
 from deltabench.engines.registry import create

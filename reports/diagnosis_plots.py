@@ -126,7 +126,7 @@ def write_diagnosis(res: dict, out, title: str = "deltabench diagnose") -> dict:
     """diagnosis.json, its figures and the report into ``out``."""
     from pathlib import Path
 
-    from deltabench.engines.model.files import atomic_write_json
+    from deltabench.files import atomic_write_json
 
     from .report import write_report
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from deltabench.engines.model.files import atomic_write_json
+from deltabench.files import atomic_write_json
 
 from . import estimation_plots
 from .report import Section, Table, write_report

@@ -14,7 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from deltabench.engines.model.files import atomic_savefig  # noqa: E402
+from deltabench.reports.figures import atomic_savefig  # noqa: E402
 
 from . import render  # noqa: E402
 

@@ -28,7 +28,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable
 
-from deltabench.engines.model.files import atomic_savefig
+from deltabench.reports.figures import atomic_savefig
 
 _current: FigureQueue | None = None
 _SPAWN = multiprocessing.get_context("spawn")

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 
-from deltabench.engines.model.files import atomic_write_json, atomic_write_text
+from deltabench.files import atomic_write_json, atomic_write_text
 
 PACKAGES = ("deltabench", "numpy", "scipy", "numba", "statsmodels", "matplotlib", "exudyn", "pybullet",
             "cadquery", "trimesh", "dask", "distributed")

@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-from deltabench.benchmarks.cli import main
+from deltabench.app.main import main
 from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.model.scenario import FourierMotion
 from deltabench.estimation.virtual import VirtualExperiment
@@ -175,7 +175,7 @@ def test_a_failing_campaign_task_is_recorded_and_the_rest_run(tmp_path):
 def test_full_disk_is_one_line_naming_the_path(good, capsys, tmp_path, monkeypatch):
     import errno
 
-    from deltabench.engines.model import files
+    from deltabench import files
 
     def full(path, data):
         raise OSError(errno.ENOSPC, "No space left on device", str(path))
@@ -210,7 +210,7 @@ def test_ctrl_c_ends_a_verb_with_130_and_one_line(tmp_path, delay):
 
 def test_a_swallowed_ctrl_c_still_ends_the_operation_at_its_next_progress_tick():
     from deltabench import interrupt
-    from deltabench.benchmarks.progress import Progress
+    from deltabench.progress import Progress
 
     outer = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal (CI may ignore it)
     try:
@@ -229,9 +229,9 @@ def test_a_swallowed_ctrl_c_still_ends_the_operation_at_its_next_progress_tick()
 
 
 def test_ctrl_c_while_the_command_line_is_built_is_an_interruption(monkeypatch, capsys):
-    """build_parser imports the kernels its defaults come from (~1 s): a Ctrl-C there was a
-    KeyboardInterrupt traceback (measured: SIGINT 0.3 s after start)."""
-    from deltabench.benchmarks import cli
+    """build_parser imports the kernels its defaults come from: a Ctrl-C there was a
+    KeyboardInterrupt traceback (seen with SIGINT shortly after start)."""
+    from deltabench.app import main as cli
 
     def pressed():
         raise KeyboardInterrupt

@@ -37,7 +37,7 @@ def test_dask_local_cluster_gives_the_same_results(tmp_path):
 
 
 def test_cli_campaign_refuses_bad_names_before_work(tmp_path):
-    from deltabench.benchmarks.cli import main
+    from deltabench.app.main import main
 
     with pytest.raises(SystemExit, match="unknown engine, method or effect"):
         main(["campaign", "--engines", "mujoco", "--out", str(tmp_path)])

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from deltabench.benchmarks.cli import main
+from deltabench.app.main import main
 from deltabench.engines.fastpath import FastPath
 
 
@@ -99,17 +99,17 @@ def test_run_quick_end_to_end(tmp_path):
 
 def test_interrupted_run_keeps_the_finished_stages(tmp_path, monkeypatch):
     """Ctrl-C inside a stage: exit 130, the stages finished before it are in the report."""
-    from deltabench.benchmarks import pipeline
+    from deltabench.app import pipeline
+    from deltabench.app.stages import cad, identifiability
     from deltabench.reports.report import Section
 
-    monkeypatch.setattr(pipeline, "_start_cad", lambda ctx: None)
-    monkeypatch.setattr(pipeline, "_stage_cad",
-                        lambda desc, ctx: (Section("CAD (stand-in)", ["ok"]), {"check_problems": []}))
+    monkeypatch.setattr(cad, "start", lambda ctx: None)
+    monkeypatch.setattr(cad, "run", lambda ctx: (Section("CAD (stand-in)", ["ok"]), {"check_problems": []}))
 
     def interrupt(ctx):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(pipeline, "_stage_identifiability", interrupt)
+    monkeypatch.setattr(identifiability, "run", interrupt)
     out = tmp_path / "run"
     assert pipeline.run_pipeline(out, quick=True, engines=("fastpath",)) == 130
     res = json.loads((out / "results.json").read_text())

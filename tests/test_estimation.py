@@ -136,7 +136,7 @@ def test_excitation_optimisation_lowers_the_condition_number():
 
 
 def test_cli_experiment_estimate_validate(tmp_path):
-    from deltabench.benchmarks.cli import main
+    from deltabench.app.main import main
 
     exp = tmp_path / "exp"
     assert main(["experiment", "--duration", "3", "--seed", "1", "--name", "fit", "--out", str(exp),

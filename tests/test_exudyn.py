@@ -14,7 +14,7 @@ import pytest
 
 pytest.importorskip("exudyn")
 
-from deltabench.benchmarks.harness import compare  # noqa: E402
+from deltabench.engines.harness import compare  # noqa: E402
 from deltabench.engines.fastpath import FastPath  # noqa: E402
 from deltabench.engines.model import checks, kinematics, scenario as S  # noqa: E402
 

@@ -126,7 +126,7 @@ def test_torques_and_motion_depend_on_the_base_parameters_only():
 
 
 def test_info_prints_the_base_parameters(capsys):
-    from deltabench.benchmarks.cli import main
+    from deltabench.app.main import main
 
     assert main(["info", "--base-parameters"]) == 0
     out = capsys.readouterr().out
@@ -214,7 +214,7 @@ def test_four_masses_with_the_cad_held_no_longer_hide_the_assumption(reference_d
 
 
 def test_no_traceback_from_the_verbs_on_mismatched_data(reference_data, tmp_path):
-    from deltabench.benchmarks.cli import main
+    from deltabench.app.main import main
 
     # the verbs fit the shorter file and predict the longer one (the fits on 8 s are the
     # fixtures' and the tests above)
@@ -312,7 +312,7 @@ def test_against_a_baseline_hidden_effects_are_named_with_their_size(hidden, bas
     (lambda d: d.__setitem__("geometry", {**CAD.geometry.to_dict(), "L_arm": 0.4}), r"field 'geometry'"),
 ])
 def test_bad_prior_files_refused_naming_file_body_and_field(edit, match, tmp_path):
-    from deltabench.benchmarks.cli import main
+    from deltabench.app.main import main
 
     data = CAD.to_mass_properties()
     edit(data)

@@ -11,7 +11,7 @@ import pytest
 
 pytest.importorskip("pybullet")
 
-from deltabench.benchmarks.harness import compare  # noqa: E402
+from deltabench.engines.harness import compare  # noqa: E402
 from deltabench.engines.fastpath import FastPath  # noqa: E402
 from deltabench.engines.model import checks, scenario as S  # noqa: E402
 

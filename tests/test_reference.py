@@ -8,7 +8,7 @@ Lagrange multipliers. Where both are converged, they must agree to round-off.
 import numpy as np
 import pytest
 
-from deltabench.benchmarks.harness import compare
+from deltabench.engines.harness import compare
 from deltabench.engines.fastpath import FastPath
 from deltabench.engines.model import checks, kinematics, scenario as S
 from deltabench.engines.model.engine import EngineError

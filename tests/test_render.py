@@ -124,17 +124,20 @@ def test_a_page_says_which_figures_failed_and_embeds_no_stale_file(tmp_path):
 def test_a_failed_figure_mid_run_fails_the_run_not_the_next_stages(tmp_path, monkeypatch):
     """A figure that cannot be drawn: the stages after it still run, the page says which one
     failed, results.json lists it and the exit code is 1."""
-    from deltabench.benchmarks import pipeline
+    import importlib
 
-    monkeypatch.setattr(pipeline, "_start_cad", lambda ctx: None)
-    monkeypatch.setattr(pipeline, "_stage_cad",
-                        lambda desc, ctx: (Section("CAD (stand-in)", ["ok"]), {"check_problems": []}))
+    from deltabench.app import pipeline
+    from deltabench.app.stages import cad
+
+    monkeypatch.setattr(cad, "start", lambda ctx: None)
+    monkeypatch.setattr(cad, "run", lambda ctx: (Section("CAD (stand-in)", ["ok"]), {"check_problems": []}))
     (tmp_path / "run" / "paper").mkdir(parents=True)
     (tmp_path / "run" / "paper" / "fig09_platform_path.png").mkdir()  # a folder where the file goes
 
     for key in ("estimation", "identifiability", "diagnosis", "campaign"):  # not what is tested here
-        monkeypatch.setattr(pipeline, f"_stage_{key}", lambda ctx, key=key: (Section(key, ["stand-in"]),
-                                                                             {"error": "stand-in (test)"}))
+        stage = importlib.import_module(f"deltabench.app.stages.{key}")
+        monkeypatch.setattr(stage, "run", lambda ctx, key=key: (Section(key, ["stand-in"]),
+                                                                {"error": "stand-in (test)"}))
     code = pipeline.run_pipeline(tmp_path / "run", quick=True, engines=("fastpath",))
     res = json.loads((tmp_path / "run" / "results.json").read_text())
     assert code == 1 and res["failed_stages"] == [] and res["interrupted_in_stage"] is None
@@ -148,7 +151,7 @@ def test_results_written_from_fragments_are_the_file_written_whole(tmp_path):
     the fragments after every stage: byte for byte the file json would write."""
     import numpy as np
 
-    from deltabench.engines.model.files import atomic_write_json, json_text
+    from deltabench.files import atomic_write_json, json_text
 
     res = {"quick": True, "stage": {"a": np.arange(3), "text": "two\nlines", "empty": {}, "none": None},
            "other": [1.5, {"x": []}], "last": "s"}

@@ -50,8 +50,8 @@ def canonical_json(obj) -> str:
 
 
 def json_text(obj) -> str:
-    """The JSON text atomic_write_json writes (indented: json's pure-Python encoder, ~1 s for
-    the quick main job's 3.5 MB of results)."""
+    """The JSON text atomic_write_json writes (indented: json's pure-Python encoder, the slow
+    part of rewriting a long run's results, hence atomic_write_json's ``fragments``)."""
     return json.dumps(obj, indent=2, default=_jsonable, allow_nan=False)
 
 
@@ -70,10 +70,4 @@ def atomic_write_json(path, obj, fragments: dict[str, str] | None = None) -> Pat
 def atomic_savez(path, **arrays) -> Path:
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
-    return atomic_write_bytes(path, buf.getvalue())
-
-
-def atomic_savefig(fig, path, **kw) -> Path:
-    buf = io.BytesIO()
-    fig.savefig(buf, format=Path(path).suffix.lstrip(".") or "png", **kw)
     return atomic_write_bytes(path, buf.getvalue())

@@ -1,0 +1,107 @@
+"""What several verbs read from their arguments, checked before any long work starts: the
+output folder, the robot description, engine and parameter names, measurement files, the
+prior and a diagnosis's nominal model. A bad input ends the verb with one line (SystemExit)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+
+def out_dir(path) -> Path:
+    """Create the output folder and prove it is writable before any long work starts."""
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        probe = p / ".deltabench-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise SystemExit(f"deltabench: output folder {p} is not writable: {exc.strerror or exc}") from exc
+    return p
+
+
+def description(args):
+    from deltabench.engines.model.description import RobotDescription
+
+    try:
+        return RobotDescription.from_file(args.mass_properties) if args.mass_properties \
+            else RobotDescription.default()
+    except ValueError as exc:
+        raise SystemExit(f"deltabench: {exc}") from exc
+
+
+def engine_name(name, verb):
+    from deltabench.engines.registry import available
+
+    if name not in available():
+        raise SystemExit(f"deltabench {verb}: unknown engine {name!r}; available: {', '.join(available())}")
+    return name
+
+
+def names(text: str, verb: str, option: str) -> list[str]:
+    """Comma-separated parameter names, each known to the registry."""
+    from deltabench.engines.model import parameters as registry
+
+    found = [p.strip() for p in (text or "").split(",") if p.strip()]
+    try:
+        return registry.check_names(found, option)
+    except (KeyError, ValueError) as exc:
+        raise SystemExit(f"deltabench {verb}: {option}: {exc.args[0]}") from None
+
+
+def measurements(args, verb: str, method: str, desc):
+    """Load the files with the user's units and column names, then the plausibility checks
+    (estimation/plausibility.py): refused with what was measured and the likely cause,
+    unless --force. Returns (measurements, warnings for the outputs)."""
+    from deltabench.estimation import plausibility
+    from deltabench.estimation.measurement import MeasurementError, load_many
+
+    columns = {}
+    for item in (c.strip() for c in (args.columns or "").split(",") if c.strip()):
+        name, _, col = item.partition("=")
+        if not (name and col):
+            raise SystemExit(f"deltabench {verb}: --columns: {item!r} is not NAME=COLUMN")
+        columns[name.strip()] = col.strip()
+    try:
+        meas = load_many(args.files, angle_unit=args.angle_unit, torque_unit=args.torque_unit, columns=columns)
+        warnings = plausibility.require(meas, desc, method, force=args.force)
+    except MeasurementError as exc:
+        raise SystemExit(f"deltabench {verb}: {exc}") from exc
+    if warnings:
+        print(f"deltabench {verb}: WARNING: going on with {sum(not w['ok'] for w in warnings)} failed plausibility "
+              f"check(s) (--force): " + "; ".join(f"{w['file']}: {w['check']}: {w['cause']}" for w in warnings
+                                                if not w["ok"]), file=sys.stderr)
+    return meas, warnings
+
+
+def prior(args, verb):
+    from deltabench.estimation.prior import PriorUncertainty
+
+    try:
+        return PriorUncertainty(args.prior_mass, args.prior_com, args.prior_inertia)
+    except ValueError as exc:
+        raise SystemExit(f"deltabench {verb}: {exc}") from None
+
+
+def nominal(args, verb):
+    """The nominal model of a diagnosis: the baseline's estimated model (rigid body held), a
+    mass-properties file or the CAD (rigid-body base parameters re-identified)."""
+    from deltabench.estimation.estimate import model_from_json
+    from deltabench.estimation.workflow import read_estimate
+
+    if args.baseline:
+        if args.mass_properties:
+            raise SystemExit(f"deltabench {verb}: give --baseline or --mass-properties, not both")
+        try:
+            rec = read_estimate(args.baseline)
+            desc = model_from_json(rec, args.baseline)
+        except ValueError as exc:
+            raise SystemExit(f"deltabench {verb}: --baseline: {exc}") from exc
+        if rec.get("status", "ok") != "ok":
+            raise SystemExit(f"deltabench {verb}: --baseline {args.baseline}: field 'status' is "
+                             f"{rec.get('status')!r}: a failed estimate is no baseline "
+                             f"({rec.get('failure') or rec.get('message')})")
+        return desc, "held", {"kind": "baseline", "source": str(args.baseline)}
+    desc = description(args)
+    return desc, "base", {"kind": "file" if args.mass_properties else "cad", "source": desc.source or desc.name}

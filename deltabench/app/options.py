@@ -1,0 +1,79 @@
+"""Options and argument types shared by several verbs (each verb module defines its own)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+# Where every verb writes unless given --out: one folder of the current directory, outside the
+# package (the main job's old default, reports/d3s800, was a folder of deltabench.reports in a
+# clone), a sub-folder per verb.
+OUT_ROOT = Path("deltabench-out")
+DEFAULT_OUT = OUT_ROOT / "d3s800"  # the main job's: named after the robot it reports on
+
+
+def _number(kind, zero_allowed: bool):
+    """An argparse type: a finite number of ``kind`` above zero (or at it, if allowed)."""
+    def parse(text):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not (np.isfinite(v) and (v >= 0 if zero_allowed else v > 0)):
+            raise argparse.ArgumentTypeError(f"{'must not be negative' if zero_allowed else 'must be positive'}, "
+                                             f"got {text}")
+        return v
+    parse.__name__ = f"{'non-negative' if zero_allowed else 'positive'} {kind.__name__}"
+    return parse
+
+
+def positive(kind=float):
+    return _number(kind, zero_allowed=False)
+
+
+def non_negative(kind=float):
+    return _number(kind, zero_allowed=True)
+
+
+def file_stem(text: str) -> str:
+    """A name that stays inside --out: no folders, no '..'."""
+    if not text or "/" in text or "\\" in text or text in (".", "..") or text.startswith("."):
+        raise argparse.ArgumentTypeError(f"{text!r}: a plain file name (no folders, not hidden) is needed")
+    return text
+
+
+def add_out(p, verb: str, default: Path | None = None) -> None:
+    default = OUT_ROOT / verb if default is None else default
+    p.add_argument("--out", default=str(default), help=f"output folder (default {default})")
+
+
+def add_engine(p, what: str = "engine") -> None:
+    from deltabench.engines.registry import exact_engine
+
+    default = exact_engine()
+    p.add_argument("--engine", default=default, help=f"{what} (default {default})")
+
+
+def add_data_options(p) -> None:
+    p.add_argument("--angle-unit", choices=["rad", "deg"], default="rad", help="unit of the q columns (default rad)")
+    p.add_argument("--torque-unit", choices=["Nm", "mNm", "kNm"], default="Nm",
+                   help="unit of the tau columns (default Nm)")
+    p.add_argument("--columns", default="", metavar="NAME=COLUMN,...",
+                   help="contract column names found under other names, e.g. q1=enc1,tau1=cmd1")
+    p.add_argument("--force", action="store_true",
+                   help="go on when a plausibility check fails (each failure is recorded in the outputs)")
+
+
+def add_prior_options(p) -> None:
+    from deltabench.estimation.prior import PriorUncertainty
+
+    d = PriorUncertainty()
+    p.add_argument("--prior-mass", type=positive(), default=d.mass,
+                   help=f"one-sigma uncertainty of the prior's masses, relative (default {d.mass:g})")
+    p.add_argument("--prior-com", type=positive(), default=d.com,
+                   help=f"one-sigma uncertainty of the prior's centres of mass, fraction of the body's length "
+                        f"(default {d.com:g})")
+    p.add_argument("--prior-inertia", type=positive(), default=d.inertia,
+                   help=f"one-sigma uncertainty of the prior's inertias, relative (default {d.inertia:g})")

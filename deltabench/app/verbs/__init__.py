@@ -1,0 +1,9 @@
+"""One module per verb of the command line, in the order `deltabench --help` lists them.
+
+Each module has ``add_parser(sub)`` (its sub-parser: options, help, description; it sets
+``func``) and ``run(args) -> int`` (the exit code). A new verb is a module here and a line
+in ``VERBS``."""
+
+from . import bench, cad, campaign, compare, diagnose, estimate, experiment, info, run, simulate, validate
+
+VERBS = (run, simulate, compare, cad, experiment, estimate, validate, diagnose, campaign, bench, info)

@@ -1,0 +1,101 @@
+"""`deltabench estimate`: parameters fitted to measurement files (IDIM or output error)."""
+
+from __future__ import annotations
+
+import sys
+
+from ..inputs import description, engine_name, measurements, names, out_dir, prior
+from ..options import add_data_options, add_engine, add_out, add_prior_options
+
+
+def add_parser(sub) -> None:
+    e = sub.add_parser("estimate", help="estimate parameters from measurement files",
+                       description="Fit parameters to one or more measurement files (CSV + JSON contract; "
+                                   "several files share the parameters). Writes estimate.json, figures "
+                                   "and a report to --out.")
+    e.add_argument("files", nargs="+", help="measurement CSV files")
+    add_engine(e)
+    e.add_argument("--method", default="idim", help="idim or output_error (default idim)")
+    e.add_argument("--params", default="",
+                   help="comma-separated parameter names to fit with everything else held at the prior "
+                        "(e.g. m_arm,m_forearm,m_rod,m_platform; their std then includes what the held "
+                        "parameters' prior uncertainty can move them by); default: the base parameters")
+    e.add_argument("--derive", default="m_arm,m_forearm,m_rod,m_platform",
+                   help="parameters reported from the base parameters and the prior (default the four masses)")
+    add_prior_options(e)
+    e.add_argument("--start", choices=["idim", "prior"], default="idim",
+                   help="output error: start from the IDIM estimate (default) or from the prior")
+    e.add_argument("--mass-properties", default=None,
+                   help="prior description (default built-in CAD); a model.json of an earlier estimate works too")
+    add_data_options(e)
+    add_out(e, "estimate")
+    e.set_defaults(func=run)
+
+
+def _check_in_description(params, desc) -> None:
+    """Each of --params is a parameter of the description (names() knew it)."""
+    if params:
+        try:
+            from deltabench.engines.model.description import ParameterView
+
+            ParameterView(params).get(desc)
+        except KeyError as exc:
+            raise SystemExit(f"deltabench estimate: --params: {exc.args[0]}") from None
+
+
+def _print_estimate(rec, prog) -> None:
+    """The estimate as the user reads it: base parameters (if fitted), parameters, notes, fit."""
+    if rec.get("mode") == "base_parameters":
+        bp = rec["base_parameters"]
+        prog.note(f"{bp['count']} base parameters (combinations the data determine):")
+        for it in bp["items"]:
+            std = "not identifiable" if it["std"] is None else f"+- {it['std']:.3g}"
+            prog.note(f"  {it['name'][:52]:52s} {it['initial']:10.5g} -> {it['value']:10.5g} {std} {it['unit']}")
+        prog.note("derived (data and prior together):")
+    for n, r in rec["parameters"].items():
+        std = "not identifiable" if r["std"] is None else f"+- {r['std']:.3g}"
+        prog.note(f"  {n:12s} {r['initial']:10.5g} -> {r['value']:10.5g} {std} {r['unit']}  ({r['verdict']})")
+    for note in rec.get("notes", []):
+        prog.note(f"note: {note}")
+    prog.note(f"fit {rec['fit']['initial']:.4g} -> {rec['fit']['final']:.4g} ({rec['fit']['metric']}); "
+              f"{rec['wall_time_s']:.2f} s")
+
+
+def run(args) -> int:
+    from deltabench.estimation.workflow import METHODS, estimate
+    from deltabench.progress import Progress
+    from deltabench.reports.estimation_report import write_estimate
+
+    engine = engine_name(args.engine, "estimate")
+    if args.method not in METHODS:
+        raise SystemExit(f"deltabench estimate: unknown method {args.method!r}; available: {', '.join(METHODS)}")
+    params = names(args.params, "estimate", "--params") or None
+    derive = names(args.derive, "estimate", "--derive")
+    desc = description(args)
+    _check_in_description(params, desc)
+    meas, warnings = measurements(args, "estimate", args.method, desc)
+    out = out_dir(args.out)
+    prog = Progress()
+    options = {"prior": prior(args, "estimate"), "derive": derive}
+    if args.method == "output_error":
+        options["start"] = args.start
+    from deltabench.engines.model.engine import EngineError
+    from deltabench.engines.model.kinematics import KinematicsError
+    from deltabench.estimation.consistent import ConsistencyError
+    from deltabench.estimation.estimate import EstimationError
+
+    try:
+        with prog.task(f"{args.method} on {engine}" + (" (base parameters)" if params is None else "")) as cb:
+            est, failure = estimate(meas, engine, args.method, params, desc, progress=cb, **options)
+    except (EstimationError, ConsistencyError, EngineError, KinematicsError, ValueError) as exc:
+        raise SystemExit(f"deltabench estimate: {exc}") from exc
+    est.warnings = warnings
+    rec = est.to_json()
+    write_estimate(rec, est.model(), out)
+    if failure is not None:
+        print(f"deltabench estimate: {failure}; what it reached is in {out / 'estimate.json'}", file=sys.stderr)
+        return 2
+    _print_estimate(rec, prog)
+    print(out / "estimate.json")
+    print(out / "model.json")
+    return 0
