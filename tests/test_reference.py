@@ -13,6 +13,7 @@ from deltabench.engines.fastpath import FastPath
 from deltabench.engines.model import checks, kinematics, scenario as S
 from deltabench.engines.model.engine import EngineError
 from deltabench.engines.reference import NQ, ReferenceDAE
+from oracle.reference_python import ReferencePython
 
 
 @pytest.fixture(scope="module")
@@ -92,8 +93,8 @@ def test_pd_drive_forward_dynamics_agrees_over_one_second(reference, fastpath):
 
 def test_multiplier_choice_changes_only_indeterminate_components():
     sc = S.free_swing(0.3, rate_hz=20)
-    a = ReferenceDAE(multipliers="independent_rows").run(sc)
-    b = ReferenceDAE(multipliers="minimum_norm").run(sc)
+    a = ReferenceDAE().run(sc)  # independent rows
+    b = ReferencePython(multipliers="minimum_norm").run(sc)
     for key in ("motor_torque_Nm", "motor_force_N", "base_force_N", "base_moment_Nm", "body_position_m"):
         assert compare(a, b)[key]["max"] < 1e-9, key
     # the moments of the motor revolutes normal to the motor axis are not determined:
@@ -106,10 +107,15 @@ def test_multiplier_choice_changes_only_indeterminate_components():
 def test_error_falls_with_tolerance(method):
     """Against the fast path integrated at rtol 1e-13, with 100 ms between projections (at
     1 kHz output the segments are too short for the tolerance to matter). Measured, DOP853:
-    3.0e-7, 1.0e-8, 2.8e-11, 7.0e-13 m for rtol 1e-4 ... 1e-10."""
+    3.0e-7, 1.0e-8, 2.8e-11, 7.0e-13 m for rtol 1e-4 ... 1e-10. The engine integrates by DOP853;
+    the Python oracle by any solve_ivp method."""
     sc = S.free_swing(0.3, rate_hz=10)
     exact = FastPath(integrator="DOP853", rtol=1e-13, atol=1e-14).run(sc)
-    errs = [compare(exact, ReferenceDAE(rtol=r, atol=r * 1e-2, method=method).run(sc))
+
+    def engine(**tol):
+        return ReferenceDAE(**tol) if method == "DOP853" else ReferencePython(method=method, **tol)
+
+    errs = [compare(exact, engine(rtol=r, atol=r * 1e-2).run(sc))
             ["platform_position_m"]["max"] for r in (1e-4, 1e-6, 1e-8, 1e-10)]
     assert all(a > 5 * b for a, b in zip(errs, errs[1:])), errs
     assert errs[-1] < 1e-10
@@ -142,12 +148,12 @@ def test_out_of_workspace_scenario_refused_before_work(reference):
 @pytest.mark.parametrize("make", [lambda: S.paper_scenario(0.06), lambda: S.paper_pd_scenario(0.06),
                                   lambda: S.free_swing(0.06)], ids=["paper", "paper_pd", "free_swing"])
 def test_compiled_step_loop_agrees_with_the_python_one(make, paper_desc):
-    """The compiled loop (engines/dae_step.py) against solve_ivp with the Python right-hand
-    side it replaces: the same equations and steps, so only rounding may differ (the
+    """The compiled engine against the Python oracle (solve_ivp with a Python right-hand
+    side, tests/oracle/reference_python.py): the same equations and steps, so only rounding may differ (the
     augmented solves by refinement stop at 1e-13 of the solution: measured 1e-12 N m)."""
     sc = make()
     a = ReferenceDAE(paper_desc).run(sc)
-    b = ReferenceDAE(paper_desc, compiled=False).run(sc)
+    b = ReferencePython(paper_desc).run(sc)
     assert a.diagnostics["method"].endswith("(compiled step loop)") and "compiled" not in b.diagnostics["method"]
     for name in ("q", "qd", "tau", "platform", "motor_force", "base_wrench"):
         assert np.abs(getattr(a, name) - getattr(b, name)).max() < 1e-10, name

@@ -1,6 +1,5 @@
-"""Compiled assembly of the reference DAE (engines/reference.py): Euler-parameter algebra,
-constraint equations, their Jacobian and the velocity-squared right-hand side gamma, the
-mass matrix and the generalised forces.
+"""Compiled assembly of the reference DAE: the constraint equations, their Jacobian and the
+velocity-squared right-hand side gamma, the mass matrix and the generalised forces.
 
 Row layout of the full constraint vector: 16 normalisations p.p - 1, then 3 rows per point
 constraint (r_i + A_i s_i - r_j - A_j s_j, or minus a ground point), then one row per
@@ -11,93 +10,18 @@ driving rows when a motion is prescribed. Body b owns columns 7b..7b+2 (centre o
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 from numba import njit
 
-from .model.compiled_cache import refresh
-from .model.layout import N_BODIES as NB
-
-# the DAE's compiled modules (dae_step imports this one first)
-refresh(Path(__file__).parent, "dae", ("dae_kernels", "dae_step"),
-        [Path(__file__).parent / f for f in ("dae_kernels.py", "dae_step.py", "model/layout.py")])
-
-NQ = 7 * NB  # position and Euler parameters per body
+from ..model.layout import N_BODIES as NB
+from .euler import gmat, rot
+from .workspaces import NQ
 
 
+# The scalar helpers below are plain compiled functions: LLVM inlines such small callees into
+# the assembly loops by itself, where numba's IR-level inlining (inline="always") cost compile
+# time for the same machine code.
 @njit(cache=True)
-def rot(p):
-    """A_h(p): the rotation matrix as a homogeneous quadratic in p (equal to the usual one on
-    |p| = 1), so that d2/dt2 (A s) = d(A s)/dp pdd + 2 A_h(pd) s exactly."""
-    e0, e1, e2, e3 = p[0], p[1], p[2], p[3]
-    A = np.empty((3, 3))
-    A[0, 0] = e0 * e0 + e1 * e1 - e2 * e2 - e3 * e3
-    A[1, 1] = e0 * e0 - e1 * e1 + e2 * e2 - e3 * e3
-    A[2, 2] = e0 * e0 - e1 * e1 - e2 * e2 + e3 * e3
-    A[0, 1] = 2 * (e1 * e2 - e0 * e3)
-    A[1, 0] = 2 * (e1 * e2 + e0 * e3)
-    A[0, 2] = 2 * (e1 * e3 + e0 * e2)
-    A[2, 0] = 2 * (e1 * e3 - e0 * e2)
-    A[1, 2] = 2 * (e2 * e3 - e0 * e1)
-    A[2, 1] = 2 * (e2 * e3 + e0 * e1)
-    return A
-
-
-@njit(cache=True)
-def rot_jac(p, s):
-    """d(A_h(p) s)/dp (3, 4)."""
-    e0, e1, e2, e3 = p[0], p[1], p[2], p[3]
-    s0, s1, s2 = s[0], s[1], s[2]
-    es = e1 * s0 + e2 * s1 + e3 * s2
-    J = np.empty((3, 4))
-    # d/de0 = 2 e0 s + 2 e x s
-    J[0, 0] = 2 * e0 * s0 + 2 * (e2 * s2 - e3 * s1)
-    J[1, 0] = 2 * e0 * s1 + 2 * (e3 * s0 - e1 * s2)
-    J[2, 0] = 2 * e0 * s2 + 2 * (e1 * s1 - e2 * s0)
-    # d/de = -2 s e^T + 2 (e.s) 1 + 2 e s^T - 2 e0 [s]x
-    e = (e1, e2, e3)
-    sv = (s0, s1, s2)
-    S = ((0.0, -s2, s1), (s2, 0.0, -s0), (-s1, s0, 0.0))
-    for a in range(3):
-        for b in range(3):
-            v = -2 * sv[a] * e[b] + 2 * e[a] * sv[b] - 2 * e0 * S[a][b]
-            if a == b:
-                v += 2 * es
-            J[a, 1 + b] = v
-    return J
-
-
-@njit(cache=True)
-def gmat(p):
-    """G(p) (3, 4): body angular velocity omega' = 2 G(p) pd."""
-    e0, e1, e2, e3 = p[0], p[1], p[2], p[3]
-    G = np.empty((3, 4))
-    G[0, 0], G[0, 1], G[0, 2], G[0, 3] = -e1, e0, e3, -e2
-    G[1, 0], G[1, 1], G[1, 2], G[1, 3] = -e2, -e3, e0, e1
-    G[2, 0], G[2, 1], G[2, 2], G[2, 3] = -e3, e2, -e1, e0
-    return G
-
-
-# rot_many and gmat_many share their shape: a loop taking the per-sample kernel as an
-# argument would dispatch through a function pointer at every sample (as jets.ik_traj/fk_traj).
-@njit(cache=True)
-def rot_many(P):
-    out = np.empty((P.shape[0], 3, 3))
-    for n in range(P.shape[0]):
-        out[n] = rot(P[n])
-    return out
-
-
-@njit(cache=True)
-def gmat_many(P):
-    out = np.empty((P.shape[0], 3, 4))
-    for n in range(P.shape[0]):
-        out[n] = gmat(P[n])
-    return out
-
-
-@njit(cache=True, inline="always")
 def _rott(p0, p1, p2, p3):
     """rot() as a row-major 9-tuple (scalars: no allocation in the assembly loops)."""
     return (p0 * p0 + p1 * p1 - p2 * p2 - p3 * p3, 2 * (p1 * p2 - p0 * p3), 2 * (p1 * p3 + p0 * p2),
@@ -105,12 +29,12 @@ def _rott(p0, p1, p2, p3):
             2 * (p1 * p3 - p0 * p2), 2 * (p2 * p3 + p0 * p1), p0 * p0 - p1 * p1 - p2 * p2 + p3 * p3)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _mv(R, s0, s1, s2):
     return (R[0] * s0 + R[1] * s1 + R[2] * s2, R[3] * s0 + R[4] * s1 + R[5] * s2, R[6] * s0 + R[7] * s1 + R[8] * s2)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _rjt(e0, e1, e2, e3, s0, s1, s2):
     """rot_jac(p, s) as a row-major 12-tuple (3 rows of d/de0..de3)."""
     es = e1 * s0 + e2 * s1 + e3 * s2
@@ -122,7 +46,7 @@ def _rjt(e0, e1, e2, e3, s0, s1, s2):
             -2 * s2 * e2 + 2 * e3 * s1 - 2 * e0 * s0, 2 * es)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _direction_jet(q, qd, A, Ad, b, h0, h1, h2):
     """A body-fixed direction h of body b in the world: its Jacobian in the Euler parameters
     (12-tuple, _rjt), a = A h, its rate a' = (d a / d p) p', and 2 Ad h (Ad = rot of the
@@ -139,28 +63,38 @@ def _direction_jet(q, qd, A, Ad, b, h0, h1, h2):
 
 
 @njit(cache=True)
-def assemble(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, drive, ref, E):
-    """Full (phi, Phi_q, gamma, Phi_t). Ground is body index -1 (then pt_sj / dt_f are world
-    vectors). ``drive``: append the driving rows (A_arm x') . n(theta_ref) = 0 with
-    ref = [[theta], [thetadot], [thetaddot]] (3, 3) of the reference motion.
-    Small vectors and matrices are scalars and tuples: the loops allocate nothing (an
-    array version took 69 us a call, this one 7.5 us, results equal to rounding)."""
-    nrow = NB + 3 * pt_i.shape[0] + dt_i.shape[0] + (3 if drive else 0)
-    return assemble_into(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, drive, ref, E,
-                         np.zeros((nrow, NQ)))
+def assemble(q, qd, joints, drive, ref, E):
+    """Full (phi, Phi_q, gamma, Phi_t) of the ``joints`` tables (workspaces.JointTables; ground
+    is body index -1, then point_sj / dot_f are world vectors). ``drive``: append the driving
+    rows (A_arm x') . n(theta_ref) = 0 with ref = [[theta], [thetadot], [thetaddot]] (3, 3) of
+    the reference motion; E (3, 3) the motors' radial directions.
+    Small vectors and matrices are scalars and tuples: the loops allocate nothing (results
+    equal to rounding to those of an array version, at a tenth of its cost)."""
+    nrow = NB + 3 * joints.point_i.shape[0] + joints.dot_i.shape[0] + (3 if drive else 0)
+    return assemble_into(q, qd, joints, drive, ref, E, np.zeros((nrow, NQ)))
 
 
 @njit(cache=True)
-def assemble_into(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, drive, ref, E, J):
+def assemble_into(q, qd, joints, drive, ref, E, J):
     """assemble() with Phi_q written into ``J``, a buffer zeroed once for these tables: every
     call writes the same entries (each once) and leaves the others at zero, so the buffer
     needs no clearing (clearing the 127 x 112 matrix cost ~10 % of a right-hand side)."""
-    npt = pt_i.shape[0]
-    ndt = dt_i.shape[0]
-    nrow = NB + 3 * npt + ndt + (3 if drive else 0)
+    nrow = NB + 3 * joints.point_i.shape[0] + joints.dot_i.shape[0] + (3 if drive else 0)
     phi = np.zeros(nrow)
     gam = np.zeros(nrow)
     phit = np.zeros(nrow)
+    A, Ad = _normalisations_into(q, qd, phi, gam, J)
+    _points_into(q, joints, A, Ad, phi, gam, J)
+    _dots_into(q, qd, joints, A, Ad, phi, gam, J)
+    if drive:
+        _drive_rows_into(q, qd, ref, E, A, Ad, phi, gam, phit, J)
+    return phi, J, gam, phit
+
+
+@njit(cache=True)
+def _normalisations_into(q, qd, phi, gam, J):
+    """The bodies' rows p.p - 1; returns the rotation matrices of the parameters and of their
+    rates (NB, 9) each, row-major, that the joint rows read."""
     A = np.empty((NB, 9))
     Ad = np.empty((NB, 9))
     for b in range(NB):
@@ -178,7 +112,14 @@ def assemble_into(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, drive
         J[b, o + 1] = 2.0 * p1
         J[b, o + 2] = 2.0 * p2
         J[b, o + 3] = 2.0 * p3
-    for k in range(npt):
+    return A, Ad
+
+
+@njit(cache=True)
+def _points_into(q, joints, A, Ad, phi, gam, J):
+    """The 3 rows of each point constraint, after the normalisations."""
+    pt_i, pt_si, pt_j, pt_sj = joints.point_i, joints.point_si, joints.point_j, joints.point_sj
+    for k in range(pt_i.shape[0]):
         i = pt_i[k]
         j = pt_j[k]
         si0, si1, si2 = pt_si[k, 0], pt_si[k, 1], pt_si[k, 2]
@@ -207,8 +148,14 @@ def assemble_into(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, drive
                 J[row, 7 * j + c] = -1.0
                 for m in range(4):
                     J[row, 7 * j + 3 + m] = -Jj[4 * c + m]
-    base = NB + 3 * npt
-    for k in range(ndt):
+
+
+@njit(cache=True)
+def _dots_into(q, qd, joints, A, Ad, phi, gam, J):
+    """The row of each perpendicularity constraint, after the point rows."""
+    dt_i, dt_h, dt_j, dt_f = joints.dot_i, joints.dot_h, joints.dot_j, joints.dot_f
+    base = NB + 3 * joints.point_i.shape[0]
+    for k in range(dt_i.shape[0]):
         i = dt_i[k]
         j = dt_j[k]
         h0, h1, h2 = dt_h[k, 0], dt_h[k, 1], dt_h[k, 2]
@@ -231,35 +178,40 @@ def assemble_into(q, qd, pt_i, pt_si, pt_j, pt_sj, dt_i, dt_h, dt_j, dt_f, drive
         if j >= 0:
             for m in range(4):
                 J[row, 7 * j + 3 + m] = a[0] * Jb[m] + a[1] * Jb[4 + m] + a[2] * Jb[8 + m]
-    if drive:
-        for i in range(3):
-            th, thd, thdd = ref[0, i], ref[1, i], ref[2, i]
-            s, c = np.sin(th), np.cos(th)
-            e0_, e1_, e2_ = E[i, 0], E[i, 1], E[i, 2]
-            n = (-s * e0_, -s * e1_, -s * e2_ - c)
-            dn = (-c * e0_, -c * e1_, -c * e2_ + s)
-            nd = (thd * dn[0], thd * dn[1], thd * dn[2])
-            ndd = (thdd * dn[0] + thd * thd * s * e0_, thdd * dn[1] + thd * thd * s * e1_,
-                   thdd * dn[2] + thd * thd * (s * e2_ + c))
-            oi = 7 * i
-            Jx, ax, axd, axdd = _direction_jet(q, qd, A, Ad, i, 1.0, 0.0, 0.0)  # the arm's x axis
-            row = base + ndt + i
-            for m in range(4):
-                J[row, oi + 3 + m] = n[0] * Jx[m] + n[1] * Jx[4 + m] + n[2] * Jx[8 + m]
-            phi[row] = ax[0] * n[0] + ax[1] * n[1] + ax[2] * n[2]
-            phit[row] = ax[0] * nd[0] + ax[1] * nd[1] + ax[2] * nd[2]
-            gam[row] = -((axdd[0] * n[0] + axdd[1] * n[1] + axdd[2] * n[2])
-                         + 2.0 * (axd[0] * nd[0] + axd[1] * nd[1] + axd[2] * nd[2])
-                         + (ax[0] * ndd[0] + ax[1] * ndd[1] + ax[2] * ndd[2]))
-    return phi, J, gam, phit
 
 
 @njit(cache=True)
-def mass_forces_into(K, F, q, qd, m, Jb, g, tau, U):
+def _drive_rows_into(q, qd, ref, E, A, Ad, phi, gam, phit, J):
+    """The three driving rows, last: the arm's x axis normal to n(theta_ref) of its motor."""
+    base = J.shape[0] - 3
+    for i in range(3):
+        th, thd, thdd = ref[0, i], ref[1, i], ref[2, i]
+        s, c = np.sin(th), np.cos(th)
+        e0_, e1_, e2_ = E[i, 0], E[i, 1], E[i, 2]
+        n = (-s * e0_, -s * e1_, -s * e2_ - c)
+        dn = (-c * e0_, -c * e1_, -c * e2_ + s)
+        nd = (thd * dn[0], thd * dn[1], thd * dn[2])
+        ndd = (thdd * dn[0] + thd * thd * s * e0_, thdd * dn[1] + thd * thd * s * e1_,
+               thdd * dn[2] + thd * thd * (s * e2_ + c))
+        oi = 7 * i
+        Jx, ax, axd, axdd = _direction_jet(q, qd, A, Ad, i, 1.0, 0.0, 0.0)  # the arm's x axis
+        row = base + i
+        for m in range(4):
+            J[row, oi + 3 + m] = n[0] * Jx[m] + n[1] * Jx[4 + m] + n[2] * Jx[8 + m]
+        phi[row] = ax[0] * n[0] + ax[1] * n[1] + ax[2] * n[2]
+        phit[row] = ax[0] * nd[0] + ax[1] * nd[1] + ax[2] * nd[2]
+        gam[row] = -((axdd[0] * n[0] + axdd[1] * n[1] + axdd[2] * n[2])
+                     + 2.0 * (axd[0] * nd[0] + axd[1] * nd[1] + axd[2] * nd[2])
+                     + (ax[0] * ndd[0] + ax[1] * ndd[1] + ax[2] * ndd[2]))
+
+
+@njit(cache=True)
+def mass_forces_into(K, F, q, qd, bodies, tau, U):
     """The mass matrix into the top-left (NQ, NQ) block of K (its block pattern only: other
     entries are left as they are) and the generalised forces into F (NQ,): gravity on the
     centres of mass, motor torques tau_i about U_i on arms 0-2, and the quadratic-velocity
     vector 8 G(pd)^T J' G(pd) p on the Euler parameters (paper Eq. 5)."""
+    m, Jb, g = bodies.mass, bodies.inertia, bodies.gravity
     # the 3 x 4 products written out: a BLAS call per small block cost more than the physics
     G = np.empty((3, 4))
     Gd = np.empty((3, 4))
@@ -298,9 +250,9 @@ def mass_forces_into(K, F, q, qd, m, Jb, g, tau, U):
 
 
 @njit(cache=True)
-def mass_forces(q, qd, m, Jb, g, tau, U):
+def mass_forces(q, qd, bodies, tau, U):
     """Mass matrix (NQ, NQ) and generalised forces (NQ,) (mass_forces_into, fresh arrays)."""
     M = np.zeros((NQ, NQ))
     F = np.zeros(NQ)
-    mass_forces_into(M, F, q, qd, m, Jb, g, tau, U)
+    mass_forces_into(M, F, q, qd, bodies, tau, U)
     return M, F

@@ -1,0 +1,1 @@
+"""Independent implementations the engines are tested against (importable by the tests)."""
