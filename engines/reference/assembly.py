@@ -62,24 +62,30 @@ def _direction_jet(q, qd, A, Ad, b, h0, h1, h2):
     return Jr, a, ad, (2.0 * add[0], 2.0 * add[1], 2.0 * add[2])
 
 
-@njit(cache=True)
 def assemble(q, qd, joints, drive, ref, E):
     """Full (phi, Phi_q, gamma, Phi_t) of the ``joints`` tables (workspaces.JointTables; ground
     is body index -1, then point_sj / dot_f are world vectors). ``drive``: append the driving
     rows (A_arm x') . n(theta_ref) = 0 with ref = [[theta], [thetadot], [thetaddot]] (3, 3) of
-    the reference motion; E (3, 3) the motors' radial directions.
-    Small vectors and matrices are scalars and tuples: the loops allocate nothing (results
-    equal to rounding to those of an array version, at a tenth of its cost)."""
-    nrow = NB + 3 * joints.point_i.shape[0] + joints.dot_i.shape[0] + (3 if drive else 0)
-    return assemble_into(q, qd, joints, drive, ref, E, np.zeros((nrow, NQ)))
+    the reference motion; E (3, 3) the motors' radial directions."""
+    return assemble_into(q, qd, joints, drive, ref, E, np.zeros((row_count(joints, drive), NQ)))
+
+
+@njit(cache=True)
+def row_count(joints, drive):
+    """The rows of the full Phi of these tables, with the driving rows or not."""
+    return NB + 3 * joints.point_i.shape[0] + joints.dot_i.shape[0] + (3 if drive else 0)
 
 
 @njit(cache=True)
 def assemble_into(q, qd, joints, drive, ref, E, J):
     """assemble() with Phi_q written into ``J``, a buffer zeroed once for these tables: every
     call writes the same entries (each once) and leaves the others at zero, so the buffer
-    needs no clearing (clearing the 127 x 112 matrix cost ~10 % of a right-hand side)."""
-    nrow = NB + 3 * joints.point_i.shape[0] + joints.dot_i.shape[0] + (3 if drive else 0)
+    needs no clearing (clearing the 127 x 112 matrix cost ~10 % of a right-hand side).
+    Small vectors and matrices are scalars and tuples: the loops allocate nothing (results
+    equal to rounding to those of an array version, at a tenth of its cost). Compiled callers
+    call this with a buffer, not assemble: numba compiles a callee's tree again inside each
+    compiled caller, and the wrapper would add one more copy."""
+    nrow = row_count(joints, drive)
     phi = np.zeros(nrow)
     gam = np.zeros(nrow)
     phit = np.zeros(nrow)

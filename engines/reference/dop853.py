@@ -15,10 +15,12 @@ from .workspaces import NQ
 SEGMENT_OK, STEP_TOO_SMALL, STALLED = 0, 1, 2
 
 
+# The integrator calls solve.accelerations itself, and its helpers do arithmetic only: numba
+# re-optimises a callee's machine code inside every compiled function that calls it, so each
+# wrapper around the right-hand side would compile the whole augmented solve once more.
 @njit(cache=True)
-def rhs(t, y, drive, model, ws):
-    """d/dt (q, qd) of the DAE as an ODE (solve.accelerations)."""
-    a, _ = accelerations(y[:NQ], y[NQ:], t, drive, model, ws)
+def _rate(y, a):
+    """d/dt (q, qd) of the DAE as an ODE: (qd, qdd = a)."""
     out = np.empty(2 * NQ)
     out[:NQ] = y[NQ:]
     out[NQ:] = a
@@ -31,9 +33,8 @@ def _rms(x):
 
 
 @njit(cache=True)
-def _initial_step(t0, t1, y, f, tol, drive, model, ws):
-    """select_initial_step (scipy _ivp/common.py), one evaluation."""
-    interval = abs(t1 - t0)
+def _first_probe(y, f, tol, interval):
+    """select_initial_step (scipy _ivp/common.py) up to its probe: (scale, h0, d1)."""
     scale = tol.atol + np.abs(y) * tol.rtol
     d0 = _rms(y / scale)
     d1 = _rms(f / scale)
@@ -41,8 +42,12 @@ def _initial_step(t0, t1, y, f, tol, drive, model, ws):
         h0 = 1e-6
     else:
         h0 = 0.01 * d0 / d1
-    h0 = min(h0, interval)
-    f1 = rhs(t0 + h0, y + h0 * f, drive, model, ws)
+    return scale, min(h0, interval), d1
+
+
+@njit(cache=True)
+def _initial_step(f, f1, scale, h0, d1, interval):
+    """select_initial_step from the probe's rate f1 at h0."""
     d2 = _rms((f1 - f) / scale) / h0
     if d1 <= 1e-15 and d2 <= 1e-15:
         h1 = max(1e-6, h0 * 1e-3)
@@ -52,23 +57,21 @@ def _initial_step(t0, t1, y, f, tol, drive, model, ws):
 
 
 @njit(cache=True)
-def _stages(t, h, y, f, K, drive, model, ws):
-    """One trial step of size h: the stages into K (N_STAGES + 1, n), N_STAGES evaluations;
-    returns (y_new, f_new)."""
-    n = y.size
-    K[0] = f
-    for s in range(1, N_STAGES):
-        dy = np.zeros(n)
-        for j in range(s):
-            dy += K[j] * A[s, j]
-        K[s] = rhs(t + C[s] * h, y + dy * h, drive, model, ws)
-    yb = np.zeros(n)
+def _stage_state(h, y, K, s):
+    """The state at which stage s (1 <= s < N_STAGES) of a trial step of size h evaluates."""
+    dy = np.zeros(y.size)
+    for j in range(s):
+        dy += K[j] * A[s, j]
+    return y + dy * h
+
+
+@njit(cache=True)
+def _advanced(h, y, K):
+    """The trial step's new state from its stages."""
+    yb = np.zeros(y.size)
     for j in range(N_STAGES):
         yb += K[j] * B[j]
-    y_new = y + h * yb
-    f_new = rhs(t + h, y_new, drive, model, ws)
-    K[N_STAGES] = f_new
-    return y_new, f_new
+    return y + h * yb
 
 
 @njit(cache=True)
@@ -97,8 +100,12 @@ def dop853_segment(t0, t1, y0, tol, drive, model, ws):
     STALLED after more than tol.max_nfev evaluations (the reference's stall guard)."""
     y = y0.copy()
     t = t0
-    f = rhs(t, y, drive, model, ws)
-    h_abs = _initial_step(t0, t1, y, f, tol, drive, model, ws)
+    a, _ = accelerations(y[:NQ], y[NQ:], t, drive, model, ws)
+    f = _rate(y, a)
+    scale, h0, d1 = _first_probe(y, f, tol, abs(t1 - t0))
+    y1 = y + h0 * f
+    a, _ = accelerations(y1[:NQ], y1[NQ:], t0 + h0, drive, model, ws)
+    h_abs = _initial_step(f, _rate(y1, a), scale, h0, d1, abs(t1 - t0))
     nfev = 2
     K = np.empty((N_STAGES + 1, y0.size))
     while True:
@@ -116,7 +123,15 @@ def dop853_segment(t0, t1, y0, tol, drive, model, ws):
                 t_new = t1
             h = t_new - t
             h_abs = abs(h)
-            y_new, f_new = _stages(t, h, y, f, K, drive, model, ws)
+            K[0] = f
+            for s in range(1, N_STAGES):
+                ys = _stage_state(h, y, K, s)
+                a, _ = accelerations(ys[:NQ], ys[NQ:], t + C[s] * h, drive, model, ws)
+                K[s] = _rate(ys, a)
+            y_new = _advanced(h, y, K)
+            a, _ = accelerations(y_new[:NQ], y_new[NQ:], t + h, drive, model, ws)
+            f_new = _rate(y_new, a)
+            K[N_STAGES] = f_new
             nfev += N_STAGES
             if nfev > tol.max_nfev:
                 return y, nfev, STALLED

@@ -44,7 +44,7 @@ from .joints import JointSet, RowLayout
 from .motors import arm_rates
 from .outputs import new_samples, sample_outputs, trajectory
 from .projection import project
-from .solve import new_solver
+from .solve import accelerations, new_solver
 from .workspaces import ITERATIONS, NQ, REBUILDS, Bodies, Drive, Model, Motors, Rows, Solver, Tolerances
 
 METHOD = "DOP853"  # the integrator (scipy's, compiled in dop853.py)
@@ -201,7 +201,8 @@ class ReferenceDAE:
                 if n == 0:
                     sampler.reset(th)
                 drive = drive._replace(tau=np.asarray(sampler(n, th), float))
-            record(out, n, q, qd, sample_outputs(q, qd, t[n], drive, model, ws))
+            qdd, lam = accelerations(q, qd, t[n], drive, model, ws)
+            record(out, n, q, qd, sample_outputs(q, qd, qdd, lam, drive, model, ws))
             if progress is not None:
                 progress((n + 1) / N)
             if res[0, n] > self.residual_limit:
@@ -235,7 +236,7 @@ class ReferenceDAE:
 
 def record(out, n, q, qd, outputs) -> None:
     """Sample n's state and outputs.sample_outputs into the run's records (outputs.new_samples)."""
-    _, th, thd, thdd, tau, F, Mom, P, Pd = outputs
+    th, thd, thdd, tau, F, Mom, P, Pd = outputs
     out["state"][n], out["stated"][n] = q, qd
     out["q"][n], out["qd"][n], out["qdd"][n], out["tau"][n] = th, thd, thdd, tau
     out["P"][n], out["Pd"][n], out["force"][n], out["moment"][n] = P, Pd, F, Mom

@@ -12,11 +12,8 @@ from ..model import kinematics, mechanics
 from ..model.layout import N_BODIES as NB
 from ..model.layout import PLATFORM
 from ..model.trajectory import Trajectory
-from .assembly import assemble
 from .euler import g_matrices, gmat, rot, rotations
 from .motors import arm_rates, friction
-from .prescribed import drive_reference
-from .solve import accelerations
 
 SAMPLE_KEYS = ("q", "qd", "qdd", "tau", "P", "Pd")  # (N, 3) each in a run's samples
 
@@ -74,14 +71,14 @@ def reactions(q, lam, Jf_rows, drive, model, thd):
 
 
 @njit(cache=True)
-def sample_outputs(q, qd, t, drive, model, ws):
-    """What a sample records: qdd of the state, motor angles, rates and accelerations, torques,
-    base -> arm forces and moments, platform centre position and velocity."""
-    qdd, lam = accelerations(q, qd, t, drive, model, ws)
-    ref = drive_reference(drive, t)
-    _, Jf, _, _ = assemble(q, qd, model.joints, drive.kinematic, ref, model.motors.e)
+def sample_outputs(q, qd, qdd, lam, drive, model, ws):
+    """What a sample records besides its state, from the accelerations and multipliers of
+    solve.accelerations at (q, qd), whose Phi_q is still in ws.jacobian: motor angles, rates
+    and accelerations, torques, base -> arm forces and moments, platform centre position and
+    velocity. (Python calls the two in turn: numba compiles a callee's tree again inside each
+    compiled caller, and the augmented solve is the largest.)"""
     th, thd = arm_rates(q, qd, model.motors)
-    taus, F, Mom = reactions(q, lam, Jf[model.rows.kept], drive, model, thd)
+    taus, F, Mom = reactions(q, lam, ws.jacobian[model.rows.kept], drive, model, thd)
     U = model.motors.u
     thdd = np.empty(3)
     for i in range(3):
@@ -90,7 +87,7 @@ def sample_outputs(q, qd, t, drive, model, ws):
         thdd[i] = wd[0] * U[i, 0] + wd[1] * U[i, 1] + wd[2] * U[i, 2]
     o = 7 * PLATFORM
     P = q[o:o + 3] - rot(q[o + 3:o + 7]) @ model.bodies.com[PLATFORM]
-    return qdd, th, thd, thdd, taus, F, Mom, P, qd[o:o + 3].copy()
+    return th, thd, thdd, taus, F, Mom, P, qd[o:o + 3].copy()
 
 
 def trajectory(name, description, com, scenario, t, samples, diagnostics) -> Trajectory:

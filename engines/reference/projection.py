@@ -7,7 +7,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .assembly import assemble
+from .assembly import assemble_into, row_count
+from .workspaces import NQ
 from .prescribed import drive_reference
 
 NEWTON_MAX = 20  # Newton steps onto the position constraints per sample
@@ -62,10 +63,11 @@ def project(q, qd, t, drive, model, projection_tol):
     ref = drive_reference(drive, t)
     joints, E = model.joints, model.motors.e
     rows, row_bodies = model.rows.kept, model.rows.bodies
+    nrow = row_count(joints, drive.kinematic)
     q = q.copy()
     moved = True  # q changed since the last assembly
     for _ in range(NEWTON_MAX):
-        phi, Jf, _, phit = assemble(q, qd, joints, drive.kinematic, ref, E)
+        phi, Jf, _, phit = assemble_into(q, qd, joints, drive.kinematic, ref, E, np.zeros((nrow, NQ)))
         Jm = Jf[rows]
         pm = phi[rows]
         moved = False
@@ -74,9 +76,9 @@ def project(q, qd, t, drive, model, projection_tol):
         q = q - Jm.T @ _spd_solve(_gram(Jm, row_bodies), pm)
         moved = True
     if moved:  # the Newton steps ran out: the velocity projection needs Phi_q at the last q
-        phi, Jf, _, phit = assemble(q, qd, joints, drive.kinematic, ref, E)
+        phi, Jf, _, phit = assemble_into(q, qd, joints, drive.kinematic, ref, E, np.zeros((nrow, NQ)))
         Jm = Jf[rows]
     qd = qd - Jm.T @ _spd_solve(_gram(Jm, row_bodies), Jm @ qd + phit[rows])
-    phi, Jf, _, phit = assemble(q, qd, joints, drive.kinematic, ref, E)
+    phi, Jf, _, phit = assemble_into(q, qd, joints, drive.kinematic, ref, E, np.zeros((nrow, NQ)))
     vres = Jf @ qd + phit
     return q, qd, np.abs(phi).max(), np.abs(vres).max()
