@@ -90,8 +90,9 @@ class ExudynEngine:
 
     # -- model ---------------------------------------------------------------------------
     def _build(self):
-        desc = self.description
-        g = desc.geometry
+        """The multibody system in named steps: bodies at the home pose, the drive's symbolic
+        user functions, motors, the chains' joints, sensors, then the model check."""
+        g = self.description.geometry
         th0 = kinematics.home_angles(g)
         bs = kinematics.body_states(th0, geometry=g)
         pos, R = bs.position[0], bs.rotation[0]
@@ -99,6 +100,18 @@ class ExudynEngine:
         self.SC = exu.SystemContainer()
         mbs = self.mbs = self.SC.AddSystem()
         ground = mbs.CreateGround(show=False)
+        self._add_bodies(pos, R)
+        self._add_drive_functions()
+        # Gruebler's count, kept as the joints are added: the redundancy Exudyn's SVD must find
+        # (a misplaced or misaligned joint changes the rank, not the count)
+        equations = self._add_motors(ground)
+        equations += self._add_chain_joints(th0, pos[PLATFORM])
+        self._add_sensors()
+        self._check_model(equations)
+
+    def _add_bodies(self, pos, R):
+        """The 16 rigid bodies at the home pose ``pos``, ``R``."""
+        desc, mbs = self.description, self.mbs
         m, c, I = body_inertias(desc)
         self.bodies = []
         for b in range(N_BODIES):
@@ -106,9 +119,13 @@ class ExudynEngine:
             self.bodies.append(mbs.CreateRigidBody(referencePosition=pos[b], referenceRotationMatrix=R[b],
                                                    inertia=inertia, gravity=desc.gravity_vector(), show=False))
         self._nodes = [mbs.GetObject(b)["nodeNumber"] for b in self.bodies]
+
+    def _add_drive_functions(self):
+        """Motor frames, joint effects and the drive's symbolic user functions."""
+        g, mbs = self.description.geometry, self.mbs
         self._motor_frames = [np.column_stack([g.e[i], g.u[i], [0.0, 0.0, 1.0]]) for i in range(3)]
         self._tau_hold = np.zeros(3)
-        self._joint = joint_array(desc.effects)
+        self._joint = joint_array(self.description.effects)
         # Symbolic user functions (evaluated in C++, no Python call per Newton iteration: the
         # Python callbacks were ~80 % of a kinematic run). The prescribed angle is one cubic
         # Hermite segment per step whose coefficients a pre-step function sets; the motor
@@ -123,9 +140,11 @@ class ExudynEngine:
         self._sym_torque = [CreateSymbolicUserFunction(mbs, self._torque_sym(i), "loadVectorUserFunction",
                                                        itemTypeName="LoadTorqueVector") for i in range(3)]
         self._py_torque = [self._torque_uf(i) for i in range(3)]
+
+    def _add_motors(self, ground) -> int:
+        """The three motor joints and their torques; returns their constraint equations."""
+        g, mbs = self.description.geometry, self.mbs
         self.motors, self._loads = [], []
-        # Gruebler's count, kept as the joints are added: the redundancy Exudyn's SVD must find
-        # (a misplaced or misaligned joint changes the rank, not the count)
         equations = 0
         for i in range(3):
             equations += 6  # the motor joint, all axes constrained while its angle is prescribed
@@ -135,8 +154,14 @@ class ExudynEngine:
                 offsetUserFunction=self._sym_offset[i], useGlobalFrame=True, show=False))
             self._loads.append(mbs.CreateTorque(itemNumber=self.bodies[i], loadVector=[0.0, 0.0, 0.0],
                                                 loadVectorUserFunction=self._sym_torque[i], show=False))
+        return equations
+
+    def _add_chain_joints(self, th0, P) -> int:
+        """Each chain's spherical joints and rod revolutes (the joint set's); returns their
+        constraint equations."""
+        g, mbs = self.description.geometry, self.mbs
+        equations = 0
         b_ = kernels.elbows(th0, g.kernel_array(), g.e)
-        P = pos[PLATFORM]
         for i in range(3):
             for j, sg in enumerate((-0.5, 0.5)):
                 f = forearm_index(i, j)
@@ -167,6 +192,11 @@ class ExudynEngine:
                     mbs.CreateGenericJoint(itemNumbers=[self.bodies[rod], self.bodies[forearm_index(i, 1)]],
                                            position=xb, rotationMatrixAxes=rod_axes, constrainedAxes=axes,
                                            useGlobalFrame=True, show=False)
+        return equations
+
+    def _add_sensors(self):
+        """Motor torque and force sensors, and every body's pose and rates."""
+        mbs = self.mbs
         S = eu.SensorObject
         self._s_torque = [mbs.AddSensor(S(objectNumber=j, storeInternal=True, outputVariableType=OVT.TorqueLocal))
                           for j in self.motors]
@@ -185,6 +215,10 @@ class ExudynEngine:
                        for b in self.bodies]
         self._s_alp = [mbs.AddSensor(B(bodyNumber=b, storeInternal=True,
                                        outputVariableType=OVT.AngularAcceleration)) for b in self.bodies]
+
+    def _check_model(self, equations: int):
+        """Exudyn's rank of the constraints against Gruebler's count of ``equations``."""
+        mbs = self.mbs
         mbs.Assemble()
         dof = exu.solver.ComputeSystemDegreeOfFreedom(mbs, useSVD=True)
         self.redundant_constraints = int(dof["redundantConstraints"])
@@ -266,14 +300,47 @@ class ExudynEngine:
     def run(self, scenario: Scenario, progress=None) -> Trajectory:
         scenario.validate()
         wall0 = time.perf_counter()
-        drive = scenario.drive
         t = scenario.times()
         Ts = 1.0 / scenario.sample_rate_hz
         nsub = max(1, int(round(Ts / self.step)))
         h = Ts / nsub
-        kinematic = isinstance(drive, Kinematic)
+        kinematic = isinstance(scenario.drive, Kinematic)
         self._hold(np.zeros(3))
         self._ref_h = h
+        self._prepare_segments(scenario, kinematic, h)
+        self._set_locked(kinematic)
+        self._set_segment(0)
+        self._select_torque_functions(kinematic)
+        self.mbs.Assemble()
+        # The drive samples at t_n = n Ts. A post-step function sees the converged state at
+        # the end of each step: at t_n it sets tau_n, which the torque loads (evaluated at the
+        # end of each step) hold over (t_n, t_n+1]. Known error: generalized-alpha updates the
+        # velocity with the previous step's acceleration weighted (1 - gamma), so every torque
+        # jump costs ~0.5 h dtau / I of velocity: first order in h under a sampled drive
+        # (measured: platform 4.4e-5, 2.2e-5, 1.1e-5 m for h = 1, 0.5, 0.25 ms over 0.5 s of
+        # the PD scenario), second order for smooth loads.
+        self._tau_log = np.zeros((len(t), 3))  # the held torque of each sample, as applied
+        if kinematic:
+            self._install_segment_stepper(h, progress)
+        else:
+            self._install_drive_sampler(scenario, t, Ts, h, progress)
+        ok, msg = self._solve(self._settings(scenario, h, Ts))
+        wall = time.perf_counter() - wall0
+        if progress is not None:
+            progress(1.0)
+        traj = self._trajectory(scenario, t, kinematic, {"integrator": "generalized-alpha (index 3)",
+                                                         "step_s": h, "newton_rtol": self.newton_tolerance,
+                                                         "redundant_constraints": self.redundant_constraints,
+                                                         "wall_time_s": wall})
+        if not ok:
+            raise EngineError(self.name, float(traj.t[-1]) if traj is not None and traj.n else 0.0,
+                              "solver did not converge" + msg, partial=traj)
+        check_drift(self.name, traj, self.description.geometry, self.DRIFT_LIMIT)
+        return traj
+
+    def _prepare_segments(self, scenario, kinematic: bool, h: float):
+        """The prescribed motion's Hermite segments (kinematic), or a check that a driven run
+        starts where the model was built."""
         if kinematic:
             fine = np.arange(int(round(scenario.duration / h)) + 1) * h
             q, qd, _ = scenario.reference(fine)
@@ -288,95 +355,86 @@ class ExudynEngine:
             if scenario.initial_angles is not None and not np.allclose(scenario.initial_angles, self._th0,
                                                                        rtol=0, atol=1e-12):
                 raise NotImplementedError("exudyn: torque-driven runs start from home at rest")
-        self._set_locked(kinematic)
-        self._set_segment(0)
+
+    def _select_torque_functions(self, kinematic: bool):
+        """The Python torque function where friction needs the velocity, else the symbolic one."""
         friction = not kinematic and has_friction(self._joint)
-        mbs = self.mbs
         for i, load in enumerate(self._loads):
-            mbs.SetLoadParameter(load, "loadVectorUserFunction",
-                                 self._py_torque[i] if friction else self._sym_torque[i])
-        mbs.Assemble()
-        # The drive samples at t_n = n Ts. A post-step function sees the converged state at
-        # the end of each step: at t_n it sets tau_n, which the torque loads (evaluated at the
-        # end of each step) hold over (t_n, t_n+1]. Known error: generalized-alpha updates the
-        # velocity with the previous step's acceleration weighted (1 - gamma), so every torque
-        # jump costs ~0.5 h dtau / I of velocity: first order in h under a sampled drive
-        # (measured: platform 4.4e-5, 2.2e-5, 1.1e-5 m for h = 1, 0.5, 0.25 ms over 0.5 s of
-        # the PD scenario), second order for smooth loads.
-        self._tau_log = np.zeros((len(t), 3))  # the held torque of each sample, as applied
-        if kinematic:
-            nseg = len(self._coef) - 1
+            self.mbs.SetLoadParameter(load, "loadVectorUserFunction",
+                                      self._py_torque[i] if friction else self._sym_torque[i])
 
-            def prestep(mbs_, tnow):  # called with the end time of the coming step
-                k = int(round(tnow / h)) - 1
-                self._set_segment(min(max(k, 0), nseg))
-                if progress is not None and k % 500 == 0:
-                    progress(k / nseg)
+    def _install_segment_stepper(self, h: float, progress):
+        """A pre-step function that selects the coming step's Hermite segment."""
+        nseg = len(self._coef) - 1
+
+        def prestep(mbs_, tnow):  # called with the end time of the coming step
+            k = int(round(tnow / h)) - 1
+            self._set_segment(min(max(k, 0), nseg))
+            if progress is not None and k % 500 == 0:
+                progress(k / nseg)
+            return True
+
+        self.mbs.SetPreStepUserFunction(prestep)
+
+    def _install_drive_sampler(self, scenario, t, Ts: float, h: float, progress):
+        """The sampled drive: tau_0 now, then a post-step function that reads the arm angles
+        and sets the held torque at every sample."""
+        sampler = DriveSampler(scenario)
+        sampler.reset(self._th0)
+
+        def sample(n, th):
+            self._tau_log[n] = sampler(n, th)
+            self._hold(self._tau_log[n])
+
+        sample(0, self._th0)
+
+        last = [0]
+
+        def poststep(mbs_, tnow):
+            n = int(round(tnow / Ts))
+            # Exudyn's time is a running sum of steps: after 16000 steps of 0.5 ms it is off
+            # by ~3e-11 s, so a sample is recognised within a quarter step (a tolerance of
+            # 1e-9 Ts missed the samples of an 8 s run and held a stale torque until the
+            # robot fell)
+            if abs(tnow - n * Ts) > 0.25 * h or n >= len(t) or n <= last[0]:
                 return True
+            last[0] = n
+            rows = np.array([mbs_.GetNodeOutput(self._nodes[i], OVT.RotationMatrix) for i in range(3)])
+            sample(n, self._arm_angles(rows.reshape(3, 3, 3)))
+            if progress is not None and n % 100 == 0:
+                progress(n / len(t))
+            return True
 
-            mbs.SetPreStepUserFunction(prestep)
-        else:
-            sampler = DriveSampler(scenario)
-            sampler.reset(self._th0)
+        self.mbs.SetPostStepUserFunction(poststep)
 
-            def sample(n, th):
-                self._tau_log[n] = sampler(n, th)
-                self._hold(self._tau_log[n])
-
-            sample(0, self._th0)
-
-            last = [0]
-
-            def poststep(mbs_, tnow):
-                n = int(round(tnow / Ts))
-                # Exudyn's time is a running sum of steps: after 16000 steps of 0.5 ms it is off
-                # by ~3e-11 s, so a sample is recognised within a quarter step (a tolerance of
-                # 1e-9 Ts missed the samples of an 8 s run and held a stale torque until the
-                # robot fell)
-                if abs(tnow - n * Ts) > 0.25 * h or n >= len(t) or n <= last[0]:
-                    return True
-                last[0] = n
-                rows = np.array([mbs_.GetNodeOutput(self._nodes[i], OVT.RotationMatrix) for i in range(3)])
-                sample(n, self._arm_angles(rows.reshape(3, 3, 3)))
-                if progress is not None and n % 100 == 0:
-                    progress(n / len(t))
-                return True
-
-            mbs.SetPostStepUserFunction(poststep)
+    def _settings(self, scenario, h: float, Ts: float):
         ss = exu.SimulationSettings()
         ss.timeIntegration.numberOfSteps = int(round(scenario.duration / h))
         ss.timeIntegration.endTime = scenario.duration
         ss.timeIntegration.newton.relativeTolerance = self.newton_tolerance
         ss.timeIntegration.generalizedAlpha.spectralRadius = self.spectral_radius
         ss.timeIntegration.verboseMode = 0
-        # dense LU: ~210 unknowns is small enough that it beats the sparse solver (3 s paper
-        # scenario, kinematic: 1.3 s against 1.8 s, measured); the paper joint set needs it anyway
+        # dense LU: ~210 unknowns is small enough that it beats the sparse solver (measured on
+        # the kinematic 3 s paper scenario); the paper joint set needs it anyway
         ss.linearSolver.solverType = exu.LinearSolverType.EigenDense
         if self.joint_set == "paper":
             ss.linearSolver.ignoreSingularJacobian = True
         ss.solution.file.write = False
         ss.solution.sensors.writePeriod = Ts
+        return ss
+
+    def _solve(self, ss) -> tuple[bool, str]:
+        """(converged, message) of Exudyn's dynamic solve; the step functions removed after."""
         ok, msg = True, ""
         try:
-            ok = bool(mbs.SolveDynamic(ss))
+            ok = bool(self.mbs.SolveDynamic(ss))
         except Exception as exc:  # the solver raises on divergence
             ok, msg = False, f": {exc}"
         finally:
             # 0 (an integer) erases a user function, as Exudyn documents; its stubs list callables only
-            mbs.SetPostStepUserFunction(0)  # type: ignore[arg-type]
-            mbs.SetPreStepUserFunction(0)  # type: ignore[arg-type]
-        wall = time.perf_counter() - wall0
-        if progress is not None:
-            progress(1.0)
-        traj = self._trajectory(scenario, t, kinematic, {"integrator": "generalized-alpha (index 3)",
-                                                         "step_s": h, "newton_rtol": self.newton_tolerance,
-                                                         "redundant_constraints": self.redundant_constraints,
-                                                         "wall_time_s": wall})
-        if not ok:
-            raise EngineError(self.name, float(traj.t[-1]) if traj is not None and traj.n else 0.0,
-                              "solver did not converge" + msg, partial=traj)
-        check_drift(self.name, traj, self.description.geometry, self.DRIFT_LIMIT)
-        return traj
+            self.mbs.SetPostStepUserFunction(0)  # type: ignore[arg-type]
+            self.mbs.SetPreStepUserFunction(0)  # type: ignore[arg-type]
+        return ok, msg
 
     def _stored(self, sensors, n):
         return np.stack([np.asarray(self.mbs.GetSensorStoredData(s))[:n, 1:] for s in sensors], axis=1)

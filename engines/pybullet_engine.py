@@ -37,70 +37,13 @@ from .model import kernels, kinematics, mechanics
 from .model.description import RobotDescription
 from .model.engine import AccuracySweep, EngineError, check_drift, require_same_geometry
 from .model.effects import friction_at, has_friction, joint_array, joint_torque
-from .model.geometry import N_BODIES, PLATFORM, arm_index, forearm_index, rod_index
+from .model.geometry import N_BODIES, PLATFORM
 from .model.mechanics import body_inertias
 from .model.scenario import DriveSampler, Kinematic, Scenario
 from .model.trajectory import Trajectory
+from .pybullet_urdf import LINKS, ROD_AXIS_SPAN, Chain, chain_urdf, platform_urdf, principal
 
-ROD_AXIS_SPAN = 0.01  # m between the two point constraints of a rod-forearm revolute
-LINKS = ("arm", "f0", "f1", "r0", "r1")
-
-
-def _fmt(v):
-    return " ".join(f"{x:.17g}" for x in v)
-
-
-def principal(Ic):
-    """Principal moments and axes (a rotation) of an inertia tensor."""
-    ev, V = np.linalg.eigh(Ic)
-    if np.linalg.det(V) < 0:
-        V[:, 0] = -V[:, 0]
-    return ev, V
-
-
-def _inertial(mass, com, Ic):
-    """URDF inertial in principal axes. pybullet diagonalises a tensor itself and places the
-    link's centre-of-mass frame (to which constraint pivots refer) on its principal axes:
-    with near-equal moments (forearm Ixx ~ Izz) and 1e-13 off-diagonal terms from CAD those
-    axes turn arbitrarily, so the axes are chosen here and the pivots use the same frame."""
-    ev, V = principal(Ic)
-    rpy = Rotation.from_matrix(V).as_euler("xyz")
-    return (f'<inertial><origin xyz="{_fmt(com)}" rpy="{_fmt(rpy)}"/><mass value="{mass:.17g}"/>'
-            f'<inertia ixx="{ev[0]:.17g}" ixy="0" ixz="0" iyy="{ev[1]:.17g}" iyz="0" izz="{ev[2]:.17g}"/>'
-            '</inertial>')
-
-
-class _Chain:
-    """Frames, URDF text and constraint pivots of one chain at home."""
-
-    def __init__(self, i, geo, pos, R, b_, P):
-        self.i = i
-        v = (P + geo.r * geo.e[i] - b_[i]) / geo.L_forearm
-        n = np.cross(v, geo.u[i])
-        self.n = n / np.linalg.norm(n)
-        self.v = v
-        self.body = {"arm": arm_index(i), "f0": forearm_index(i, 0), "f1": forearm_index(i, 1),
-                     "r0": rod_index(i, 0), "r1": rod_index(i, 1)}
-        self.frames = {"arm": (pos[i], R[i])}
-        for j, sg in enumerate((-0.5, 0.5)):
-            self.frames[f"f{j}"] = (b_[i] + sg * geo.w * geo.u[i], R[forearm_index(i, j)])
-        for k in (0, 1):
-            d = geo.L_forearm - geo.s if k else geo.s
-            self.frames[f"r{k}"] = (b_[i] - 0.5 * geo.w * geo.u[i] + d * v, R[rod_index(i, k)])
-        # per link: centre of mass in the link frame and principal axes (set once the inertias are known)
-        self.com_link: dict[str, np.ndarray] = {}
-        self.com_axes: dict[str, np.ndarray] = {}
-
-    def local(self, name, x):
-        o, Rf = self.frames[name]
-        return Rf.T @ (np.asarray(x) - o)
-
-    def pivot(self, name, x):
-        """A point in the link's centre-of-mass frame (principal axes), as pybullet wants it."""
-        return self.com_axes[name].T @ (self.local(name, x) - self.com_link[name])
-
-    def origin_in_link(self, name, pos):
-        return self.local(name, pos[self.body[name]])
+__all__ = ["LINKS", "PybulletEngine", "principal"]
 
 
 class PybulletEngine:
@@ -162,15 +105,38 @@ class PybulletEngine:
             pass
 
     def _build(self):
-        desc, geo, cl = self.description, self.description.geometry, self.client
+        """The pybullet world in named steps: settings, the chains' and the platform's URDFs,
+        joints freed of pybullet's defaults, the loop-closure constraints, sensors, then a
+        settled home state."""
+        geo = self.description.geometry
         th0 = kinematics.home_angles(geo)
         bs = kinematics.body_states(th0, geometry=geo)
         pos, R = bs.position[0], bs.rotation[0]
         self._th0, self._pos0 = th0, pos
         b_ = kernels.elbows(th0, geo.kernel_array(), geo.e)
         P = pos[PLATFORM]
+        self._reset_world()
+        m, c, I = body_inertias(self.description)
+        # pybullet caches URDFs by file name for the connection's life: a new name per build
+        self._builds = getattr(self, "_builds", 0) + 1
+        tag = f"{os.getpid()}_{id(self)}_{self._builds}"
+        self._load_chains(tag, pos, R, b_, P, m, c, I)
+        self._load_platform(tag, P, m, c, I)
+        self._free_joints()
+        self._close_loops(b_, P, c)
+        for uid in self.uids:
+            pb.enableJointForceTorqueSensor(uid, 0, True, physicsClientId=self.client)
+        self._origin_in_link = np.zeros((N_BODIES, 3))  # body origin in its link's URDF frame
+        for ch in self.chains:
+            for name in LINKS:
+                self._origin_in_link[ch.body[name]] = ch.origin_in_link(name, pos)
+        self._link_ids = [[idx[name] for name in LINKS] for idx in self.link_index]
+        self._settle()
+
+    def _reset_world(self):
+        cl = self.client
         pb.resetSimulation(physicsClientId=cl)
-        pb.setGravity(*desc.gravity_vector(), physicsClientId=cl)
+        pb.setGravity(*self.description.gravity_vector(), physicsClientId=cl)
         pb.setTimeStep(self.step, physicsClientId=cl)
         # joint reaction sensors in world axes with moments about the joint (the default is the
         # link frame with moments about the link's centre of mass)
@@ -180,62 +146,38 @@ class PybulletEngine:
                                      jointFeedbackMode=(pb.JOINT_FEEDBACK_IN_WORLD_SPACE
                                                         | pb.JOINT_FEEDBACK_IN_JOINT_FRAME),
                                      physicsClientId=cl)
-        m, c, I = body_inertias(desc)
+
+    def _load_chains(self, tag, pos, R, b_, P, m, c, I):
+        cl, geo = self.client, self.description.geometry
         self.chains, self.uids, self.link_index = [], [], []
-        # pybullet caches URDFs by file name for the connection's life: a new name per build
-        self._builds = getattr(self, "_builds", 0) + 1
-        tag = f"{os.getpid()}_{id(self)}_{self._builds}"
         for i in range(3):
-            ch = _Chain(i, geo, pos, R, b_, P)
-
-            def com_link(name, ch=ch):
-                b = ch.body[name]
-                return ch.local(name, pos[b] + R[b] @ c[b])
-
-            xml = [f'<robot name="chain{i}_{tag}">',
-                   f'<link name="mount">{_inertial(1.0, np.zeros(3), 1e-3 * np.eye(3))}</link>']  # fixed
-            for name in LINKS:
-                b = ch.body[name]
-                xml.append(f'<link name="{name}">{_inertial(m[b], com_link(name), I[b])}</link>')
-
-            def joint(jn, typ, parent, child, axis=None, ch=ch):
-                op, Rp = ch.frames["arm" if parent == "mount" else parent]
-                oc, Rc = ch.frames[child]
-                rpy = Rotation.from_matrix(Rp.T @ Rc).as_euler("xyz")
-                s = (f'<joint name="{jn}" type="{typ}"><parent link="{parent}"/><child link="{child}"/>'
-                     f'<origin xyz="{_fmt(Rp.T @ (oc - op))}" rpy="{_fmt(rpy)}"/>')
-                if axis is not None:
-                    s += f'<axis xyz="{_fmt(axis)}"/>'
-                return s + '<limit effort="1e9" velocity="1e4"/><dynamics damping="0" friction="0"/></joint>'
-
-            xml += [joint("motor", "continuous", "mount", "arm", [0, 1, 0]),
-                    joint("ball0", "spherical", "arm", "f0", [0, 0, 1]),
-                    joint("ball1", "spherical", "arm", "f1", [0, 0, 1]),
-                    joint("rod0", "continuous", "f0", "r0", [0, 0, 1]),
-                    joint("rod1", "continuous", "f0", "r1", [0, 0, 1]), "</robot>"]
+            ch = Chain(i, geo, pos, R, b_, P)
             fn = os.path.join(self._dir.name, f"chain{i}_{tag}.urdf")
             with open(fn, "w") as f:
-                f.write("\n".join(xml))
+                f.write(chain_urdf(ch, tag, m, c, I, pos, R))
             o, Rf = ch.frames["arm"]
             uid = pb.loadURDF(fn, basePosition=o, baseOrientation=Rotation.from_matrix(Rf).as_quat(),
                               useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cl)
             # pybullet numbers links depth-first, not in URDF joint order: look them up by name
             idx = {pb.getJointInfo(uid, j, physicsClientId=cl)[12].decode(): j
                    for j in range(pb.getNumJoints(uid, physicsClientId=cl))}
-            ch.com_link = {name: com_link(name) for name in LINKS}
-            ch.com_axes = {name: principal(I[ch.body[name]])[1] for name in LINKS}
             self.chains.append(ch)
             self.uids.append(uid)
             self.link_index.append(idx)
+
+    def _load_platform(self, tag, P, m, c, I):
         fn = os.path.join(self._dir.name, f"platform_{tag}.urdf")
         with open(fn, "w") as f:
-            inertial = _inertial(m[PLATFORM], c[PLATFORM], I[PLATFORM])
-            f.write(f'<robot name="platform_{tag}"><link name="platform">{inertial}'
-                    "</link></robot>")
+            f.write(platform_urdf(tag, m, c, I))
         self._c_plat = c[PLATFORM]
         self._plat_axes = principal(I[PLATFORM])[1]
         self.platform = pb.loadURDF(fn, basePosition=P, baseOrientation=[0, 0, 0, 1],
-                                    flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cl)
+                                    flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=self.client)
+
+    def _free_joints(self):
+        """No link damping, no speed cap, and the default velocity motors of every revolute
+        and spherical joint switched off."""
+        cl = self.client
         for uid in self.uids + [self.platform]:
             for link in range(-1, pb.getNumJoints(uid, physicsClientId=cl)):
                 pb.changeDynamics(uid, link, linearDamping=0, angularDamping=0, maxJointVelocity=1e4,
@@ -248,6 +190,11 @@ class PybulletEngine:
                                                     physicsClientId=cl)
                 elif kind == pb.JOINT_REVOLUTE:
                     pb.setJointMotorControl2(uid, j, pb.VELOCITY_CONTROL, force=0, physicsClientId=cl)
+
+    def _close_loops(self, b_, P, c):
+        """Point constraints: the lower balls to the platform, each rod to forearm 1 at two
+        points of its axis."""
+        cl, geo = self.client, self.description.geometry
         self.constraints = []
         for ch, uid, idx in zip(self.chains, self.uids, self.link_index):
             i = ch.i
@@ -268,13 +215,8 @@ class PybulletEngine:
                         ch.pivot(f"r{k}", x), ch.pivot("f1", x), physicsClientId=cl))
         for cid in self.constraints:
             pb.changeConstraint(cid, maxForce=1e9, physicsClientId=cl)
-        for uid in self.uids:
-            pb.enableJointForceTorqueSensor(uid, 0, True, physicsClientId=cl)
-        self._origin_in_link = np.zeros((N_BODIES, 3))  # body origin in its link's URDF frame
-        for ch in self.chains:
-            for name in LINKS:
-                self._origin_in_link[ch.body[name]] = ch.origin_in_link(name, pos)
-        self._link_ids = [[idx[name] for name in LINKS] for idx in self.link_index]
+
+    def _settle(self):
         # The iterative solver warm-starts each step from the last one's impulses; from a cold
         # start the first step's motor force was 0.33 N off (25 x 4 passes). Holding home for a
         # few steps before saving the state (saveState keeps the impulses) primes them: 0.002 N.
@@ -282,8 +224,8 @@ class PybulletEngine:
         for _ in range(self.SETTLE_STEPS):
             for uid in self.uids:
                 self._position_target(uid, 0.0)
-            pb.stepSimulation(physicsClientId=cl)
-        self.home_state = pb.saveState(physicsClientId=cl)
+            pb.stepSimulation(physicsClientId=self.client)
+        self.home_state = pb.saveState(physicsClientId=self.client)
 
     def refined(self, factor: int = 2) -> "PybulletEngine":
         """The same engine and description at step / factor (Richardson extrapolation)."""
