@@ -33,6 +33,7 @@ DEFAULT_MAX_STEP = 1e-3
 
 class FastPath:
     name = "fastpath"
+    compiles = True  # numba kernels (model.kernels): engines.compile.precompile warms them ahead
     exact = True  # closed-form kinematics; only the 3-DOF reduction is integrated
     virtual_data_rank = 1  # exact, but the estimators' own model: data from it test nothing else
     accuracy_sweeps = {"fastpath": AccuracySweep("max step s", (1e-3, 5e-4, 2.5e-4, 1.25e-4), lambda v: {"max_step": v},
@@ -46,8 +47,7 @@ class FastPath:
             raise ValueError("fastpath: max_step must be positive")
         self.max_step, self.integrator, self.rtol, self.atol = float(max_step), integrator, rtol, atol
         self.description = description or RobotDescription.default()
-        geo = self.description.geometry
-        self._geo, self._E, self._U = geo.kernel_array(), np.ascontiguousarray(geo.e), np.ascontiguousarray(geo.u)
+        self._linkage = kernels.linkage(self.description.geometry)
         self.set_description(self.description)
 
     def set_description(self, description: RobotDescription) -> None:
@@ -71,6 +71,7 @@ class FastPath:
         self._pi = pi
         self._g = np.asarray(dp.gravity, float)
         self._joint = np.asarray(dp.joint, float)
+        self._dyn = kernels.parameter_set(self._g, self._pi, self._joint)
 
     # -- inverse dynamics ------------------------------------------------------------------
     def _check(self, status, q, t, what):
@@ -89,7 +90,7 @@ class FastPath:
         rigid bodies only (no joint effects)."""
         q, qd, qdd = self._motion(q, qd, qdd, t)
         nv = kernels.N_VIRTUAL if reactions else 3
-        out, st = kernels.inverse_dynamics_traj(q, qd, qdd, self._geo, self._E, self._U, self._g, self._pi, nv)
+        out, st = kernels.inverse_dynamics_traj(q, qd, qdd, self._linkage, self._dyn.g, self._dyn.pi, nv)
         self._check(st, q, t, "inverse dynamics")
         return out
 
@@ -103,44 +104,35 @@ class FastPath:
         """Y (T, 3 [+9], 40) with generalised forces = Y @ standard_parameters()."""
         q, qd, qdd = self._motion(q, qd, qdd, t)
         nv = kernels.N_VIRTUAL if reactions else 3
-        Y, st = kernels.regressor_traj(q, qd, qdd, self._geo, self._E, self._U, self._g, nv)
+        Y, st = kernels.regressor_traj(q, qd, qdd, self._linkage, self._dyn.g, nv)
         self._check(st, q, t, "regressor")
         return Y
 
     def mass_matrix(self, q) -> np.ndarray:
-        M, _, st = kernels.mass_bias(np.asarray(q, float), np.zeros(3), self._geo, self._E, self._U,
-                                     self._g, self._pi)
+        M, _, st = kernels.mass_bias(kernels.c_array(q), np.zeros(3), self._linkage, self._dyn.g, self._dyn.pi)
         if st:
             raise KinematicsError(f"fastpath mass matrix: {kinematics.STATUS_TEXT[st]} at {q}")
         return M + np.diag(rotor_inertia(self._joint))
 
     def forward_acceleration(self, q, qd, tau) -> np.ndarray:
-        a, st = kernels.forward_rhs(np.asarray(q, float), np.asarray(qd, float), np.asarray(tau, float),
-                                self._geo, self._E, self._U, self._g, self._pi, self._joint)
+        a, st = kernels.forward_rhs(kernels.c_array(q), kernels.c_array(qd), kernels.c_array(tau), self._linkage,
+                                    self._dyn)
         if st:
             raise KinematicsError(f"fastpath forward dynamics: {kinematics.STATUS_TEXT[st]} at {q}")
         return a
 
-    def warm_up(self) -> None:
-        """The compiled paths of runs, inverse dynamics, the regressor and the drive batches
-        on two samples (in a fresh clone the estimation stages otherwise compiled ~16 s of
-        kernels inside their timed calls)."""
-        from .model.scenario import free_swing, paper_pd_scenario, paper_scenario
-
+    def warm_up(self, uses=None) -> None:
+        """The compiled paths of ``uses`` (names of WARM_USES; None: all of them) on two
+        samples: in a fresh clone the estimation stages otherwise compiled their kernels inside
+        their timed calls."""
+        uses = WARM_USES if uses is None else tuple(uses)
+        unknown = [u for u in uses if u not in WARM_USES]
+        if unknown:
+            raise ValueError(f"fastpath: unknown warm-up uses {unknown}; known: {', '.join(WARM_USES)}")
         q = np.tile(kinematics.home_angles(), (2, 1))
         z = np.zeros_like(q)
-        self.generalized_forces(q, z, z)
-        self.inverse_dynamics(q, z, z)
-        self.regressor(q, z, z)
-        self.regressor(q, z, z, reactions=True)
-        self.mass_matrix(q[0])
-        self.forward_acceleration(q[0], z[0], z[0])
-        pd = paper_pd_scenario(0.002)
-        for sc in (paper_scenario(0.002), pd, free_swing(0.002)):
-            self.run(sc)
-        self.simulate_drive(pd)
-        self.simulate_drive_batch(pd, [DynamicParameters.of(self.description)] * 2)
-        kinematics.body_states(q)
+        for use in uses:
+            _WARM[use](self, q, z)
 
     # -- runs --------------------------------------------------------------------------------
     def run(self, scenario: Scenario, progress=None) -> Trajectory:
@@ -159,9 +151,10 @@ class FastPath:
             if not isinstance(drive, (PD, ZeroTorque, TorqueTable)):
                 raise TypeError(f"fastpath: unsupported drive {type(drive).__name__}")
             if self.integrator == "rk4":
-                _, head, ext = self._drive_args(scenario, ref)
-                q, qd, qdd, _, status, n_done = kernels.pd_forward(*head, self._g, self._pi, self._joint, ext)
-                diag["integrator"] = f"rk4, {head[6]} steps of {head[5] / head[6]:.3g} s per sample"
+                _, drive_in = self._drive_args(scenario, ref)
+                q, qd, qdd, _, status, n_done = kernels.pd_forward(*drive_in, self._linkage, self._dyn)
+                law = drive_in[3]
+                diag["integrator"] = f"rk4, {law.nsub} steps of {law.Ts / law.nsub:.3g} s per sample"
             else:
                 q0, qd0 = scenario.initial_state()
                 q, qd, qdd, _, status, n_done = self._scipy_forward(q0, qd0, DriveSampler(scenario))
@@ -190,8 +183,8 @@ class FastPath:
         if isinstance(scenario.drive, Kinematic) or self.integrator != "rk4":
             tr = self.run(scenario)
             return tr.t, tr.q, tr.qd, tr.tau
-        t, head, ext = self._drive_args(scenario)
-        q, qd, _, tau, status, n_done = kernels.pd_forward(*head, self._g, self._pi, self._joint, ext)
+        t, drive_in = self._drive_args(scenario)
+        q, qd, _, tau, status, n_done = kernels.pd_forward(*drive_in, self._linkage, self._dyn)
         if status:
             raise EngineError(self.name, float(t[min(int(n_done), len(t) - 1)]),
                               kinematics.STATUS_TEXT.get(int(status), "failed"))
@@ -199,8 +192,8 @@ class FastPath:
 
     def simulate_drive_batch(self, scenario: Scenario, parameter_sets) -> tuple:
         """(t, q (K, N, 3), tau (K, N, 3)) for K parameter sets (DynamicParameters, or
-        descriptions of this geometry) in parallel threads: the columns of a
-        finite-difference Jacobian in one call."""
+        descriptions of this geometry): the columns of a finite-difference Jacobian in one
+        compiled call."""
         if isinstance(scenario.drive, Kinematic) or self.integrator != "rk4":
             raise ValueError("fastpath: batched runs need a sampled drive and the rk4 integrator")
         sets = []
@@ -212,8 +205,8 @@ class FastPath:
         G = np.array([d.gravity for d in sets], float)
         PI = np.array([d.pi for d in sets], float)
         JO = np.array([d.joint for d in sets], float)
-        t, head, ext = self._drive_args(scenario)
-        q, tau, st, nd = kernels.pd_forward_batch(*head, G, PI, JO, ext)
+        t, drive_in = self._drive_args(scenario)
+        q, tau, st, nd = kernels.pd_forward_batch(*drive_in, self._linkage, G, PI, JO)
         bad = np.flatnonzero(st)
         if bad.size:
             k = int(bad[0])
@@ -222,6 +215,7 @@ class FastPath:
         return t, q, tau
 
     def _drive_args(self, scenario, reference=None):
+        """(t, (q0, qd0, DriveSignals, DriveLaw)): pd_forward's arguments before the model's."""
         drive = scenario.drive
         t = scenario.times()
         N, Ts = len(t), 1.0 / scenario.sample_rate_hz
@@ -236,8 +230,8 @@ class FastPath:
             gains = (np.zeros(3), np.zeros(3), 1.0, 0)
             ext = zeros if isinstance(drive, ZeroTorque) else np.ascontiguousarray(drive.tau[:N], float)
         nsub = max(1, int(np.ceil(Ts / self.max_step - 1e-9)))
-        return t, (q0, qd0, np.ascontiguousarray(qref), np.ascontiguousarray(qdref), np.ascontiguousarray(ff),
-                   Ts, nsub, *gains, self._geo, self._E, self._U), ext
+        signals = kernels.drive_signals(qref, qdref, ff, ext)
+        return t, (kernels.c_array(q0), kernels.c_array(qd0), signals, kernels.drive_law(Ts, nsub, *gains))
 
     def _scipy_forward(self, q0, qd0, sampler):
         N, Ts = len(sampler.t), sampler.Ts
@@ -269,12 +263,11 @@ class FastPath:
     def _trajectory(self, scenario, t, q, qd, qdd, diag) -> Trajectory:
         """Poses, reactions, energy and base wrench in one compiled pass over the samples (the
         same physics as mechanics.energy / base_wrench, which check it in the tests)."""
-        q, qd, qdd = (np.ascontiguousarray(a, float) for a in (q, qd, qdd))
-        m, c, I = mechanics.body_inertias(self.description)
-        bodies = pos, R, vel, omg, acc, alp = kernels.body_buffers(len(q))
+        q, qd, qdd = (kernels.c_array(a) for a in (q, qd, qdd))
+        bodies = kernels.body_inertias(*mechanics.body_inertias(self.description))
+        states = pos, R, vel, omg, acc, alp = kernels.body_buffers(len(q))
         gf, kin, pot, wrench, st = kernels.trajectory_outputs(
-            q, qd, qdd, self._geo, self._E, self._U, self._g, self._pi, m, np.ascontiguousarray(c),
-            np.ascontiguousarray(I), kernels.N_VIRTUAL, *bodies)
+            q, qd, qdd, self._linkage, self._dyn.g, self._dyn.pi, bodies, kernels.N_VIRTUAL, states)
         self._check(st, q, t, "trajectory")
         tau = gf[:, :3] + joint_array_torque(self._joint, qd, qdd)
         diag["constraint_residual_max"] = 0.0  # closed-form kinematics: closure holds exactly
@@ -285,3 +278,45 @@ class FastPath:
             motor_force=gf[:, 3:].reshape(-1, 3, 3),
             base_wrench=None if self._bare else wrench,
             energy=None if self._bare else kin + pot, diagnostics=diag)
+
+
+def _warm_runs(fp: FastPath, q, z) -> None:
+    from .model.scenario import free_swing, paper_pd_scenario, paper_scenario
+
+    for sc in (paper_scenario(0.002), paper_pd_scenario(0.002), free_swing(0.002)):
+        fp.run(sc)
+
+
+def _warm_inverse_dynamics(fp: FastPath, q, z) -> None:
+    fp.generalized_forces(q, z, z)
+    fp.inverse_dynamics(q, z, z)
+
+
+def _warm_regressor(fp: FastPath, q, z) -> None:
+    fp.regressor(q, z, z)
+    fp.regressor(q, z, z, reactions=True)
+
+
+def _warm_model(fp: FastPath, q, z) -> None:
+    fp.mass_matrix(q[0])
+    fp.forward_acceleration(q[0], z[0], z[0])
+
+
+def _warm_drive(fp: FastPath, q, z) -> None:
+    from .model.scenario import paper_pd_scenario
+
+    pd = paper_pd_scenario(0.002)
+    fp.simulate_drive(pd)
+    fp.simulate_drive_batch(pd, [DynamicParameters.of(fp.description)] * 2)
+
+
+def _warm_kinematics(fp: FastPath, q, z) -> None:
+    kinematics.body_states(q)
+
+
+# What FastPath.warm_up(uses=...) compiles, by use: runs (kinematic, PD and torque-driven),
+# inverse dynamics, the regressor, the reduced model (mass matrix, forward acceleration), the
+# drive replays of output error (one parameter set and a batch), body kinematics.
+_WARM = {"runs": _warm_runs, "inverse_dynamics": _warm_inverse_dynamics, "regressor": _warm_regressor,
+         "model": _warm_model, "drive": _warm_drive, "kinematics": _warm_kinematics}
+WARM_USES = tuple(_WARM)

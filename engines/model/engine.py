@@ -65,6 +65,9 @@ TRAITS = {
     # this many seconds on the machine the budgets are stated for; elsewhere they scale with it
     "yardstick_paper_s": None,
     "s_per_simulated_s_budget": None,  # wall s per simulated s at the budgets' machine (issue 14)
+    # numba kernels that compile on first use: engines.compile.precompile compiles them ahead,
+    # in a process per engine
+    "compiles": False,
 }
 
 
@@ -117,9 +120,10 @@ class ParameterSetSimulator(Protocol):
 
 @runtime_checkable
 class Warmable(Protocol):
-    def warm_up(self) -> None:
+    def warm_up(self, uses=None) -> None:
         """Call, once on tiny inputs, every compiled path that runs and the estimators use, so
-        that the first run of a process compiles (or loads) them where it is timed apart."""
+        that the first run of a process compiles (or loads) them where it is timed apart;
+        ``uses`` (names of the engine's WARM_USES, None: all) restricts it to those paths."""
         ...
 
 

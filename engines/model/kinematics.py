@@ -40,7 +40,8 @@ def as_samples(x, name: str, t=None) -> tuple[np.ndarray, bool]:
     if bad.any():
         n = int(np.argmax(bad))
         raise ValueError(f"{name}: non-finite value at sample {n}{_when(t, n)}: {a[n].tolist()}")
-    return np.ascontiguousarray(a), single
+    a = np.ascontiguousarray(a)
+    return (a if a.flags.writeable else a.copy()), single  # the kernels' one specialisation: writable
 
 
 def _when(t, n) -> str:
@@ -117,7 +118,7 @@ def body_states(theta, thd=None, thdd=None, geometry: Geometry = D3S800, t=None)
     thdd = np.zeros_like(th) if thdd is None else as_samples(thdd, "motor accelerations", t)[0]
     k = _kernels()
     out = k.body_buffers(len(th))
-    st = k.bodies_traj(th, thd, thdd, geometry.kernel_array(), geometry.e, geometry.u, *out)
+    st = k.bodies_traj(th, thd, thdd, k.linkage(geometry), out)
     raise_status(st, "body kinematics", th, t)
     return BodyStates(*out)
 

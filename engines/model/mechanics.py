@@ -36,10 +36,11 @@ def body_inertias(desc: RobotDescription):
 def _mechanics(bs: BodyStates, desc: RobotDescription):
     from . import kernels
 
-    m, c, I = body_inertias(desc)
-    a = [np.ascontiguousarray(x, dtype=float) for x in (bs.position, bs.rotation, bs.velocity, bs.angular_velocity,
-                                                         bs.acceleration, bs.angular_acceleration)]
-    return kernels.body_mechanics_traj(*a, desc.gravity_vector(), m, np.ascontiguousarray(c), np.ascontiguousarray(I))
+    states = kernels.BodyStates(*(kernels.c_array(x) for x in (bs.position, bs.rotation, bs.velocity,
+                                                                bs.angular_velocity, bs.acceleration,
+                                                                bs.angular_acceleration)))
+    return kernels.body_mechanics_traj(states, kernels.c_array(desc.gravity_vector()),
+                                       kernels.body_inertias(*body_inertias(desc)))
 
 
 def energy(bs: BodyStates, desc: RobotDescription) -> tuple[np.ndarray, np.ndarray]:

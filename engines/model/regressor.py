@@ -24,8 +24,7 @@ def standard_regressor(q, qd, qdd, geometry: Geometry = D3S800, gravity=GRAVITY,
     q = kinematics.as_samples(q, "motor angles", t)[0]
     qd = kinematics.as_samples(qd, "motor velocities", t)[0]
     qdd = kinematics.as_samples(qdd, "motor accelerations", t)[0]
-    Y, st = kernels.regressor_traj(q, qd, qdd, geometry.kernel_array(), np.ascontiguousarray(geometry.e),
-                                   np.ascontiguousarray(geometry.u), np.asarray(gravity, float), 3)
+    Y, st = kernels.regressor_traj(q, qd, qdd, kernels.linkage(geometry), kernels.c_array(gravity), 3)
     kinematics.raise_status(st, "regressor", q, t)
     return Y
 

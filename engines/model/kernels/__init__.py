@@ -18,33 +18,45 @@ Singular or out-of-reach configurations return a non-zero status (layout.Status)
 of NaN: out of reach (no real inverse/forward solution), closure Jacobian singular, forearm
 parallel to the motor axis (parallelogram normal undefined).
 
-The kernels live in four modules: vec3 (tuple algebra), jets (kinematics), dynamics
-(regressor, mass matrix, inverse dynamics, mechanics), drive (the sampled drive and forward
-dynamics under it); this package re-exports their public names.
+The kernels live in five modules: workspaces (the named tuples their arguments are grouped
+in), vec3 (tuple algebra), jets (kinematics), dynamics (regressor, mass matrix, inverse
+dynamics, mechanics), drive (the sampled drive and forward dynamics under it); this package
+re-exports their public names.
+
+No kernel here is numba-parallel, and none is inlined at numba's IR level: on the two cores a
+run has, the second is busy with the pipeline's figure and CAD workers or another test
+worker (one thread each), while numba's parallel transform and IR inlining were most of the
+kernels' compile time (docs/performance.md has the figures). A trajectory kernel reuses one
+workspace for all its samples.
 """
 
 from pathlib import Path
 
 from ..compiled_cache import refresh
 
-_MODULES = ("vec3", "jets", "dynamics", "drive")
+_MODULES = ("workspaces", "vec3", "jets", "dynamics", "drive")
 _HERE = Path(__file__).parent
 refresh(_HERE, "kernels", _MODULES, [_HERE / f"{m}.py" for m in _MODULES]
         + [_HERE.parent / "layout.py", _HERE.parent / "geometry.py"])
 
 # after the refresh: the submodules' compiled functions load their cache on first call
 from .drive import forward_rhs, pd_forward, pd_forward_batch, pd_update, quantise  # noqa: E402
-from .dynamics import (N_KIND, N_VIRTUAL, PARAMS_PER_BODY, TRAJECTORY_CHUNKS,  # noqa: E402
+from .dynamics import (N_KIND, N_VIRTUAL, PARAMS_PER_BODY,  # noqa: E402
                        body_mechanics_traj, body_regressor, inverse_dynamics_traj, mass_bias,
                        regressor_from_motion, regressor_sample, regressor_traj, trajectory_outputs)
 from .jets import (SINGULAR_TOL, bodies_traj, body_buffers, elbows, fk_point, fk_traj,  # noqa: E402
                    ik_traj, jet_multi, jet_multi_into, motor_rates_traj, singularity_traj)
+from .workspaces import (BodyInertias, BodyStates, DriveLaw, DriveSignals, Linkage, ParameterSet,  # noqa: E402
+                         Pose, RateInputs, Rates, body_inertias, c_array, drive_law, drive_signals, linkage,
+                         parameter_set)
 
 __all__ = [
     "forward_rhs", "pd_forward", "pd_forward_batch", "pd_update", "quantise",
-    "N_KIND", "N_VIRTUAL", "PARAMS_PER_BODY", "TRAJECTORY_CHUNKS", "body_mechanics_traj", "body_regressor",
+    "N_KIND", "N_VIRTUAL", "PARAMS_PER_BODY", "body_mechanics_traj", "body_regressor",
     "inverse_dynamics_traj", "mass_bias", "regressor_from_motion",
     "regressor_sample", "regressor_traj", "trajectory_outputs",
     "SINGULAR_TOL", "bodies_traj", "body_buffers", "elbows", "fk_point", "fk_traj", "ik_traj",
     "jet_multi", "jet_multi_into", "motor_rates_traj", "singularity_traj",
+    "BodyInertias", "BodyStates", "DriveLaw", "DriveSignals", "ParameterSet", "Linkage", "Pose", "RateInputs", "Rates",
+    "body_inertias", "c_array", "drive_law", "drive_signals", "linkage", "parameter_set",
 ]

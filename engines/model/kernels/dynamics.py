@@ -4,13 +4,14 @@ bias of the exact 3-DOF reduction, inverse dynamics, energy and base wrench."""
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ..geometry import BODY_KIND, KINDS
 from ..layout import FIRST_FOREARM, FIRST_ROD, N_BODIES, PARAMS_PER_BODY, PLATFORM
 from .vec3 import add3, axpy3, dot3, matvec3, put3, scale3, sub3, tcross3, tmatvec3, tuple3
-from .jets import (TRAJECTORY_CHUNKS, W_BD, W_D, W_DINV, W_N, W_NY, W_SCALARS, W_T1, W_V, W_X, fk_point,
-                   jet_multi, jet_work, motion_jet, motion_workspace, rate_buffers, store_motion)
+from .jets import (W_BD, W_D, W_DINV, W_N, W_NY, W_SCALARS, W_T1, W_V, W_X, fk_point,
+                   jet_multi, jet_work, motion_jet, motion_workspace, rate_buffers, sample_pose, store_motion)
+from .workspaces import MotionWorkspace, Pose, RateInputs, ReducedWorkspace, SampleWorkspace
 
 
 N_KIND = len(KINDS)
@@ -21,9 +22,10 @@ N_VIRTUAL = 12  # 3 motor angles, then 3 chains x 3 world components of a pivot 
 
 @njit(cache=True)
 def _inputs(thd, thdd, nvirt):
-    """Input rates for jet_multi: row 0 the motion (thd, thdd), rows 1..nvirt the unit rates
-    of the virtual coordinates: k < 3 motor angle k; k = 3 + 3 i + c translation of motor
-    pivot i along world axis c (its generalised force is the base -> arm force)."""
+    """Input rates (RateInputs) for jet_multi: row 0 the motion (thd, thdd), rows 1..nvirt
+    the unit rates of the virtual coordinates: k < 3 motor angle k; k = 3 + 3 i + c
+    translation of motor pivot i along world axis c (its generalised force is the base ->
+    arm force). nvirt an int64 (a literal would compile a specialisation of its own)."""
     THD = np.zeros((nvirt + 1, 3))
     THDD = np.zeros((nvirt + 1, 3))
     APD = np.zeros((nvirt + 1, 3, 3))
@@ -35,7 +37,7 @@ def _inputs(thd, thdd, nvirt):
             THD[k + 1, k] = 1.0
         else:
             APD[k + 1, (k - 3) // 3, (k - 3) % 3] = 1.0
-    return THD, THDD, APD, APDD
+    return RateInputs(THD, THDD, APD, APDD)
 
 
 @njit(cache=True)
@@ -120,7 +122,7 @@ def _project(F, Nw, V, W, out):
 
 
 @njit(cache=True)
-def generalised_forces(geo, U, work, F, Nw, out):
+def generalised_forces(linkage, work, F, Nw, out):
     """All N_VIRTUAL generalised forces of the body wrenches F, Nw (body_wrenches) at once:
     out[k] = sum_b F_b . v_bk + Nw_b . w_bk for the virtual coordinates of _inputs (motor
     angles, then pivot translations), with the partial velocities v_bk, w_bk never formed.
@@ -129,6 +131,7 @@ def generalised_forces(geo, U, work, F, Nw, out):
     ``work`` holds that map's pose-dependent quantities from jet_multi_into at this pose.
     tests/test_fastpath.py checks it against the regressor, built on the explicit partial
     velocities."""
+    geo, U = linkage.geo, linkage.U
     Lf, s = geo[2], geo[5]
     inv = 1.0 / Lf
     D, T1, Dinv = work[W_D], work[W_T1], work[W_DINV]
@@ -171,107 +174,104 @@ def generalised_forces(geo, U, work, F, Nw, out):
 
 
 @njit(cache=True)
-def _motion_and_partials(theta, thd, thdd, geo, E, U, nvirt):
-    P, st = fk_point(theta, geo, E)
+def _motion_and_partials(theta, thd, thdd, linkage, nvirt):
+    P, st = fk_point(theta, linkage.geo, linkage.E)
     if st != 0:
         z = np.zeros((nvirt + 1, N_BODIES, 3))
         return np.zeros(3), np.zeros((N_BODIES, 3, 3)), z, z, z, z, st
-    THD, THDD, APD, APDD = _inputs(thd, thdd, nvirt)
-    pos, Rm, vel, omg, acc, alp, _, _, st = jet_multi(theta, THD, THDD, APD, APDD, P, geo, E, U)
-    return pos[PLATFORM], Rm, vel, omg, acc, alp, st
+    pose, rates, st = jet_multi(theta, P, linkage, _inputs(thd, thdd, nvirt))
+    return pose.pos[PLATFORM], pose.rot, rates.vel, rates.omg, rates.acc, rates.alp, st
 
 
 @njit(cache=True)
-def regressor_sample(theta, thd, thdd, geo, E, U, g, nvirt):
+def regressor_sample(theta, thd, thdd, linkage, g, nvirt):
     """Regression matrix of the generalised forces (motor torques first, then pivot
     forces) at one sample of a prescribed motion. Returns (Y, P, status)."""
-    P, Rm, vel, omg, acc, alp, st = _motion_and_partials(theta, thd, thdd, geo, E, U, nvirt)
+    P, Rm, vel, omg, acc, alp, st = _motion_and_partials(theta, thd, thdd, linkage, nvirt)
     if st != 0:
         return np.zeros((nvirt, N_KIND * PARAMS_PER_BODY)), P, st
     return regressor_from_motion(Rm, acc[0], alp[0], omg[0], g, vel[1:], omg[1:]), P, st
 
 
-WS_M, WS_H, WS_MINV = 6, 7, 8  # where reduced_workspace() holds M, h and a slot for M^-1
-
-
 @njit(cache=True)
 def reduced_workspace():
-    """Workspace of mass_bias_into (allocated once per forward run, not at every stage): a
-    motion workspace (motion_jet's) of the motion's rate row and the three motor-angle
-    partials, poses, body wrenches, zero accelerations, M, h, M^-1."""
-    mws = _inputs(np.zeros(3), np.zeros(3), 3) + rate_buffers(4) + (jet_work(),)
-    return (mws, np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3, 3)), np.zeros((N_BODIES, 3)),
-            np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3)), np.zeros((3, 3)), np.zeros(3), np.zeros((3, 3)))
+    """Workspace of mass_bias_into (allocated once per forward run, not at every stage):
+    ReducedWorkspace."""
+    four = np.int64(4)
+    mws = MotionWorkspace(_inputs(np.zeros(3), np.zeros(3), np.int64(3)), rate_buffers(four), jet_work())
+    return ReducedWorkspace(mws, Pose(np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3, 3))), np.zeros((N_BODIES, 3)),
+                            np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3)), np.zeros((3, 3)), np.zeros(3),
+                            np.zeros((3, 3)))
 
 
 @njit(cache=True)
-def mass_bias_into(theta, thd, geo, E, U, g, pi, ws):
+def mass_bias_into(theta, thd, linkage, g, pi, ws):
     """Mass matrix M(theta) and bias h(theta, thd) (Coriolis, centrifugal, gravity) of the
-    exact 3-DOF reduction, M thdd + h = tau, into the workspace's M and h (reduced_workspace);
+    exact 3-DOF reduction, M thdd + h = tau, into ws.M and ws.h (reduced_workspace);
     returns the status (M and h zero when it is not OK)."""
-    mws, pos, Rm, F, Nw, zero, Mm, h, _ = ws
+    Rm, F, Nw, zero, Mm, h = ws.pose.rot, ws.force, ws.moment, ws.zero, ws.M, ws.h
     # the motion's accelerations at thdd = 0 (the bias); the partial rows need none
-    st = motion_jet(theta, thd, zero[0], geo, E, U, pos, Rm, mws)
+    st = motion_jet(theta, thd, zero[0], linkage, ws.pose, ws.motion)
     if st != 0:
         Mm[:] = 0.0
         h[:] = 0.0
         return st
-    _, _, _, _, vel, omg, acc, alp, _, _, _ = mws
-    V, W = vel[1:], omg[1:]
-    body_wrenches(Rm, acc[0], alp[0], omg[0], g, pi, F, Nw)
+    r = ws.motion.rates
+    V, W = r.vel[1:], r.omg[1:]
+    body_wrenches(Rm, r.acc[0], r.alp[0], r.omg[0], g, pi, F, Nw)
     _project(F, Nw, V, W, h)
-    g0 = (0.0, 0.0, 0.0)
+    g0 = zero[0]  # no gravity on the unit accelerations
+    Mt = ws.Minv  # M^T row by row (a contiguous row for _project), before M^-1 is formed there
     for col in range(3):
         # with thd = 0 the acceleration of a unit thdd_col is the partial velocity itself
         body_wrenches(Rm, V[col], W[col], zero, g0, pi, F, Nw)
-        _project(F, Nw, V, W, Mm[:, col])
+        _project(F, Nw, V, W, Mt[col])
+    Mm[:, :] = Mt.T
     return st
 
 
 @njit(cache=True)
-def mass_bias(theta, thd, geo, E, U, g, pi):
+def mass_bias(theta, thd, linkage, g, pi):
     """mass_bias_into with its own workspace: (M, h, status)."""
     ws = reduced_workspace()
-    st = mass_bias_into(theta, thd, geo, E, U, g, pi, ws)
-    return ws[WS_M].copy(), ws[WS_H].copy(), st
+    st = mass_bias_into(theta, thd, linkage, g, pi, ws)
+    return ws.M.copy(), ws.h.copy(), st
 
 
 @njit(cache=True)
-def _sample_forces(theta, thd, thdd, geo, E, U, g, pi, pos, Rm, sws):
-    """One sample of a prescribed motion: body poses (into pos, Rm), the motion's rates (in
-    the motion workspace), body wrenches and all N_VIRTUAL generalised forces (into the last
-    slot of sws, _sample_workspace). Returns the status."""
-    mws, F, Nw, gf = sws
-    st = motion_jet(theta, thd, thdd, geo, E, U, pos, Rm, mws)
+def _sample_forces(theta, thd, thdd, linkage, g, pi, pose, sws):
+    """One sample of a prescribed motion: body poses (into pose), the motion's rates (in
+    the motion workspace), body wrenches and all N_VIRTUAL generalised forces (into sws.gf,
+    _sample_workspace). Returns the status."""
+    mws = sws.motion
+    st = motion_jet(theta, thd, thdd, linkage, pose, mws)
     if st != 0:
         return st
-    _, _, _, _, _, omg, acc, alp, _, _, work = mws
-    body_wrenches(Rm, acc[0], alp[0], omg[0], g, pi, F, Nw)
-    generalised_forces(geo, U, work, F, Nw, gf)
+    r = mws.rates
+    body_wrenches(pose.rot, r.acc[0], r.alp[0], r.omg[0], g, pi, sws.force, sws.moment)
+    generalised_forces(linkage, mws.work, sws.force, sws.moment, sws.gf)
     return st
 
 
 @njit(cache=True)
 def _sample_workspace():
-    """Workspace of _sample_forces: the motion's, body wrenches, generalised forces."""
-    return motion_workspace(), np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3)), np.zeros(N_VIRTUAL)
+    """Workspace of _sample_forces: SampleWorkspace."""
+    return SampleWorkspace(motion_workspace(), np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3)), np.zeros(N_VIRTUAL))
 
 
-@njit(cache=True, parallel=True)
-def inverse_dynamics_traj(theta, thd, thdd, geo, E, U, g, pi, nvirt):
+@njit(cache=True)
+def inverse_dynamics_traj(theta, thd, thdd, linkage, g, pi, nvirt):
     """Generalised forces (T, nvirt) along a prescribed motion; status per sample."""
     T = theta.shape[0]
     out = np.zeros((T, nvirt))
     status = np.zeros(T, dtype=np.int64)
-    nch = min(T, TRAJECTORY_CHUNKS)
-    for ch in prange(nch):
-        sws = _sample_workspace()
-        pos, Rm = np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3, 3))
-        for n in range((ch * T) // nch, ((ch + 1) * T) // nch):
-            st = _sample_forces(theta[n], thd[n], thdd[n], geo, E, U, g, pi, pos, Rm, sws)
-            status[n] = st
-            if st == 0:
-                out[n] = sws[-1][:nvirt]
+    sws = _sample_workspace()
+    pose = Pose(np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3, 3)))
+    for n in range(T):
+        st = _sample_forces(theta[n], thd[n], thdd[n], linkage, g, pi, pose, sws)
+        status[n] = st
+        if st == 0:
+            out[n] = sws.gf[:nvirt]
     return out, status
 
 
@@ -306,53 +306,55 @@ def _body_mechanics(pos, Rm, vel, omg, acc, alp, g, m, c, I, w):
     return kin, pot
 
 
-@njit(cache=True, parallel=True)
-def body_mechanics_traj(pos, Rm, vel, omg, acc, alp, g, m, c, I):
-    """_body_mechanics along a trajectory of body states (any engine's): kin, pot (T,),
-    wrench (T, 6)."""
-    T = pos.shape[0]
+@njit(cache=True)
+def body_mechanics_traj(states, g, bodies):
+    """_body_mechanics along a trajectory of body states (BodyStates, any engine's) with
+    ``bodies`` (BodyInertias): kin, pot (T,), wrench (T, 6)."""
+    T = states.pos.shape[0]
+    m, c, I = bodies
     kin = np.zeros(T)
     pot = np.zeros(T)
     wrench = np.zeros((T, 6))
-    for n in prange(T):
-        kin[n], pot[n] = _body_mechanics(pos[n], Rm[n], vel[n], omg[n], acc[n], alp[n], g, m, c, I, wrench[n])
+    for n in range(T):
+        kin[n], pot[n] = _body_mechanics(states.pos[n], states.rot[n], states.vel[n], states.omg[n], states.acc[n],
+                                         states.alp[n], g, m, c, I, wrench[n])
     return kin, pot, wrench
 
 
-@njit(cache=True, parallel=True)
-def trajectory_outputs(theta, thd, thdd, geo, E, U, g, pi, m, c, I, nvirt, pos, Rm, vel, omg, acc, alp):
+@njit(cache=True)
+def trajectory_outputs(theta, thd, thdd, linkage, g, pi, bodies, nvirt, states):
     """Everything a run reports along a motion, one jet per sample: body poses and twists
-    into pos, Rm, vel, omg, acc, alp (body_buffers; zero at a failed sample),
-    generalised forces (T, nvirt) (motor torques, then pivot forces), kinetic and potential
-    energy and the base wrench (T, 6); status per sample. Samples run in chunks, each with
-    its own workspace (allocating it per sample cost more than the physics)."""
+    into ``states`` (BodyStates, body_buffers; zero at a failed sample), generalised forces
+    (T, nvirt) (motor torques, then pivot forces), kinetic and potential energy of
+    ``bodies`` (BodyInertias) and the base wrench (T, 6); status per sample. One workspace
+    serves every sample (allocating it per sample cost more than the physics)."""
     T = theta.shape[0]
+    m, c, I = bodies
     gf = np.zeros((T, nvirt))
     kin = np.zeros(T)
     pot = np.zeros(T)
     wrench = np.zeros((T, 6))
     status = np.zeros(T, dtype=np.int64)
-    nch = min(T, TRAJECTORY_CHUNKS)
-    for ch in prange(nch):
-        sws = _sample_workspace()
-        for n in range((ch * T) // nch, ((ch + 1) * T) // nch):
-            st = _sample_forces(theta[n], thd[n], thdd[n], geo, E, U, g, pi, pos[n], Rm[n], sws)
-            status[n] = st
-            store_motion(st, sws[0], pos[n], Rm[n], vel[n], omg[n], acc[n], alp[n])
-            if st == 0:
-                gf[n] = sws[-1][:nvirt]
-                kin[n], pot[n] = _body_mechanics(pos[n], Rm[n], vel[n], omg[n], acc[n], alp[n], g, m, c, I,
-                                                 wrench[n])
+    sws = _sample_workspace()
+    for n in range(T):
+        st = _sample_forces(theta[n], thd[n], thdd[n], linkage, g, pi, sample_pose(states, n), sws)
+        status[n] = st
+        store_motion(st, sws.motion, states, n)
+        if st == 0:
+            gf[n] = sws.gf[:nvirt]
+            kin[n], pot[n] = _body_mechanics(states.pos[n], states.rot[n], states.vel[n], states.omg[n],
+                                             states.acc[n], states.alp[n], g, m, c, I, wrench[n])
     return gf, kin, pot, wrench, status
 
 
-@njit(cache=True, parallel=True)
-def regressor_traj(theta, thd, thdd, geo, E, U, g, nvirt):
+@njit(cache=True)
+def regressor_traj(theta, thd, thdd, linkage, g, nvirt):
+    """Regression matrices (T, nvirt, 40) along a prescribed motion; status per sample."""
     T = theta.shape[0]
     out = np.zeros((T, nvirt, N_KIND * PARAMS_PER_BODY))
     status = np.zeros(T, dtype=np.int64)
-    for n in prange(T):
-        Y, _, st = regressor_sample(theta[n], thd[n], thdd[n], geo, E, U, g, nvirt)
+    for n in range(T):
+        Y, _, st = regressor_sample(theta[n], thd[n], thdd[n], linkage, g, nvirt)
         status[n] = st
         out[n] = Y
     return out, status

@@ -4,10 +4,11 @@ and second time derivatives (jets) propagated alongside, at one sample or along 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ..layout import FIRST_FOREARM, FIRST_ROD, FOREARM_PARALLEL, N_BODIES, OK, OUT_OF_REACH, PLATFORM, SINGULAR
 from .vec3 import add3, axpy3, dot3, inv3_into, put3, put_frame, scale3, sub3, tcross3, tuple3
+from .workspaces import BodyStates, MotionWorkspace, Pose, RateInputs, Rates
 
 
 SINGULAR_TOL = 1e-9
@@ -95,7 +96,7 @@ def jet_work():
     return np.zeros((JET_WORK, 3, 3))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _rates(c0, c1, c2, d0, d1, d2, dd0, dd1, dd2):
     """Angular velocity and acceleration (world) of the frame with columns c_k:
     omega = 1/2 sum_k c_k x c_k', alpha = 1/2 sum_k c_k x c_k''."""
@@ -105,26 +106,14 @@ def _rates(c0, c1, c2, d0, d1, d2, dd0, dd1, dd2):
 
 
 @njit(cache=True)
-def jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg, acc, alp, Pd, Pdd, acc_rows, work):
-    """Pose of all 16 bodies at motor angles theta, and their velocities and accelerations
-    for K sets of input rates at once (the pose-dependent part is computed once).
-
-    THD, THDD (K, 3): motor angle rates; APD, APDD (K, 3, 3): velocity and acceleration of
-    the three motor pivots, zero for the real robot and unit vectors when a partial
-    velocity for a pivot reaction is wanted; P: platform centre consistent with theta
-    (fk_point). Writes pos (16, 3), Rm (16, 3, 3), the rates (K, 16, 3), Pd and Pdd (K, 3)
-    -- every entry, so the outputs may be reused workspace -- and returns the status
-    (jet_multi allocates them). Accelerations are computed for the first ``acc_rows`` rate
-    sets only (zero for the others: a partial velocity needs none). ``work``
-    (jet_work()): the pose-dependent per-chain quantities, left there for
-    generalised_forces (its layout: the W_* indices).
-    """
-    R, La, Lf, w, r, s = geo[0], geo[1], geo[2], geo[3], geo[4], geo[5]
-    K = THD.shape[0]
+def _arm_poses(theta, P, linkage, pose, work):
+    """Arm poses, the platform's, and the closure quantities of every chain (b, D, T1, T2,
+    D^-1 into work); returns the status (SINGULAR when D is)."""
+    geo, E, U = linkage
+    R, La, Lf, r = geo[0], geo[1], geo[2], geo[4]
+    pos, Rm = pose
     zhat = (0.0, 0.0, 1.0)
     b, D, T1, T2, Dinv = work[W_B], work[W_D], work[W_T1], work[W_T2], work[W_DINV]
-    V_, N_, X_, NY = work[W_V], work[W_N], work[W_X], work[W_NY]
-    bd, bdd, SM, rhs = work[W_BD], work[W_BDD], work[W_SCALARS, 0], work[W_SCALARS, 1]
     Pv = tuple3(P)
     for i in range(3):
         c, sn = np.cos(theta[i]), np.sin(theta[i])
@@ -147,8 +136,19 @@ def jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg,
     for k in range(3):
         for k2 in range(3):
             Rm[PLATFORM, k, k2] = 1.0 if k == k2 else 0.0
+    return OK
+
+
+@njit(cache=True)
+def _forearm_poses(linkage, pose, work):
+    """Forearm and rod poses, and their frames (v, n, x, ny, |v x u|) into work; returns the
+    status (FOREARM_PARALLEL when a forearm is parallel to its motor axis)."""
+    geo, _, U = linkage
+    Lf, w, s = geo[2], geo[3], geo[5]
+    pos, Rm = pose
     inv = 1.0 / Lf
-    # pose-dependent forearm and rod frames
+    b, D = work[W_B], work[W_D]
+    V_, N_, X_, NY, SM = work[W_V], work[W_N], work[W_X], work[W_NY], work[W_SCALARS, 0]
     for i in range(3):
         u = tuple3(U[i])
         v = scale3(inv, tuple3(D[i]))
@@ -174,182 +174,230 @@ def jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg,
             rr = FIRST_ROD + 2 * i + kk
             put3(pos, rr, axpy3(s if kk == 0 else Lf - s, v, bi))
             put_frame(Rm, rr, u, ny, n)
-    z3 = (0.0, 0.0, 0.0)
-    for kd in range(K):
-        thd = THD[kd]
-        thdd = THDD[kd]
-        second = kd < acc_rows  # accelerations wanted for this row (partial-velocity rows need none)
-        for i in range(3):
-            t1 = tuple3(T1[i])
-            bdi = axpy3(thd[i], t1, tuple3(APD[kd, i]))
-            bddi = axpy3(thd[i] * thd[i], tuple3(T2[i]), axpy3(thdd[i], t1, tuple3(APDD[kd, i]))) if second else z3
-            put3(bd, i, bdi)
-            put3(bdd, i, bddi)
-            rhs[i] = dot3(D[i], bdi)
-            u = tuple3(U[i])
-            put3(vel[kd], i, tuple3(APD[kd, i]))
-            put3(acc[kd], i, tuple3(APDD[kd, i]) if second else z3)
-            put3(omg[kd], i, scale3(thd[i], u))
-            put3(alp[kd], i, scale3(thdd[i], u) if second else z3)
-        Pdv = (dot3(Dinv[0], rhs), dot3(Dinv[1], rhs), dot3(Dinv[2], rhs))
-        Pddv = z3
-        if second:
-            for i in range(3):
-                rel = sub3(Pdv, tuple3(bd[i]))
-                rhs[i] = dot3(D[i], bdd[i]) - dot3(rel, rel)
-            Pddv = (dot3(Dinv[0], rhs), dot3(Dinv[1], rhs), dot3(Dinv[2], rhs))
-        put3(Pd, kd, Pdv)
-        put3(Pdd, kd, Pddv)
-        put3(vel[kd], PLATFORM, Pdv)
-        put3(acc[kd], PLATFORM, Pddv)
-        put3(omg[kd], PLATFORM, z3)  # the platform keeps its orientation
-        put3(alp[kd], PLATFORM, z3)
-        for i in range(3):
-            u = tuple3(U[i])
-            v, n, x, ny, sm = tuple3(V_[i]), tuple3(N_[i]), tuple3(X_[i]), tuple3(NY[i]), SM[i]
-            bdi, bddi = tuple3(bd[i]), tuple3(bdd[i])
-            vd = scale3(inv, sub3(Pdv, bdi))
-            md = tcross3(vd, u)
-            # n = m / |m| differentiated twice (|m|' = n . m')
-            sd = dot3(n, md)
-            nd = scale3(1.0 / sm, sub3(md, scale3(sd, n)))
-            xd = add3(tcross3(vd, n), tcross3(v, nd))
-            if second:
-                vdd = scale3(inv, sub3(Pddv, bddi))
-                mdd = tcross3(vdd, u)
-                sdd = dot3(nd, md) + dot3(n, mdd)
-                ndd = scale3(1.0 / sm, sub3(sub3(mdd, scale3(2.0 * sd, nd)), scale3(sdd, n)))
-                xdd = add3(add3(tcross3(vdd, n), scale3(2.0, tcross3(vd, nd))), tcross3(v, ndd))
-                wf, af = _rates(x, v, n, xd, vd, nd, xdd, vdd, ndd)
-                wr, ar = _rates(u, ny, n, z3, tcross3(nd, u), nd, z3, tcross3(ndd, u), ndd)
-            else:
-                vdd = z3
-                wf = scale3(0.5, add3(add3(tcross3(x, xd), tcross3(v, vd)), tcross3(n, nd)))
-                wr = scale3(0.5, add3(tcross3(ny, tcross3(nd, u)), tcross3(n, nd)))
-                af = ar = z3
-            for j in range(2):
-                f = FIRST_FOREARM + 2 * i + j
-                put3(vel[kd], f, axpy3(0.5 * Lf, vd, bdi))
-                put3(acc[kd], f, axpy3(0.5 * Lf, vdd, bddi))
-                put3(omg[kd], f, wf)
-                put3(alp[kd], f, af)
-            for kk in range(2):
-                rr = FIRST_ROD + 2 * i + kk
-                ds = s if kk == 0 else Lf - s
-                put3(vel[kd], rr, axpy3(ds, vd, bdi))
-                put3(acc[kd], rr, axpy3(ds, vdd, bddi))
-                put3(omg[kd], rr, wr)
-                put3(alp[kd], rr, ar)
     return OK
 
 
 @njit(cache=True)
-def jet_multi(theta, THD, THDD, APD, APDD, P, geo, E, U):
-    """jet_multi_into with fresh outputs, accelerations of every rate set: (pos, Rm, vel,
-    omg, acc, alp, Pd, Pdd, status)."""
-    K = THD.shape[0]
-    pos = np.zeros((N_BODIES, 3))
-    Rm = np.zeros((N_BODIES, 3, 3))
-    vel, omg, acc, alp, Pd, Pdd = rate_buffers(K)
-    st = jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg, acc, alp, Pd, Pdd, K,
-                        jet_work())
-    return pos, Rm, vel, omg, acc, alp, Pd, Pdd, st
+def _platform_rates(kd, second, U, inputs, rates, work):
+    """Rate row kd of the arms (elbow rates bd, bdd into work) and of the platform, by the
+    differentiated closure D Pd = (D_i . bd_i); returns (Pd, Pdd) of the row."""
+    thd, thdd = inputs.thd[kd], inputs.thdd[kd]
+    apd, apdd = inputs.apd[kd], inputs.apdd[kd]
+    vel, omg, acc, alp = rates.vel[kd], rates.omg[kd], rates.acc[kd], rates.alp[kd]
+    D, T1, T2, Dinv = work[W_D], work[W_T1], work[W_T2], work[W_DINV]
+    bd, bdd, rhs = work[W_BD], work[W_BDD], work[W_SCALARS, 1]
+    z3 = (0.0, 0.0, 0.0)
+    for i in range(3):
+        t1 = tuple3(T1[i])
+        bdi = axpy3(thd[i], t1, tuple3(apd[i]))
+        bddi = axpy3(thd[i] * thd[i], tuple3(T2[i]), axpy3(thdd[i], t1, tuple3(apdd[i]))) if second else z3
+        put3(bd, i, bdi)
+        put3(bdd, i, bddi)
+        rhs[i] = dot3(D[i], bdi)
+        u = tuple3(U[i])
+        put3(vel, i, tuple3(apd[i]))
+        put3(acc, i, tuple3(apdd[i]) if second else z3)
+        put3(omg, i, scale3(thd[i], u))
+        put3(alp, i, scale3(thdd[i], u) if second else z3)
+    Pdv = (dot3(Dinv[0], rhs), dot3(Dinv[1], rhs), dot3(Dinv[2], rhs))
+    Pddv = z3
+    if second:
+        for i in range(3):
+            rel = sub3(Pdv, tuple3(bd[i]))
+            rhs[i] = dot3(D[i], bdd[i]) - dot3(rel, rel)
+        Pddv = (dot3(Dinv[0], rhs), dot3(Dinv[1], rhs), dot3(Dinv[2], rhs))
+    put3(rates.pd, kd, Pdv)
+    put3(rates.pdd, kd, Pddv)
+    put3(vel, PLATFORM, Pdv)
+    put3(acc, PLATFORM, Pddv)
+    put3(omg, PLATFORM, z3)  # the platform keeps its orientation
+    put3(alp, PLATFORM, z3)
+    return Pdv, Pddv
+
+
+@njit(cache=True)
+def _forearm_rates(kd, second, Pdv, Pddv, linkage, rates, work):
+    """Rate row kd of the forearms and rods from the elbow and platform rates: the forearm
+    direction v = (P + r e - b) / Lf and the rod normal n = unit(v x u) differentiated."""
+    geo, _, U = linkage
+    Lf, s = geo[2], geo[5]
+    inv = 1.0 / Lf
+    vel, omg, acc, alp = rates.vel[kd], rates.omg[kd], rates.acc[kd], rates.alp[kd]
+    z3 = (0.0, 0.0, 0.0)
+    for i in range(3):
+        u = tuple3(U[i])
+        v, n, x = tuple3(work[W_V, i]), tuple3(work[W_N, i]), tuple3(work[W_X, i])
+        ny, sm = tuple3(work[W_NY, i]), work[W_SCALARS, 0, i]
+        bdi, bddi = tuple3(work[W_BD, i]), tuple3(work[W_BDD, i])
+        vd = scale3(inv, sub3(Pdv, bdi))
+        md = tcross3(vd, u)
+        # n = m / |m| differentiated twice (|m|' = n . m')
+        sd = dot3(n, md)
+        nd = scale3(1.0 / sm, sub3(md, scale3(sd, n)))
+        xd = add3(tcross3(vd, n), tcross3(v, nd))
+        if second:
+            vdd = scale3(inv, sub3(Pddv, bddi))
+            mdd = tcross3(vdd, u)
+            sdd = dot3(nd, md) + dot3(n, mdd)
+            ndd = scale3(1.0 / sm, sub3(sub3(mdd, scale3(2.0 * sd, nd)), scale3(sdd, n)))
+            xdd = add3(add3(tcross3(vdd, n), scale3(2.0, tcross3(vd, nd))), tcross3(v, ndd))
+            wf, af = _rates(x, v, n, xd, vd, nd, xdd, vdd, ndd)
+            wr, ar = _rates(u, ny, n, z3, tcross3(nd, u), nd, z3, tcross3(ndd, u), ndd)
+        else:
+            vdd = z3
+            wf = scale3(0.5, add3(add3(tcross3(x, xd), tcross3(v, vd)), tcross3(n, nd)))
+            wr = scale3(0.5, add3(tcross3(ny, tcross3(nd, u)), tcross3(n, nd)))
+            af = ar = z3
+        for j in range(2):
+            f = FIRST_FOREARM + 2 * i + j
+            put3(vel, f, axpy3(0.5 * Lf, vd, bdi))
+            put3(acc, f, axpy3(0.5 * Lf, vdd, bddi))
+            put3(omg, f, wf)
+            put3(alp, f, af)
+        for kk in range(2):
+            rr = FIRST_ROD + 2 * i + kk
+            ds = s if kk == 0 else Lf - s
+            put3(vel, rr, axpy3(ds, vd, bdi))
+            put3(acc, rr, axpy3(ds, vdd, bddi))
+            put3(omg, rr, wr)
+            put3(alp, rr, ar)
+
+
+@njit(cache=True)
+def jet_multi_into(theta, P, linkage, inputs, pose, rates, acc_rows, work):
+    """Pose of all 16 bodies at motor angles theta, and their velocities and accelerations
+    for K sets of input rates at once (the pose-dependent part is computed once).
+
+    ``inputs`` (RateInputs): the K rate sets; P: platform centre consistent with theta
+    (fk_point). Writes ``pose`` (Pose) and ``rates`` (Rates, K rows) -- every entry, so
+    the outputs may be reused workspace -- and returns the status (jet_multi allocates
+    them). Accelerations are computed for the first ``acc_rows`` rate sets only (zero for
+    the others: a partial velocity needs none; an int64, not a literal, so that every
+    caller shares one compilation). ``work`` (jet_work()): the pose-dependent per-chain
+    quantities, left there for generalised_forces (its layout: the W_* indices).
+    """
+    st = _arm_poses(theta, P, linkage, pose, work)
+    if st != OK:
+        return st
+    st = _forearm_poses(linkage, pose, work)
+    if st != OK:
+        return st
+    for kd in range(inputs.thd.shape[0]):
+        second = kd < acc_rows  # accelerations wanted for this row (partial-velocity rows need none)
+        Pdv, Pddv = _platform_rates(kd, second, linkage.U, inputs, rates, work)
+        _forearm_rates(kd, second, Pdv, Pddv, linkage, rates, work)
+    return OK
+
+
+@njit(cache=True)
+def jet_multi(theta, P, linkage, inputs):
+    """jet_multi_into with fresh outputs, accelerations of every rate set: (pose, rates,
+    status)."""
+    K = inputs.thd.shape[0]
+    pose = Pose(np.zeros((N_BODIES, 3)), np.zeros((N_BODIES, 3, 3)))
+    rates = rate_buffers(K)
+    st = jet_multi_into(theta, P, linkage, inputs, pose, rates, K, jet_work())
+    return pose, rates, st
 
 
 @njit(cache=True)
 def rate_buffers(K):
-    """Zeroed workspace of K rate rows for jet_multi_into: body velocities, angular velocities,
-    accelerations, angular accelerations (K, N_BODIES, 3), platform Pd and Pdd (K, 3)."""
-    return (np.zeros((K, N_BODIES, 3)), np.zeros((K, N_BODIES, 3)), np.zeros((K, N_BODIES, 3)),
-            np.zeros((K, N_BODIES, 3)), np.zeros((K, 3)), np.zeros((K, 3)))
+    """Zeroed Rates of K rate rows for jet_multi_into (K an int64: see jet_multi_into)."""
+    return Rates(np.zeros((K, N_BODIES, 3)), np.zeros((K, N_BODIES, 3)), np.zeros((K, N_BODIES, 3)),
+                 np.zeros((K, N_BODIES, 3)), np.zeros((K, 3)), np.zeros((K, 3)))
 
 
-def body_buffers(T: int) -> tuple:
+def body_buffers(T: int) -> BodyStates:
     """Poses, rotations and the four rate arrays of all bodies over T samples, for the
     trajectory kernels to fill: C-contiguous views of one NumPy block, uninitialised (the
     kernels write every entry). Why one block: glibc raises its mmap and trim thresholds to
     the largest block freed, so six separate arrays (the largest 3.5 MB of the 9 MB for the
     3 s paper path) were given back to the system after every run and page-faulted in again
-    (2.4 ms a run against 0.5 ms, measured); numba's own allocation of them cost the same."""
+    (measured: several times slower a run); numba's own allocation of them cost the same."""
     n3 = T * N_BODIES * 3
     block = np.empty(12 * n3)
     pos = block[:n3].reshape(T, N_BODIES, 3)
     Rm = block[n3:4 * n3].reshape(T, N_BODIES, 3, 3)
     rates = tuple(block[(4 + k) * n3:(5 + k) * n3].reshape(T, N_BODIES, 3) for k in range(4))
-    return (pos, Rm) + rates
+    return BodyStates(pos, Rm, *rates)
 
 
-TRAJECTORY_CHUNKS = 64  # work items of the trajectory kernels: a workspace each, reused by its samples
+@njit(cache=True)
+def rate_inputs(K):
+    """Zeroed RateInputs of K rows."""
+    return RateInputs(np.zeros((K, 3)), np.zeros((K, 3)), np.zeros((K, 3, 3)), np.zeros((K, 3, 3)))
 
 
 @njit(cache=True)
 def motion_workspace():
     """Workspace of motion_jet: one rate row (the motion itself), no pivot motion."""
-    return (np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3, 3)), np.zeros((1, 3, 3))) + rate_buffers(1) \
-        + (jet_work(),)
+    one = np.int64(1)
+    return MotionWorkspace(rate_inputs(one), rate_buffers(one), jet_work())
 
 
-# motion_jet and store_motion run at every sample inside the parallel loops: inlined, as a
-# call each cost the 3 s paper path 2 ms (4.7 -> 6.7 ms, measured; the workspace views passed
-# through it are reference-counted at every call)
-@njit(cache=True, inline="always")
-def motion_jet(theta, thd, thdd, geo, E, U, pos, Rm, mws):
-    """Poses (into pos, Rm) and the motion's rates (row 0 of mws's rate buffers) at one sample
-    of a motor-angle motion; returns the status."""
-    THD, THDD, APD, APDD, vel, omg, acc, alp, Pd, Pdd, work = mws
-    P, st = fk_point(theta, geo, E)
+@njit(cache=True)
+def motion_jet(theta, thd, thdd, linkage, pose, mws):
+    """Poses (into pose) and the motion's rates (row 0 of mws.rates) at one sample of a
+    motor-angle motion; returns the status."""
+    P, st = fk_point(theta, linkage.geo, linkage.E)
     if st != OK:
         return st
-    THD[0] = thd
-    THDD[0] = thdd
-    return jet_multi_into(theta, THD, THDD, APD, APDD, P, geo, E, U, pos, Rm, vel, omg, acc, alp, Pd, Pdd, 1, work)
+    mws.inputs.thd[0] = thd
+    mws.inputs.thdd[0] = thdd
+    return jet_multi_into(theta, P, linkage, mws.inputs, pose, mws.rates, np.int64(1), mws.work)
 
 
-@njit(cache=True, inline="always")
-def store_motion(st, mws, pos, Rm, vel, omg, acc, alp):
-    """One sample's rates from motion_jet's workspace into a trajectory's rows; every row of
-    the sample zero when its status is not OK."""
+@njit(cache=True)
+def store_motion(st, mws, states, n):
+    """One sample's rates from motion_jet's workspace into row n of a trajectory's
+    BodyStates; every row of the sample zero when its status is not OK."""
     if st == OK:
-        _, _, _, _, wv, ww, wa, wl, _, _, _ = mws
-        vel[:], omg[:], acc[:], alp[:] = wv[0], ww[0], wa[0], wl[0]
+        r = mws.rates
+        states.vel[n], states.omg[n], states.acc[n], states.alp[n] = r.vel[0], r.omg[0], r.acc[0], r.alp[0]
     else:
-        pos[:], Rm[:], vel[:], omg[:], acc[:], alp[:] = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        states.pos[n], states.rot[n], states.vel[n] = 0.0, 0.0, 0.0
+        states.omg[n], states.acc[n], states.alp[n] = 0.0, 0.0, 0.0
 
 
-@njit(cache=True, parallel=True)
-def bodies_traj(theta, thd, thdd, geo, E, U, pos, Rm, vel, omg, acc, alp):
-    """Poses and twists of all bodies along a motor-angle trajectory into pos, Rm, vel, omg,
-    acc, alp (body_buffers; zero at a sample whose status is not OK). Returns the status."""
+@njit(cache=True)
+def sample_pose(states, n):
+    """Row n of a trajectory's BodyStates as the Pose jet_multi_into writes into."""
+    return Pose(states.pos[n], states.rot[n])
+
+
+@njit(cache=True)
+def bodies_traj(theta, thd, thdd, linkage, states):
+    """Poses and twists of all bodies along a motor-angle trajectory into ``states``
+    (BodyStates, body_buffers; zero at a sample whose status is not OK), one workspace for
+    all samples. Returns the status."""
     T = theta.shape[0]
     status = np.zeros(T, dtype=np.int64)
-    nch = min(T, TRAJECTORY_CHUNKS)
-    for ch in prange(nch):
-        mws = motion_workspace()
-        for n in range((ch * T) // nch, ((ch + 1) * T) // nch):
-            st = motion_jet(theta[n], thd[n], thdd[n], geo, E, U, pos[n], Rm[n], mws)
-            status[n] = st
-            store_motion(st, mws, pos[n], Rm[n], vel[n], omg[n], acc[n], alp[n])
+    mws = motion_workspace()
+    for n in range(T):
+        st = motion_jet(theta[n], thd[n], thdd[n], linkage, sample_pose(states, n), mws)
+        status[n] = st
+        store_motion(st, mws, states, n)
     return status
 
 
 # ik_traj and fk_traj share their shape (a per-sample loop with a status): a loop that took the
 # sample kernel as an argument would dispatch through a function pointer at every sample.
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def ik_traj(P, geo, E):
     T = P.shape[0]
     out = np.zeros((T, 3))
     status = np.zeros(T, dtype=np.int64)
-    for n in prange(T):
+    for n in range(T):
         status[n] = ik_into(P[n], geo, E, out[n])
     return out, status
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def fk_traj(theta, geo, E):
     T = theta.shape[0]
     out = np.zeros((T, 3))
     status = np.zeros(T, dtype=np.int64)
-    for n in prange(T):
+    for n in range(T):
         p, st = fk_point(theta[n], geo, E)
         out[n, 0], out[n, 1], out[n, 2] = p
         status[n] = st
@@ -368,7 +416,7 @@ def _arm(theta_i, e, geo):
     return xa, b, t1
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def motor_rates_traj(P, Pd, Pdd, theta, geo, E):
     """Motor velocities and accelerations for a platform path (P, Pd, Pdd) with IK angles
     theta: differentiated closure d_i . (P - b_i) terms, exact."""
@@ -377,7 +425,7 @@ def motor_rates_traj(P, Pd, Pdd, theta, geo, E):
     thd = np.zeros((T, 3))
     thdd = np.zeros((T, 3))
     status = np.zeros(T, dtype=np.int64)
-    for n in prange(T):
+    for n in range(T):
         Pn, Pdn, Pddn = tuple3(P[n]), tuple3(Pd[n]), tuple3(Pdd[n])
         for i in range(3):
             e = tuple3(E[i])
@@ -395,7 +443,7 @@ def motor_rates_traj(P, Pd, Pdd, theta, geo, E):
     return thd, thdd, status
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def singularity_traj(theta, geo, E):
     """kinematics.singularity_measures along a trajectory: transmission (T, 3) =
     |d_i . t_i| / (L_f L_a) and platform (T,) = |det(D / L_f)| of the forearm vectors d_i =
@@ -405,7 +453,7 @@ def singularity_traj(theta, geo, E):
     tr = np.zeros((T, 3))
     pl = np.zeros(T)
     status = np.zeros(T, dtype=np.int64)
-    for n in prange(T):
+    for n in range(T):
         Pn, st = fk_point(theta[n], geo, E)
         status[n] = st
         if st != OK:
