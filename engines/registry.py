@@ -34,16 +34,17 @@ def create(name: str, description: RobotDescription | None = None, **settings):
     return engine_class(name)(description or RobotDescription.default(), **settings)
 
 
-def warm(engine) -> None:
+def warm(engine, uses=None) -> None:
     """A fresh engine's first runs (compiled kernels, caches), for a caller that times the runs
     after it as steady state: 10 ms of the paper path and of the PD drive, then the engine's
-    own warm_up() where it has one (engine.Warmable)."""
+    own warm_up() where it has one (engine.Warmable), restricted to ``uses`` (its WARM_USES;
+    None: all of them)."""
     from .model.scenario import paper_pd_scenario, paper_scenario
 
     engine.run(paper_scenario(0.01))
     engine.run(paper_pd_scenario(0.01))
     if isinstance(engine, Warmable):
-        engine.warm_up()
+        engine.warm_up() if uses is None else engine.warm_up(uses=uses)
 
 
 def installed(names=None) -> list[str]:

@@ -21,6 +21,13 @@ def pytest_configure(config):
         from deltabench.benchmarks.campaign import one_thread_per_worker
 
         one_thread_per_worker()  # what the campaign's process-pool workers do, for the same reason
+    elif getattr(config.option, "numprocesses", None) and not getattr(config.option, "collectonly", False):
+        # the xdist controller, before its workers start: on a cold cache each worker compiled
+        # the same kernels at the same time; here each engine's kernel group compiles once, the
+        # groups side by side, and the workers load them from the on-disk cache
+        from deltabench.engines.compile import precompile
+
+        precompile(["fastpath", "reference"], workers=2)
 
 
 @pytest.fixture(scope="session")

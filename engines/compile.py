@@ -1,0 +1,78 @@
+"""Compile engines' kernels ahead of their first run, in parallel processes.
+
+numba compiles a kernel on its first call and, with ``cache=True``, keeps the machine code in
+the kernel's ``__pycache__``; a later process loads it instead of compiling. The engines'
+kernel groups are independent (the fast path's, the reference DAE's), so ``precompile``
+warms each engine in a process of its own: the groups compile side by side on the on-disk
+cache they share, and the caller's own warm-up then only loads from it.
+
+Each group is an engine name; its worker builds the engine and runs registry.warm on it
+(restricted to ``uses`` where the engine's warm_up takes them). Before the workers start,
+this process imports every engine module named: the import refreshes the kernel groups'
+source stamps (model.compiled_cache), so no worker clears a cache another is writing.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+from . import registry
+
+
+def compiles(names) -> list[str]:
+    """Of ``names``, the installed engines whose kernels compile on first use (trait
+    ``compiles``): the ones worth a precompile."""
+    return [n for n in registry.installed(list(names)) if registry.trait(n, "compiles")]
+
+
+def warm_engine(name: str, uses=None) -> float:
+    """Build engine ``name`` and run its warm-up (registry.warm), in this process; returns
+    the seconds it took. The unit of work of precompile's workers."""
+    t0 = time.perf_counter()
+    registry.warm(registry.create(name), uses=uses)
+    return time.perf_counter() - t0
+
+
+def _worker_init() -> None:
+    # the groups run side by side, one process per core: a thread pool per process for the
+    # warm-ups' few samples would only oversubscribe the cores the other groups compile on
+    for var in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"
+
+
+def precompile(names, workers: int = 2, uses=None) -> dict[str, float]:
+    """Compile (or load) the kernels of engines ``names`` in up to ``workers`` spawned
+    processes, one engine each, before this process uses them; returns each engine's warm-up
+    seconds in its worker. ``uses`` restricts the warm-ups to those paths (engine.Warmable).
+    An engine that fails to build or warm here is left to the caller's own warm-up, which
+    reports the failure where it happens: precompiling is only an optimisation."""
+    names = list(dict.fromkeys(names))
+    if not names:
+        return {}
+    for n in names:  # the source stamps, refreshed once here (see the module's docstring)
+        registry.engine_class(n)
+    if workers <= 1 or len(names) == 1:
+        return {n: _try(warm_engine, n, uses) for n in names}
+    # spawned, not forked: a parent that has run numba's parallel kernels must not fork
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=min(workers, len(names)), mp_context=ctx,
+                             initializer=_worker_init) as pool:
+        futures = {n: pool.submit(warm_engine, n, uses) for n in names}
+        return {n: _result(f) for n, f in futures.items()}
+
+
+def _try(fn, *args) -> float:
+    try:
+        return fn(*args)
+    except Exception:  # noqa: BLE001 - the caller's warm-up meets and reports it
+        return float("nan")
+
+
+def _result(future) -> float:
+    try:
+        return future.result()
+    except Exception:  # noqa: BLE001 - as in _try
+        return float("nan")
