@@ -20,8 +20,13 @@ from contextlib import contextmanager
 _requested = threading.Event()
 
 
-def _handler(signum, frame):
+def request() -> None:
+    """Record a request to stop, as the SIGINT handler does before it raises."""
     _requested.set()
+
+
+def _handler(signum, frame):
+    request()
     raise KeyboardInterrupt
 
 

@@ -69,8 +69,8 @@ class PybulletEngine:
     yardstick_paper_s = 2.85
 
     # Solver passes per step: ``iterations`` outer sweeps of ``inner_iterations`` passes over the
-    # joint constraints each (numNonContactInnerIterations). A step costs 0.06 ms + 2.4 us per
-    # pass however they are split, but inner passes converge the loop closures better: on 1 s
+    # joint constraints each (numNonContactInnerIterations). A step's cost grows with the passes
+    # however they are split (docs/performance.md), but inner passes converge the loop closures better: on 1 s
     # of the paper path at 1 ms, 25 x 4 passes leave 2.4e-6 m, 100 x 1 6.4e-6 m. Constraint
     # drift grows linearly with time at these budgets; ``erp`` (Baumgarte factor, pybullet's
     # default 0.2) trades it against force noise: on the 3 s paper path at 1 x 70 passes, erp
@@ -235,7 +235,7 @@ class PybulletEngine:
     def set_description(self, description: RobotDescription) -> None:
         """pybullet's restoreState does not restore masses and changeDynamics(mass=) keeps the
         old inertia (engine-notes.md): the model is rebuilt on this engine's own connection
-        (URDF writing and loading take ~10 ms)."""
+        (URDF writing and loading are cheap beside a run: docs/performance.md)."""
         require_same_geometry(self.name, self.description, description)
         self.description = description
         self._build()

@@ -13,6 +13,9 @@ ENGINES = {
     "exudyn": ("deltabench.engines.exudyn_engine", "ExudynEngine"),
     "pybullet": ("deltabench.engines.pybullet_engine", "PybulletEngine"),
 }
+# the distributions an engine needs beyond the project's own dependencies (the reports' provenance
+# names their versions without importing the engines)
+LIBRARIES = {"exudyn": ("exudyn",), "pybullet": ("pybullet",)}
 
 
 def available() -> list[str]:
@@ -45,6 +48,11 @@ def warm(engine, uses=None) -> None:
     engine.run(paper_pd_scenario(0.01))
     if isinstance(engine, Warmable):
         engine.warm_up() if uses is None else engine.warm_up(uses=uses)
+
+
+def libraries() -> tuple[str, ...]:
+    """Every engine's own distributions (LIBRARIES), in the registry's order."""
+    return tuple(lib for n in ENGINES for lib in LIBRARIES.get(n, ()))
 
 
 def installed(names=None) -> list[str]:

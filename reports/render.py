@@ -5,7 +5,7 @@ Drawing a figure to PNG (text layout, rasterising, compressing) is two thirds of
 needs nothing from the caller once the figure is built, so inside :func:`in_background` every
 :func:`deltabench.reports.plots.save` pickles the built figure and a spawned worker draws it;
 the caller gets the path at once. On 2 cores this takes the drawing of the quick main job's 38
-figures (~0.28 s each, ~11 s in all, measured) off its main process.
+figures off its main process (docs/performance.md).
 
 Workers are spawned (a parent that ran numba's parallel kernels must not fork), run at a
 lower priority than the main process (WORKER_NICENESS) and ignore Ctrl-C: an interrupted run
@@ -122,8 +122,7 @@ class FigureQueue:
         """The caller has nothing left to do but wait: it draws, from the end of the queue, the
         figures the pool has not handed to the worker (it hands them over in order, so the
         first one handed over ends the search; a path saved twice is left to the worker, which
-        keeps their order). The quick main job waited 2.6 s for its last 12 figures with the
-        worker alone, 1.1-1.7 s so."""
+        keeps their order). The quick main job's final wait is shorter so (docs/performance.md)."""
         saved = Counter(p for p, _ in self._order)
         for path, job in reversed(self._order):
             todo = self._blobs.get(job)

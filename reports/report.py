@@ -15,9 +15,10 @@ from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 
+from deltabench.engines.registry import libraries
 from deltabench.files import atomic_write_json, atomic_write_text
 
-PACKAGES = ("deltabench", "numpy", "scipy", "numba", "statsmodels", "matplotlib", "exudyn", "pybullet",
+PACKAGES = ("deltabench", "numpy", "scipy", "numba", "statsmodels", "matplotlib", *libraries(),
             "cadquery", "trimesh", "dask", "distributed")
 
 

@@ -273,7 +273,7 @@ def test_ctrl_c_in_a_finalizer_prints_no_traceback():
     before = signal.signal(signal.SIGINT, signal.default_int_handler)  # as from a terminal
     try:
         with interrupt.handling():
-            interrupt._requested.set()  # what the handler does before raising
+            interrupt.request()  # what the handler does before raising
             Dies(KeyboardInterrupt())
             Dies(ValueError("the field 'x' is negative"))
         assert sys.unraisablehook is recorder  # handling() restored the one it found

@@ -19,7 +19,7 @@ def run_cli(*args):
 
 def test_every_verb_has_help(capsys):
     """The entry point once (a subprocess), then each verb's help in this process (a
-    subprocess per verb cost 15 s of imports for the same parser)."""
+    subprocess per verb would import the same parser once per verb)."""
     r = run_cli("--help")
     assert r.returncode == 0
     listed = r.stdout.split("positional arguments:", 1)[1]
