@@ -123,7 +123,7 @@ def _base_estimation(quick, prog):
             t0 = time.perf_counter()
             est = cls(description=cad).fit([meas], progress=cb)
             out[f"{label}_base_{dur:g}s"] = time.perf_counter() - t0
-            out[f"{label}_evaluations"] = est.fit.get("nfev")
+            out[f"{label}_evaluations"] = est.fit.nfev
     return out
 
 
@@ -158,7 +158,7 @@ def _output_error_engines(quick, prog):
                 est = OutputError(MASSES, engine=name, description=init,
                                   engine_settings=estimation_settings(name, "output_error"), **opts).fit(
                                       [meas], progress=cb)
-                rec[label] = {"wall_s": time.perf_counter() - t0, "evaluations": est.fit.get("nfev"),
+                rec[label] = {"wall_s": time.perf_counter() - t0, "evaluations": est.fit.nfev,
                               "values": est.values.tolist(), "std": est.std}
         rec["speedup"] = rec["before"]["wall_s"] / rec["after"]["wall_s"]
         rec["largest_change_in_sigma"] = max(abs(a - b) / s for a, b, s in
@@ -274,7 +274,7 @@ def baselines(engine: str = "fastpath", window_s: float = 1.0, minimize_iter: in
     t0 = time.perf_counter()
     est = OutputError(MASSES, engine=engine, description=init, engine_settings=settings).fit([meas])
     ours = time.perf_counter() - t0
-    rows = [{"method": f"deltabench output error ({engine})", "wall_s": ours, "nfev": est.fit.get("nfev"),
+    rows = [{"method": f"deltabench output error ({engine})", "wall_s": ours, "nfev": est.fit.nfev,
              "ratio": 1.0, "values": est.values.tolist()}]
     for label, fn in (("scipy least_squares, finite differences", baseline_least_squares),
                       ("exudyn.processing.Minimize (Nelder-Mead)",

@@ -37,20 +37,20 @@ def main(argv=None):
         t0 = time.perf_counter()
         r = Diagnosis(description=nominal).fit([meas])
         wall = time.perf_counter() - t0
-        res["speed"]["+".join(ids) or "clean"] = {"wall_s": wall, "found": [e["id"] for e in r["effects"]],
-                                                   "gap": r["gap"]}
-        print(f"8 s file, hidden {ids or 'nothing'}: {wall:.2f} s, found {[e['id'] for e in r['effects']]}", flush=True)
+        res["speed"]["+".join(ids) or "clean"] = {"wall_s": wall, "found": [e["id"] for e in r.effects],
+                                                   "gap": r.gap}
+        print(f"8 s file, hidden {ids or 'nothing'}: {wall:.2f} s, found {[e['id'] for e in r.effects]}", flush=True)
     if not a.no_sweep:
         for eff in sorted(HIDDEN_EFFECTS):
             t0 = time.perf_counter()
             meas, _ = hidden_effect_experiment([eff], engine="reference", duration=a.sweep_s, seed=5).run()
             meas.path = f"reference_{a.sweep_s:g}s_{eff}.csv"
             r = Diagnosis(description=nominal).fit([meas])
-            rec = {"found": [(e["id"], e["joints"], e["parameters"]) for e in r["effects"]],
-                   "true": HIDDEN_EFFECTS[eff], "gap": r["gap"], "wall_s": time.perf_counter() - t0}
+            rec = {"found": [(e["id"], e["joints"], e["parameters"]) for e in r.effects],
+                   "true": HIDDEN_EFFECTS[eff], "gap": r.gap, "wall_s": time.perf_counter() - t0}
             res["sweep"][eff] = rec
-            print(eff, json.dumps(rec["found"]), f"gap {r['gap']['before']:.4g} -> {r['gap']['after']:.4g} "
-                  f"(floor {r['gap']['noise_floor']:.4g})", flush=True)
+            print(eff, json.dumps(rec["found"]), f"gap {r.gap['before']:.4g} -> {r.gap['after']:.4g} "
+                  f"(floor {r.gap['noise_floor']:.4g})", flush=True)
     (out / "bench_diagnosis.json").write_text(json.dumps(res, indent=1, default=str))
 
 

@@ -29,7 +29,8 @@ from deltabench.engines.registry import create, estimation_settings, is_exact
 from deltabench.estimation.idim import IDIM
 from deltabench.estimation.measurement import load
 from deltabench.estimation.measurement import channel_noise
-from deltabench.estimation.output_error import OutputError, replay_scenario
+from deltabench.estimation.output_error import OutputError
+from deltabench.estimation.replay import replay_scenario
 from deltabench.estimation.table3 import experiment
 from deltabench.estimation.virtual import MASSES
 
@@ -107,7 +108,7 @@ def main(argv=None):
         est = OutputError(MASSES, engine=eng, description=init,
                           engine_settings=estimation_settings(eng, "output_error")).fit([meas])
         res["runs"][f"output_error_{eng}"] = {"wall_s": time.perf_counter() - t0, "values": est.values.tolist(),
-                                             "nfev": est.fit.get("nfev"), "settings": est.settings}
+                                             "nfev": est.fit.nfev, "settings": est.settings}
         print(eng, res["runs"][f"output_error_{eng}"], flush=True)
         if a.no_baselines:
             continue

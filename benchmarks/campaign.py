@@ -69,9 +69,9 @@ def run_task(task: dict) -> dict:
         baseline = make_estimator("idim", None, task["engine"], nominal).fit([cmeas]).model()
         r = Diagnosis(description=baseline, rigid="held",
                       nominal={"kind": "baseline", "source": cmeas.path}).fit([meas])
-        out["found"] = [e["id"] for e in r["effects"]]
-        out["parameters"] = {e["id"]: e["parameters"] for e in r["effects"]}
-        out["gap"] = r["gap"]
+        out["found"] = [e["id"] for e in r.effects]
+        out["parameters"] = {e["id"]: e["parameters"] for e in r.effects}
+        out["gap"] = r.gap
     else:
         names = [n for n in MASSES if n != "m_platform"] if effects else list(MASSES)
         est = make_estimator(task["method"], names, task["engine"], nominal)

@@ -389,26 +389,27 @@ def cmd_diagnose(args) -> int:
                            nominal=nominal, prior=_prior(args, "diagnose"))
     except (ConsistencyError, EngineError, KinematicsError, ValueError) as exc:
         raise SystemExit(f"deltabench diagnose: {exc}") from exc
-    res["warnings"] = warnings
-    write_diagnosis(res, out)
-    g = res["gap"]
+    res.warnings = warnings
+    rec = res.to_json()
+    write_diagnosis(rec, out)
+    g = rec["gap"]
     prog.note(f"nominal: {nominal['kind']} ({nominal['source']}); rigid-body parameters "
               + ("held" if rigid == "held" else "re-identified"))
-    for c in res["rigid_body_changes"]:
+    for c in rec["rigid_body_changes"]:
         prog.note(f"rigid-body change: {c['name']} {c['nominal']:.4g} -> {c['value']:.4g} +- {c['std']:.2g} {c['unit']}"
                   + (f" (could also be: {', '.join(c['could_also_be'])})" if c["could_also_be"] else ""))
-    for e in res["effects"]:
+    for e in rec["effects"]:
         prog.note(f"found {e['id']} on joints {e['joints'] or '-'}: " +
                   ", ".join(f"{n} = {v:.4g} {e['units'][n]}" for n, v in e["parameters"].items()))
         if e["not_separable_from"]:
             prog.note(f"  cannot be separated from: {', '.join(a['id'] for a in e['not_separable_from'])}")
-    if not res["effects"] and res["status"] == "explained":
+    if not rec["effects"] and rec["status"] == "explained":
         prog.note("no effect named: the model explains the data within its noise")
     prog.note(f"gap {g['before']:.4g} -> {g['after']:.4g} N m (noise floor {g['noise_floor']:.4g}, the sensors' "
-              f"{g['absolute_floor']:.4g}); {res['wall_time_s']:.1f} s")
+              f"{g['absolute_floor']:.4g}); {rec['wall_time_s']:.1f} s")
     print(out / "diagnosis.json")
-    if res["status"] != "explained":
-        print(f"deltabench diagnose: {res['verdict']}", file=sys.stderr)
+    if rec["status"] != "explained":
+        print(f"deltabench diagnose: {rec['verdict']}", file=sys.stderr)
         return 1
     return 0
 

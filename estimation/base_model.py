@@ -30,6 +30,7 @@ from deltabench.engines.model.description import RobotDescription
 
 from . import consistent
 from .prior import PriorUncertainty, posterior
+from .results import Analysis, BaseBlock
 from .uncertainty import verdict as data_verdict
 
 DEFAULT_DERIVED = ("m_arm", "m_forearm", "m_rod", "m_platform")
@@ -125,12 +126,12 @@ class BaseParameterModel:
         return np.stack(cols, axis=-1)
 
     # -- results ------------------------------------------------------------------------------
-    def finish(self, beta, cov_beta, analysis: dict) -> dict:
+    def finish(self, beta, cov_beta, analysis: Analysis) -> BaseBlock:
         """Base-parameter items, derived parameters, the consistent model and its note."""
         beta = np.asarray(beta, float)
         cov_beta = np.asarray(cov_beta, float)
-        std = analysis.get("std") or [None] * self.count
-        verdicts = analysis.get("verdict", {})
+        std = analysis.std or [None] * self.count
+        verdicts = analysis.verdict
         # a base parameter the data did not identify enters with its prior variance only
         cb = cov_beta.copy()
         for k, s in enumerate(std):
@@ -148,10 +149,9 @@ class BaseParameterModel:
         items = self.basis.items(beta, std, extra={
             "initial": self.beta0.tolist(),
             "verdict": [verdicts.get(nm, data_verdict(None, False)) for nm in self.names]})
-        return {"base_parameters": {"count": self.count, "items": items, "tolerance": self.basis.tolerance,
-                                    "unidentifiable": self.basis.unidentifiable,
-                                    "method": self.basis.to_json()["method"]},
-                "parameters": derived, "model": real.description, "consistency": real.note,
-                "consistency_exact": real.exact, "posterior": post,
-                "prior": {"source": self.prior.source or self.prior.name, "uncertainty": self.uncertainty.to_dict(),
-                          "description": self.prior.to_dict()}}
+        return BaseBlock(
+            base_parameters={"count": self.count, "items": items, "tolerance": self.basis.tolerance,
+                             "unidentifiable": self.basis.unidentifiable, "method": self.basis.to_json()["method"]},
+            parameters=derived, model=real.description, consistency=real.note, consistency_exact=real.exact,
+            posterior=post, prior={"source": self.prior.source or self.prior.name,
+                                   "uncertainty": self.uncertainty.to_dict(), "description": self.prior.to_dict()})

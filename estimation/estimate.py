@@ -17,11 +17,14 @@ uncertainty would cause (a consider covariance).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from deltabench.engines.model import parameters as registry
 from deltabench.engines.model.description import ParameterView, RobotDescription
+
+from .results import Analysis, BaseBlock
 
 FORMAT = "deltabench.estimate/1"
 
@@ -29,11 +32,11 @@ FORMAT = "deltabench.estimate/1"
 FAIL_FACTOR = 10.0  # a final residual this many times the noise the data imply is not an answer
 
 
-def residual_failure(fit: dict, floors: dict) -> str | None:
+def residual_failure(fit, floors: dict) -> str | None:
     """Why a fit is no answer, or None: its final residuals against the noise floors the data's
-    own high-frequency content implies (``floors``: fit key -> (what it is, floor))."""
+    own high-frequency content implies (``floors``: fit summary field -> (what it is, floor))."""
     for key, (label, floor) in floors.items():
-        v = fit.get(key)
+        v = getattr(fit, key, None)
         if v is not None and floor > 0 and v > FAIL_FACTOR * floor:
             return (f"the final {label} {v:.3g} is {v / floor:.0f} x the noise floor {floor:.3g} the data "
                     f"imply (more than {FAIL_FACTOR:g} x): the model does not explain the data -- wrong units, a "
@@ -74,15 +77,15 @@ def assumptions_for(names, description: RobotDescription) -> list[str]:
     return out
 
 
-def base_assumptions(base: dict, description: RobotDescription) -> list[str]:
-    pr = base["prior"]["uncertainty"]
+def base_assumptions(base: BaseBlock, description: RobotDescription) -> list[str]:
+    pr = base.prior["uncertainty"]
     fixed = [e.id for e in description.effects]
-    return [f"Base parameters: {base['base_parameters']['count']} combinations of the standard parameters "
+    return [f"Base parameters: {base.base_parameters['count']} combinations of the standard parameters "
             "are in the data (engines/model/base_parameters.py); they are estimated, nothing else.",
-            f"Derived values rest on the prior {base['prior']['source']} with one-sigma uncertainty: mass "
+            f"Derived values rest on the prior {base.prior['source']} with one-sigma uncertainty: mass "
             f"{100 * pr['mass_relative']:.0f} %, centre of mass {100 * pr['com_fraction_of_body_length']:.0f} % of "
             f"the body's length, inertia {100 * pr['inertia_relative']:.0f} %; each std includes the prior's part.",
-            f"Model: {base['consistency']}.",
+            f"Model: {base.consistency}.",
             "Effects in the model: " + (", ".join(fixed) if fixed else "none (rigid bodies, ideal joints, "
                                         "no friction)") + "."]
 
@@ -94,10 +97,10 @@ class Estimate:
     names: list
     initial: np.ndarray
     values: np.ndarray
-    analysis: dict
+    analysis: Analysis | None  # None when the fit stopped before its final residuals
     description: RobotDescription
     data: list
-    fit: dict
+    fit: Any  # IdimFitSummary (IDIM) or ReplayFitSummary (output error); None: as analysis
     history: list = field(default_factory=list)  # [{"iteration", "values", "cost"}]
     converged: bool = True
     message: str = ""
@@ -105,10 +108,10 @@ class Estimate:
     assumptions: list = field(default_factory=list)
     settings: dict = field(default_factory=dict)
     series: dict = field(default_factory=dict)  # residual/fit time series for the report
-    workspace: dict = field(default_factory=dict, repr=False)  # arrays for callers, not saved
-    base: dict | None = None  # base-parameter mode: BaseParameterModel.finish()
+    workspace: Any = field(default=None, repr=False)  # arrays for callers, not saved (output error's)
+    base: BaseBlock | None = None  # base-parameter mode: BaseParameterModel.finish()
     prior_std: list | None = None  # direct mode: the held parameters' part of each std
-    notes: list = field(default_factory=list)  # one-line notes: bounds hit, constraints
+    notes: list = field(default_factory=list)  # Notes (their codes for code): bounds hit, constraints
     failure: str | None = None  # why the result is not an answer (residual far above the noise, ...)
     base_mode: bool = False  # fitted the base parameters (``base`` is None when the fit stopped early)
     warnings: list = field(default_factory=list)  # plausibility checks a forced run failed
@@ -124,7 +127,7 @@ class Estimate:
     @property
     def std(self):
         """One sigma of each fitted value from the data (the HAC analysis)."""
-        return self.analysis.get("std", [None] * len(self.names))
+        return [None] * len(self.names) if self.analysis is None else self.analysis.std
 
     @property
     def std_total(self):
@@ -135,21 +138,21 @@ class Estimate:
 
     def model(self) -> RobotDescription:
         if self.base is not None:
-            return self.base["model"]
+            return self.base.model
         if self.base_mode:  # stopped before a model was formed: the prior is all there is
             return self.description
         return ParameterView(self.names).set(self.description, self.values)
 
     def parameter_table(self) -> dict:
         if self.base is not None:
-            return {n: dict(v) for n, v in self.base["parameters"].items()}
+            return {n: dict(v) for n, v in self.base.parameters.items()}
         if self.base_mode:
             return {}
         out = {}
         tot = self.std_total
         for k, n in enumerate(self.names):
             ps = None if self.prior_std is None else self.prior_std[k]
-            v = self.analysis.get("verdict", {}).get(n)
+            v = None if self.analysis is None else self.analysis.verdict.get(n)
             if ps is not None and self.std[k] is not None and ps > self.std[k]:
                 v = (f"rests on the prior: the held parameters' uncertainty moves it by +-{ps:.3g}, more "
                      f"than the data's +-{self.std[k]:.3g}")
@@ -161,18 +164,18 @@ class Estimate:
         rec = {
             "format": FORMAT, "mode": self.mode,
             "data": list(self.data), "engine": self.engine, "method": self.method,
-            "parameters": self.parameter_table(), "fit": self.fit,
+            "parameters": self.parameter_table(), "fit": {} if self.fit is None else self.fit.to_json(),
             "wall_time_s": self.wall_time_s, "status": self.status, "converged": self.converged,
             "message": self.message, "failure": self.failure, "notes": list(self.notes),
             "warnings": list(self.warnings),
-            "identifiability": {k: v for k, v in self.analysis.items() if k not in ("std",)},
+            "identifiability": {} if self.analysis is None else self.analysis.to_json(),
             "history": self.history, "assumptions": self.assumptions, "settings": self.settings,
             "model": self.model().to_dict(), "series": self.series,
         }
         if self.base is not None:
-            rec["base_parameters"] = self.base["base_parameters"]
-            rec["prior"] = self.base["prior"]
-            rec["consistency"] = self.base["consistency"]
+            rec["base_parameters"] = self.base.base_parameters
+            rec["prior"] = self.base.prior
+            rec["consistency"] = self.base.consistency
         elif self.base_mode:
             rec["base_parameters"] = {"count": len(self.names), "items": [
                 {"name": n, "value": float(v), "std": None, "unit": "", "combination": {}, "initial": float(i)}

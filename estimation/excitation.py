@@ -63,7 +63,7 @@ def design(fp: FastPath, view, desc: RobotDescription, motion, t) -> tuple[np.nd
     """The scaled design over a period: d tau / d p diag(p) for named parameters, or for the
     base parameters (``view`` a BaseParameterModel) d tau / d beta diag(prior sigma of beta),
     so that a change of every parameter by its own typical size counts the same."""
-    from .idim import standard_parameter_jacobian
+    from .design import standard_parameter_jacobian
 
     q, qd, qdd = motion.evaluate(t)
     Y = fp.regressor(q, qd, qdd)

@@ -27,274 +27,50 @@ violates it, with a note naming the body.
 
 from __future__ import annotations
 
-import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
-from scipy import optimize, signal
+from scipy import optimize
 
 from deltabench.engines.model import parameters as registry
-from deltabench.engines.model import regressor
 from deltabench.engines.model.description import ParameterView, RobotDescription
-from deltabench.engines.model.effects import COULOMB_VELOCITY_SCALE, coulomb_friction, joint_array_torque
-from deltabench.engines.model.description import DynamicParameters
-from deltabench.engines.model.engine import InverseDynamics, Refinable, Regressor
-from deltabench.engines.model.geometry import KINDS
-from deltabench.engines.model.inertia import pseudo_inertia
-from deltabench.engines.model.layout import PARAMS_PER_BODY
-from deltabench.engines.model.scenario import Kinematic, SampledMotion, Scenario
+from deltabench.engines.model.engine import Regressor
 from deltabench.engines.registry import create
 
 from .base_model import DEFAULT_DERIVED, BaseParameterModel
 from .consistent import MARGIN
+from .design import analytic_design, consistency_margins, held_prior_std, prior_pseudo_factors, reweighted_step
 from .estimate import Estimate, EstimationError, assumptions_for, base_assumptions, residual_failure
-from .measurement import Measurement, lowpassed_noise_floor
+from .estimator import settings_of
+from .measurement import lowpassed_noise_floor
+from .prepared import DEFAULT_CUTOFF_HZ, FILTER_ORDER, Prepared, engine_torques, torque_timing
 from .prior import PriorUncertainty
-from .uncertainty import RCOND, analyse
+from .results import Analysis, IdimFitSummary, Note, NoteCode, notes_with
+from .uncertainty import analyse
 
-DEFAULT_CUTOFF_HZ = 20.0
-FILTER_ORDER = 4
 STEP_VS_STD = 1e-3  # a Gauss-Newton step below this fraction of the std ends the iteration
-SIGN_VELOCITY_CUTOFF_HZ = 100.0  # velocity whose sign is taken: above the motion, below the jitter
 
 
-def torque_timing(meas: Measurement, setting: str) -> str:
-    if setting != "auto":
-        return setting
-    ctrl = meas.controller or {}
-    return "zoh" if ctrl.get("type") == "pd" else "instant"
+@dataclass
+class BaseSolve:
+    """The weighted linear solve of a base-parameter fit, before its consistent model."""
+
+    bm: BaseParameterModel
+    beta: np.ndarray
+    analysis: Analysis
+    base: np.ndarray  # the prior's torques at the fit samples
+    y: np.ndarray  # measured (filtered) torques
+    res: np.ndarray
+    tau_fit: np.ndarray
+    analytic: bool
 
 
-class Prepared:
-    """One file made ready for inverse dynamics: filtered motion and torque at the samples
-    used by the fit."""
-
-    def __init__(self, meas: Measurement, cutoff_hz: float, timing: str, trim_s: float | None):
-        self.meas = meas
-        rate = meas.sample_rate_hz
-        if not cutoff_hz < 0.5 * rate:
-            raise ValueError(f"{meas.path}: cutoff {cutoff_hz} Hz is not below the Nyquist rate "
-                             f"{0.5 * rate} Hz of the data")
-        Ts = 1.0 / rate
-        self.sos = sos = signal.butter(FILTER_ORDER, cutoff_hz, fs=rate, output="sos")
-        qf = signal.sosfiltfilt(sos, meas.q, axis=0)
-        tf = signal.sosfiltfilt(sos, meas.tau, axis=0)
-        self.shift = 0.5 * Ts if timing == "zoh" else 0.0
-        t = meas.t - meas.t[0]
-        self.motion = SampledMotion(t, qf, shift=self.shift, label=f"filtered encoder of {meas.path}")
-        step = max(1, int(np.floor(rate / (2.0 * cutoff_hz))))
-        trim = trim_s if trim_s is not None else max(0.1, 3.0 / cutoff_hz)
-        lo, hi = int(np.ceil(trim * rate)), len(t) - int(np.ceil(trim * rate)) - 1
-        if hi - lo < 10 * step:
-            raise ValueError(f"{meas.path}: {meas.n} samples are too few for a {cutoff_hz} Hz filter "
-                             f"(trim {trim} s at each end)")
-        self.idx = np.arange(lo, hi, step)
-        self.t = t
-        self.t_fit = t[self.idx]
-        self.q, self.qd, self.qdd = self.motion.evaluate(self.t_fit)
-        self.tau = tf[self.idx]
-        self.rate, self.timing, self.step, self.cutoff_hz = rate, timing, step, cutoff_hz
-        self._sign: np.ndarray | None = None
-        self._Y: dict[tuple, np.ndarray] = {}
+def _rms(r) -> float:
+    return float(np.sqrt(np.mean(r ** 2)))
 
 
-    def coulomb_sign(self) -> np.ndarray:
-        """tanh(qd / scale) of the measured velocity through the same zero-phase filter as the
-        torque, at the fit samples (held-torque shift included): the Coulomb column. The sign
-        is taken before filtering (a filtered square wave is not the sign of the filtered
-        velocity: without this a 1.5 N m Coulomb friction left 0.27 N m where the floor is 0.03)."""
-        if self._sign is None:
-            m = self.meas
-            sos_v = signal.butter(2, min(SIGN_VELOCITY_CUTOFF_HZ, 0.4 * self.rate), fs=self.rate, output="sos")
-            qd = np.gradient(signal.sosfiltfilt(sos_v, m.q, axis=0), self.t, axis=0)
-            sf = signal.sosfiltfilt(self.sos, np.tanh(qd / COULOMB_VELOCITY_SCALE), axis=0)
-            self._sign = np.column_stack([np.interp(self.t_fit + self.shift, self.t, sf[:, i]) for i in range(3)])
-        return self._sign
-
-    def standard_regressor(self, geometry, gravity) -> np.ndarray:
-        """Y (S, 3, 40) at the fit samples (the last two gravity vectors cached: a diagnosis
-        fitting a tilt asks for a new one at every trial)."""
-        key = tuple(np.round(np.asarray(gravity, float), 15))
-        if key not in self._Y:
-            if len(self._Y) >= 2:
-                self._Y.pop(next(iter(self._Y)))
-            self._Y[key] = regressor.standard_regressor(self.q, self.qd, self.qdd, geometry, gravity)
-        return self._Y[key]
-
-    def columns(self, names, geometry, gravity, motion=None) -> np.ndarray:
-        """(S, 3, n) regressor over standard and linear joint-effect parameter names at the fit
-        samples, or along ``motion`` = (q, qd, qdd) there (an encoder offset, a delay), the
-        Coulomb columns from the filtered sign."""
-        std = registry.standard_names()
-        if motion is None:
-            Y = self.standard_regressor(geometry, gravity)
-            qd, qdd = self.qd, self.qdd
-        else:
-            q, qd, qdd = motion
-            Y = regressor.standard_regressor(q, qd, qdd, geometry, gravity)
-        out = []
-        for n in names:
-            if n in std:
-                out.append(Y[:, :, std.index(n)])
-            elif n.startswith("fc"):
-                col = np.zeros_like(self.qd)
-                j = registry.parameter(n).slot
-                col[:, j] = self.coulomb_sign()[:, j]
-                out.append(col)
-            else:
-                out.append(regressor.joint_effect_column(n, qd, qdd))
-        return np.stack(out, axis=-1)
-
-    def torques(self, dp: DynamicParameters, geometry) -> np.ndarray:
-        """Drive torques (S, 3) of dynamic parameters at the fit samples: the model side of
-        tau = Y(q) p, the joint effects with the filtered Coulomb sign."""
-        sign = self.coulomb_sign() if np.any(coulomb_friction(dp.joint)) else 0.0
-        return self.standard_regressor(geometry, dp.gravity) @ dp.pi + joint_array_torque(dp.joint, self.qd, self.qdd,
-                                                                                         sign)
-
-
-def standard_parameter_jacobian(view: ParameterView, desc: RobotDescription, p) -> np.ndarray:
-    """d pi / d p (40, P) of the standard parameters: pi(p) is at most quadratic, so a central
-    difference is exact up to rounding. Any values (a negative mass included)."""
-    cols = []
-    for k in range(len(p)):
-        h = 1e-4 * max(1.0, abs(p[k]))
-        pp, pm = np.array(p, float), np.array(p, float)
-        pp[k] += h
-        pm[k] -= h
-        cols.append((view.dynamic(desc, pp).pi - view.dynamic(desc, pm).pi) / (2 * h))
-    return np.stack(cols, -1)
-
-
-def engine_torques(engine, prep: Prepared) -> np.ndarray:
-    """Drive torques (S, 3) of the engine's current description along the prepared (filtered)
-    motion at the fit samples: vectorised inverse dynamics where the engine has it, else a
-    kinematically driven run."""
-    if isinstance(engine, InverseDynamics):
-        return engine.inverse_dynamics(prep.q, prep.qd, prep.qdd)
-    # A kinematically driven run does not depend on its future: it stops one output interval
-    # after the last fit sample (Exudyn's last sample of a run differs by 2e-9 N m) and returns
-    # the coarsest grid that holds every fit sample and keeps the engine's steps. Against the
-    # full-rate run to the end of the file (0.6 and 2 s of table3 data at 1 kHz): pybullet and
-    # Exudyn bitwise equal, the reference DAE within 3e-12 N m (its steps between samples are
-    # its own); 1.3-1.6x faster on pybullet and Exudyn, 4-5x on the reference.
-    stride = output_stride(engine, prep)
-    # the grid is k / rate, as the fit's samples are counted
-    n_end = min(int(prep.idx[-1]) + stride, len(prep.t) - 1)
-    n_end -= n_end % stride
-    sc = Scenario("along_measured_motion", n_end / prep.rate, Kinematic(prep.motion), output_rate_hz=prep.rate / stride)
-    return engine.run(sc).tau[prep.idx // stride]
-
-
-def output_stride(engine, prep: Prepared) -> int:
-    """Every how many samples an engine run along the prepared motion needs to return one: the
-    largest that divides the first fit index and the decimation (so the grid holds every fit
-    sample), and 1 for an engine of fixed step (Refinable) unless a sample interval is a whole
-    number of its steps -- it splits each output interval into round(Ts / step) steps, which a
-    longer interval would change (at 1 kHz, 0.5 ms and 1 ms steps: unchanged)."""
-    stride = math.gcd(int(prep.idx[0]), int(prep.step))
-    if stride > 1 and isinstance(engine, Refinable):
-        per_sample = 1.0 / (prep.rate * engine.step)
-        if abs(per_sample - round(per_sample)) > 1e-9 * per_sample:
-            return 1
-    return stride
-
-
-def _weighted_step(A, res, weights):
-    """Weighted least-squares step on column-normalised design (directions below the
-    identifiability threshold are left alone) and its iid standard deviations."""
-    P = A.shape[-1]
-    Aw = (A * weights[None, :, None]).reshape(-1, P)
-    rw = (res * weights[None, :]).reshape(-1)
-    norms = np.linalg.norm(Aw, axis=0)
-    norms[norms == 0] = 1.0
-    x, *_ = np.linalg.lstsq(Aw / norms, rw, rcond=RCOND)
-    dp = x / norms
-    r = rw - Aw @ dp
-    s2 = float(r @ r) / max(r.size - P, 1)
-    std = np.sqrt(np.clip(np.diag(np.linalg.pinv(Aw.T @ Aw, rcond=RCOND**2)) * s2, 0, None))
-    return dp, std
-
-
-def _reweighted_step(A, res, weights):
-    """Two passes: the step, then per-motor weights from the residual noise of each motor."""
-    for _ in range(2):
-        dp, std_iid = _weighted_step(A, res, weights)
-        sig = np.sqrt(np.mean((res - A @ dp) ** 2, axis=0))
-        weights = 1.0 / np.maximum(sig, 1e-12)
-    return dp, std_iid, weights
-
-
-def consistency_margins(view: ParameterView, desc: RobotDescription, p, prior_factors=None) -> np.ndarray:
-    """Per kind the view touches: the smallest eigenvalue of its pseudo-inertia in units of
-    the prior's (L^-1 J(p) L^-T with J(prior) = L L^T, which is 1 at the prior and 0 at the
-    edge of physical consistency) minus MARGIN; per effect parameter its distance inside the
-    registry bounds. All >= 0 for a physically consistent, admissible estimate; continuous in
-    p (no body is built), so a constrained solver can use it at any trial point."""
-    dp = view.dynamic(desc, p)
-    factors = prior_factors or prior_pseudo_factors(view, desc)
-    out = []
-    for k, Linv in factors.items():
-        i = KINDS.index(k) * PARAMS_PER_BODY
-        J = pseudo_inertia(dp.pi[i:i + PARAMS_PER_BODY])
-        out.append(np.linalg.eigvalsh(Linv @ J @ Linv.T)[0] - MARGIN)
-    for n, v in zip(view.names, p):
-        pr = registry.parameter(n)
-        if pr.family == "effect":
-            out += [v - pr.lower if np.isfinite(pr.lower) else 1.0, pr.upper - v if np.isfinite(pr.upper) else 1.0]
-    return np.array(out)
-
-
-def prior_pseudo_factors(view: ParameterView, desc: RobotDescription) -> dict:
-    """kind -> L^-1 of the prior's pseudo-inertia J = L L^T, for the kinds the view touches."""
-    out = {}
-    pi = desc.standard_parameters()
-    for k in registry.kinds_of(view.names):
-        i = KINDS.index(k) * PARAMS_PER_BODY
-        out[k] = np.linalg.inv(np.linalg.cholesky(pseudo_inertia(pi[i:i + PARAMS_PER_BODY])))
-    return out
-
-
-def analytic_design(view: ParameterView, desc: RobotDescription, p, preps):
-    """tau(p) (S, 3) and d tau / dp (S, 3, P) over all files from the regressor, for any p
-    (central differences: exact for the at most quadratic inertial map)."""
-    geo = desc.geometry
-    taus, As = [], []
-    for pr in preps:
-        tau0 = pr.torques(view.dynamic(desc, p), geo)
-        A = np.empty(tau0.shape + (len(p),))
-        for k in range(len(p)):
-            h = 1e-4 * max(1.0, abs(p[k]))
-            pp, pm = np.array(p, float), np.array(p, float)
-            pp[k] += h
-            pm[k] -= h
-            A[..., k] = (pr.torques(view.dynamic(desc, pp), geo) - pr.torques(view.dynamic(desc, pm), geo)) / (2 * h)
-        taus.append(tau0)
-        As.append(A)
-    return np.concatenate(taus), np.concatenate(As)
-
-
-def held_prior_std(view: ParameterView, desc: RobotDescription, prior: PriorUncertainty, p, data,
-                   weights=None) -> list:
-    """What the prior uncertainty of the held parameters moves each fitted value by (a
-    consider covariance): the fitted values absorb a change of the held standard parameters
-    through the weighted least-squares map Aw^+ Y_w along the measured motion. ``data``:
-    Prepared files or measurements; ``weights`` per motor (default: from the residuals)."""
-    preps = [d if isinstance(d, Prepared) else Prepared(d, DEFAULT_CUTOFF_HZ, torque_timing(d, "auto"), None)
-             for d in data]
-    tau, A = analytic_design(view, desc, p, preps)
-    if weights is None:
-        y = np.concatenate([pr.tau for pr in preps])
-        weights = 1.0 / np.maximum(np.sqrt(np.mean((y - tau) ** 2, axis=0)), 1e-12)
-    cols = registry.standard_names()
-    S_h = prior.covariance(desc, cols, known=view.names)
-    Y = np.concatenate([pr.standard_regressor(desc.geometry, desc.gravity_vector()) for pr in preps])
-    Aw = (A * weights[None, :, None]).reshape(-1, len(p))
-    Yw = (Y * weights[None, :, None]).reshape(-1, len(cols))
-    B = np.linalg.lstsq(Aw, Yw, rcond=None)[0]  # (P, 40)
-    return np.sqrt(np.clip(np.diag(B @ S_h @ B.T), 0, None)).tolist()
-
-
+@dataclass(eq=False)
 class IDIM:
     """Inverse-dynamics least squares on any engine.
 
@@ -306,24 +82,33 @@ class IDIM:
     held when the sidecar names a sampled PD drive, else instantaneous); ``consistency``
     (direct mode) enforces physical bodies. :meth:`fit` returns an :class:`Estimate`."""
 
+    params: list | None = None
+    engine: object = "fastpath"
+    description: RobotDescription = None  # type: ignore[assignment]  # None: RobotDescription.default()
+    cutoff_hz: float = DEFAULT_CUTOFF_HZ
+    timing: str = "auto"
+    trim_s: float | None = None
+    consistency: bool = True
+    max_iter: int = 10
+    tol: float = 1e-8
+    engine_settings: dict = None  # type: ignore[assignment]  # None: no settings
+    prior: PriorUncertainty = None  # type: ignore[assignment]  # None: PriorUncertainty()
+    derive: tuple = DEFAULT_DERIVED
+
     method = "idim"
 
-    def __init__(self, params=None, engine="fastpath", description: RobotDescription | None = None,
-                 cutoff_hz: float = DEFAULT_CUTOFF_HZ, timing: str = "auto", trim_s: float | None = None,
-                 consistency: bool = True, max_iter: int = 10, tol: float = 1e-8, engine_settings=None,
-                 prior: PriorUncertainty | None = None, derive=DEFAULT_DERIVED):
-        if timing not in ("auto", "zoh", "instant"):
-            raise ValueError(f"timing must be 'auto', 'zoh' or 'instant', got {timing!r}")
-        self.description = description or RobotDescription.default()
-        self.params = None if params is None else registry.check_names(params, "IDIM parameters")
-        self.view = None if params is None else ParameterView(self.params)
+    def __post_init__(self) -> None:
+        if self.timing not in ("auto", "zoh", "instant"):
+            raise ValueError(f"timing must be 'auto', 'zoh' or 'instant', got {self.timing!r}")
+        self.description = self.description or RobotDescription.default()
+        self.params = None if self.params is None else registry.check_names(self.params, "IDIM parameters")
+        self.view = None if self.params is None else ParameterView(self.params)
         if self.view is not None:
             self.view.get(self.description)  # refuse parameters the description lacks now
-        self.engine, self.engine_settings = engine, dict(engine_settings or {})
-        self.cutoff_hz, self.timing, self.trim_s = float(cutoff_hz), timing, trim_s
-        self.consistency, self.max_iter, self.tol = consistency, int(max_iter), tol
-        self.prior = prior or PriorUncertainty()
-        self.derive = tuple(derive)
+        self.engine_settings = dict(self.engine_settings or {})
+        self.cutoff_hz, self.max_iter = float(self.cutoff_hz), int(self.max_iter)
+        self.prior = self.prior or PriorUncertainty()
+        self.derive = tuple(self.derive)
 
     def _engine(self):
         if isinstance(self.engine, str):
@@ -348,9 +133,9 @@ class IDIM:
         if not est.converged:
             raise EstimationError(f"IDIM on {est.engine}: {est.message}", partial=est)
         floor = float(np.sqrt(np.mean([lowpassed_noise_floor(pr.meas, self.cutoff_hz) ** 2 for pr in preps])))
-        est.fit["noise_floor"] = floor
+        est.fit.noise_floor = floor
         est.failure = residual_failure(est.fit, {"final": ("low-passed rms torque residual (N m)", floor)})
-        edge = [n for n in est.notes if "edge of physical consistency" in n]
+        edge = notes_with(est.notes, NoteCode.CONSISTENCY_EDGE)
         if not est.failure and self.params is not None and edge:
             # a body held at the edge of consistency: the data wanted one that cannot exist, so
             # what is held is wrong (an effect at its bound, zero friction, is only a note)
@@ -363,15 +148,21 @@ class IDIM:
     def _common(self, preps, eng, fit: dict, settings: dict) -> dict:
         return dict(engine=getattr(eng, "name", str(self.engine)), data=[pr.meas.path for pr in preps],
                     description=self.description,
-                    fit={"metric": f"rms torque residual (low-passed at {self.cutoff_hz:g} Hz), N m", **fit},
+                    fit=IdimFitSummary(metric=f"rms torque residual (low-passed at {self.cutoff_hz:g} Hz), N m", **fit),
                     settings={"cutoff_hz": self.cutoff_hz, "timing": self.timing,
-                              "decimation": [pr.step for pr in preps], **settings})
+                              "decimation": [pr.step for pr in preps], **settings, "estimator": settings_of(self)})
 
     def _timing_assumptions(self, preps) -> list[str]:
         return ["Torque timing: " + ", ".join(sorted({pr.timing for pr in preps})) + " ('zoh': a held "
                 "torque is compared with the model half a sample later; 'instant': at its sample).",
                 f"Angles and torques low-passed at {self.cutoff_hz:g} Hz (Butterworth order {FILTER_ORDER}, "
                 "zero phase); residuals decimated to that rate."]
+
+    @staticmethod
+    def _series(first: Prepared, tau_final, tau_initial) -> dict:
+        n = len(first.idx)
+        return {"t": first.t_fit.tolist(), "tau_measured_filtered": first.tau.tolist(),
+                "tau_model_final": tau_final[:n].tolist(), "tau_model_initial": tau_initial[:n].tolist()}
 
     # -- base parameters ----------------------------------------------------------------------
     def start(self, measurements) -> tuple[np.ndarray, np.ndarray]:
@@ -382,60 +173,59 @@ class IDIM:
             est = self.fit(measurements)
             return est.values, np.array([np.nan if v is None else v for v in est.std], float)
         sol = self._solve_base(self._engine(), self.prepare(measurements), None)
-        return sol["beta"], np.array([np.nan if v is None else v for v in sol["ana"]["std"]], float)
+        return sol.beta, np.array([np.nan if v is None else v for v in sol.analysis.std], float)
 
-    def _solve_base(self, eng, preps, progress) -> dict:
-        bm = BaseParameterModel(self.description, self.prior, self.derive)
+    def _base_design(self, eng, bm, preps, analytic):
+        """The prior's torques and the design in the base parameters, over all files."""
         geo, g = self.description.geometry, self.description.gravity_vector()
-        analytic = isinstance(eng, Regressor)
         if analytic:
             A = np.concatenate([bm.design_from_regressor(pr.columns(bm.columns, geo, g)) for pr in preps])
-            base = A @ bm.beta0
-        else:
-            parts = []
-            for pr in preps:
-                def torques(d, pr=pr):
-                    eng.set_description(d)
-                    return engine_torques(eng, pr)
-                parts.append((torques(self.description), bm.design_from_runs(torques)))
-            base = np.concatenate([b for b, _ in parts])
-            A = np.concatenate([a for _, a in parts])
-            eng.set_description(self.description)
+            return A @ bm.beta0, A
+        parts = []
+        for pr in preps:
+            def torques(d, pr=pr):
+                eng.set_description(d)
+                return engine_torques(eng, pr)
+            parts.append((torques(self.description), bm.design_from_runs(torques)))
+        eng.set_description(self.description)
+        return np.concatenate([b for b, _ in parts]), np.concatenate([a for _, a in parts])
+
+    def _solve_base(self, eng, preps, progress) -> BaseSolve:
+        bm = BaseParameterModel(self.description, self.prior, self.derive)
+        analytic = isinstance(eng, Regressor)
+        base, A = self._base_design(eng, bm, preps, analytic)
         if progress is not None:
             progress(0.5)
         y = np.concatenate([pr.tau for pr in preps])
-        dbeta, _, weights = _reweighted_step(A, y - base, np.ones(3))
+        dbeta, _, weights = reweighted_step(A, y - base, np.ones(3))
         beta = bm.beta0 + dbeta
         tau_fit = base + A @ dbeta
         res = y - tau_fit
         Aw = (A * weights[None, :, None]).reshape(-1, bm.count)
         ana = analyse(Aw, (res * weights[None, :]).reshape(-1), bm.names, beta, len(y))
-        ana["noise_per_motor_Nm"] = (1.0 / weights).tolist()
-        return dict(bm=bm, beta=beta, ana=ana, base=base, y=y, res=res, tau_fit=tau_fit, analytic=analytic)
+        ana.noise_per_motor_Nm = (1.0 / weights).tolist()
+        return BaseSolve(bm, beta, ana, base, y, res, tau_fit, analytic)
 
     def _fit_base(self, eng, preps, progress) -> Estimate:
         sol = self._solve_base(eng, preps, progress)
-        bm, beta, ana, base, y, res, tau_fit = (sol[k] for k in ("bm", "beta", "ana", "base", "y", "res", "tau_fit"))
-        analytic = sol["analytic"]
-        fin = bm.finish(beta, np.asarray(ana["cov"]), ana)
-        first = len(preps[0].idx)
-        rms = lambda r: float(np.sqrt(np.mean(r ** 2)))  # noqa: E731
+        bm, beta, ana, y, res = sol.bm, sol.beta, sol.analysis, sol.y, sol.res
+        fin = bm.finish(beta, np.asarray(ana.cov), ana)
         est = Estimate(
             method=self.method, names=bm.names, initial=bm.beta0, values=beta, analysis=ana,
-            history=[{"iteration": 0, "values": bm.beta0.tolist(), "rms_torque_residual": rms(y - base)},
-                     {"iteration": 1, "values": beta.tolist(), "rms_torque_residual": rms(res)}],
+            history=[{"iteration": 0, "values": bm.beta0.tolist(), "rms_torque_residual": _rms(y - sol.base)},
+                     {"iteration": 1, "values": beta.tolist(), "rms_torque_residual": _rms(res)}],
             converged=True, message="converged (linear least squares in the base parameters)",
             assumptions=base_assumptions(fin, self.description) + self._timing_assumptions(preps),
-            series={"t": preps[0].t_fit.tolist(), "tau_measured_filtered": preps[0].tau.tolist(),
-                    "tau_model_final": tau_fit[:first].tolist(), "tau_model_initial": base[:first].tolist()},
+            series=self._series(preps[0], sol.tau_fit, sol.base),
             base=fin, base_mode=True, **self._common(preps, eng, {
-                "initial": rms(y - base), "final": rms(res),
+                "initial": _rms(y - sol.base), "final": _rms(res),
                 "per_motor_final": np.sqrt(np.mean(res**2, axis=0)).tolist(),
-                "samples_used": int(len(y)), "condition_number": ana["condition_number"]},
-                {"design": "analytic regressor" if analytic else "kinematically driven engine runs",
+                "samples_used": int(len(y)), "condition_number": ana.condition_number},
+                {"design": "analytic regressor" if sol.analytic else "kinematically driven engine runs",
                  "parameters": "base parameters"}))
-        if not fin["consistency_exact"]:
-            est.notes.append(fin["consistency"])
+        note = fin.consistency_note()
+        if note is not None:
+            est.notes.append(note)
         return est
 
     # -- named parameters, the rest held ----------------------------------------------------------
@@ -465,25 +255,19 @@ class IDIM:
             As.append(A)
         return np.concatenate(taus), np.concatenate(As)
 
-    def _fit_direct(self, eng, preps, progress) -> Estimate:
-        desc, view = self.description, self.view
-        if view is None:
-            raise ValueError("IDIM: a direct fit needs named parameters")
-        analytic = isinstance(eng, Regressor)
-        p0 = view.get(desc)
-        p = p0.copy()
+    def _gauss_newton(self, eng, view, preps, analytic, y, progress):
+        """Gauss-Newton on the design from the description's values: (p, tau, A, weights,
+        history, converged, message, the torques at the start)."""
+        p = view.get(self.description).copy()
         affine = registry.affine(view.names)
         history, weights = [], np.ones(3)
-        y = np.concatenate([pr.tau for pr in preps])
-        converged, message, notes = False, "", []
+        converged, message = False, ""
         tau0, A = self._design(eng, view, p, preps, analytic)
-        tau_initial = tau0[:len(preps[0].idx)].copy()
-        cost0 = float(np.sqrt(np.mean((y - tau0) ** 2)))
+        tau_start = tau0.copy()
         for it in range(self.max_iter):
             res = y - tau0
-            history.append({"iteration": it, "values": p.tolist(),
-                            "rms_torque_residual": float(np.sqrt(np.mean(res**2)))})
-            dp, std_iid, weights = _reweighted_step(A, res, weights)
+            history.append({"iteration": it, "values": p.tolist(), "rms_torque_residual": _rms(res)})
+            dp, std_iid, weights = reweighted_step(A, res, weights)
             p = p + dp
             if progress is not None:
                 progress(min(0.9, (it + 1) / 3))
@@ -500,36 +284,42 @@ class IDIM:
                 break
         else:
             message = f"Gauss-Newton did not converge in {self.max_iter} iterations"
-        consistency_note = "not needed"
+        return p, tau0, A, weights, history, converged, message, tau_start
+
+    def _fit_direct(self, eng, preps, progress) -> Estimate:
+        desc, view = self.description, self.view
+        if view is None:
+            raise ValueError("IDIM: a direct fit needs named parameters")
+        analytic = isinstance(eng, Regressor)
+        p0 = view.get(desc)
+        y = np.concatenate([pr.tau for pr in preps])
+        p, tau0, A, weights, history, converged, message, tau_initial = self._gauss_newton(
+            eng, view, preps, analytic, y, progress)
+        consistency_note, notes = "not needed", []
         if self.consistency and consistency_margins(view, desc, p).min() < 0:
-            p, consistency_note, active = self._constrained(view, p, tau0, A, y, weights)
-            notes += active
+            p, consistency_note, notes = self._constrained(view, p, tau0, A, y, weights)
             tau0, A = self._design(eng, view, p, preps, analytic)
         res = y - tau0
-        history.append({"iteration": len(history), "values": p.tolist(),
-                        "rms_torque_residual": float(np.sqrt(np.mean(res**2)))})
+        history.append({"iteration": len(history), "values": p.tolist(), "rms_torque_residual": _rms(res)})
         Aw = (A * weights[None, :, None]).reshape(-1, len(p))
         ana = analyse(Aw, (res * weights[None, :]).reshape(-1), view.names, p, len(y))
-        ana["noise_per_motor_Nm"] = (1.0 / weights).tolist()
-        ana["consistency"] = consistency_note
-        prior_std = held_prior_std(view, desc, self.prior, p, preps, weights)
-        first = preps[0]
-        est = Estimate(
+        ana.noise_per_motor_Nm = (1.0 / weights).tolist()
+        ana.consistency = consistency_note
+        return Estimate(
             method=self.method, names=view.names, initial=p0, values=p, analysis=ana, history=history,
-            converged=converged, message=message or "converged", notes=notes, prior_std=prior_std,
+            converged=converged, message=message or "converged", notes=notes,
+            prior_std=held_prior_std(view, desc, self.prior, p, preps, weights),
             assumptions=assumptions_for(view.names, desc) + [
                 "Each std adds to the data's the spread that the prior uncertainty of the held parameters "
                 "would cause (a consider covariance through the inverse-dynamics design)."]
                         + self._timing_assumptions(preps),
-            series={"t": first.t_fit.tolist(), "tau_measured_filtered": first.tau.tolist(),
-                    "tau_model_final": tau0[:len(first.idx)].tolist(), "tau_model_initial": tau_initial.tolist()},
+            series=self._series(preps[0], tau0, tau_initial),
             **self._common(preps, eng, {
-                "initial": cost0, "final": float(np.sqrt(np.mean(res**2))),
+                "initial": _rms(y - tau_initial), "final": _rms(res),
                 "per_motor_final": np.sqrt(np.mean(res**2, axis=0)).tolist(), "samples_used": int(len(y)),
-                "condition_number": ana["condition_number"]},
+                "condition_number": ana.condition_number},
                 {"design": "analytic regressor" if analytic else "kinematically driven engine runs",
                  "parameters": list(view.names)}))
-        return est
 
     def _constrained(self, view, p, tau0, A, y, weights):
         """The physically consistent least-squares solution of the linearised problem (SLSQP,
@@ -563,9 +353,11 @@ class IDIM:
                                   f"({sol.message}); fit the base parameters instead (the default) or free the "
                                   "centres of mass and inertias")
         kinds = list(factors)
-        active = [f"the {k} is held at the edge of physical consistency (its pseudo-inertia at {MARGIN:g} of the "
-                  "prior's: the unconstrained fit gave a body that cannot exist)"
+        active = [Note(NoteCode.CONSISTENCY_EDGE,
+                       f"the {k} is held at the edge of physical consistency (its pseudo-inertia at {MARGIN:g} of the "
+                       "prior's: the unconstrained fit gave a body that cannot exist)")
                   for k, m in zip(kinds, margins) if m < 1e-6]
-        active += [note for n, v in zip(view.names, sol.x) if (note := registry.parameter(n).clip_note(v))]
+        active += [Note(NoteCode.AT_BOUND, note) for n, v in zip(view.names, sol.x)
+                   if (note := registry.parameter(n).clip_note(v))]
         return (sol.x, f"enforced (SLSQP, {len(active)} active constraint(s)): the unconstrained fit was not physical",
                 active)

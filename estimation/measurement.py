@@ -184,19 +184,9 @@ ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
 TORQUE_UNITS = {"Nm": 1.0, "mNm": 1e-3, "kNm": 1e3}
 
 
-def load(path, angle_unit: str = "rad", torque_unit: str = "Nm", columns: dict | None = None) -> Measurement:
-    """Read and validate one measurement (CSV and its sidecar, if any). A log in other units
-    or with other column names says so: ``angle_unit`` (rad, deg), ``torque_unit`` (Nm, mNm,
-    kNm) and ``columns`` {contract name: name in the file}; every conversion is recorded in
-    the measurement's notes."""
-    path = Path(path)
-    if path.suffix == ".json":
-        path = path.with_suffix(".csv")
-    if angle_unit not in ANGLE_UNITS:
-        raise MeasurementError(f"angle unit {angle_unit!r}: use one of {', '.join(ANGLE_UNITS)}")
-    if torque_unit not in TORQUE_UNITS:
-        raise MeasurementError(f"torque unit {torque_unit!r}: use one of {', '.join(TORQUE_UNITS)}")
-    rename = {v: k for k, v in (columns or {}).items()}
+def _read_rows(path: Path, rename: dict):
+    """The header (columns renamed), its line number and the (line number, values) of every
+    data row of a CSV file, each value checked to be a finite number."""
     try:
         text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is not part of the header
     except (OSError, UnicodeDecodeError) as exc:
@@ -229,6 +219,23 @@ def load(path, angle_unit: str = "rad", torque_unit: str = "Nm", columns: dict |
                 _fail(path, f"line {lineno}, column '{name}'", f"non-finite value {raw.strip()!r}")
             vals.append(v)
         rows.append((lineno, vals))
+    return header, header_line, rows
+
+
+def load(path, angle_unit: str = "rad", torque_unit: str = "Nm", columns: dict | None = None) -> Measurement:
+    """Read and validate one measurement (CSV and its sidecar, if any). A log in other units
+    or with other column names says so: ``angle_unit`` (rad, deg), ``torque_unit`` (Nm, mNm,
+    kNm) and ``columns`` {contract name: name in the file}; every conversion is recorded in
+    the measurement's notes."""
+    path = Path(path)
+    if path.suffix == ".json":
+        path = path.with_suffix(".csv")
+    if angle_unit not in ANGLE_UNITS:
+        raise MeasurementError(f"angle unit {angle_unit!r}: use one of {', '.join(ANGLE_UNITS)}")
+    if torque_unit not in TORQUE_UNITS:
+        raise MeasurementError(f"torque unit {torque_unit!r}: use one of {', '.join(TORQUE_UNITS)}")
+    rename = {v: k for k, v in (columns or {}).items()}
+    header, header_line, rows = _read_rows(path, rename)
     if header is None:
         _fail(path, "line 1", "no header line")
     if len(rows) < MIN_SAMPLES:

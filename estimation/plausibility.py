@@ -70,7 +70,7 @@ class Check:
 
 
 def min_samples(method: str, rate_hz: float, cutoff_hz: float = 20.0) -> int:
-    """Samples a method needs at this rate: the IDIM filter (idim.Prepared) trims
+    """Samples a method needs at this rate: the IDIM filter (prepared.Prepared) trims
     max(0.1 s, 3 / cutoff) at each end and fits at least ten decimated samples between; a
     replay (output error) needs as much to be compared with the same noise model."""
     trim = int(np.ceil(max(0.1, 3.0 / cutoff_hz) * rate_hz))
@@ -93,6 +93,44 @@ def _static_torque_scale(meas: Measurement, description) -> tuple[float, float, 
     gv, tv = np.std(g, axis=0), np.std(tau, axis=0)
     var = float(np.min(tv / np.maximum(gv, 1e-12)))
     return (float(np.sum(tau * g)) / den if den > 0 else 0.0), float(np.sqrt(den / g.size)), var
+
+
+def _torque_cause(meas: Measurement, k: float, g_rms: float, var: float) -> str:
+    """The likely cause of a static torque that is not the gravity load (``k``: its scale)."""
+    lo, hi = GRAVITY_SCALE
+    amp = float(np.sqrt(np.mean(meas.tau ** 2)))
+    if amp < 1e-3 * g_rms:
+        return "torques are (nearly) zero: the torque columns are not logged?"
+    if -hi <= k <= -lo:
+        return "torques have the wrong sign: the contract's tau is the drive torque on the arm, positive down"
+    if 300 <= k <= 3000:
+        return "torques look like mN m: load with --torque-unit mNm"
+    if 3e-4 <= k <= 3e-3:
+        return "torques look like kN m: load with --torque-unit kNm"
+    if abs(k) < lo or var < lo:
+        return "the torque does not follow the gravity load along the motion (constant, or another signal?)"
+    return "the static torque is not of the gravity load's size: another robot or a gear ratio missing?"
+
+
+def _excitation_condition(meas: Measurement, description, cutoff_hz: float) -> float:
+    """Condition number of the column-normalised base-parameter design along the low-passed
+    motion (about 400 samples; infinite where a sample is out of reach)."""
+    sub = slice(None, None, max(1, meas.n // 400))
+    rate = meas.sample_rate_hz
+    sos = signal.butter(4, min(cutoff_hz, 0.4 * rate), fs=rate, output="sos")
+    qf = signal.sosfiltfilt(sos, meas.q, axis=0)
+    qd = np.gradient(qf, meas.t, axis=0)
+    qdd = np.gradient(qd, meas.t, axis=0)
+    basis = bp.for_description(description)
+    try:
+        Y = regressor.regressor(basis.columns, qf[sub], qd[sub], qdd[sub], description.geometry,
+                                description.gravity_vector())
+        A = basis.design(Y).reshape(-1, basis.count)
+        A = A / np.maximum(np.linalg.norm(A, axis=0), 1e-300)
+        s = np.linalg.svd(A, compute_uv=False)
+        return float(s[0] / max(s[-1], 1e-300))
+    except kinematics.KinematicsError:
+        return np.inf
 
 
 def check(meas: Measurement, description, method: str = "idim", cutoff_hz: float = 20.0) -> list[Check]:
@@ -138,40 +176,11 @@ def check(meas: Measurement, description, method: str = "idim", cutoff_hz: float
     k, g_rms, var = _static_torque_scale(meas, description)
     lo, hi = GRAVITY_SCALE
     ok = lo <= k <= hi and (not moving or var >= lo)
-    cause = ""
-    if not ok:
-        amp = float(np.sqrt(np.mean(meas.tau ** 2)))
-        if amp < 1e-3 * g_rms:
-            cause = "torques are (nearly) zero: the torque columns are not logged?"
-        elif -hi <= k <= -lo:
-            cause = "torques have the wrong sign: the contract's tau is the drive torque on the arm, positive down"
-        elif 300 <= k <= 3000:
-            cause = "torques look like mN m: load with --torque-unit mNm"
-        elif 3e-4 <= k <= 3e-3:
-            cause = "torques look like kN m: load with --torque-unit kNm"
-        elif abs(k) < lo or var < lo:
-            cause = "the torque does not follow the gravity load along the motion (constant, or another signal?)"
-        else:
-            cause = "the static torque is not of the gravity load's size: another robot or a gear ratio missing?"
+    cause = "" if ok else _torque_cause(meas, k, g_rms, var)
     out.append(Check("gravity", f"static torque = {k:.3g} x the description's gravity load ({g_rms:.3g} N m rms), "
                      f"varying {var:.3g} x as much along the motion", f"{lo:g} to {hi:g}, and >= {lo:g}", ok, cause))
     if moving and meas.n >= need:
-        sub = slice(None, None, max(1, meas.n // 400))
-        rate = meas.sample_rate_hz
-        sos = signal.butter(4, min(cutoff_hz, 0.4 * rate), fs=rate, output="sos")
-        qf = signal.sosfiltfilt(sos, meas.q, axis=0)
-        qd = np.gradient(qf, meas.t, axis=0)
-        qdd = np.gradient(qd, meas.t, axis=0)
-        basis = bp.for_description(description)
-        try:
-            Y = regressor.regressor(basis.columns, qf[sub], qd[sub], qdd[sub], description.geometry,
-                                    description.gravity_vector())
-            A = basis.design(Y).reshape(-1, basis.count)
-            A = A / np.maximum(np.linalg.norm(A, axis=0), 1e-300)
-            s = np.linalg.svd(A, compute_uv=False)
-            cond = float(s[0] / max(s[-1], 1e-300))
-        except kinematics.KinematicsError:
-            cond = np.inf
+        cond = _excitation_condition(meas, description, cutoff_hz)
         ok = cond <= MAX_CONDITION
         out.append(Check("excitation", f"condition number {cond:.3g} of the base-parameter design",
                          f"<= {MAX_CONDITION:g}", ok, "" if ok else

@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 from statsmodels.stats.sandwich_covariance import S_hac_simple
 
+from .results import Analysis
+
 RCOND = 1e-7  # singular value ratio below which a direction is not identified
 WELL_DETERMINED = 0.003  # relative std: a 1 % error is then more than 3 sigma
 DETERMINED = 0.10
@@ -32,7 +34,7 @@ def verdict(rel_std: float | None, identifiable: bool) -> str:
     return "poorly determined"
 
 
-def analyse(J, r, names, values, n_samples: int, nlags: int | None = None) -> dict:
+def analyse(J, r, names, values, n_samples: int, nlags: int | None = None) -> Analysis:
     """J (rows, P) and r (rows,) of the weighted problem, rows ordered sample-major
     (``n_samples`` blocks of equal size). Returns std, cov, corr, singular values, null
     directions and a verdict per parameter."""
@@ -73,16 +75,16 @@ def analyse(J, r, names, values, n_samples: int, nlags: int | None = None) -> di
         ok = not unident[k]
         out_std.append(float(std[k]) if ok else None)
         verdicts.append(verdict(float(rel[k]) if ok else None, ok))
-    return {
-        "names": list(names), "std": out_std, "cov": cov.tolist(), "cov_iid": cov_iid.tolist(),
-        "corr": np.nan_to_num(corr).tolist(), "relative_std": [float(x) if np.isfinite(x) else None for x in rel],
-        "verdict": dict(zip(names, verdicts)),
-        "singular_values_normalised": s.tolist(), "condition_number": float(smax / s[keep][-1]) if keep.any() else None,
-        "null_directions": [dict(zip(names, map(float, v))) for v in null],
-        "hac_lags": nlags, "covariance": "Newey-West HAC sandwich (statsmodels), Bartlett weights",
-        "sensitivity_rms": dict(zip(names, np.sqrt(np.mean(normalised_sensitivity(J, values) ** 2, axis=0)).tolist())),
-        "sensitivity_meaning": "rms change of the weighted residual (noise sigmas) per 100 % change of each parameter",
-    }
+    return Analysis(
+        names=list(names), std=out_std, cov=cov.tolist(), cov_iid=cov_iid.tolist(),
+        corr=np.nan_to_num(corr).tolist(), relative_std=[float(x) if np.isfinite(x) else None for x in rel],
+        verdict=dict(zip(names, verdicts)),
+        singular_values_normalised=s.tolist(), condition_number=float(smax / s[keep][-1]) if keep.any() else None,
+        null_directions=[dict(zip(names, map(float, v))) for v in null],
+        hac_lags=nlags, covariance="Newey-West HAC sandwich (statsmodels), Bartlett weights",
+        sensitivity_rms=dict(zip(names, np.sqrt(np.mean(normalised_sensitivity(J, values) ** 2, axis=0)).tolist())),
+        sensitivity_meaning="rms change of the weighted residual (noise sigmas) per 100 % change of each parameter",
+    )
 
 
 def normalised_sensitivity(J, values, noise=1.0) -> np.ndarray:

@@ -17,9 +17,11 @@ from deltabench.engines.model.kinematics import KinematicsError
 
 from .base_model import DEFAULT_DERIVED
 from .estimate import Estimate, EstimationError, initial_from_json, model_from_json
-from .idim import DEFAULT_CUTOFF_HZ, FILTER_ORDER, IDIM, Prepared, engine_torques, torque_timing
+from .idim import IDIM
+from .prepared import DEFAULT_CUTOFF_HZ, FILTER_ORDER, Prepared, engine_torques, torque_timing
 from .measurement import Measurement, load_many
-from .output_error import OutputError, Replay
+from .output_error import OutputError
+from .replay import Replay
 
 METHODS = {"idim": IDIM, "output_error": OutputError}
 DEFAULT_METHOD = "idim"

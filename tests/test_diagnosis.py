@@ -34,20 +34,20 @@ def run(ids, engine="reference", seed=1, out=None, masses_differ=False, rigid=No
     # with them differing its base parameters are re-identified first
     res = diagnose([meas], PAPER, rigid=rigid or ("base" if masses_differ else "held"))
     if out is not None:
-        write_diagnosis(res, out)
+        write_diagnosis(res.to_json(), out)
     return res
 
 
 def check_named(res, ids):
-    found = [e["id"] for e in res["effects"]]
+    found = [e["id"] for e in res.effects]
     assert sorted(found) == sorted(ids), found
-    for e in res["effects"]:
+    for e in res.effects:
         true, joints = HIDDEN_EFFECTS[e["id"]]
         assert tuple(e["joints"]) == joints
         for n, v in true.items():
             ref = 1.0 if n[0] == "k" else 0.0  # a gain's size is its distance from one
             assert abs(e["parameters"][n] - v) <= 0.15 * abs(v - ref), (n, e["parameters"][n], v)
-    g = res["gap"]
+    g = res.gap
     assert g["after"] <= 1.3 * g["noise_floor"]
     assert g["before"] > g["after"]
 
@@ -83,14 +83,14 @@ def test_each_effect_named_with_rigid_body_re_identified(effect):
     # mass moves by the payload's 0.3 kg only (with the masses differing, they cancel it)
     res = run([effect], engine="fastpath", duration=8.0, masses_differ=effect != "payload_mass", rigid="base")
     beta_true = _truth_base([effect], masses_differ=effect != "payload_mass")
-    items = res["base_parameters"]["items"]
+    items = res.base_parameters["items"]
     if effect == "payload_mass":
-        assert res["effects"] == []
-        change = [c for c in res["rigid_body_changes"] if c["name"] == "platform-end mass"][0]
+        assert res.effects == []
+        change = [c for c in res.rigid_body_changes if c["name"] == "platform-end mass"][0]
         assert "payload_mass" in change["could_also_be"]
         assert change["value"] - change["nominal"] == pytest.approx(0.3, abs=3 * change["std"])
     elif effect == "rotor_inertia":
-        (e,) = res["effects"]
+        (e,) = res.effects
         assert e["id"] == "rotor_inertia" and len(e["joints"]) < 3
         true = HIDDEN_EFFECTS[effect][0]
         left = [j for j in (1, 2, 3) if j not in e["joints"]]
@@ -98,7 +98,7 @@ def test_each_effect_named_with_rigid_body_re_identified(effect):
         for n, v in e["parameters"].items():  # the difference to the joints left out
             assert abs(v - (true[n] - ref)) <= 0.15 * max(abs(true[n] - ref), 2e-3), (n, v)
         items = [it for it in items if it["name"] != "arm inertia about the motor axis"]
-        beta_true = [b for b, it in zip(beta_true, res["base_parameters"]["items"])
+        beta_true = [b for b, it in zip(beta_true, res.base_parameters["items"])
                      if it["name"] != "arm inertia about the motor axis"]
     else:
         check_named(res, [effect])
@@ -114,7 +114,7 @@ def test_each_effect_named_with_rigid_body_re_identified(effect):
 
 def test_clean_reference_data_names_nothing():
     res = run([])
-    assert res["effects"] == []
+    assert res.effects == []
 
 
 def test_realistic_sampling_with_sticking_dry_friction():

@@ -34,7 +34,7 @@ def check_recovery(est, true=TRUE):
     err = est.values - true
     assert np.all(np.abs(err) <= 2 * std), (est.values, std)
     for k, n in enumerate(est.names):
-        if est.analysis["verdict"][n] == "well determined":
+        if est.analysis.verdict[n] == "well determined":
             assert abs(err[k]) <= 0.01 * true[k], n
     return err / std
 
@@ -48,10 +48,10 @@ def check_recovery_subset(est, names, true):
 def test_idim_fastpath_recovers_masses():
     est = IDIM(MASSES, description=PAPER).fit([data()])
     check_recovery(est)
-    assert est.analysis["verdict"]["m_arm"] == "well determined"
+    assert est.analysis.verdict["m_arm"] == "well determined"
     # residual at the noise floor of the low-passed torque: 0.05 N m white noise through a
     # 20 Hz filter at 1 kHz is 0.05 sqrt(2 x 20 / 1000) = 0.01 N m; the rest is encoder jitter
-    assert est.fit["final"] < 0.05 < est.fit["initial"]
+    assert est.fit.final < 0.05 < est.fit.initial
 
 
 def test_zero_order_hold_shift_matters():
@@ -77,7 +77,7 @@ def test_idim_calibrated_over_20_seeds():
 def test_output_error_fastpath_recovers_masses():
     est = OutputError(MASSES, description=PAPER).fit([data(4.0)])
     check_recovery(est)
-    assert est.converged and est.fit["angle_rms_final_rad"] < 2e-5  # ~ the 1.4e-5 rad quantisation
+    assert est.converged and est.fit.angle_rms_final_rad < 2e-5  # ~ the 1.4e-5 rad quantisation
     assert len(est.history) >= 3  # the parameter path (Figs. 14-15) is recorded
 
 
@@ -108,10 +108,10 @@ def test_identifiability_flags_what_the_torques_cannot_see():
     truth = PAPER.with_params(m_arm=3.19, m_platform=1.09)
     m, _ = VirtualExperiment(truth, motion=MOTION, duration=4.0, seed=0).run()
     est = IDIM(names, description=PAPER).fit([m])
-    v = est.analysis["verdict"]
+    v = est.analysis.verdict
     assert v["m_arm"] == v["c_arm_x"] == v["I_arm_yy"] == "not identifiable"
     assert v["m_platform"] == "well determined"
-    assert len(est.analysis["null_directions"]) == 1
+    assert len(est.analysis.null_directions) == 1
     assert est.std[0] is None and abs(est.values[3] - 1.09) <= 2 * est.std[3]
     c0 = PAPER.bodies["arm"].com[0]
     assert est.values[0] * est.values[1] == pytest.approx(3.19 * c0, rel=1e-3)  # first moment
@@ -125,8 +125,8 @@ def test_identifiability_finds_the_rod_arm_platform_degeneracy():
     inertias held at their CAD values.)"""
     names = ["m_arm", "c_arm_x", "I_arm_yy", "m_forearm", "m_rod", "m_platform"]
     est = IDIM(names, description=PAPER).fit([data(4.0)])
-    assert len(est.analysis["null_directions"]) == 2
-    assert est.analysis["verdict"]["m_rod"] == "not identifiable"
+    assert len(est.analysis.null_directions) == 2
+    assert est.analysis.verdict["m_rod"] == "not identifiable"
 
 
 def test_excitation_optimisation_lowers_the_condition_number():

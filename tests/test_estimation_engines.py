@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from deltabench.engines.registry import create
-from deltabench.estimation.output_error import OutputError, Replay, propagated_deviation
+from deltabench.estimation.output_error import OutputError, propagated_deviation
+from deltabench.estimation.replay import Replay
 
 from test_estimation import MASSES, PAPER, data
 
@@ -76,7 +77,7 @@ def test_idim_engine_torques_equal_a_full_rate_run(engine, tol, measured):
     adaptive steps between samples differ, within its integration tolerance (3e-12 N m
     measured, against ~100 N m)."""
     from deltabench.engines.model.scenario import Kinematic, Scenario
-    from deltabench.estimation.idim import DEFAULT_CUTOFF_HZ, Prepared, engine_torques
+    from deltabench.estimation.prepared import DEFAULT_CUTOFF_HZ, Prepared, engine_torques
 
     m = measured.window(0.6)
     prep = Prepared(m, DEFAULT_CUTOFF_HZ, "zoh", None)
@@ -93,7 +94,7 @@ def test_output_stride_holds_every_fit_sample_and_the_engines_steps():
     0.5 ms steps to 1 ms)."""
     from types import SimpleNamespace
 
-    from deltabench.estimation.idim import output_stride
+    from deltabench.estimation.prepared import output_stride
 
     class FixedStep:
         sampled_drive_order = 1

@@ -197,7 +197,7 @@ def test_output_error_stops_within_its_step_tolerance_of_the_converged_fit(refer
     std = np.array(tight.std, float)
     assert np.max(np.abs(fast.values - tight.values) / std) < tol
     assert fast.converged  # whichever test stopped it (the step test, or ftol on a flat final step)
-    assert fast.fit["jacobians"] <= tight.fit["jacobians"]  # the savings are the bench's (5 -> 2-3 there)
+    assert fast.fit.jacobians <= tight.fit.jacobians  # the savings are the bench's (5 -> 2-3 there)
 
 
 def test_four_masses_with_the_cad_held_no_longer_hide_the_assumption(reference_data):
@@ -273,7 +273,7 @@ def test_clean_data_mismatched_prior_no_false_alarm():
     """Against the CAD (the rigid body re-identified), clean data of the mismatched robot
     names no effect: at most one false alarm over ten seeds. (It replaces the clean-data test
     of test_diagnosis.py, whose robot differed from its nominal in three masses only.)"""
-    named = sum(len(diagnose([experiment(4.0, 200 + s)], CAD)["effects"]) for s in range(10))
+    named = sum(len(diagnose([experiment(4.0, 200 + s)], CAD).effects) for s in range(10))
     assert named <= 1
 
 
@@ -293,12 +293,12 @@ def test_against_a_baseline_hidden_effects_are_named_with_their_size(hidden, bas
     truth = TRUTH.with_effects(*[Effect(i, p) for i, p in hidden.items()])
     res = diagnose([experiment(8.0, 301, truth=truth)], baseline, rigid="held",
                    nominal={"kind": "baseline", "source": "clean run"})
-    found = {e["id"]: e for e in res["effects"]}
+    found = {e["id"]: e for e in res.effects}
     assert set(found) == set(hidden), list(found)
     for i, p in hidden.items():
         for n, v in p.items():
             assert found[i]["parameters"][n] == pytest.approx(v, rel=0.05), (n, found[i]["parameters"][n])
-    assert res["nominal"]["kind"] == "baseline" and res["rigid_body_changes"] == []
+    assert res.nominal["kind"] == "baseline" and res.rigid_body_changes == []
 
 
 # -- bad input ------------------------------------------------------------------------------
