@@ -5,18 +5,24 @@ Every number is measured in the run that reports it."""
 
 from __future__ import annotations
 
-from typing import Any
-
 import time
 from pathlib import Path
-
+from typing import Any
 
 from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.model.scenario import paper_pd_scenario, paper_scenario
-from deltabench.engines.registry import available, create, estimation_settings, exact_engine, installed, trait, warm
-from deltabench.reports.plots import save, plt
+from deltabench.engines.registry import (
+    available,
+    create,
+    estimation_engine,
+    estimation_settings,
+    exact_engine,
+    installed,
+    trait,
+    warm,
+)
+from deltabench.reports.plots import plt, save
 from deltabench.reports.report import Section, Table, write_report
-
 
 # The issue's budgets, stated for a machine whose yardstick engine's 3 s paper path takes its
 # yardstick_paper_s (engine trait); on another machine every budget scales with its own time.
@@ -42,9 +48,9 @@ def yardstick() -> tuple[str, float] | None:
 # A steady-state figure is the fastest of at least REPEATS runs (one run of a 20 ms engine
 # varied by 40 % between processes on a shared machine: thread wake-ups, caches); an engine
 # slower than REPEAT_BELOW_S per run is timed once. A faster one is repeated until its runs
-# add up to MIN_TIMED_S (at most MAX_REPEATS runs): the fast path's 3 s paper run took
-# 7.5-8.4 ms in its first five runs of a process and 4.4-4.8 ms after a few more (the
-# allocator settling on its 9 MB of outputs), so three runs measured the start-up.
+# add up to MIN_TIMED_S (at most MAX_REPEATS runs): the fast path's first five runs of a process
+# are far slower than its later ones (the allocator settling on its 9 MB of outputs;
+# docs/performance.md), so three runs measured the start-up.
 REPEATS, REPEAT_BELOW_S, MIN_TIMED_S, MAX_REPEATS = 3, 2.0, 0.2, 30
 
 
@@ -190,9 +196,9 @@ def budgets(eres: dict, base: dict, full: bool = True) -> dict:
 
 
 def scaling(quick, prog):
+    from deltabench.estimation.diagnosis import Diagnosis
     from deltabench.estimation.idim import IDIM
     from deltabench.estimation.output_error import OutputError
-    from deltabench.estimation.diagnosis import Diagnosis
     from deltabench.estimation.table3 import experiment
     from deltabench.estimation.virtual import MASSES
 
@@ -237,7 +243,7 @@ def scaling(quick, prog):
 
 
 def workers(quick, out_dir, prog):
-    """A campaign of diagnosis tasks (~1 s each) against the pool's workers; the pool is
+    """A campaign of short diagnosis tasks against the pool's workers; the pool is
     started and warmed (imports, compiled kernels) before the clock starts."""
     from . import campaign
 
@@ -259,7 +265,7 @@ def workers(quick, out_dir, prog):
     return {"tasks": len(tasks), "kind": "diagnosis of 2 s of data", "wall_s": res}
 
 
-def baselines(engine: str = "fastpath", window_s: float = 1.0, minimize_iter: int = 150, settings=None) -> dict:
+def baselines(engine: str | None = None, window_s: float = 1.0, minimize_iter: int = 150, settings=None) -> dict:
     """deltabench's output error against the baselines a user would write, on one window of
     virtual data (Table 3 truth, seed 0): wall time, engine runs and the ratio to ours."""
     from deltabench.estimation.output_error import OutputError
@@ -268,6 +274,7 @@ def baselines(engine: str = "fastpath", window_s: float = 1.0, minimize_iter: in
 
     from .bench_estimation import baseline_exudyn_minimize, baseline_least_squares
 
+    engine = engine or estimation_engine()
     settings = settings or {}
     init = RobotDescription.paper()
     meas = experiment(window_s, 0).run()[0]

@@ -7,14 +7,14 @@ re-estimated), longer than the tests can afford.
 
 from __future__ import annotations
 
-from typing import Any
-
 import argparse
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 from deltabench.engines.model.description import RobotDescription
+from deltabench.engines.registry import estimation_engine, virtual_data_engine
 from deltabench.estimation.diagnosis import Diagnosis
 from deltabench.estimation.virtual import HIDDEN_EFFECTS, hidden_effect_experiment
 
@@ -32,8 +32,8 @@ def main(argv=None):
     nominal = RobotDescription.paper()
     res: dict[str, Any] = {"target_s": TARGET_S, "speed": {}, "sweep": {}}
     for ids in ([], ["viscous_friction", "payload_mass"], ["time_delay"]):
-        meas, _ = hidden_effect_experiment(ids, engine="fastpath", duration=8.0, seed=3).run()
-        meas.path = f"fastpath_8s_{'_'.join(ids) or 'clean'}.csv"
+        meas, _ = hidden_effect_experiment(ids, engine=estimation_engine(), duration=8.0, seed=3).run()
+        meas.path = f"{estimation_engine()}_8s_{'_'.join(ids) or 'clean'}.csv"
         t0 = time.perf_counter()
         r = Diagnosis(description=nominal).fit([meas])
         wall = time.perf_counter() - t0
@@ -43,8 +43,8 @@ def main(argv=None):
     if not a.no_sweep:
         for eff in sorted(HIDDEN_EFFECTS):
             t0 = time.perf_counter()
-            meas, _ = hidden_effect_experiment([eff], engine="reference", duration=a.sweep_s, seed=5).run()
-            meas.path = f"reference_{a.sweep_s:g}s_{eff}.csv"
+            meas, _ = hidden_effect_experiment([eff], engine=virtual_data_engine(), duration=a.sweep_s, seed=5).run()
+            meas.path = f"{virtual_data_engine()}_{a.sweep_s:g}s_{eff}.csv"
             r = Diagnosis(description=nominal).fit([meas])
             rec = {"found": [(e["id"], e["joints"], e["parameters"]) for e in r.effects],
                    "true": HIDDEN_EFFECTS[eff], "gap": r.gap, "wall_s": time.perf_counter() - t0}

@@ -18,7 +18,6 @@ from deltabench.files import atomic_write_json, atomic_write_text
 from deltabench.reports.report import provenance
 
 
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="reports/bench-engines")

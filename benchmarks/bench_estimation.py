@@ -23,12 +23,11 @@ from pathlib import Path
 import numpy as np
 from scipy import optimize
 
-from deltabench.engines.model.description import RobotDescription
 from deltabench import interrupt
+from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.registry import create, estimation_settings, is_exact
 from deltabench.estimation.idim import IDIM
-from deltabench.estimation.measurement import load
-from deltabench.estimation.measurement import channel_noise
+from deltabench.estimation.measurement import channel_noise, load
 from deltabench.estimation.output_error import OutputError
 from deltabench.estimation.replay import replay_scenario
 from deltabench.estimation.table3 import experiment

@@ -18,10 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from deltabench.engines.fastpath import FastPath
 from deltabench.engines.model import scenario as S
 from deltabench.engines.model.description import RobotDescription
-from deltabench.engines.reference import ReferenceDAE
+from deltabench.engines.registry import create, exact_engine, virtual_data_engine
 from deltabench.files import atomic_write_json, atomic_write_text
 from deltabench.reports.report import provenance
 
@@ -45,7 +44,7 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-reference", action="store_true", help="skip the slow reference runs")
     args = ap.parse_args(argv)
     desc = RobotDescription.default()
-    fp = FastPath(desc)
+    fp = create(exact_engine(), desc)  # the foundation: the exact engine and the reference DAE
     t = np.arange(10001) / 1000.0
     q, qd, qdd = S.FourierMotion().evaluate(t)
     rows = {}
@@ -65,7 +64,7 @@ def main(argv=None) -> int:
     rows["fastpath_pd_forward_3s_1kHz"]["integration_only_s"] = fp.run(pd).diagnostics["wall_time_s"]
     record("fastpath_paper_kinematic_3s_1kHz", lambda: fp.run(S.paper_scenario()), args.repeat)
     if not args.skip_reference:
-        ref = ReferenceDAE(desc)
+        ref = create(virtual_data_engine(), desc)
         record("reference_pd_forward_3s_1kHz", lambda: ref.run(pd), 1)
         record("reference_paper_kinematic_3s_1kHz", lambda: ref.run(S.paper_scenario()), 1)
     out = Path(args.out)

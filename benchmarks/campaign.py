@@ -12,8 +12,6 @@ canonical JSON and written atomically; a task found there is not run again.
 
 from __future__ import annotations
 
-from typing import Any
-
 import hashlib
 import itertools
 import json
@@ -22,10 +20,12 @@ import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from deltabench import interrupt
+from deltabench.engines.registry import estimation_engine
 from deltabench.files import atomic_write_json
 
 TASK_FORMAT = "deltabench.campaign_task/1"
@@ -113,8 +113,8 @@ class SerialExecutor:
 
 def one_thread_per_worker():
     """Pool initializer: the workers already use every core; numba's parallel kernels and BLAS
-    in each would oversubscribe them (a diagnosis task took 4.3-7.9 s on 2 workers, 0.9-1.4 s
-    with one thread each, measured)."""
+    in each would oversubscribe them (a diagnosis task ran several times slower on 2 workers
+    with a thread per core each: docs/performance.md)."""
     import numba
     from threadpoolctl import threadpool_limits
 
@@ -201,8 +201,12 @@ def make_executor(kind: str = "process", address: str | None = None, workers: in
     raise ValueError(f"unknown executor {kind!r}; use serial, process or dask")
 
 
-def tasks_of(seeds, engines=("fastpath",), methods=("idim",), effects=("none",), duration=4.0,
-             data_engine="fastpath") -> list[dict]:
+def tasks_of(seeds, engines=None, methods=("idim",), effects=("none",), duration=4.0,
+             data_engine=None) -> list[dict]:
+    """The tasks of a campaign; ``engines`` and ``data_engine`` default to the estimators'
+    engine (registry.estimation_engine)."""
+    engines = engines or (estimation_engine(),)
+    data_engine = data_engine or estimation_engine()
     return [{"format": TASK_FORMAT, "seed": int(s), "engine": e, "method": m, "effects": [x] if x != "none" else [],
              "duration": float(duration), "data_engine": data_engine}
             for s, e, m, x in itertools.product(seeds, engines, methods, effects)]
@@ -280,7 +284,7 @@ def summarise(results) -> dict:
 
 
 def plot(record, out):
-    from deltabench.reports.plots import save, plt
+    from deltabench.reports.plots import plt, save
 
     fig, ax = plt.subplots(figsize=(7, 3.6))
     k = 0

@@ -11,19 +11,17 @@ convergence.json and convergence.png (log-log error against setting, with the fi
 
 from __future__ import annotations
 
-from typing import Any
-
 import argparse
 import warnings
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from deltabench.engines.fastpath import FastPath
 from deltabench.engines.harness import compare
 from deltabench.engines.model import scenario as S
 from deltabench.engines.model.description import RobotDescription
-from deltabench.engines.registry import create, installed, trait
+from deltabench.engines.registry import create, exact_engine, installed, trait
 from deltabench.files import atomic_write_json
 from deltabench.reports.figures import atomic_savefig, pyplot
 from deltabench.reports.report import provenance
@@ -62,7 +60,7 @@ def main(argv=None) -> int:
         ap.error(f"--engines: unknown sweep label(s) {', '.join(unknown)}; known: {', '.join(known)}")
     warnings.simplefilter("ignore", DeprecationWarning)
     desc = RobotDescription.default()
-    exact = FastPath(desc, integrator="DOP853", rtol=1e-13, atol=1e-14)
+    exact = create(exact_engine(), desc, integrator="DOP853", rtol=1e-13, atol=1e-14)
     results: dict[str, dict[str, Any]] = {}
     for case, make, metric in CASES:
         sc = make()

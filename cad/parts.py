@@ -19,8 +19,7 @@ import cadquery as cq
 
 from deltabench.engines.model.geometry import D3S800
 
-from .parameters import (ArmParams, BaseParams, ForearmParams, PlatformParams, RodParams,
-                         validate)
+from .parameters import ArmParams, BaseParams, ForearmParams, PlatformParams, RodParams, validate
 
 
 class CadError(ValueError):

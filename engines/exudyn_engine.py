@@ -28,16 +28,15 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
-
 import exudyn as exu
 import exudyn.utilities as eu
+import numpy as np
 from exudyn.advancedUtilities import CreateSymbolicUserFunction
 
 from .model import kernels, kinematics, mechanics
 from .model.description import RobotDescription
-from .model.engine import AccuracySweep, EngineError, check_drift, require_same_geometry
 from .model.effects import friction_at, has_friction, joint_array, joint_torque
+from .model.engine import AccuracySweep, EngineError, check_drift, require_same_geometry
 from .model.geometry import N_BODIES, PLATFORM, forearm_index, rod_index
 from .model.mechanics import body_inertias
 from .model.scenario import DriveSampler, Kinematic, Scenario
@@ -60,6 +59,8 @@ class ExudynEngine:
     sampled_drive_order = 1
     # output error replays at 1 ms (and 0.5 ms, extrapolated); IDIM at the default step
     estimation_settings = {"output_error": {"step": 1e-3}}
+    # quick: output error on one first-order engine only (its Richardson pair here is the dearer)
+    table3_runs = {"full": (("idim", 8.0), ("output_error", 2.0)), "quick": (("idim", 0.6),)}
     accuracy_sweeps = {"exudyn": AccuracySweep("step s", (1e-3, 5e-4, 2.5e-4, 1.25e-4), lambda v: {"step": v})}
     speed_ratio_target = 150.0
     paper_path_target_s = 1.5

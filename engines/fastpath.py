@@ -14,9 +14,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from .model import kernels, kinematics, mechanics
-from .model.description import RobotDescription
+from .model.description import DynamicParameters, RobotDescription
 from .model.effects import joint_array_torque, rotor_inertia
-from .model.description import DynamicParameters
 from .model.engine import AccuracySweep, EngineError, require_same_geometry
 from .model.kinematics import KinematicsError
 from .model.layout import PLATFORM, Status
@@ -35,6 +34,7 @@ class FastPath:
     name = "fastpath"
     compiles = True  # numba kernels (model.kernels): engines.compile.precompile warms them ahead
     exact = True  # closed-form kinematics; only the 3-DOF reduction is integrated
+    table3_runs = {"full": (("idim", 8.0), ("output_error", 8.0)), "quick": (("idim", 2.0), ("output_error", 2.0))}
     virtual_data_rank = 1  # exact, but the estimators' own model: data from it test nothing else
     accuracy_sweeps = {"fastpath": AccuracySweep("max step s", (1e-3, 5e-4, 2.5e-4, 1.25e-4), lambda v: {"max_step": v},
                                                  ("free_swing", "paper_pd"))}  # kinematic: closed form

@@ -35,8 +35,8 @@ from scipy.spatial.transform import Rotation
 
 from .model import kernels, kinematics, mechanics
 from .model.description import RobotDescription
-from .model.engine import AccuracySweep, EngineError, check_drift, require_same_geometry
 from .model.effects import friction_at, has_friction, joint_array, joint_torque
+from .model.engine import AccuracySweep, EngineError, check_drift, require_same_geometry
 from .model.geometry import N_BODIES, PLATFORM
 from .model.mechanics import body_inertias
 from .model.scenario import DriveSampler, Kinematic, Scenario
@@ -55,6 +55,7 @@ class PybulletEngine:
     # IDIM's kinematically driven torques at 0.5 ms (the solver error of 1 ms shows in the
     # design); output error at 1 ms (and 0.5 ms, extrapolated)
     estimation_settings = {"idim": {"step": 5e-4}, "output_error": {"step": 1e-3}}
+    table3_runs = {"full": (("idim", 3.0), ("output_error", 2.0)), "quick": (("idim", 0.6), ("output_error", 0.6))}
     accuracy_sweeps = {
         "pybullet": AccuracySweep("step s", (1e-3, 5e-4, 2.5e-4, 1.25e-4), lambda v: {"step": v}),
         # the solver's passes per step at the default 1 ms step: the iterative error, which

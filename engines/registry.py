@@ -85,6 +85,16 @@ def exact_engine() -> str:
     return next(n for n in ENGINES if is_exact(n))
 
 
+def estimation_engine() -> str:
+    """The estimators' default engine: the exact one (it has a regressor and is the fastest)."""
+    return exact_engine()
+
+
+def virtual_data_engine() -> str:
+    """The preferred source of virtual data of all installed engines."""
+    return data_engine(available())
+
+
 def data_engine(names) -> str:
     """Of ``names``, the preferred source of virtual data (virtual_data_rank); the exact engine
     when none of them is ranked above it (or none is given)."""

@@ -22,11 +22,10 @@ import numpy as np
 
 from deltabench.engines.model import base_parameters as bp
 from deltabench.engines.model import parameters as registry
+from deltabench.engines.model.description import DynamicParameters, RobotDescription
 from deltabench.engines.model.effects import JOINT_SLOTS
-from deltabench.engines.model.parameters import N_STANDARD
-from deltabench.engines.model.description import DynamicParameters
 from deltabench.engines.model.engine import ParameterSetSimulator
-from deltabench.engines.model.description import RobotDescription
+from deltabench.engines.model.parameters import N_STANDARD
 
 from . import consistent
 from .prior import PriorUncertainty, posterior

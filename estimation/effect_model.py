@@ -15,8 +15,15 @@ from scipy import optimize, stats
 from deltabench.engines.model import parameters as registry
 from deltabench.engines.model import regressor
 from deltabench.engines.model.description import RobotDescription
-from deltabench.engines.model.effects import (EFFECTS, Effect, SensorTransform, coulomb_friction, gravity_with,
-                                              joint_array, joint_array_torque)
+from deltabench.engines.model.effects import (
+    EFFECTS,
+    Effect,
+    SensorTransform,
+    coulomb_friction,
+    gravity_with,
+    joint_array,
+    joint_array_torque,
+)
 
 from .base_model import BaseParameterModel
 from .prepared import Prepared

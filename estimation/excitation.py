@@ -16,11 +16,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy import optimize
 
-from deltabench.engines.fastpath import FastPath
 from deltabench.engines.model import kinematics
 from deltabench.engines.model.description import ParameterView, RobotDescription
+from deltabench.engines.model.engine import Regressor
 from deltabench.engines.model.kinematics import KinematicsError
 from deltabench.engines.model.scenario import FourierMotion
+from deltabench.engines.registry import create, exact_engine
 
 if TYPE_CHECKING:
     from .base_model import BaseParameterModel
@@ -59,7 +60,7 @@ class ExcitationResult:
                 "evaluations": self.evaluations, "criterion": "cond(d tau/d p diag(p)) over one period"}
 
 
-def design(fp: FastPath, view, desc: RobotDescription, motion, t) -> tuple[np.ndarray, np.ndarray]:
+def design(fp: Regressor, view, desc: RobotDescription, motion, t) -> tuple[np.ndarray, np.ndarray]:
     """The scaled design over a period: d tau / d p diag(p) for named parameters, or for the
     base parameters (``view`` a BaseParameterModel) d tau / d beta diag(prior sigma of beta),
     so that a change of every parameter by its own typical size counts the same."""
@@ -95,7 +96,7 @@ def optimise(params=None, description: RobotDescription | None = None, harmonics
         view = BaseParameterModel(desc)
     else:
         view = ParameterView(params)
-    fp = FastPath(desc)
+    fp = create(exact_engine(), desc)  # the exact engine has the regressor
     period = 1.0 / base_frequency
     t = 1.0 + np.arange(0.0, period, 1.0 / GRID_HZ)  # after the fade-in
     rng = np.random.default_rng(seed)

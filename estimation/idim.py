@@ -28,7 +28,7 @@ violates it, with a note naming the body.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import optimize
@@ -36,7 +36,7 @@ from scipy import optimize
 from deltabench.engines.model import parameters as registry
 from deltabench.engines.model.description import ParameterView, RobotDescription
 from deltabench.engines.model.engine import Regressor
-from deltabench.engines.registry import create
+from deltabench.engines.registry import create, estimation_engine
 
 from .base_model import DEFAULT_DERIVED, BaseParameterModel
 from .consistent import MARGIN
@@ -83,7 +83,7 @@ class IDIM:
     (direct mode) enforces physical bodies. :meth:`fit` returns an :class:`Estimate`."""
 
     params: list | None = None
-    engine: object = "fastpath"
+    engine: object = field(default_factory=estimation_engine)
     description: RobotDescription = None  # type: ignore[assignment]  # None: RobotDescription.default()
     cutoff_hz: float = DEFAULT_CUTOFF_HZ
     timing: str = "auto"

@@ -16,7 +16,7 @@ residuals of a first fit (a second, reweighted fit starts from the first).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -26,7 +26,7 @@ from deltabench.engines.model import parameters as registry
 from deltabench.engines.model.description import ParameterView, RobotDescription
 from deltabench.engines.model.engine import ParameterSetSimulator, Refinable
 from deltabench.engines.model.kinematics import KinematicsError
-from deltabench.engines.registry import create, exact_engine
+from deltabench.engines.registry import create, estimation_engine, exact_engine
 
 from .base_model import DEFAULT_DERIVED, BaseParameterModel
 from .design import held_prior_std
@@ -35,8 +35,15 @@ from .estimator import settings_of
 from .idim import IDIM
 from .measurement import channel_noise as a_priori_noise
 from .prior import PriorUncertainty
-from .replay_problem import (JAC_REUSE, MASS_FLOOR, REPLAY_ERRORS, BaseParameters, DirectParameters, ReplayProblem,
-                             ReplayStop)
+from .replay_problem import (
+    JAC_REUSE,
+    MASS_FLOOR,
+    REPLAY_ERRORS,
+    BaseParameters,
+    DirectParameters,
+    ReplayProblem,
+    ReplayStop,
+)
 from .results import Analysis, Note, NoteCode, ReplayFitSummary, notes_with
 from .uncertainty import analyse
 
@@ -103,7 +110,7 @@ class OutputError:
     :meth:`fit` returns an :class:`Estimate`."""
 
     params: list | None = None
-    engine: object = "fastpath"
+    engine: object = field(default_factory=estimation_engine)
     description: RobotDescription = None  # type: ignore[assignment]  # None: RobotDescription.default()
     jacobian: str = "auto"
     outputs: tuple = ("q", "tau")

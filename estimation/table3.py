@@ -12,17 +12,24 @@ import numpy as np
 
 from deltabench import interrupt
 from deltabench.engines.model.description import PAPER_TABLE3, ParameterView, RobotDescription
-from deltabench.engines.registry import estimation_settings, exact_engine, installed
+from deltabench.engines.registry import (
+    available,
+    estimation_settings,
+    exact_engine,
+    installed,
+    trait,
+    virtual_data_engine,
+)
 
 from .estimate import EstimationError
-
 from .excitation import random_motion
 from .idim import IDIM
 from .virtual import MASSES, VirtualExperiment, table3_truth
 from .workflow import METHODS
 
-# Per engine: how much of the file each method uses (the engine's step for it is its own
-# estimation_settings). The reference DAE, the slowest engine, only supplies an IDIM design
+
+# Per engine (its trait table3_runs): how much of the file each method uses (the engine's step
+# for it is its own estimation_settings). The reference DAE, the slowest engine, only supplies an IDIM design
 # on a short window; the first-order engines replay at 1 ms and 0.5 ms, extrapolated (Richardson; the
 # remaining error is propagated in tests/test_estimation_engines.py).
 class Plan(TypedDict):
@@ -32,19 +39,17 @@ class Plan(TypedDict):
 
 
 MISMATCH_PLAN = {"full": {"data_s": 8.0}, "quick": {"data_s": 1.0}}
-PLAN: dict[str, Plan] = {
-    "full": {"data_s": 8.0, "seeds": 20,
-             "runs": [("fastpath", "idim", 8.0), ("fastpath", "output_error", 8.0),
-                      ("exudyn", "idim", 8.0), ("exudyn", "output_error", 2.0),
-                      ("pybullet", "idim", 3.0), ("pybullet", "output_error", 2.0),
-                      ("reference", "idim", 1.0)]},
-    # a smoke run: every engine, both methods, short windows; output error on one first-order
-    # engine (its Richardson pair on Exudyn alone cost 8 s of the quick run's ~60)
-    "quick": {"data_s": 2.0, "seeds": 0,
-              "runs": [("fastpath", "idim", 2.0), ("fastpath", "output_error", 2.0),
-                       ("exudyn", "idim", 0.6),
-                       ("pybullet", "idim", 0.6), ("pybullet", "output_error", 0.6)]},
-}
+PLAN_DATA = {"full": {"data_s": 8.0, "seeds": 20}, "quick": {"data_s": 2.0, "seeds": 0}}
+
+
+def plan_of(mode: str) -> Plan:
+    """The runs of a plan, from each engine's own ``table3_runs`` (sized to its speed), in the
+    order of the table: the exact engine (the estimators' own model) first, the foreign
+    engines, then the source of the virtual data (its estimate on its own data last)."""
+    first, last = exact_engine(), virtual_data_engine()
+    order = [first, *(n for n in available() if n not in (first, last)), last]
+    runs = [(n, method, float(s)) for n in order for method, s in trait(n, "table3_runs").get(mode, ())]
+    return {**PLAN_DATA[mode], "runs": runs}  # type: ignore[typeddict-item]
 
 
 def experiment(duration: float, seed: int, motion=None):
@@ -56,7 +61,7 @@ def experiment(duration: float, seed: int, motion=None):
 def reproduce(mode: str = "full", seed: int = 0, engines=None, motion=None, progress=None, task=None) -> dict:
     """Runs the plan; ``task(label)`` (optional) is a context manager giving a progress
     callback. One failing run is recorded and the others go on."""
-    plan = PLAN[mode]
+    plan = plan_of(mode)
     exp = experiment(plan["data_s"], seed, motion)
     meas, truth = exp.run()
     meas.path = f"{exp.name}.csv"
@@ -122,7 +127,7 @@ def calibration(n_seeds: int, duration: float, seed0: int = 0) -> dict:
             "inside_95": dict(zip(MASSES, hits.tolist())), "z": zs, "method": "idim", "engine": exact_engine()}
 
 
-def mismatched_prior(duration: float = 8.0, seed: int = 0, data_engine: str = "reference", engine_settings=None,
+def mismatched_prior(duration: float = 8.0, seed: int = 0, data_engine: str | None = None, engine_settings=None,
                      methods=("idim", "output_error"), task=None) -> dict:
     """A robot whose CAD is off (estimation.virtual.mismatched_truth: Table 3 masses, centres
     of mass moved, inertias 30 % off), logged on ``data_engine``, estimated on the fast path
@@ -133,6 +138,7 @@ def mismatched_prior(duration: float = 8.0, seed: int = 0, data_engine: str = "r
 
     from .virtual import mismatched_truth
 
+    data_engine = data_engine or virtual_data_engine()
     prior = RobotDescription.default()
     truth = mismatched_truth(prior)
     motion = random_motion(seed + 500)

@@ -15,12 +15,19 @@ from pathlib import Path
 import numpy as np
 
 from deltabench.engines.model import kernels
-from deltabench.engines.model.effects import SensorTransform
 from deltabench.engines.model.description import PAPER_TABLE3, ParameterView, RobotDescription
+from deltabench.engines.model.effects import SensorTransform
+from deltabench.engines.model.scenario import (
+    DEFAULT_KD,
+    DEFAULT_KP,
+    DEFAULT_VELOCITY_CUTOFF,
+    PD,
+    FourierMotion,
+    Motion,
+    Scenario,
+)
+from deltabench.engines.registry import create, estimation_engine, virtual_data_engine
 from deltabench.files import atomic_write_json
-from deltabench.engines.model.scenario import (DEFAULT_KD, DEFAULT_KP, DEFAULT_VELOCITY_CUTOFF, PD,
-                                               FourierMotion, Motion, Scenario)
-from deltabench.engines.registry import create
 
 from .base_model import DEFAULT_DERIVED
 from .excitation import random_motion
@@ -57,7 +64,7 @@ class VirtualExperiment:
     truth: RobotDescription
     motion: Motion = field(default_factory=FourierMotion)
     duration: float = 8.0
-    engine: str = "fastpath"
+    engine: str = field(default_factory=estimation_engine)
     engine_settings: dict = field(default_factory=dict)
     sensor: SensorModel = field(default_factory=SensorModel)
     seed: int = 0
@@ -213,7 +220,7 @@ HIDDEN_EFFECTS = {
 }
 
 
-def hidden_effect_experiment(effect_ids, engine="reference", duration=1.5, seed=1, nominal=None,
+def hidden_effect_experiment(effect_ids, engine=None, duration=1.5, seed=1, nominal=None,
                              masses_differ: bool = True, **kw):
     """Virtual data with effects switched on that the workflow is not told about, produced by
     ``engine``: the truth is the nominal description with the named effects (HIDDEN_EFFECTS
@@ -225,5 +232,5 @@ def hidden_effect_experiment(effect_ids, engine="reference", duration=1.5, seed=
     truth = nominal.with_params(LINK_MASSES_TABLE3) if masses_differ else nominal
     truth = truth.with_effects(*effects)
     motion = kw.pop("motion", None) or random_motion(seed + 100)
-    return VirtualExperiment(truth, motion=motion, duration=duration, engine=engine, seed=seed,
+    return VirtualExperiment(truth, motion=motion, duration=duration, engine=engine or virtual_data_engine(), seed=seed,
                              name="hidden_" + ("_".join(effect_ids) or "none"), **kw)

@@ -14,27 +14,29 @@ from scipy import signal
 
 from deltabench.engines.model.engine import EngineError
 from deltabench.engines.model.kinematics import KinematicsError
+from deltabench.engines.registry import estimation_engine
 
 from .base_model import DEFAULT_DERIVED
 from .estimate import Estimate, EstimationError, initial_from_json, model_from_json
 from .idim import IDIM
-from .prepared import DEFAULT_CUTOFF_HZ, FILTER_ORDER, Prepared, engine_torques, torque_timing
 from .measurement import Measurement, load_many
 from .output_error import OutputError
+from .prepared import DEFAULT_CUTOFF_HZ, FILTER_ORDER, Prepared, engine_torques, torque_timing
 from .replay import Replay
 
 METHODS = {"idim": IDIM, "output_error": OutputError}
 DEFAULT_METHOD = "idim"
 
 
-def make_estimator(method: str, params=None, engine="fastpath", description=None, **options):
-    """``params`` None: the base parameters (the default); a list: exactly those."""
+def make_estimator(method: str, params=None, engine=None, description=None, **options):
+    """``params`` None: the base parameters (the default); a list: exactly those. ``engine``
+    None: the estimators' default (registry.estimation_engine)."""
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; available: {', '.join(METHODS)}")
-    return METHODS[method](params, engine=engine, description=description, **options)
+    return METHODS[method](params, engine=engine or estimation_engine(), description=description, **options)
 
 
-def estimate(files, engine="fastpath", method=DEFAULT_METHOD, params=None, description=None,
+def estimate(files, engine=None, method=DEFAULT_METHOD, params=None, description=None,
              progress=None, **options) -> tuple[Estimate, EstimationError | None]:
     """Fit to measurement files (or loaded measurements). Returns the estimate and, when
     the fit did not finish, the error with what it reached (the estimate is then partial)."""
@@ -59,11 +61,13 @@ def read_estimate(path) -> dict:
     return record
 
 
-def validate(model_file, files, engine="fastpath", progress=None) -> dict:
+def validate(model_file, files, engine=None, progress=None) -> dict:
     """Predict held-out data with an estimated model (closed-loop replay when the files
     allow it, else inverse dynamics along the measured motion) and report the residual
     against the model the estimation started from."""
     from deltabench.engines.registry import create
+
+    engine = engine or estimation_engine()
 
     path = Path(model_file)
     record = read_estimate(path)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .plots import CHAIN_COLORS, save, plt
+from .plots import CHAIN_COLORS, plt, save
 
 
 def gap_bars(res: dict, out, name="gap_shrink.png"):

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .plots import CHAIN_COLORS, save, plt
+from .plots import CHAIN_COLORS, plt, save
 
 
 def fitted_names(est: dict) -> list[str]:

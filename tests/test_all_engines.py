@@ -6,7 +6,8 @@ error (docs/engines.md), measured values beside them."""
 import numpy as np
 import pytest
 
-from deltabench.engines.model import checks, scenario as S
+from deltabench.engines.model import checks
+from deltabench.engines.model import scenario as S
 from deltabench.engines.registry import available, create
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")

@@ -194,9 +194,9 @@ def private_violations(sources: dict[str, str]) -> list[str]:
             if isinstance(node, ast.Import):
                 for a in node.names:
                     if a.name in sources:
-                        bound[a.asname or a.name.split(".")[0]] = a.asname and a.name or a.name.split(".")[0]
+                        bound[a.asname or a.name.split(".")[0]] = a.name if a.asname else a.name.split(".")[0]
             elif isinstance(node, ast.ImportFrom):
-                for line, target, what in imports(name, ast.unparse(node), sources):
+                for _, target, what in imports(name, ast.unparse(node), sources):
                     if what is None:
                         local = next(a.asname or a.name for a in node.names if target.endswith("." + a.name))
                         bound[local] = target

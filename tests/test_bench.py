@@ -2,6 +2,7 @@
 with what the run measured (the timed runs themselves are `deltabench bench`, not tests)."""
 
 import pytest
+
 from deltabench.benchmarks.bench import BUDGETS, budgets, yardstick
 from deltabench.engines.registry import installed, trait
 

@@ -3,7 +3,7 @@ import json
 import numpy as np
 import pytest
 
-from deltabench.engines.model.description import (PAPER_TABLE3, ParameterView, RobotDescription)
+from deltabench.engines.model.description import PAPER_TABLE3, ParameterView, RobotDescription
 from deltabench.engines.model.effects import Effect
 from deltabench.engines.model.geometry import Geometry
 

@@ -18,8 +18,8 @@ import pytest
 from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.model.scenario import FourierMotion
 from deltabench.estimation.diagnosis import Diagnosis, diagnose
-from deltabench.reports.diagnosis_plots import write_diagnosis
 from deltabench.estimation.virtual import HIDDEN_EFFECTS, hidden_effect_experiment
+from deltabench.reports.diagnosis_plots import write_diagnosis
 
 PAPER = RobotDescription.paper()
 DURATION = 1.5

@@ -14,12 +14,11 @@ Jacobian and weights (output_error.propagated_deviation).
 
 import numpy as np
 import pytest
+from test_estimation import MASSES, PAPER, data
 
 from deltabench.engines.registry import create
 from deltabench.estimation.output_error import OutputError, propagated_deviation
 from deltabench.estimation.replay import Replay
-
-from test_estimation import MASSES, PAPER, data
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 STEP = 1e-3

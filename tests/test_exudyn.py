@@ -14,9 +14,10 @@ import pytest
 
 pytest.importorskip("exudyn")
 
-from deltabench.engines.harness import compare  # noqa: E402
 from deltabench.engines.fastpath import FastPath  # noqa: E402
-from deltabench.engines.model import checks, kinematics, scenario as S  # noqa: E402
+from deltabench.engines.harness import compare  # noqa: E402
+from deltabench.engines.model import checks, kinematics  # noqa: E402
+from deltabench.engines.model import scenario as S
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 

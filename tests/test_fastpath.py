@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from deltabench.engines.fastpath import FastPath
-from deltabench.engines.model import checks, kinematics, scenario as S
-from deltabench.engines.model.description import PAPER_TABLE3
+from deltabench.engines.model import checks, kinematics
+from deltabench.engines.model import scenario as S
+from deltabench.engines.model.description import PAPER_TABLE3, DynamicParameters
 from deltabench.engines.model.effects import Effect
-from deltabench.engines.model.description import DynamicParameters
 from deltabench.engines.model.engine import EngineError
 
 ZERO = np.zeros(3)

@@ -11,9 +11,10 @@ import pytest
 
 pytest.importorskip("pybullet")
 
-from deltabench.engines.harness import compare  # noqa: E402
 from deltabench.engines.fastpath import FastPath  # noqa: E402
-from deltabench.engines.model import checks, scenario as S  # noqa: E402
+from deltabench.engines.harness import compare  # noqa: E402
+from deltabench.engines.model import checks  # noqa: E402
+from deltabench.engines.model import scenario as S
 
 HOLD = S.Scenario("hold", 0.01, S.Kinematic(S.Hold()))
 

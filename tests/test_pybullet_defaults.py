@@ -11,7 +11,8 @@ import pytest
 pb = pytest.importorskip("pybullet")
 
 from deltabench.engines.fastpath import FastPath  # noqa: E402
-from deltabench.engines.model import checks, kinematics, scenario as S  # noqa: E402
+from deltabench.engines.model import checks, kinematics  # noqa: E402
+from deltabench.engines.model import scenario as S  # noqa: E402
 from deltabench.engines.model.effects import Effect  # noqa: E402
 from deltabench.engines.model.mechanics import body_inertias  # noqa: E402
 from deltabench.engines.pybullet_engine import LINKS, PybulletEngine, principal  # noqa: E402

@@ -7,13 +7,14 @@ Lagrange multipliers. Where both are converged, they must agree to round-off.
 
 import numpy as np
 import pytest
+from oracle.reference_python import ReferencePython
 
-from deltabench.engines.harness import compare
 from deltabench.engines.fastpath import FastPath
-from deltabench.engines.model import checks, kinematics, scenario as S
+from deltabench.engines.harness import compare
+from deltabench.engines.model import checks, kinematics
+from deltabench.engines.model import scenario as S
 from deltabench.engines.model.engine import EngineError
 from deltabench.engines.reference import NQ, ReferenceDAE
-from oracle.reference_python import ReferencePython
 
 
 @pytest.fixture(scope="module")

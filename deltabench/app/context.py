@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+
 from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.model.engine import Engine
 from deltabench.progress import Progress

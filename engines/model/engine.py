@@ -68,6 +68,9 @@ TRAITS = {
     # numba kernels that compile on first use: engines.compile.precompile compiles them ahead,
     # in a process per engine
     "compiles": False,
+    # Table 3 on every engine (estimation/table3.py): per plan ("full", "quick"), the runs of
+    # (method, seconds of the virtual file it fits), sized to the engine's speed
+    "table3_runs": {},
 }
 
 

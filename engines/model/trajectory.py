@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from deltabench.files import atomic_savez, atomic_write_json, atomic_write_text
+
 from .geometry import BODY_NAMES
 
 # Reaction quantities: which are determinate (spec/d3s800.md) and comparable across engines.

@@ -8,7 +8,7 @@ import numpy as np
 from numba import njit
 
 from .solve import accelerations
-from .tableau import A, B, C, E3, E5, ERROR_EXPONENT, MAX_FACTOR, MIN_FACTOR, N_STAGES, ORDER_ERROR, SAFETY
+from .tableau import E3, E5, ERROR_EXPONENT, MAX_FACTOR, MIN_FACTOR, N_STAGES, ORDER_ERROR, SAFETY, A, B, C
 from .workspaces import NQ
 
 # dop853_segment's status (the integrator's own; kinematic statuses are layout.Status)

@@ -56,6 +56,8 @@ class ReferenceDAE:
     # the paper's formulation, independent of the fast path's, integrated to 1e-10: the
     # virtual robot whose data the estimators have not been written against
     virtual_data_rank = 2
+    compiles = True  # numba kernels (engines/reference): engines.compile.precompile warms them ahead
+    table3_runs = {"full": (("idim", 1.0),)}  # the slowest engine: an IDIM design on a short window
     s_per_simulated_s_budget = 3.0
     # its segments are the 1 ms samples, where DOP853 stays at round-off whatever the
     # tolerance: only the free swing's long segments show it

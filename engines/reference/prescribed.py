@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .tableau import C, N_STAGES
+from .tableau import N_STAGES, C
 from .workspaces import Prescribed
 
 REF_SUBSAMPLES = 16  # Hermite nodes per sample interval of a prescribed motion

@@ -8,8 +8,8 @@ import numpy as np
 from numba import njit
 
 from .assembly import assemble_into, row_count
-from .workspaces import NQ
 from .prescribed import drive_reference
+from .workspaces import NQ
 
 NEWTON_MAX = 20  # Newton steps onto the position constraints per sample
 

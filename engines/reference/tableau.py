@@ -5,6 +5,7 @@ read, so that the compiled run takes the steps solve_ivp takes."""
 from __future__ import annotations
 
 import numpy as np
+
 # scipy keeps these coefficients in a private module only; they are data, read as they are.
 from scipy.integrate._ivp import dop853_coefficients as _dop
 

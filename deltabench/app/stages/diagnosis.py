@@ -33,11 +33,12 @@ def _diagnoses(ctx, hidden, nominal, engine, dur, out):
     hidden_meas = experiment(robot.with_effects(*hidden), ctx.seed, "hidden_effects")
     clean_meas = experiment(robot, ctx.seed + 1, "clean_baseline_run")
     with ctx.progress.task("diagnosis against the nominal description") as cb:
-        cad = diagnose([hidden_meas], nominal, progress=cb, nominal={"kind": "file", "source": nominal.source})
+        cad = diagnose([hidden_meas], nominal, progress=cb,
+                       nominal={"kind": "file", "source": nominal.source}).to_json()
     baseline = IDIM(description=nominal).fit([clean_meas])
     with ctx.progress.task("diagnosis against a baseline estimated on a clean run") as cb:
         base = diagnose([hidden_meas], baseline.model(), progress=cb, rigid="held",
-                        nominal={"kind": "baseline", "source": clean_meas.path})
+                        nominal={"kind": "baseline", "source": clean_meas.path}).to_json()
     return cad, base
 
 

@@ -81,11 +81,12 @@ def run(args) -> int:
                            nominal=nom, prior=prior(args, "diagnose"))
     except (ConsistencyError, EngineError, KinematicsError, ValueError) as exc:
         raise SystemExit(f"deltabench diagnose: {exc}") from exc
-    res["warnings"] = warnings
-    write_diagnosis(res, out)
-    _print_diagnosis(res, rigid, nom, prog)
+    res.warnings = warnings
+    rec = res.to_json()
+    write_diagnosis(rec, out)
+    _print_diagnosis(rec, rigid, nom, prog)
     print(out / "diagnosis.json")
-    if res["status"] != "explained":
-        print(f"deltabench diagnose: {res['verdict']}", file=sys.stderr)
+    if rec["status"] != "explained":
+        print(f"deltabench diagnose: {rec['verdict']}", file=sys.stderr)
         return 1
     return 0

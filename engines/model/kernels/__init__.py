@@ -41,14 +41,49 @@ refresh(_HERE, "kernels", _MODULES, [_HERE / f"{m}.py" for m in _MODULES]
 
 # after the refresh: the submodules' compiled functions load their cache on first call
 from .drive import forward_rhs, pd_forward, pd_forward_batch, pd_update, quantise  # noqa: E402
-from .dynamics import (N_KIND, N_VIRTUAL, PARAMS_PER_BODY,  # noqa: E402
-                       body_mechanics_traj, body_regressor, inverse_dynamics_traj, mass_bias,
-                       regressor_from_motion, regressor_sample, regressor_traj, trajectory_outputs)
-from .jets import (SINGULAR_TOL, bodies_traj, body_buffers, elbows, fk_point, fk_traj,  # noqa: E402
-                   ik_traj, jet_multi, jet_multi_into, motor_rates_traj, singularity_traj)
-from .workspaces import (BodyInertias, BodyStates, DriveLaw, DriveSignals, Linkage, ParameterSet,  # noqa: E402
-                         Pose, RateInputs, Rates, body_inertias, c_array, drive_law, drive_signals, linkage,
-                         parameter_set)
+from .dynamics import (  # noqa: E402
+        N_KIND,
+        N_VIRTUAL,
+        PARAMS_PER_BODY,
+        body_mechanics_traj,
+        body_regressor,
+        inverse_dynamics_traj,
+        mass_bias,
+        regressor_from_motion,
+        regressor_sample,
+        regressor_traj,
+        trajectory_outputs,
+)
+from .jets import (  # noqa: E402
+        SINGULAR_TOL,
+        bodies_traj,
+        body_buffers,
+        elbows,
+        fk_point,
+        fk_traj,
+        ik_traj,
+        jet_multi,
+        jet_multi_into,
+        motor_rates_traj,
+        singularity_traj,
+)
+from .workspaces import (  # noqa: E402
+        BodyInertias,
+        BodyStates,
+        DriveLaw,
+        DriveSignals,
+        Linkage,
+        ParameterSet,
+        Pose,
+        RateInputs,
+        Rates,
+        body_inertias,
+        c_array,
+        drive_law,
+        drive_signals,
+        linkage,
+        parameter_set,
+)
 
 __all__ = [
     "forward_rhs", "pd_forward", "pd_forward_batch", "pd_update", "quantise",

@@ -7,8 +7,8 @@ import numpy as np
 from numba import njit
 
 from ..layout import COULOMB, COULOMB_SCALE, ROTOR, SINGULAR, VISCOUS
-from .vec3 import inv3_into
 from .dynamics import mass_bias_into, reduced_workspace
+from .vec3 import inv3_into
 from .workspaces import ParameterSet
 
 

@@ -8,11 +8,27 @@ from numba import njit
 
 from ..geometry import BODY_KIND, KINDS
 from ..layout import FIRST_FOREARM, FIRST_ROD, N_BODIES, PARAMS_PER_BODY, PLATFORM
+from .jets import (
+    W_BD,
+    W_D,
+    W_DINV,
+    W_N,
+    W_NY,
+    W_SCALARS,
+    W_T1,
+    W_V,
+    W_X,
+    fk_point,
+    jet_multi,
+    jet_work,
+    motion_jet,
+    motion_workspace,
+    rate_buffers,
+    sample_pose,
+    store_motion,
+)
 from .vec3 import add3, axpy3, dot3, matvec3, put3, scale3, sub3, tcross3, tmatvec3, tuple3
-from .jets import (W_BD, W_D, W_DINV, W_N, W_NY, W_SCALARS, W_T1, W_V, W_X, fk_point,
-                   jet_multi, jet_work, motion_jet, motion_workspace, rate_buffers, sample_pose, store_motion)
 from .workspaces import MotionWorkspace, Pose, RateInputs, ReducedWorkspace, SampleWorkspace
-
 
 N_KIND = len(KINDS)
 

@@ -10,7 +10,6 @@ from ..layout import FIRST_FOREARM, FIRST_ROD, FOREARM_PARALLEL, N_BODIES, OK, O
 from .vec3 import add3, axpy3, dot3, inv3_into, put3, put_frame, scale3, sub3, tcross3, tuple3
 from .workspaces import BodyStates, MotionWorkspace, Pose, RateInputs, Rates
 
-
 SINGULAR_TOL = 1e-9
 
 
