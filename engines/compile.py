@@ -28,6 +28,19 @@ def compiles(names) -> list[str]:
     return [n for n in registry.installed(list(names)) if registry.trait(n, "compiles")]
 
 
+def cold(names) -> list[str]:
+    """Of ``names``, the engines worth a precompile whose kernel cache is not warm yet
+    (model.compiled_cache.is_warm): on a warm cache the workers would only load it again."""
+    from .model.compiled_cache import is_warm
+
+    out = []
+    for n in compiles(names):
+        cache = registry.trait(n, "kernel_cache")
+        if cache is None or not is_warm(*cache):
+            out.append(n)
+    return out
+
+
 def warm_engine(name: str, uses=None) -> float:
     """Build engine ``name`` and run its warm-up (registry.warm), in this process; returns
     the seconds it took. The unit of work of precompile's workers."""

@@ -33,6 +33,7 @@ DEFAULT_MAX_STEP = 1e-3
 class FastPath:
     name = "fastpath"
     compiles = True  # numba kernels (model.kernels): engines.compile.precompile warms them ahead
+    kernel_cache = kernels.CACHE
     exact = True  # closed-form kinematics; only the 3-DOF reduction is integrated
     table3_runs = {"full": (("idim", 8.0), ("output_error", 8.0)), "quick": (("idim", 2.0), ("output_error", 2.0))}
     virtual_data_rank = 1  # exact, but the estimators' own model: data from it test nothing else

@@ -42,12 +42,16 @@ def warm(engine, uses=None) -> None:
     after it as steady state: 10 ms of the paper path and of the PD drive, then the engine's
     own warm_up() where it has one (engine.Warmable), restricted to ``uses`` (its WARM_USES;
     None: all of them)."""
+    from .model.compiled_cache import mark_warm
     from .model.scenario import paper_pd_scenario, paper_scenario
 
     engine.run(paper_scenario(0.01))
     engine.run(paper_pd_scenario(0.01))
     if isinstance(engine, Warmable):
         engine.warm_up() if uses is None else engine.warm_up(uses=uses)
+    cache = getattr(engine, "kernel_cache", None)
+    if cache is not None and uses is None:  # every compiled path has run: all of it is on disk
+        mark_warm(*cache)
 
 
 def libraries() -> tuple[str, ...]:

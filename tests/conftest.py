@@ -25,9 +25,9 @@ def pytest_configure(config):
         # the xdist controller, before its workers start: on a cold cache each worker compiled
         # the same kernels at the same time; here each engine's kernel group compiles once, the
         # groups side by side, and the workers load them from the on-disk cache
-        from deltabench.engines.compile import precompile
+        from deltabench.engines.compile import cold, precompile
 
-        precompile(["fastpath", "reference"], workers=2)
+        precompile(cold(["fastpath", "reference"]), workers=2)
 
 
 @pytest.fixture(scope="session")

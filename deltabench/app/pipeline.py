@@ -19,6 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from deltabench import interrupt
+from deltabench.engines.compile import cold as cold_engines
+from deltabench.engines.compile import precompile
 from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.registry import available, create
 from deltabench.engines.registry import warm as warm_engine
@@ -89,6 +91,12 @@ def warm_engines(ctx: RunContext) -> None:
     the stages' runs; an engine whose library is missing or whose first run fails is left out,
     said (the latter recorded as an engine failure)."""
     prog = ctx.progress
+    cold = cold_engines(ctx.engines)
+    if len(cold) > 1:  # one cold engine compiles in the loop below as soon as in a worker
+        t0 = time.perf_counter()
+        with prog.task(f"compiling the kernels of {', '.join(cold)} side by side (a first run)"):
+            precompile(cold, workers=2)
+        ctx.warm_up_s[f"{'+'.join(cold)} (compiled side by side)"] = time.perf_counter() - t0
     with prog.task("building and warming the engines (compiled kernels, caches)") as cb:
         engines = list(ctx.engines)
         for k, n in enumerate(engines):

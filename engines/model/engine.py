@@ -68,6 +68,9 @@ TRAITS = {
     # numba kernels that compile on first use: engines.compile.precompile compiles them ahead,
     # in a process per engine
     "compiles": False,
+    # where its kernels' cache lives, (folder, group) of model.compiled_cache: a precompile is
+    # only worth its processes while the group is not warm
+    "kernel_cache": None,
     # Table 3 on every engine (estimation/table3.py): per plan ("full", "quick"), the runs of
     # (method, seconds of the virtual file it fits), sized to the engine's speed
     "table3_runs": {},

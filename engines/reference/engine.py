@@ -24,6 +24,7 @@ and a Python right-hand side (any method, minimum-norm multipliers) are the test
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -57,6 +58,7 @@ class ReferenceDAE:
     # virtual robot whose data the estimators have not been written against
     virtual_data_rank = 2
     compiles = True  # numba kernels (engines/reference): engines.compile.precompile warms them ahead
+    kernel_cache = (Path(__file__).parent, "reference")  # the group of this package's __init__
     table3_runs = {"full": (("idim", 1.0),)}  # the slowest engine: an IDIM design on a short window
     s_per_simulated_s_budget = 3.0
     # its segments are the 1 ms samples, where DOP853 stays at round-off whatever the

@@ -36,6 +36,7 @@ from ..compiled_cache import refresh
 
 _MODULES = ("workspaces", "vec3", "jets", "dynamics", "drive")
 _HERE = Path(__file__).parent
+CACHE = (_HERE, "kernels")  # the group's (folder, name) in compiled_cache
 refresh(_HERE, "kernels", _MODULES, [_HERE / f"{m}.py" for m in _MODULES]
         + [_HERE.parent / "layout.py", _HERE.parent / "geometry.py"])
 
