@@ -70,7 +70,7 @@ class Replay:
         return self._simulate(eng)
 
     def batch_outputs(self, engine, parameter_sets) -> np.ndarray:
-        """outputs() for several parameter sets in one parallel call of a
+        """outputs() for several parameter sets in one compiled call of a
         ParameterSetSimulator (no Richardson pair: the fast path is not first order)."""
         _, q, tau = engine.simulate_drive_batch(self.scenario, parameter_sets)
         return np.concatenate([q[:, self.idx], tau[:, self.idx]], axis=2)

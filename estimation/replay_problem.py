@@ -173,7 +173,7 @@ class ReplayProblem:
 
     def prefetch(self, x) -> None:
         """The start's replay (cached: its residual sets the first weights) and the prior's
-        (``prior_outputs``: the "before" of the report) in one parallel call, where the engine
+        (``prior_outputs``: the "before" of the report) in one compiled call, where the engine
         simulates parameter sets; nothing where it does not or either fails (each is then
         replayed alone, where a failure is reported)."""
         p = x * self.scale
@@ -240,7 +240,7 @@ class ReplayProblem:
         p = x * self.scale
         steps = self.fd_steps
         points = [p] + [p + steps[k] * np.eye(len(p))[k] for k in range(len(p))]
-        if isinstance(self.jac_engine, ParameterSetSimulator):  # all columns in one parallel call
+        if isinstance(self.jac_engine, ParameterSetSimulator):  # all columns in one compiled call
             sets = [self.par.parameter_set(pk) for pk in points]
             runs = [rp.batch_outputs(self.jac_engine, sets) for rp in self.jac_replays]
             outs = [[run[k] for run in runs] for k in range(len(points))]
