@@ -129,7 +129,7 @@ def _base_estimation(quick, prog):
             t0 = time.perf_counter()
             est = cls(description=cad).fit([meas], progress=cb)
             out[f"{label}_base_{dur:g}s"] = time.perf_counter() - t0
-            out[f"{label}_evaluations"] = est.fit.nfev
+            out[f"{label}_evaluations"] = getattr(est.fit, "nfev", None)  # IDIM runs no evaluations
     return out
 
 

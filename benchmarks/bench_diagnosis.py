@@ -17,6 +17,7 @@ from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.registry import estimation_engine, virtual_data_engine
 from deltabench.estimation.diagnosis import Diagnosis
 from deltabench.estimation.virtual import HIDDEN_EFFECTS, hidden_effect_experiment
+from deltabench.files import OUT_ROOT
 
 TARGET_S = 30.0
 
@@ -25,7 +26,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sweep-s", type=float, default=4.0, help="length of each reference-engine file")
     ap.add_argument("--no-sweep", action="store_true")
-    ap.add_argument("--out", default="bench-diagnosis")
+    ap.add_argument("--out", default=str(OUT_ROOT / "bench-diagnosis"))
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)

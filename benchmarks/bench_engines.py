@@ -14,13 +14,13 @@ from pathlib import Path
 from deltabench.engines.model import scenario as S
 from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.registry import available, create, exact_engine, is_exact, trait, warm
-from deltabench.files import atomic_write_json, atomic_write_text
+from deltabench.files import OUT_ROOT, atomic_write_json, atomic_write_text
 from deltabench.reports.report import provenance
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", default="reports/bench-engines")
+    ap.add_argument("--out", default=str(OUT_ROOT / "bench-engines"))
     ap.add_argument("--engines", default=",".join(available()))
     ap.add_argument("--duration", type=float, default=3.0)
     args = ap.parse_args(argv)

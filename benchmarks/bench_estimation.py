@@ -32,6 +32,7 @@ from deltabench.estimation.output_error import OutputError
 from deltabench.estimation.replay import replay_scenario
 from deltabench.estimation.table3 import experiment
 from deltabench.estimation.virtual import MASSES
+from deltabench.files import OUT_ROOT
 
 TARGETS = {"idim_fastpath": 0.5, "output_error_fastpath": 10.0, "output_error_pybullet": 60.0,
            "output_error_exudyn": 120.0}
@@ -88,7 +89,7 @@ def main(argv=None):
     ap.add_argument("--baseline-s", type=float, default=1.0, help="window for baselines on slow engines")
     ap.add_argument("--no-baselines", action="store_true")
     ap.add_argument("--minimize-iter", type=int, default=300, help="Nelder-Mead iterations of the Minimize baseline")
-    ap.add_argument("--out", default="bench-estimation")
+    ap.add_argument("--out", default=str(OUT_ROOT / "bench-estimation"))
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)

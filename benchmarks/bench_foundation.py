@@ -21,7 +21,7 @@ import numpy as np
 from deltabench.engines.model import scenario as S
 from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.registry import create, exact_engine, virtual_data_engine
-from deltabench.files import atomic_write_json, atomic_write_text
+from deltabench.files import OUT_ROOT, atomic_write_json, atomic_write_text
 from deltabench.reports.report import provenance
 
 TARGETS = {"fastpath_inverse_dynamics_10s_1kHz": 0.020, "fastpath_pd_forward_3s_1kHz": 0.3}
@@ -39,7 +39,7 @@ def _time(fn, repeat):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", default="reports/bench-foundation")
+    ap.add_argument("--out", default=str(OUT_ROOT / "bench-foundation"))
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--skip-reference", action="store_true", help="skip the slow reference runs")
     args = ap.parse_args(argv)

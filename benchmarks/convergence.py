@@ -22,7 +22,7 @@ from deltabench.engines.harness import compare
 from deltabench.engines.model import scenario as S
 from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.registry import create, exact_engine, installed, trait
-from deltabench.files import atomic_write_json
+from deltabench.files import OUT_ROOT, atomic_write_json
 from deltabench.reports.figures import atomic_savefig, pyplot
 from deltabench.reports.report import provenance
 
@@ -52,7 +52,7 @@ def sweeps() -> dict:
 def main(argv=None) -> int:
     known = sweeps()
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", default="reports/convergence")
+    ap.add_argument("--out", default=str(OUT_ROOT / "convergence"))
     ap.add_argument("--engines", default=",".join(known), help="sweep labels: " + ", ".join(known))
     args = ap.parse_args(argv)
     unknown = [lab for lab in args.engines.split(",") if lab not in known]

@@ -32,8 +32,8 @@ STEP_TIMESTAMP = "2026-01-01T00:00:00"  # fixed: STEP files are byte-stable run 
 # volume a^2/24 relative short and its inertia twice that, a^2/12, and trimesh's deviations from the
 # STEP are these (the base, the largest: mass 1.03e-4 / 2.03e-4, inertia 2.06e-4 / 4.03e-4 at
 # 0.05 / 0.07 rad; predicted 1.04 / 2.04e-4 and 2.08 / 4.08e-4). 0.07 keeps the worst 2.5x inside
-# TRIMESH_AGREEMENT at 0.4 of the meshing CPU of 0.05 (export and trimesh 1.7 s against 4.4 s;
-# the CAD job is the main job's second-core load).
+# TRIMESH_AGREEMENT at 0.4 of the meshing CPU of 0.05 (docs/performance.md; the CAD job is the
+# main job's second-core load).
 STL_TOLERANCE_MM = 0.01
 STL_ANGULAR = 0.07
 TRIMESH_AGREEMENT = 1e-3  # the 0.1 %

@@ -10,6 +10,11 @@ from pathlib import Path
 
 import numpy as np
 
+# Where every verb and benchmark writes unless given --out: one folder of the current directory,
+# outside the package (the main job's old default, reports/d3s800, was a folder of
+# deltabench.reports in a clone), a sub-folder per verb or benchmark.
+OUT_ROOT = Path("deltabench-out")
+
 
 def atomic_write_bytes(path, data: bytes) -> Path:
     path = Path(path)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import signal
 import sys
 import threading
+from collections.abc import Iterator
 from contextlib import contextmanager
 
 _requested = threading.Event()
@@ -78,3 +79,18 @@ def reraise_if_requested(exc: BaseException) -> None:
     of Ctrl-C is the interruption, not a failure."""
     if _requested.is_set():
         raise KeyboardInterrupt from exc
+
+
+@contextmanager
+def sigint_ignored() -> Iterator[None]:
+    """Ctrl-C ignored while a worker is started: a spawned child inherits the ignored signal
+    and Python keeps it ignored, so a Ctrl-C during its start-up (imports, unpickling) is not
+    a traceback of the child's; the main process reports the interruption."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)

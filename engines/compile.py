@@ -17,7 +17,8 @@ from __future__ import annotations
 import multiprocessing
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
+
+from deltabench.interrupt import sigint_ignored
 
 from . import registry
 
@@ -71,10 +72,13 @@ def precompile(names, workers: int = 2, uses=None) -> dict[str, float]:
         return {n: _try(warm_engine, n, uses) for n in names}
     # spawned, not forked: a parent that has run numba's parallel kernels must not fork
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(workers, len(names)), mp_context=ctx,
-                             initializer=_worker_init) as pool:
-        futures = {n: pool.submit(warm_engine, n, uses) for n in names}
-        return {n: _result(f) for n, f in futures.items()}
+    # the workers start with Ctrl-C ignored (the caller reports it); leaving the block, also on
+    # Ctrl-C, terminates them: a compile is only an optimisation, not worth waiting for
+    with sigint_ignored():
+        pool = ctx.Pool(min(workers, len(names)), initializer=_worker_init)
+    with pool:
+        jobs = {n: pool.apply_async(warm_engine, (n, uses)) for n in names}
+        return {n: _result(j) for n, j in jobs.items()}
 
 
 def _try(fn, *args) -> float:
@@ -84,8 +88,8 @@ def _try(fn, *args) -> float:
         return float("nan")
 
 
-def _result(future) -> float:
+def _result(job) -> float:
     try:
-        return future.result()
+        return job.get()
     except Exception:  # noqa: BLE001 - as in _try
         return float("nan")

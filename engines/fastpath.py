@@ -69,10 +69,8 @@ class FastPath:
         pi = np.ascontiguousarray(dp.pi, dtype=float)
         if pi.shape != (N_STANDARD,) or not np.isfinite(pi).all():
             raise ValueError(f"fastpath: standard parameters must be {N_STANDARD} finite values, got shape {pi.shape}")
-        self._pi = pi
-        self._g = np.asarray(dp.gravity, float)
         self._joint = np.asarray(dp.joint, float)
-        self._dyn = kernels.parameter_set(self._g, self._pi, self._joint)
+        self._dyn = kernels.parameter_set(np.asarray(dp.gravity, float), pi, self._joint)
 
     # -- inverse dynamics ------------------------------------------------------------------
     def _check(self, status, q, t, what):

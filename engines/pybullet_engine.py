@@ -75,9 +75,9 @@ class PybulletEngine:
     # of the paper path at 1 ms, 25 x 4 passes leave 2.4e-6 m, 100 x 1 6.4e-6 m. Constraint
     # drift grows linearly with time at these budgets; ``erp`` (Baumgarte factor, pybullet's
     # default 0.2) trades it against force noise: on the 3 s paper path at 1 x 70 passes, erp
-    # 0.3 gives a platform error of 6.7e-6 m and motor forces within 0.043 N in 0.90 s, where
-    # the default needs 1 x 100 passes (1.08 s) for 5.8e-6 m and erp 0.6 spoils the forces
-    # (0.97 N). Measured on this machine; the convergence study shows the curves.
+    # 0.3 gives a platform error of 6.7e-6 m and motor forces within 0.043 N, where the default
+    # needs 1 x 100 passes (more time: docs/performance.md) for 5.8e-6 m and erp 0.6 spoils the
+    # forces (0.97 N). Measured on this machine; the convergence study shows the curves.
     SETTLE_STEPS = 50  # holding home before the state is saved: warm-starts the impulses
 
     # Motor reactions of kinematic runs: "sensors" (joint force sensors) or "newton_euler"

@@ -12,6 +12,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Protocol, runtime_checkable
 
+import numpy as np
+
 
 @runtime_checkable
 class Estimator(Protocol):
@@ -23,6 +25,8 @@ class Estimator(Protocol):
 def _json_ready(value):
     if isinstance(value, (str, int, float, bool)) or value is None:
         return value
+    if isinstance(value, (np.generic, np.ndarray)):  # a NumPy number or array: its value
+        return value.tolist()
     if isinstance(value, (list, tuple)):
         return [_json_ready(v) for v in value]
     if isinstance(value, dict):

@@ -43,12 +43,15 @@ PLAN_DATA = {"full": {"data_s": 8.0, "seeds": 20}, "quick": {"data_s": 2.0, "see
 
 
 def plan_of(mode: str) -> Plan:
-    """The runs of a plan, from each engine's own ``table3_runs`` (sized to its speed), in the
-    order of the table: the exact engine (the estimators' own model) first, the foreign
-    engines, then the source of the virtual data (its estimate on its own data last)."""
+    """The runs of a plan, from each installed engine's own ``table3_runs`` (sized to its
+    speed), in the order of the table: the exact engine (the estimators' own model) first, the
+    other engines, and last the preferred source of virtual data elsewhere (the paper's own
+    formulation, whose runs are the shortest). An engine that is not installed has no runs
+    here; the run names it in ``missing_engines``."""
+    here = installed()
     first, last = exact_engine(), virtual_data_engine()
-    order = [first, *(n for n in available() if n not in (first, last)), last]
-    runs = [(n, method, float(s)) for n in order for method, s in trait(n, "table3_runs").get(mode, ())]
+    order = [first, *(n for n in here if n not in (first, last)), last]
+    runs = [(n, method, float(s)) for n in order if n in here for method, s in trait(n, "table3_runs").get(mode, ())]
     return {**PLAN_DATA[mode], "runs": runs}  # type: ignore[typeddict-item]
 
 
@@ -72,6 +75,9 @@ def reproduce(mode: str = "full", seed: int = 0, engines=None, motion=None, prog
            "paper": {k: list(v) for k, v in PAPER_TABLE3.items()}, "seed": seed, "data_s": plan["data_s"],
            "experiment": {k: truth[k] for k in ("engine", "sensor", "motion", "seed")}, "runs": [], "measurement": meas}
     here = installed()
+    missing = [n for n in available() if n not in here and (engines is None or n in engines)]
+    if missing:
+        out["missing_engines"] = missing
     for engine, method, window in plan["runs"]:
         if engines is not None and engine not in engines:
             continue

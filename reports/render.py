@@ -18,8 +18,6 @@ from __future__ import annotations
 import multiprocessing
 import os
 import pickle
-import signal
-import threading
 from collections import Counter
 from collections.abc import Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -28,31 +26,15 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable
 
+from deltabench.interrupt import sigint_ignored
 from deltabench.reports.figures import atomic_savefig
 
 _current: FigureQueue | None = None
 _SPAWN = multiprocessing.get_context("spawn")
 
 
-@contextmanager
-def _sigint_ignored() -> Iterator[None]:
-    """Ctrl-C ignored while a worker is started: a spawned child inherits the ignored signal
-    and Python keeps it ignored, so a Ctrl-C during its start-up (imports, unpickling) is not
-    a traceback of the child's; the main process reports the interruption."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
 # Workers run at a lower priority: their work only has to be done by the end, the main process
-# is the critical path. The quick main job, alternating runs (as of 3041bc0, with a 7 s CAD job):
-# 27.9-30.1 s with niceness 10, 33.0-35.6 s without (IDIM on Exudyn 1.8-1.9 s against 2.8-3.5 s
-# beside the CAD job).
+# is the critical path (the quick main job ran faster so, measured: docs/performance.md).
 WORKER_NICENESS = 10
 
 
@@ -93,7 +75,7 @@ class FigureQueue:
     figures saved after that are drawn in this process."""
 
     def __init__(self) -> None:
-        with _sigint_ignored():
+        with sigint_ignored():
             self._pool = ProcessPoolExecutor(1, mp_context=_SPAWN, initializer=_lower_priority)
             self._pool.submit(_ready)  # spawns the worker now, with Ctrl-C ignored
         self._jobs: dict[Path, Future] = {}  # the latest of each path
@@ -196,7 +178,7 @@ class Job:
     def __init__(self, fn: Callable[..., Any], *args: Any) -> None:
         self._recv, send = _SPAWN.Pipe(duplex=False)
         self._proc = _SPAWN.Process(target=_run_job, args=(send, fn, args), daemon=True)
-        with _sigint_ignored():
+        with sigint_ignored():
             self._proc.start()
         send.close()  # the worker holds the only sending end: its death reads as EOF
     def result(self) -> Any:

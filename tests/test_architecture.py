@@ -62,7 +62,8 @@ _COST = (r"\b(?:took|takes?|taking|costs?|costing|cost the [\w ]{1,30}?|spent|sp
          r"(?:(?:~|about|only|under|over|nearly|almost|up to|at most|at least|its)\s*)*")
 _PER = (r"(?:\s+(?:a|per|each)\s+(?:call|run|step|sample|figure|evaluation|rebuild|iteration|projection|solve)\b"
         r"|\s+(?:of|in)\s+(?:CPU|wall|compil\w*|start-?up|imports?)\b|\s+wall\b)")
-WALL_TIME = re.compile(f"{_COST}~?{_N}{_U}|~?{_N}{_U}{_PER}|~{_N}{_U}\\s+each\\b|{_N}(?:{_U})?\\s*->\\s*{_N}{_U}",
+WALL_TIME = re.compile(f"{_COST}~?{_N}{_U}|~?{_N}{_U}{_PER}|~{_N}{_U}\\s+each\\b|{_N}(?:{_U})?\\s*->\\s*{_N}{_U}"
+                       f"|\\b{_N}(?:s|seconds?)\\b(?:\\s+\\w+){{0,3}}\\s+(?:against|vs\\.?)\\s+{_N}(?:s|seconds?)\\b",
                        re.I)
 
 
@@ -423,12 +424,14 @@ def test_cycle_rule_fails_on_a_cycle_through_a_lazy_import():
 
 
 def test_wall_time_rule_fails_on_a_timing_comment_only():
-    bad = ["# the quick run takes ~60 s", "# 3 s of the paper path: 4.7 -> 6.7 ms",
+    bad = ["# the quick run takes ~60 s", "# 3 s of the paper path: 4.7 -> 6.7 ms", "# 1.7 s against 4.4 s",
+           "# 27.9-30.1 s with niceness 10 against 33.0 s",
            "x = 1  # 69 us a call", '"""Compiling costs\n    ~16 s."""', "# 6.3 s of CPU"]
     for src in bad:
         assert wall_time_violations({"deltabench.m": src}) != [], src
     good = ["# the 3 s paper path at h = 1 ms", "# IDIM on 8 s each", "# a 0.1 s quintic ramp",
-            "# the drive's 1 kHz sampling: 1 ms steps", "x = 'took 3 s'  # a message, not a comment"]
+            "# the drive's 1 kHz sampling: 1 ms steps",
+            "# the platform drifts 2e-5 m in 0.5 s", "x = 'took 3 s'  # a message, not a comment"]
     for src in good:
         assert wall_time_violations({"deltabench.m": src}) == [], src
 

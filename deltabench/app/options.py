@@ -7,10 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-# Where every verb writes unless given --out: one folder of the current directory, outside the
-# package (the main job's old default, reports/d3s800, was a folder of deltabench.reports in a
-# clone), a sub-folder per verb.
-OUT_ROOT = Path("deltabench-out")
+from deltabench.files import OUT_ROOT
+
 DEFAULT_OUT = OUT_ROOT / "d3s800"  # the main job's: named after the robot it reports on
 
 

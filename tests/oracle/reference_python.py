@@ -23,8 +23,7 @@ from deltabench.engines.reference import NQ, ReferenceDAE
 from deltabench.engines.reference.assembly import mass_forces
 from deltabench.engines.reference.euler import g_matrices, rotations
 from deltabench.engines.reference.outputs import new_samples
-
-NEWTON_MAX = 20  # as the compiled projection
+from deltabench.engines.reference.projection import NEWTON_MAX
 
 
 class _Stalled(Exception):

@@ -30,8 +30,14 @@ def run(args) -> int:
     bad = [e for e in engines if e not in available()]
     if bad:
         raise SystemExit(f"deltabench compare: unknown engine(s) {bad}; available: {available()}")
+    from deltabench.engines.model.scenario import SCENARIOS
+
+    scenarios = args.scenarios.split(",")
+    bad = [s for s in scenarios if s not in SCENARIOS]
+    if bad:
+        raise SystemExit(f"deltabench compare: --scenarios: unknown scenario(s) {bad}; available: {list(SCENARIOS)}")
     out = out_dir(args.out)
-    return run_compare(out, engines, args.scenarios.split(","), args.duration)
+    return run_compare(out, engines, scenarios, args.duration)
 
 
 def run_compare(out, engines, scenarios, duration=None) -> int:
