@@ -107,15 +107,16 @@ def _engines(quick, prog):
     return rows, res
 
 
-def _base_estimation(quick, prog):
-    """Base-parameter IDIM and output error on the fast path, 8 s of 1 kHz data of a robot
-    whose CAD is off (the first fit of a process timed apart: compilation)."""
+def base_estimation(quick, prog, duration: float | None = None):
+    """Base-parameter IDIM and output error on the fast path, 8 s (quick: 2 s; or
+    ``duration``) of 1 kHz data of a robot whose CAD is off (the first fit of a process timed
+    apart: compilation)."""
     from deltabench.estimation.excitation import random_motion
     from deltabench.estimation.idim import IDIM
     from deltabench.estimation.output_error import OutputError
     from deltabench.estimation.virtual import VirtualExperiment, mismatched_truth
 
-    dur = 2.0 if quick else 8.0
+    dur = duration or (2.0 if quick else 8.0)
     cad = RobotDescription.default()
     meas, _ = VirtualExperiment(mismatched_truth(cad), motion=random_motion(500),
                                 duration=dur).run()
@@ -362,7 +363,7 @@ def run_bench(out, quick: bool = False) -> int:
     out = Path(out)
     prog = Progress()
     erows, eres = _engines(quick, prog)
-    base = _base_estimation(quick, prog)
+    base = base_estimation(quick, prog)
     oe = _output_error_engines(quick, prog)
     sc = scaling(quick, prog)
     wk = workers(quick, out, prog)

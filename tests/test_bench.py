@@ -3,7 +3,7 @@ with what the run measured (the timed runs themselves are `deltabench bench`, no
 
 import pytest
 
-from deltabench.benchmarks.bench import BUDGETS, budgets, yardstick
+from deltabench.benchmarks.bench import BUDGETS, base_estimation, budgets, yardstick
 from deltabench.engines.registry import installed, trait
 
 
@@ -29,3 +29,16 @@ def test_budgets_scale_with_the_yardstick_and_compare_what_was_measured():
     assert run["scaled_here"] == pytest.approx(0.5 * BUDGETS["deltabench run"][0])
     quick = budgets(eres, {}, full=False)  # quick mode times no full paper path: nothing scaled
     assert quick["scale"] is None and all(r["scaled_here"] is None for r in quick["rows"])
+
+
+def test_base_estimation_times_both_methods_and_counts_output_errors_evaluations():
+    """The bench's estimation step on a short file: IDIM has no replays to count (its fit
+    summary has none), output error at least one; this step once ended `deltabench bench`
+    with an AttributeError that no test reached."""
+    from deltabench.progress import Progress
+
+    out = base_estimation(True, Progress(), duration=1.0)
+    assert out["data_s"] == 1.0
+    assert out["idim_evaluations"] is None
+    assert out["output_error_evaluations"] >= 1
+    assert out["idim_base_1s"] > 0 and out["output_error_base_1s"] > 0
