@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from deltabench import interrupt
+from deltabench.engines.compile import one_thread_per_worker
 from deltabench.engines.registry import estimation_engine
 from deltabench.files import atomic_write_json
 
@@ -109,17 +110,6 @@ class SerialExecutor:
 
     def close(self):
         pass
-
-
-def one_thread_per_worker():
-    """Pool initializer: the workers already use every core; numba's parallel kernels and BLAS
-    in each would oversubscribe them (a diagnosis task ran several times slower on 2 workers
-    with a thread per core each: docs/performance.md)."""
-    import numba
-    from threadpoolctl import threadpool_limits
-
-    numba.set_num_threads(1)
-    threadpool_limits(1)
 
 
 class ProcessExecutor:

@@ -15,7 +15,6 @@ source stamps (model.compiled_cache), so no worker clears a cache another is wri
 from __future__ import annotations
 
 import multiprocessing
-import os
 import time
 
 from deltabench.interrupt import sigint_ignored
@@ -50,11 +49,16 @@ def warm_engine(name: str, uses=None) -> float:
     return time.perf_counter() - t0
 
 
-def _worker_init() -> None:
-    # the groups run side by side, one process per core: a thread pool per process for the
-    # warm-ups' few samples would only oversubscribe the cores the other groups compile on
-    for var in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = "1"
+def one_thread_per_worker():
+    """Pool initializer of the campaign's, precompile's and the test workers' processes: the
+    workers already use every core; numba's thread pool and BLAS in each would oversubscribe
+    them (a diagnosis task ran several times slower on 2 workers with a thread per core each:
+    docs/performance.md)."""
+    import numba
+    from threadpoolctl import threadpool_limits
+
+    numba.set_num_threads(1)
+    threadpool_limits(1)
 
 
 def precompile(names, workers: int = 2, uses=None) -> dict[str, float]:
@@ -75,7 +79,7 @@ def precompile(names, workers: int = 2, uses=None) -> dict[str, float]:
     # the workers start with Ctrl-C ignored (the caller reports it); leaving the block, also on
     # Ctrl-C, terminates them: a compile is only an optimisation, not worth waiting for
     with sigint_ignored():
-        pool = ctx.Pool(min(workers, len(names)), initializer=_worker_init)
+        pool = ctx.Pool(min(workers, len(names)), initializer=one_thread_per_worker)
     with pool:
         jobs = {n: pool.apply_async(warm_engine, (n, uses)) for n in names}
         return {n: _result(j) for n, j in jobs.items()}

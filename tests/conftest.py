@@ -18,7 +18,7 @@ def pytest_configure(config):
         # numba re-reads it at every compilation and refuses a change once its threads run)
         for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
             os.environ[var] = "1"
-        from deltabench.benchmarks.campaign import one_thread_per_worker
+        from deltabench.engines.compile import one_thread_per_worker
 
         one_thread_per_worker()  # what the campaign's process-pool workers do, for the same reason
     elif getattr(config.option, "numprocesses", None) and not getattr(config.option, "collectonly", False):
