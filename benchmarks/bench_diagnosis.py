@@ -17,7 +17,7 @@ from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.registry import estimation_engine, virtual_data_engine
 from deltabench.estimation.diagnosis import Diagnosis
 from deltabench.estimation.virtual import HIDDEN_EFFECTS, hidden_effect_experiment
-from deltabench.files import OUT_ROOT
+from deltabench.files import OUT_ROOT, atomic_write_json
 
 TARGET_S = 30.0
 
@@ -52,7 +52,7 @@ def main(argv=None):
             res["sweep"][eff] = rec
             print(eff, json.dumps(rec["found"]), f"gap {r.gap['before']:.4g} -> {r.gap['after']:.4g} "
                   f"(floor {r.gap['noise_floor']:.4g})", flush=True)
-    (out / "bench_diagnosis.json").write_text(json.dumps(res, indent=1, default=str))
+    atomic_write_json(out / "bench_diagnosis.json", res, "bench")
 
 
 if __name__ == "__main__":

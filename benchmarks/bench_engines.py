@@ -53,7 +53,7 @@ def main(argv=None) -> int:
                   + ("  vs fastpath: " + ", ".join(f"{k} {v:.2e}" for k, v in err.items() if v is not None)
                      if c else ""))
     out = Path(args.out)
-    atomic_write_json(out / "bench_engines.json", {"results": rows, "provenance": provenance()})
+    atomic_write_json(out / "bench_engines.json", {"results": rows, "provenance": provenance()}, "bench")
     lines = ["| engine | scenario | build s | run s | real-time factor | target s | platform err m | "
              "torque RMS err N m |",
              "|---|---|---|---|---|---|---|---|"]

@@ -15,7 +15,6 @@ engine (jac='2-point', one engine run per column), and exudyn.processing.Minimiz
 from __future__ import annotations
 
 import argparse
-import json
 import tempfile
 import time
 from pathlib import Path
@@ -32,7 +31,7 @@ from deltabench.estimation.output_error import OutputError
 from deltabench.estimation.replay import replay_scenario
 from deltabench.estimation.table3 import experiment
 from deltabench.estimation.virtual import MASSES
-from deltabench.files import OUT_ROOT
+from deltabench.files import OUT_ROOT, atomic_write_json
 
 TARGETS = {"idim_fastpath": 0.5, "output_error_fastpath": 10.0, "output_error_pybullet": 60.0,
            "output_error_exudyn": 120.0}
@@ -130,7 +129,7 @@ def main(argv=None):
                 / res["runs"][f"output_error_{eng}"]["wall_s"] * (a.duration / 8.0 if exact else 1.0)
             res["runs"][f"baseline_{label}_{eng}"] = rec
             print(eng, label, rec, flush=True)
-    (out / "bench_estimation.json").write_text(json.dumps(res, indent=1))
+    atomic_write_json(out / "bench_estimation.json", res, "bench")
     for k, v in res["runs"].items():
         tgt = TARGETS.get(k)
         wall = v.get("wall_s", v.get("wall_s_per_8s_equivalent"))

@@ -69,7 +69,7 @@ def main(argv=None) -> int:
         record("reference_paper_kinematic_3s_1kHz", lambda: ref.run(S.paper_scenario()), 1)
     out = Path(args.out)
     res = {"results": rows, "provenance": provenance()}
-    atomic_write_json(out / "bench_foundation.json", res)
+    atomic_write_json(out / "bench_foundation.json", res, "bench")
     lines = ["| benchmark | median s | best s | target s |", "|---|---|---|---|"]
     lines += [f"| {k} | {v['median_s']:.4g} | {v['best_s']:.4g} | {v['target_s'] or ''} |" for k, v in rows.items()]
     atomic_write_text(out / "bench_foundation.md", "\n".join(lines) + "\n")

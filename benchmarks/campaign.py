@@ -28,8 +28,9 @@ from deltabench import interrupt
 from deltabench.engines.compile import one_thread_per_worker
 from deltabench.engines.registry import estimation_engine
 from deltabench.files import atomic_write_json
+from deltabench.formats import check_format, format_id
 
-TASK_FORMAT = "deltabench.campaign_task/1"
+TASK_FORMAT = format_id("campaign_task")  # in every task, so in its cache key
 
 
 SCHEDULER_TIMEOUT_S = 10.0  # an unreachable dask scheduler is reported after this long
@@ -206,6 +207,17 @@ class Interrupted(RuntimeError):
     pass
 
 
+def _cached(path: Path) -> dict | None:
+    """A task's cached result, or None when there is none this release can read (another
+    format version, a torn file from a disk that lied about fsync): the task is run again."""
+    try:
+        rec = json.loads(path.read_text())
+        check_format(rec, "campaign_task", str(path))
+    except (OSError, ValueError):
+        return None
+    return {k: v for k, v in rec.items() if k != "format"}
+
+
 def run_campaign(tasks, out, executor=None, progress=None, stop_after: int | None = None) -> dict:
     """Run the tasks not yet in the cache; returns every task's result in task order.
     ``stop_after`` simulates an interruption after that many newly finished tasks."""
@@ -214,9 +226,9 @@ def run_campaign(tasks, out, executor=None, progress=None, stop_after: int | Non
     cache.mkdir(parents=True, exist_ok=True)
     results, todo = {}, []
     for t in tasks:
-        p = cache / f"{task_key(t)}.json"
-        if p.exists():
-            results[task_key(t)] = json.loads(p.read_text())
+        cached = _cached(cache / f"{task_key(t)}.json")
+        if cached is not None:
+            results[task_key(t)] = cached
         else:
             todo.append(t)
     n_cached = len(results)
@@ -230,7 +242,7 @@ def run_campaign(tasks, out, executor=None, progress=None, stop_after: int | Non
             if "error" in r:
                 failed.append(r)
             else:
-                atomic_write_json(cache / f"{task_key(t)}.json", r)
+                atomic_write_json(cache / f"{task_key(t)}.json", r, "campaign_task")
             results[task_key(t)] = r
             done += 1
             if progress is not None:
@@ -243,11 +255,17 @@ def run_campaign(tasks, out, executor=None, progress=None, stop_after: int | Non
             ex.close()
     ordered = [results[task_key(t)] for t in tasks]
     summary = summarise([r for r in ordered if "error" not in r])
-    record = {"format": "deltabench.campaign/1", "executor": ex.name, "tasks": len(tasks), "from_cache": n_cached,
+    record = {"executor": ex.name, "tasks": len(tasks), "from_cache": n_cached,
               "run_now": done, "failed": [{"key": r["key"], "task": r["task"], "error": r["error"]} for r in failed],
               "wall_s": time.perf_counter() - t0, "summary": summary, "results": ordered}
-    atomic_write_json(out / "campaign.json", record)
+    atomic_write_json(out / "campaign.json", record, "campaign")
     return record
+
+
+def _mean_or_none(values) -> float | None:
+    """The mean of the stds a fit reported; None when one of them reported none (a mean with a
+    hole is no mean, and NaN is not JSON)."""
+    return None if any(v is None for v in values) else float(np.mean(values))
 
 
 def summarise(results) -> dict:
@@ -269,7 +287,7 @@ def summarise(results) -> dict:
             out[key] = {"runs": len(rs), "inside_95": {n: int(sum(r["inside_95"][n] for r in rs)) for n in names},
                         "mean_error": {n: float(np.mean([r["values"][n] - r["truth"][n] for r in rs])) for n in names},
                         "std_of_estimates": {n: float(np.std([r["values"][n] for r in rs])) for n in names},
-                        "mean_reported_std": {n: float(np.mean([r["std"][n] or np.nan for r in rs])) for n in names}}
+                        "mean_reported_std": {n: _mean_or_none([r["std"][n] for r in rs]) for n in names}}
     return out
 
 

@@ -84,7 +84,7 @@ def main(argv=None) -> int:
             results[case][label] = {"setting": sw.setting, "points": errs, "fit_order": sw.fit_order,
                                     "order": order(sw.values, [e["max"] for e in errs]) if sw.fit_order else None}
     out = Path(args.out)
-    atomic_write_json(out / "convergence.json", {"results": results, "provenance": provenance()})
+    atomic_write_json(out / "convergence.json", {"results": results, "provenance": provenance()}, "convergence")
     plt = pyplot()
     # iteration counts (no order): a panel each, with platform, torque and force errors
     counts = [(case, label, r) for case in results for label, r in results[case].items()
@@ -110,7 +110,8 @@ def main(argv=None) -> int:
         ax.set_title(f"{case}: max error of {metric}", fontsize=9)
         ax.set_xlabel("setting")
         ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=7)
+        if ax.get_legend_handles_labels()[0]:  # a case no chosen engine sweeps stays empty
+            ax.legend(fontsize=7)
     fig.tight_layout()
     atomic_savefig(fig, out / "convergence.png", dpi=110)
     print(f"written {out / 'convergence.json'}")

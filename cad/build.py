@@ -46,7 +46,7 @@ FRAMES = {
     "rod": "origin at its middle, x along it, z = revolute axes",
     "platform": "origin at the platform centre, base axes",
 }
-# how the spec reads Table 2's inertias (d3s800.md): about the motor joint for the arm
+# how docs/conventions.md reads Table 2's inertias (docs/conventions.md): about the motor joint for the arm
 TABLE2_ABOUT = {"arm": "origin"}
 
 
@@ -252,7 +252,7 @@ def write_tables(data, out) -> dict:
 
     t, t2 = tables(data)
     sec = [Section("CAD versus Table 2", [
-        "Each part is modelled in its engine body frame; Table 2's inertias are read as the spec "
+        "Each part is modelled in its engine body frame; Table 2's inertias are read as docs/conventions.md "
         "does (arm about the motor joint, the others about their centre of mass)."], [t, t2])]
     prov = provenance()
     out = Path(out)
@@ -264,7 +264,7 @@ def regenerate(out, progress=None, pictures: bool = True) -> dict:
     out = Path(out)
     res = compute(out, progress)
     data = res["data"]
-    paths = {"mass_properties": atomic_write_json(out / "mass_properties.json", data)}
+    paths = {"mass_properties": atomic_write_json(out / "mass_properties.json", data, "mass_properties")}
     paths.update(write_tables(data, out))
     if pictures:
         (progress or (lambda m: None))("assembly: STEP, GLB, picture")

@@ -1,7 +1,7 @@
 """Dimensions and materials of the D3S-800 CAD parts: the one place they are written.
 
-The joint positions come from the spec geometry (deltabench.engines.model.geometry); what
-is chosen here is what the spec leaves open: cross-sections, hubs, sockets and materials.
+The joint positions come from the D3S-800 geometry (deltabench.engines.model.geometry); what
+is chosen here is what the geometry leaves open: cross-sections, hubs, sockets and materials.
 Lengths in millimetres (the unit the STEP files declare), densities in kg/m^3.
 
 The section sizes were chosen so that, with the named real material, each part's mass is

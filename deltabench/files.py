@@ -10,10 +10,17 @@ from pathlib import Path
 
 import numpy as np
 
+from .formats import stamped, validate
+
 # Where every verb and benchmark writes unless given --out: one folder of the current directory,
 # outside the package (the main job's old default, reports/d3s800, was a folder of
 # deltabench.reports in a clone), a sub-folder per verb or benchmark.
 OUT_ROOT = Path("deltabench-out")
+# Set (the test suite sets it, for every process it starts): each JSON is validated against its
+# format's schema before it is written, so a writer that leaves its documented format fails the
+# test that ran it instead of a user's reader. Off for users: a run's results are not lost to a
+# gap in a schema.
+CHECK_FORMATS = "DELTABENCH_CHECK_FORMATS"
 
 
 def atomic_write_bytes(path, data: bytes) -> Path:
@@ -60,16 +67,23 @@ def json_text(obj) -> str:
     return json.dumps(obj, indent=2, default=_jsonable, allow_nan=False)
 
 
-def atomic_write_json(path, obj, fragments: dict[str, str] | None = None) -> Path:
-    """``fragments``: json_text of some of a dict's values, already made (a long run rewrites
-    its results after every stage; a finished stage's do not change). The file is the same."""
+def atomic_write_json(path, obj: dict, fmt: str, fragments: dict[str, str] | None = None) -> Path:
+    """``obj`` written with its format key first: ``fmt`` names the format (deltabench.formats),
+    so no JSON leaves the project without saying what it is. ``fragments``: json_text of some
+    of a dict's values, already made (a long run rewrites its results after every stage; a
+    finished stage's do not change). The file is the same."""
+    obj = stamped(obj, fmt)
     if not fragments:
-        return atomic_write_text(path, json_text(obj) + "\n")
-    if not isinstance(obj, dict) or not obj or not all(isinstance(k, str) for k in obj):
-        raise TypeError("fragments are values of a non-empty dict with string keys")
-    items = (f"  {json.dumps(k)}: " + (fragments[k] if k in fragments else json_text(v)).replace("\n", "\n  ")
-             for k, v in obj.items())  # a JSON string holds no raw newline: only the layout's are indented
-    return atomic_write_text(path, "{\n" + ",\n".join(items) + "\n}\n")
+        text = json_text(obj) + "\n"
+    else:
+        if not isinstance(obj, dict) or not obj or not all(isinstance(k, str) for k in obj):
+            raise TypeError("fragments are values of a non-empty dict with string keys")
+        items = (f"  {json.dumps(k)}: " + (fragments[k] if k in fragments else json_text(v)).replace("\n", "\n  ")
+                 for k, v in obj.items())  # a JSON string holds no raw newline: only the layout's are indented
+        text = "{\n" + ",\n".join(items) + "\n}\n"
+    if os.environ.get(CHECK_FORMATS):
+        validate(json.loads(text), fmt, f"{path} (as written)")
+    return atomic_write_text(path, text)
 
 
 def atomic_savez(path, **arrays) -> Path:

@@ -5,7 +5,7 @@ the centre of mass), 12 spherical joints, and for each connecting rod a revolute
 forearm plus a generic joint to the other that constrains only what the loop still needs
 (rod frame x = u_i, z = n_i: upper rod translations y, z and rotation y, lower rod
 translation y). This is kinematically identical to the paper's Table 1 but has no redundant
-constraints, so Exudyn's default solvers apply (engine-notes.md; checked at build with
+constraints, so Exudyn's default solvers apply (docs/engines.md; checked at build with
 exudyn.solver.ComputeSystemDegreeOfFreedom).
 
 Motors: a generic joint ground-arm in the frame [e_i, u_i, z]. Kinematic drive: all six axes
@@ -19,7 +19,7 @@ a Python one only when joint friction must read the arm's velocity).
 
 Integration: generalized-alpha (index 3) at a fixed step (second order for smooth forcing,
 first order at the jumps of a held drive torque, see run()), Newton relative tolerance 1e-10
-(the default 1e-8 with modified Newton off leaves motor torques ~10 % off, engine-notes.md).
+(the default 1e-8 with modified Newton off leaves motor torques ~10 % off, docs/engines.md).
 Torque signs were calibrated against virtual work (tests/test_exudyn.py): the motor torque
 on the arm is TorqueLocal[1]; the base -> arm force is -R_joint ForceLocal.
 """
@@ -80,7 +80,7 @@ class ExudynEngine:
                  joint_set: str = "non_redundant"):
         """joint_set "paper": the paper's Table 1 (two full revolutes per rod, 18 redundant
         constraints), which Exudyn only solves with the dense full-pivot LU and
-        ignoreSingularJacobian (engine-notes.md); "non_redundant": the identical mechanism
+        ignoreSingularJacobian (docs/engines.md); "non_redundant": the identical mechanism
         without redundancy, solved by the default sparse solver."""
         if joint_set not in self.JOINT_SETS:
             raise ValueError(f"exudyn: joint_set must be one of {self.JOINT_SETS}, got {joint_set!r}")
@@ -454,7 +454,7 @@ class ExudynEngine:
         A = np.array(self._motor_frames)
         F = -np.einsum("ijk,tik->tij", A, FL)  # base -> arm, world
         # reaction moment on the arm in the joint frame: (-T0, +T1, +T2) of TorqueLocal (the raw
-        # multipliers carry per-axis signs, engine-notes.md); calibrated by the base moment,
+        # multipliers carry per-axis signs, docs/engines.md); calibrated by the base moment,
         # which is determinate, against the fast path with both joint sets (tests/test_exudyn.py).
         # The rotation constraints act along the axes of the arm's frame, which turns with the
         # arm about u (the prescribed offset frame, or marker 1's frame when the axis is free):

@@ -1,6 +1,6 @@
 """Quantity-by-quantity comparison of trajectories from different engines.
 
-Only determinate quantities are compared (spec/d3s800.md): positions and velocities of all
+Only determinate quantities are compared (docs/conventions.md): positions and velocities of all
 bodies, motor torques, motor-revolute forces and the total base wrench. Indeterminate
 components (motor-revolute moments normal to the axis) are never compared.
 """

@@ -6,7 +6,7 @@ forearm b's spin is held by the rods as in the other engines.
 
 URDF link frames sit at the joint points with the body axes of the kernels; inertias are read
 from the file (URDF_USE_INERTIA_FROM_FILE). Every hidden default that departs from an ideal
-multibody model (engine-notes.md) is switched off: gravity set, link damping 0, the default
+multibody model (docs/engines.md) is switched off: gravity set, link damping 0, the default
 velocity motors of every revolute and spherical joint disabled, joint speed cap raised,
 constraint force cap raised to 1e9 N; URDF files get per-engine names (pybullet caches URDFs
 by file name for the life of a connection); each engine has its own DIRECT connection.
@@ -235,7 +235,7 @@ class PybulletEngine:
 
     def set_description(self, description: RobotDescription) -> None:
         """pybullet's restoreState does not restore masses and changeDynamics(mass=) keeps the
-        old inertia (engine-notes.md): the model is rebuilt on this engine's own connection
+        old inertia (docs/engines.md): the model is rebuilt on this engine's own connection
         (URDF writing and loading are cheap beside a run: docs/performance.md)."""
         require_same_geometry(self.name, self.description, description)
         self.description = description

@@ -4,14 +4,16 @@ add it, show the gap shrink.
 Model: inverse dynamics along the filtered measured motion (the IDIM processing of
 estimation/prepared.py: parallel low-pass, half-sample shift of a held torque, decimation to the
 filter's Nyquist rate), from the engine-agnostic regressor, plus effects of the library,
-each through its hook:
+each through its hook::
+
     joint     viscous_friction, coulomb_friction, rotor_inertia
     inertial  payload_mass (a point mass at the platform centre)
     gravity   gravity_tilt
     sensor    encoder_offset (true angle = reading - dq), torque_gain (applied = k x logged),
               time_delay (logged torque = applied torque d earlier)
 
-Two nominal models (spec/measurement-format.md, "nominal"):
+Two nominal models (docs/formats/measurement.md, "nominal"):
+
 * a description (the CAD, or a mass-properties file): the identifiable rigid-body base
   parameters are re-identified first, and their moves are reported as
   ``rigid_body_changes``; an effect the data cannot tell apart from them -- a payload from

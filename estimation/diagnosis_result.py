@@ -1,11 +1,13 @@
 """What a diagnosis returns: the effects it named, the rigid-body changes, the gap before and
-after, the steps of the search; ``to_json()`` is diagnosis.json (spec/measurement-format.md)."""
+after, the steps of the search; ``to_json()`` is diagnosis.json (docs/formats/diagnosis.md)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
-FORMAT = "deltabench.diagnosis/1"
+from deltabench.formats import format_id
+
+FORMAT = format_id("diagnosis")
 
 
 @dataclass

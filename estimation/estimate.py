@@ -1,6 +1,6 @@
 """The result of an estimation, and the model it defines.
 
-``Estimate.to_json()`` holds the keys of spec/measurement-format.md ("What an estimation
+``Estimate.to_json()`` holds the keys of docs/formats/measurement.md ("What an estimation
 writes", "Identifiability contract") plus the evidence a user needs to trust it:
 uncertainty with the covariance method, identifiability verdicts, iteration history, the
 assumptions the numbers rest on.
@@ -23,10 +23,11 @@ import numpy as np
 
 from deltabench.engines.model import parameters as registry
 from deltabench.engines.model.description import ParameterView, RobotDescription
+from deltabench.formats import format_id
 
 from .results import Analysis, BaseBlock
 
-FORMAT = "deltabench.estimate/1"
+FORMAT = format_id("estimate")
 
 
 FAIL_FACTOR = 10.0  # a final residual this many times the noise the data imply is not an answer

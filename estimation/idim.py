@@ -2,6 +2,7 @@
 under prescribed motion, so the fit is a (weighted) linear least-squares problem.
 
 Processing of each file, and why:
+
 * zero-phase low-pass (Butterworth, ``cutoff_hz``) of the encoder angles *and* of the
   torques ("parallel filtering"): the PD drive turns encoder quantisation into torque
   jitter of ~1 N m that the robot really feels; filtering both sides of tau = Y(q) p with the

@@ -1,4 +1,4 @@
-"""Measured data: the file contract of spec/measurement-format.md (CSV + optional JSON sidecar).
+"""Measured data: the file contract of docs/formats/measurement.md (CSV + optional JSON sidecar).
 
 ``load(path)`` validates and refuses a file that breaks the contract with a message naming
 the file, the line or column and the problem; nothing is dropped or resampled silently.
@@ -19,11 +19,12 @@ from typing import NoReturn
 import numpy as np
 
 from deltabench.files import atomic_write_json, atomic_write_text
+from deltabench.formats import FormatError, check_format
 
 REQUIRED = ("t", "q1", "q2", "q3", "tau1", "tau2", "tau3")
 OPTIONAL_GROUPS = {"qd": ("qd1", "qd2", "qd3"), "qref": ("qref1", "qref2", "qref3"), "xyz": ("x", "y", "z")}
 MIN_SAMPLES = 10  # "fewer than a handful of samples" is refused
-SIDECAR_KEYS = {"robot", "sample_rate_hz", "encoder_counts_per_rev", "controller", "payload_kg", "notes"}
+SIDECAR_KEYS = {"format", "robot", "sample_rate_hz", "encoder_counts_per_rev", "controller", "payload_kg", "notes"}
 
 
 class MeasurementError(ValueError):
@@ -92,7 +93,7 @@ class Measurement:
             buf.write(",".join(f"{x:.17g}" for x in row) + "\n")
         out = {"csv": atomic_write_text(path, buf.getvalue())}
         if self.meta:
-            out["json"] = atomic_write_json(path.with_suffix(".json"), self.meta)
+            out["json"] = atomic_write_json(path.with_suffix(".json"), self.meta, "measurement")
         return out
 
 
@@ -116,7 +117,7 @@ def _number(side, key, v, positive=True, integer=False):
 
 
 def _read_sidecar(csv_path: Path, notes: list | None = None) -> dict:
-    """The JSON sidecar, validated field by field against measurement-format.md; an unknown
+    """The JSON sidecar, validated field by field against docs/formats/measurement.md; an unknown
     field is reported once in ``notes``, not refused."""
     side = csv_path.with_suffix(".json")
     if not side.exists():
@@ -129,6 +130,10 @@ def _read_sidecar(csv_path: Path, notes: list | None = None) -> dict:
         _fail(side, "file", f"cannot read: {exc}")
     if not isinstance(meta, dict):
         _fail(side, "top level", "must be a JSON object")
+    try:  # every sidecar key is optional, the format key too (a logger's own sidecar)
+        check_format(meta, "measurement", str(side), required=False)
+    except FormatError as exc:
+        raise MeasurementError(str(exc)) from None
     unknown = sorted(set(meta) - SIDECAR_KEYS)
     if unknown and notes is not None:
         notes.append(f"{side}: fields {unknown} are not in the contract and were ignored")

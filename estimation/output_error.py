@@ -3,7 +3,7 @@ engine and fit simulated to measured encoder angles and torques by nonlinear lea
 
 The replay (estimation/replay.py) reproduces the discrete drive of the sidecar exactly
 (sampling rate, zero-order hold, backward-difference velocity with its low-pass); a
-continuous PD in its place biases masses by 5-80 % (spec/engine-notes.md). The problem --
+continuous PD in its place biases masses by 5-80 % (docs/engines.md). The problem --
 weighted residuals, Jacobian, cache of replays -- is estimation/replay_problem.py; this
 module holds the estimator: where the fit starts, the loop of least-squares passes, and the
 result.

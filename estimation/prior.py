@@ -95,8 +95,9 @@ class PriorUncertainty:
         for j, nm in enumerate(cols):
             p = registry.parameter(nm)
             if p.family == "effect" and nm not in known:
-                v = desc.effect_value(nm, default=p.neutral)
-                S[j, j] = (self.effect * max(abs(v - p.neutral), p.scale)) ** 2
+                zero = registry.neutral(nm)  # the registry's accessors: every effect has both
+                v = desc.effect_value(nm, default=zero)
+                S[j, j] = (self.effect * max(abs(v - zero), registry.scale(nm))) ** 2
         return S
 
 

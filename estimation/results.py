@@ -2,7 +2,7 @@
 summary (one per method), the base-parameter block and the notes.
 
 Each part has ``to_json()``, which writes the keys (and their order) that
-spec/measurement-format.md names; code reads the attributes. A note carries a code
+docs/formats/measurement.md names; code reads the attributes. A note carries a code
 (:class:`NoteCode`) that code tests, and its sentence, which is for people.
 """
 

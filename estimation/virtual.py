@@ -75,7 +75,7 @@ class VirtualExperiment:
     name: str = "virtual"
 
     def sensor_transform(self) -> SensorTransform:
-        """The truth's sensor-hook effects (spec ids encoder_offset, torque_gain, time_delay)."""
+        """The truth's sensor-hook effects (ids encoder_offset, torque_gain, time_delay)."""
         return SensorTransform.of(self.truth.effects)
 
     def scenario(self) -> Scenario:
@@ -127,7 +127,7 @@ class VirtualExperiment:
         meas = Measurement(path="", t=traj.t[sel].copy(), q=q_read[sel], tau=tau_log[sel], qref=qref[sel],
                            meta=meta)
         truth = {
-            "format": "deltabench.virtual_truth/1", "engine": engine.name, "seed": self.seed,
+            "engine": engine.name, "seed": self.seed,
             "sensor": self.sensor.to_dict(), "duration_s": self.duration,
             "motion": self.motion.describe(), "description": self.truth.to_dict(),
             "masses": {n: float(v) for n, v in zip(MASSES, ParameterView(MASSES).get(self.truth))},
@@ -144,7 +144,7 @@ class VirtualExperiment:
         out_dir.mkdir(parents=True, exist_ok=True)
         stem = stem or self.name
         files = meas.save(out_dir / f"{stem}.csv")
-        files["truth"] = atomic_write_json(out_dir / f"{stem}.truth.json", truth)
+        files["truth"] = atomic_write_json(out_dir / f"{stem}.truth.json", truth, "virtual_truth")
         meas.path = str(out_dir / f"{stem}.csv")
         return {"measurement": meas, "truth": truth, "files": {k: str(v) for k, v in files.items()}}
 

@@ -15,6 +15,7 @@ from scipy import signal
 from deltabench.engines.model.engine import EngineError
 from deltabench.engines.model.kinematics import KinematicsError
 from deltabench.engines.registry import estimation_engine
+from deltabench.formats import validate as validate_format
 
 from .base_model import DEFAULT_DERIVED
 from .estimate import Estimate, EstimationError, initial_from_json, model_from_json
@@ -56,9 +57,8 @@ def read_estimate(path) -> dict:
         record = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise ValueError(f"{path}: cannot read the estimate: {exc}") from None
-    if not isinstance(record, dict) or "parameters" not in record:
-        raise ValueError(f"{path}: field 'parameters' missing: not an estimate JSON")
-    return record
+    # an estimate written before files named their format has no key: read as version 1
+    return validate_format(record, "estimate", str(path), required=False)
 
 
 def validate(model_file, files, engine=None, progress=None) -> dict:
@@ -119,7 +119,7 @@ def validate(model_file, files, engine=None, progress=None) -> dict:
                           "tau_model_final": est_out[::step, 3:].tolist(),
                           "tau_model_initial": ini_out[::step, 3:].tolist()}
         per_file.append(rec)
-    return {"format": "deltabench.validation/1", "model": str(path), "engine": eng.name,
+    return {"model": str(path), "engine": eng.name,
             "method": record.get("method"), "estimated_on": record.get("engine"),
             "parameters": record["parameters"], "files": per_file, "series": series}
 

@@ -132,7 +132,7 @@ def write_diagnosis(res: dict, out, title: str = "deltabench diagnose") -> dict:
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    paths = {"diagnosis": atomic_write_json(out / "diagnosis.json", res)}
+    paths = {"diagnosis": atomic_write_json(out / "diagnosis.json", res, "diagnosis")}
     figs = figures(res, out)
     paths.update(write_report(out, title, [section(res, figs)], {"diagnosis": res}))
     return paths

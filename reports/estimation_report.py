@@ -64,15 +64,15 @@ def estimate_section(est: dict, figures, title: str | None = None) -> Section:
 
 def write_estimate(record: dict, model, out) -> dict:
     """estimate.json, the model as a mass-properties file (model.json: what --mass-properties
-    and --baseline read), figures and the report, into ``out``."""
+    reads; diagnose's --baseline reads estimate.json), figures and the report, into ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    paths = {"estimate": atomic_write_json(out / "estimate.json", record)}
+    paths = {"estimate": atomic_write_json(out / "estimate.json", record, "estimate")}
     # a failed fit's model is kept for inspection under a name no verb picks up by accident
     name = "model.json" if record.get("status", "ok") == "ok" else "model.failed.json"
     paths["model"] = atomic_write_json(out / name, model.to_mass_properties(
         name=f"{record['method']} on {record['engine']}",
-        source=f"deltabench estimate of {', '.join(map(str, record['data']))}"))
+        source=f"deltabench estimate of {', '.join(map(str, record['data']))}"), "mass_properties")
     figs = estimation_plots.estimate_figures(record, out)
     paths.update(write_report(out, f"deltabench estimate: {record['method']} on {record['engine']}",
                               [estimate_section(record, figs)], {"estimate": record}))
@@ -94,7 +94,8 @@ def validation_section(rec: dict, figures) -> Section:
 def write_validation(rec: dict, out) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    paths = {"validation": atomic_write_json(out / "validation.json", {k: v for k, v in rec.items() if k != "series"})}
+    kept = {k: v for k, v in rec.items() if k != "series"}
+    paths = {"validation": atomic_write_json(out / "validation.json", kept, "validation")}
     figs = []
     if rec.get("series"):
         f0 = rec["files"][0]

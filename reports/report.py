@@ -161,7 +161,7 @@ def write_report(out, title: str, sections: list[Section], results: dict,
     results = {**results, "provenance": prov,
                "stages": {s.title: s.status for s in sections}}
     return {
-        "results": atomic_write_json(out / "results.json", results, fragments),
+        "results": atomic_write_json(out / "results.json", results, "results", fragments),
         "summary": atomic_write_text(out / "summary.md", to_markdown(title, sections, prov, out)),
         "index": atomic_write_text(out / "index.html", to_html(title, sections, prov, out, pending, failed)),
     }

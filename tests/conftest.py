@@ -6,6 +6,12 @@ import pytest
 from deltabench.engines.fastpath import FastPath
 from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.reference import ReferenceDAE
+from deltabench.files import CHECK_FORMATS
+
+# Every JSON any test writes, in this process, its xdist workers and the verbs they start, is
+# validated against its format's schema before it is written (deltabench.files): the schemas
+# are checked against the real outputs of the verbs that the tests run.
+os.environ[CHECK_FORMATS] = "1"
 
 
 def pytest_configure(config):

@@ -17,6 +17,7 @@ from deltabench.app.main import main
 from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.model.scenario import FourierMotion
 from deltabench.estimation.virtual import VirtualExperiment
+from deltabench.files import CHECK_FORMATS
 
 COUNT = {"probes": 0, "refused": 0, "warned": 0}
 
@@ -39,7 +40,12 @@ def _variant(good, name, edit_meas=None, edit_meta=None, raw=None):
     if edit_meta:
         edit_meta(v.meta)
     path = d / f"{name}.csv"
-    v.save(path)
+    checked = os.environ.pop(CHECK_FORMATS, None)  # a deliberately broken sidecar: not held to its schema
+    try:
+        v.save(path)
+    finally:
+        if checked is not None:
+            os.environ[CHECK_FORMATS] = checked
     if raw is not None:  # a sidecar written as text (NaN, booleans)
         path.with_suffix(".json").write_text(raw)
     return path

@@ -10,6 +10,8 @@ import pytest
 
 from deltabench.app.main import main
 from deltabench.engines.fastpath import FastPath
+from deltabench.engines.model.trajectory import Trajectory
+from deltabench.formats import FormatError
 
 
 def run_cli(*args):
@@ -46,6 +48,11 @@ def test_simulate_writes_trajectory_and_figures(tmp_path):
         assert col in header.split(",")
     with np.load(out / "paper_fastpath.npz") as z:
         assert z["tau"].shape == (201, 3)
+    assert Trajectory.load(out / "paper_fastpath.npz").t.shape == (201,)
+    meta["format"] = "deltabench.trajectory/2"  # a later major version: refused, naming it
+    (out / "paper_fastpath.json").write_text(json.dumps(meta))
+    with pytest.raises(FormatError, match="version 2 of deltabench.trajectory"):
+        Trajectory.load(out / "paper_fastpath.npz")
     for fig in ("fig09_platform_path.png", "fig12_13_motors.png", "fig10_11_base_reactions.png"):
         assert (out / fig).stat().st_size > 10_000
 

@@ -58,11 +58,11 @@ def test_bad_mass_property_files_named(tmp_path):
     data = json.loads(RobotDescription.paper().source and open(RobotDescription.paper().source).read())
     del data["bodies"]["rod"]["mass"]
     f.write_text(json.dumps(data))
-    with pytest.raises(ValueError, match=r"bodies.rod: missing field 'mass'"):
+    with pytest.raises(ValueError, match=r"field 'bodies.rod.mass' missing"):
         RobotDescription.from_file(f)
     data["bodies"]["rod"]["mass"] = -1
     f.write_text(json.dumps(data))
-    with pytest.raises(ValueError, match=r"bodies.rod: field 'mass' must be positive"):
+    with pytest.raises(ValueError, match=r"field 'bodies.rod.mass' must be positive"):
         RobotDescription.from_file(f)
 
 

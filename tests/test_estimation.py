@@ -92,7 +92,7 @@ def test_several_files_share_parameters():
 def test_model_mismatch_exudyn_data_fastpath_fit():
     """Data from Exudyn (its own formulation, generalized-alpha, 0.25 ms steps) fitted with
     the fast path: still recovered. Exudyn's known error under the sampled drive is first
-    order in the step (engine-notes / test_exudyn); at 0.25 ms it moves the masses by less
+    order in the step (docs/engines.md / test_exudyn); at 0.25 ms it moves the masses by less
     than 1 %, so the check is 1 % plus 2 sigma rather than 2 sigma alone."""
     m = data(2.0, engine="exudyn", engine_settings={"step": 2.5e-4})
     est = IDIM(MASSES, description=PAPER).fit([m])

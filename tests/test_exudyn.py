@@ -111,7 +111,7 @@ def test_paper_joint_set_redundant_but_determinate_outputs_agree(paper_desc, exu
     only with the dense full-pivot solver, and the determinate outputs match the
     non-redundant set (measured: torque 3.3e-5 N m, forces 8.8e-5 N). The base moment agrees
     to 0.16 N m only: the solve that ignores the singular Jacobian is documented as possibly
-    erroneous (engine-notes.md), and this is where it shows."""
+    erroneous (docs/engines.md), and this is where it shows."""
     from deltabench.engines.exudyn_engine import ExudynEngine
 
     paper = ExudynEngine(paper_desc, joint_set="paper")

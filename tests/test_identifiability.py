@@ -303,12 +303,12 @@ def test_against_a_baseline_hidden_effects_are_named_with_their_size(hidden, bas
 
 # -- bad input ------------------------------------------------------------------------------
 @pytest.mark.parametrize("edit, match", [
-    (lambda d: d["bodies"]["rod"].__setitem__("mass", -0.2), r"bodies.rod: field 'mass' must be positive"),
+    (lambda d: d["bodies"]["rod"].__setitem__("mass", -0.2), r"field 'bodies.rod.mass' must be positive"),
     (lambda d: d["bodies"]["arm"].__setitem__("inertia", [[0.1, 0, 0], [0, 0.01, 0], [0, 0, 0.01]]),
      r"bodies.arm: field 'inertia': .*triangle inequality"),
     (lambda d: d["bodies"]["forearm"].__setitem__("inertia", [[-1, 0, 0], [0, 1, 0], [0, 0, 1]]),
      r"bodies.forearm: field 'inertia': .*not positive definite"),
-    (lambda d: d["bodies"].pop("platform"), r"field 'bodies' lacks \['platform'\]"),
+    (lambda d: d["bodies"].pop("platform"), r"field 'bodies.platform' missing"),
     (lambda d: d.__setitem__("geometry", {**CAD.geometry.to_dict(), "L_arm": 0.4}), r"field 'geometry'"),
 ])
 def test_bad_prior_files_refused_naming_file_body_and_field(edit, match, tmp_path):

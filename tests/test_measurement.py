@@ -1,4 +1,4 @@
-"""The measured-data contract (spec/measurement-format.md): round trip and refusals."""
+"""The measured-data contract (docs/formats/measurement.md): round trip and refusals."""
 
 import json
 

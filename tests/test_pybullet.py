@@ -115,7 +115,7 @@ def test_cad_inertias_with_near_equal_moments():
     cad = RobotDescription.default()
     tr = PybulletEngine(cad).run(S.Scenario("hold", 0.005, S.Kinematic(S.Hold())))
     # the solver residual bound of the hold tests above (measured 1.6e-5 at every sample; the
-    # 8.4e-3 of the first millisecond went with the saved-state warm start of engine-notes)
+    # 8.4e-3 of the first millisecond went with the saved-state warm start, docs/engines.md)
     assert np.abs(tr.tau - checks.virtual_work_torque(cad)).max() < 5e-5
 
 

@@ -1,4 +1,4 @@
-"""Every pybullet default that departs from an ideal multibody model (engine-notes.md) is
+"""Every pybullet default that departs from an ideal multibody model (docs/engines.md) is
 switched off by the engine, one test each. A behavioural test puts pybullet's default back on
 a fresh engine and shows that the run then departs from the reference while ours does not;
 where our scenarios never reach a default limit (speed cap 100 rad/s, constraint force cap

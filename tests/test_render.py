@@ -155,7 +155,7 @@ def test_results_written_from_fragments_are_the_file_written_whole(tmp_path):
 
     res = {"quick": True, "stage": {"a": np.arange(3), "text": "two\nlines", "empty": {}, "none": None},
            "other": [1.5, {"x": []}], "last": "s"}
-    whole = atomic_write_json(tmp_path / "whole.json", res).read_bytes()
-    parts = atomic_write_json(tmp_path / "parts.json", res,
+    whole = atomic_write_json(tmp_path / "whole.json", res, "results").read_bytes()
+    parts = atomic_write_json(tmp_path / "parts.json", res, "results",
                               {"stage": json_text(res["stage"]), "last": json_text("s")}).read_bytes()
     assert parts == whole and json.loads(parts)["stage"]["text"] == "two\nlines"

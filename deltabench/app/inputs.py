@@ -23,8 +23,11 @@ def out_dir(path) -> Path:
 
 def description(args):
     from deltabench.engines.model.description import RobotDescription
+    from deltabench.engines.model.robot_file import read_robot_file
 
     try:
+        if getattr(args, "robot", None):
+            return read_robot_file(args.robot)
         return RobotDescription.from_file(args.mass_properties) if args.mass_properties \
             else RobotDescription.default()
     except ValueError as exc:
@@ -91,8 +94,9 @@ def nominal(args, verb):
     from deltabench.estimation.workflow import read_estimate
 
     if args.baseline:
-        if args.mass_properties:
-            raise SystemExit(f"deltabench {verb}: give --baseline or --mass-properties, not both")
+        if args.mass_properties or args.robot:
+            raise SystemExit(f"deltabench {verb}: give --baseline or a description (--mass-properties, --robot), "
+                             "not both")
         try:
             rec = read_estimate(args.baseline)
             desc = model_from_json(rec, args.baseline)
@@ -104,4 +108,5 @@ def nominal(args, verb):
                              f"({rec.get('failure') or rec.get('message')})")
         return desc, "held", {"kind": "baseline", "source": str(args.baseline)}
     desc = description(args)
-    return desc, "base", {"kind": "file" if args.mass_properties else "cad", "source": desc.source or desc.name}
+    kind = "file" if args.mass_properties or args.robot else "cad"
+    return desc, "base", {"kind": kind, "source": desc.source or desc.name}

@@ -47,6 +47,17 @@ def add_out(p, verb: str, default: Path | None = None) -> None:
     p.add_argument("--out", default=str(default), help=f"output folder (default {default})")
 
 
+def add_description(p, role: str = "description") -> None:
+    """--mass-properties FILE or --robot FILE (one of them): the robot the verb works on."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--mass-properties", default=None, metavar="FILE",
+                   help=f"{role}: a mass-properties JSON (default the built-in CAD's); a model.json of an "
+                        "earlier estimate is one")
+    g.add_argument("--robot", default=None, metavar="FILE",
+                   help=f"{role}: a robot file (format deltabench.robot/1); this release builds the D3S-800 "
+                        "geometry only, and refuses a file of other dimensions")
+
+
 def add_engine(p, what: str = "engine") -> None:
     from deltabench.engines.registry import exact_engine
 

@@ -2,8 +2,8 @@
 
 Parameters are reached by name only through :class:`ParameterView`, so an estimator never
 needs to know how a description stores them; the names, units, bounds and families are
-those of the registry (:mod:`deltabench.engines.model.parameters`): physical m_, c_, I_
-(inertia about the centre of mass), standard mc_, Io_ (first moment, inertia about the body
+those of the registry (:mod:`deltabench.engines.model.parameters`): physical ``m_``, ``c_``, ``I_``
+(inertia about the centre of mass), standard ``mc_``, ``Io_`` (first moment, inertia about the body
 origin) and effect parameters. Body frames are those of
 :mod:`deltabench.engines.model.kernels`.
 """
@@ -17,13 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
+from deltabench.formats import format_id, validate
+
 from . import parameters as registry
 from .effects import Effect, apply_inertial_effects, gravity_with, joint_array
 from .geometry import D3S800, GRAVITY, KINDS, Geometry
 from .inertia import TENSOR_INDEX, BodyInertia, steiner
 from .layout import PARAMS_PER_BODY
 
-MASS_PROPERTIES_FORMAT = "deltabench.mass_properties/1"
+MASS_PROPERTIES_FORMAT = format_id("mass_properties")
 
 # Paper Table 3: mass estimation, initial -> estimated (kg).
 PAPER_TABLE3 = {
@@ -44,7 +46,7 @@ def default_mass_properties_file() -> Path:
     return cad_file if cad_file.exists() else PAPER_TABLE2_FILE
 
 
-def _body_from_record(rec: dict, where: str) -> BodyInertia:
+def body_from_record(rec: dict, where: str) -> BodyInertia:
     for key in ("mass", "com", "inertia"):
         if key not in rec:
             raise ValueError(f"{where}: missing field '{key}'")
@@ -99,8 +101,7 @@ class RobotDescription:
             data = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError) as exc:
             raise ValueError(f"{path}: cannot read mass properties: {exc}") from None
-        if not isinstance(data, dict) or data.get("format") != MASS_PROPERTIES_FORMAT:
-            raise ValueError(f"{path}: field 'format' must be {MASS_PROPERTIES_FORMAT!r}")
+        validate(data, "mass_properties", str(path))  # a FormatError is a ValueError
         geo = data.get("geometry")
         if geo is not None and geo != geometry.to_dict():
             diff = sorted(k for k in set(geo) | set(geometry.to_dict()) if geo.get(k) != geometry.to_dict().get(k)) \
@@ -113,12 +114,12 @@ class RobotDescription:
         bad = [k for k in KINDS if k in recs and not isinstance(recs[k], dict)]
         if bad:
             raise ValueError(f"{path}: bodies.{bad[0]}: must be an object with mass, com and inertia")
-        bodies = {k: _body_from_record(recs[k], f"{path}: bodies.{k}") if k in recs else None
+        bodies = {k: body_from_record(recs[k], f"{path}: bodies.{k}") if k in recs else None
                   for k in KINDS}
         missing = [k for k, v in bodies.items() if v is None]
         if missing:
             raise ValueError(f"{path}: field 'bodies' lacks {missing}")
-        base = _body_from_record(recs["base"], f"{path}: bodies.base") if "base" in recs else None
+        base = body_from_record(recs["base"], f"{path}: bodies.base") if "base" in recs else None
         return cls(geometry=geometry, bodies=bodies, base=base,
                    name=data.get("name", path.stem), source=str(path))
 
@@ -133,7 +134,7 @@ class RobotDescription:
         missing = [k for k in KINDS if k not in recs]
         if missing:
             raise ValueError(f"{where}: field 'bodies' lacks {missing}")
-        bodies = {k: _body_from_record(recs[k], f"{where}: bodies.{k}") for k in KINDS}
+        bodies = {k: body_from_record(recs[k], f"{where}: bodies.{k}") for k in KINDS}
         effects = []
         for k, e in enumerate(data.get("effects", [])):
             try:
@@ -251,9 +252,9 @@ class RobotDescription:
 class ParameterView:
     """Maps a list of parameter names (the registry's) to a vector and back.
 
-    A kind named through standard parameters (mc_, Io_) is set in standard coordinates: its
-    other standard parameters are held, so m_<kind> then moves the mass at fixed first
-    moment and inertia about the origin. Otherwise m_<kind> moves the mass at fixed centre
+    A kind named through standard parameters (``mc_``, ``Io_``) is set in standard coordinates: its
+    other standard parameters are held, so ``m_<kind>`` then moves the mass at fixed first
+    moment and inertia about the origin. Otherwise ``m_<kind>`` moves the mass at fixed centre
     of mass and inertia about it."""
 
     def __init__(self, names):

@@ -1,4 +1,4 @@
-"""Named effects (spec/measurement-format.md) and the hooks through which engines carry them.
+"""Named effects (docs/formats/measurement.md) and the hooks through which engines carry them.
 
 Each effect acts through exactly one hook:
     joint     an extra torque at the motor joints, tau_extra(q, qd, qdd): viscous and

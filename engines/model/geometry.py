@@ -1,4 +1,4 @@
-"""D3S-800 geometry of spec/d3s800.md: the one place where its dimensions are written."""
+"""D3S-800 geometry of docs/conventions.md: the one place where its dimensions are written."""
 
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ BODY_NAMES = tuple(
 
 @dataclass(frozen=True)
 class Geometry:
-    """Dimensions in metres; see spec/d3s800.md for what each one measures."""
+    """Dimensions in metres; see docs/conventions.md for what each one measures."""
 
     R: float = 0.125  # base radius, motor joints (paper)
     L_arm: float = 0.370  # motor axis to elbow centre (paper)

@@ -4,7 +4,7 @@ Everything that reaches a parameter by name -- the description's view, IDIM, out
 the diagnosis, uncertainty and the reports -- reads its unit, bounds, neutral value and
 linearity here, so no module parses names of its own.
 
-Body parameters, per kind in arm, forearm, rod, platform (spec/measurement-format.md), in the
+Body parameters, per kind in arm, forearm, rod, platform (docs/formats/measurement.md), in the
 body frames of the description (arm: origin on the motor axis; forearm and rod: mid-way;
 platform: at P, base axes):
 

@@ -2,7 +2,7 @@
 
 A *motion* gives motor angles and their first two derivatives at any time, exactly.
 A *drive* says how the motors move the robot: prescribed motion (kinematic), the sampled
-PD law of measurement-format.md, a torque table held between samples, or zero torque.
+PD law of docs/formats/measurement.md, a torque table held between samples, or zero torque.
 """
 
 from __future__ import annotations
@@ -16,13 +16,13 @@ import numpy as np
 from . import kinematics
 from .geometry import D3S800, Geometry
 
-# Paper scenario (spec/d3s800.md): 100 mm/s along (1, 1, -1)/sqrt(3) for 3 s, quintic ramp 0.1 s.
+# Paper scenario (docs/conventions.md): 100 mm/s along (1, 1, -1)/sqrt(3) for 3 s, quintic ramp 0.1 s.
 PAPER_SPEED = 0.100
 PAPER_DURATION = 3.0
 PAPER_RAMP = 0.1
 PAPER_DIRECTION = (1.0, 1.0, -1.0)
 
-# Drive of the measurement-format example sidecar.
+# Drive of the example sidecar of docs/formats/measurement.md.
 DEFAULT_KP = 4000.0  # N m/rad
 DEFAULT_KD = 60.0  # N m s/rad
 DEFAULT_DRIVE_RATE = 1000.0  # Hz
@@ -200,7 +200,7 @@ class Kinematic:
 
 @dataclass(frozen=True)
 class PD:
-    """Sampled PD drive (measurement-format.md): tau = kp (qref - q) + kd (qdref - qd) + ff,
+    """Sampled PD drive (docs/formats/measurement.md): tau = kp (qref - q) + kd (qdref - qd) + ff,
     computed at each sample from the encoder reading, zero-order hold between samples;
     qd is the backward difference of q through a first-order low-pass (``cutoff_hz``)."""
 

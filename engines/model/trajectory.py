@@ -11,7 +11,7 @@ from deltabench.files import atomic_savez, atomic_write_json, atomic_write_text
 
 from .geometry import BODY_NAMES
 
-# Reaction quantities: which are determinate (spec/d3s800.md) and comparable across engines.
+# Reaction quantities: which are determinate (docs/conventions.md) and comparable across engines.
 DETERMINATE = ("tau", "motor_force", "base_wrench")
 INDETERMINATE = ("motor_moment_normal",)
 
@@ -76,7 +76,7 @@ class Trajectory:
         return Trajectory(**kw)
 
     def save(self, out_dir, stem: str | None = None) -> dict:
-        """Write ``stem.csv`` (measurement-format columns and more), ``stem.npz`` (all arrays)
+        """Write ``stem.csv`` (docs/formats/measurement.md columns and more), ``stem.npz`` (all arrays)
         and ``stem.json`` (metadata). Returns the paths."""
         out = Path(out_dir)
         stem = stem or f"{self.scenario.get('name', 'run')}_{self.engine}"
@@ -111,7 +111,7 @@ class Trajectory:
                 "indeterminate": {"motor_moment_normal":
                                   "moments of the motor revolutes about e_i and z: statically "
                                   "indeterminate under the paper's redundant joint set"}}
-        paths["json"] = atomic_write_json(out / f"{stem}.json", meta)
+        paths["json"] = atomic_write_json(out / f"{stem}.json", meta, "trajectory")
         return paths
 
     @classmethod
@@ -120,7 +120,10 @@ class Trajectory:
 
         npz_path = Path(npz_path)
         json_path = Path(json_path) if json_path else npz_path.with_suffix(".json")
+        from deltabench.formats import check_format
+
         meta = json.loads(json_path.read_text())
+        check_format(meta, "trajectory", str(json_path), required=False)  # older files: no key
         with np.load(npz_path) as z:
             arrays = {k: z[k] for k in z.files}
         return cls(engine=meta["engine"], scenario=meta["scenario"],

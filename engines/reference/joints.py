@@ -8,7 +8,7 @@ chosen once at assembly by a greedy rank test in a fixed priority order (normali
 revolutes, spherical joints, then rod revolutes), and give the dropped rows zero multipliers:
 one of the equally valid multiplier sets. Accelerations, and every determinate reaction
 (motor torques, motor-revolute forces, total base wrench), do not depend on that choice; the
-motor-revolute moments about axes normal to the motor axis do (spec/d3s800.md).
+motor-revolute moments about axes normal to the motor axis do (docs/conventions.md).
 """
 
 from __future__ import annotations

@@ -112,14 +112,16 @@ def run(ctx):
                   [Table(head, rows, "base parameters: estimate +- one sigma (deviation from the truth's)"),
                    Table(mass_head, mrows, "masses: estimate +- std (data and prior)")], figs,
                   status="ok" if ok else "failed")
-    res["worst_base_sigma"] = worst
-    res["output_error_vs_idim_sigma"] = agree
+    # a base parameter without a std has no distance in sigma: null in results.json, not inf
+    res["worst_base_sigma"] = {k: (float(v) if np.isfinite(v) else None) for k, v in worst.items()}
+    res["output_error_vs_idim_sigma"] = float(agree) if agree is not None and np.isfinite(agree) else None
     return sec, res
 
 
 def headline(res) -> str:
-    w = res["worst_base_sigma"]
+    w = {k: float("nan") if v is None else v for k, v in res["worst_base_sigma"].items()}
+    agree = res.get("output_error_vs_idim_sigma")
     return (f"CAD off by 16 % (centres of mass) and 30 % (inertias): IDIM's base parameters within "
             f"{w.get('idim', float('nan')):.2f} sigma of the truth's "
             f"(output error {w.get('output_error', float('nan')):.2f}, "
-            f"{res.get('output_error_vs_idim_sigma') or float('nan'):.2f} sigma from IDIM's)")
+            f"{float('nan') if agree is None else agree:.2f} sigma from IDIM's)")

@@ -25,7 +25,7 @@ def run(ctx):
            "roundtrip_samples": len(P), "seed": ctx.seed, "description": desc.to_dict()}
     sec = Section("Robot description and kinematics", [
         f"Inertial parameters: {desc.name} ({desc.source}).",
-        f"Home motor angle {res['home_angle_deg']:.6f} deg (spec check value -1.528476 deg). "
+        f"Home motor angle {res['home_angle_deg']:.6f} deg (check value -1.528476 deg, docs/conventions.md). "
         f"IK -> FK round trip over {len(P)} random workspace points (seed {ctx.seed}): "
         f"max error {err:.2e} m."],
         [Table(["body", "mass kg", "cx m", "cy m", "cz m", "Ixx", "Iyy", "Izz (kg m^2, about COM)",

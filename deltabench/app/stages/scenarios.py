@@ -21,7 +21,8 @@ def paper(ctx):
     dur = 0.5 if ctx.quick else 3.0
     return scenario_stage(
         f"Paper scenario, kinematically driven ({dur:g} s)", paper_scenario(dur), ctx,
-        ["Platform along (1,1,-1)/sqrt(3) at 100 mm/s after a 0.1 s quintic ramp (spec). "
+        ["Platform along (1,1,-1)/sqrt(3) at 100 mm/s after a 0.1 s quintic ramp "
+         "(the paper path of docs/conventions.md). "
          "The reference is the redundant-coordinate Lagrange DAE; the fast path is the "
          "exact 3-DOF reduction."])
 
@@ -31,7 +32,7 @@ def paper_pd(ctx):
     return scenario_stage(
         f"Paper path under the sampled PD drive ({pd_dur:g} s)", paper_pd_scenario(pd_dur), ctx,
         ["kp 4000 N m/rad, kd 60 N m s/rad, 1 kHz zero-order hold, 150 Hz velocity low-pass "
-         "(measurement-format.md example)."])
+         "(the example of docs/formats/measurement.md)."])
 
 
 def free_swing(ctx):

@@ -31,7 +31,7 @@ def run(ctx):
     return Section("Static holding torque at home", [
         "Torque each motor needs to hold the robot at home, against the virtual-work value "
         "(6th-order difference of the potential energy), for the run's description and for "
-        "Table 2 (spec check value -19.851 N m)."],
+        "Table 2 (check value -19.851 N m, docs/conventions.md)."],
         [Table(["description", "source", "tau1 N m", "tau2 N m", "tau3 N m", "max diff to virtual work"],
                rows)]), res
 

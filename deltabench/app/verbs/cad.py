@@ -18,7 +18,7 @@ def add_parser(sub) -> None:
                    help="regenerate in a temporary folder and compare with the committed files; "
                         "exit 1 with the differences")
     c.add_argument("--update", action="store_true",
-                   help="also replace the committed files (cad/mass_properties.json, cad/step/*.step)")
+                   help="also replace the committed files (cad/mass_properties.json, the STEP files of cad/step/)")
     c.add_argument("--no-pictures", action="store_true", help="skip the assembly STEP/GLB/PNG")
     c.set_defaults(func=run)
 

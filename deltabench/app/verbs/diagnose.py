@@ -5,13 +5,13 @@ from __future__ import annotations
 import sys
 
 from ..inputs import engine_name, measurements, nominal, out_dir, prior
-from ..options import add_data_options, add_engine, add_out, add_prior_options
+from ..options import add_data_options, add_description, add_engine, add_out, add_prior_options
 
 
 def add_parser(sub) -> None:
     d = sub.add_parser("diagnose", help="find the effects the model misses in measurement files",
                        description="Fit the nominal model, locate where it disagrees with the data, name "
-                                   "the missing effects one by one (library of spec ids) until none is "
+                                   "the missing effects one by one (the library of named effects) until none is "
                                    "significant; writes diagnosis.json, figures and a report to --out.")
     d.add_argument("files", nargs="+", help="measurement CSV files")
     add_engine(d, "engine on which the final model is verified (the search runs on the regressor)")
@@ -19,9 +19,8 @@ def add_parser(sub) -> None:
                    help="an estimate.json of this robot (deltabench estimate on a clean run): its rigid-body "
                         "parameters are held, so a payload, rotor inertia ... are named as effects with their size")
     d.add_argument("--candidates", default=None, help="comma-separated effect ids (default the whole library)")
-    d.add_argument("--mass-properties", default=None,
-                   help="nominal description (default the built-in CAD); its rigid-body base parameters are "
-                        "re-identified first and their moves reported as rigid_body_changes")
+    add_description(d, "nominal description, whose rigid-body base parameters are re-identified first and "
+                       "their moves reported as rigid_body_changes")
     add_prior_options(d)
     add_data_options(d)
     add_out(d, "diagnose")
@@ -47,7 +46,8 @@ def _print_diagnosis(res, rigid, nom, prog) -> None:
         prog.note(f"rigid-body change: {c['name']} {c['nominal']:.4g} -> {c['value']:.4g} +- {c['std']:.2g} {c['unit']}"
                   + (f" (could also be: {', '.join(c['could_also_be'])})" if c["could_also_be"] else ""))
     for e in res["effects"]:
-        prog.note(f"found {e['id']} on joints {e['joints'] or '-'}: " +
+        where = f" on joints {', '.join(map(str, e['joints']))}" if e["joints"] else ""
+        prog.note(f"found {e['id']}{where}: " +
                   ", ".join(f"{n} = {v:.4g} {e['units'][n]}" for n, v in e["parameters"].items()))
         if e["not_separable_from"]:
             prog.note(f"  cannot be separated from: {', '.join(a['id'] for a in e['not_separable_from'])}")

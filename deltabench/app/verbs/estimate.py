@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 
 from ..inputs import description, engine_name, measurements, names, out_dir, prior
-from ..options import add_data_options, add_engine, add_out, add_prior_options
+from ..options import add_data_options, add_description, add_engine, add_out, add_prior_options
 
 
 def add_parser(sub) -> None:
@@ -25,8 +25,7 @@ def add_parser(sub) -> None:
     add_prior_options(e)
     e.add_argument("--start", choices=["idim", "prior"], default="idim",
                    help="output error: start from the IDIM estimate (default) or from the prior")
-    e.add_argument("--mass-properties", default=None,
-                   help="prior description (default built-in CAD); a model.json of an earlier estimate works too")
+    add_description(e, "prior description")
     add_data_options(e)
     add_out(e, "estimate")
     e.set_defaults(func=run)

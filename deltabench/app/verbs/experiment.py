@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..inputs import description, engine_name, out_dir
-from ..options import add_engine, add_out, file_stem, non_negative, positive
+from ..options import add_description, add_engine, add_out, file_stem, non_negative, positive
 
 
 def add_parser(sub) -> None:
@@ -28,7 +28,7 @@ def add_parser(sub) -> None:
     x.add_argument("--optimise", action="store_true", help="optimise the Fourier excitation first")
     x.add_argument("--seed", type=int, default=0, help="seed of the motion and the noise (recorded)")
     x.add_argument("--name", type=file_stem, default="virtual", help="file stem inside --out (default virtual)")
-    x.add_argument("--mass-properties", default=None, help="base description (default built-in)")
+    add_description(x, "base description")
     add_out(x, "experiment")
     x.set_defaults(func=run)
 

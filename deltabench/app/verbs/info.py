@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from ..inputs import description
+from ..options import add_description
 
 
 def add_parser(sub) -> None:
     i = sub.add_parser("info", help="print the robot description and the engines",
                        description="Print the robot description, the home angle and the engines.")
-    i.add_argument("--mass-properties", default=None)
+    add_description(i)
     i.add_argument("--base-parameters", action="store_true",
                    help="also print the base parameters: the combinations of standard parameters the motor "
                         "torques depend on (what any estimation can determine)")
@@ -39,8 +40,9 @@ def run(args) -> int:
     print(f"geometry: {desc.geometry.to_dict()}")
     print(f"home motor angle: {kinematics.home_angles(desc.geometry)[0] * 180 / 3.141592653589793:.6f} deg")
     for k, b in desc.bodies.items():
-        print(f"{k:9s} m {b.mass:8.4f} kg  com {list(b.com)}  I_com diag "
-              f"{[b.inertia[i][i] for i in range(3)]}")
+        com = ", ".join(f"{c:+.4f}" for c in b.com)
+        diag = ", ".join(f"{b.inertia[i][i]:.4e}" for i in range(3))
+        print(f"{k:9s} m {b.mass:8.4f} kg  com [{com}] m  I_com diag [{diag}] kg m^2")
     print(f"engines: {', '.join(available())}")
     if args.base_parameters:
         _print_base_parameters(desc)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 
 from ..inputs import description, out_dir
-from ..options import add_out, positive
+from ..options import add_description, add_out, positive
 
 
 def add_parser(sub) -> None:
@@ -20,7 +20,7 @@ def add_parser(sub) -> None:
     s.add_argument("--engine", choices=available(), default=available()[0])
     s.add_argument("--duration", type=positive(), default=None, help="seconds (default: the scenario's)")
     s.add_argument("--rate", type=positive(), default=None, help="output rate, Hz (kinematic/zero-torque)")
-    s.add_argument("--mass-properties", default=None, help="mass-properties JSON (default: built-in)")
+    add_description(s)
     add_out(s, "simulate")
     s.set_defaults(func=run)
 

@@ -5,7 +5,7 @@ every body pose is an exact function of the motor angles and the platform positi
 velocities/accelerations are propagated alongside the positions (value, first and second
 time derivative of every vector), so no finite difference enters anywhere.
 
-Conventions (spec/d3s800.md):
+Conventions (docs/conventions.md):
     arm i      origin a_i (motor joint); x toward the elbow, y = u_i, z = x × y
     forearm ij origin mid-way between its balls; y = v_i (upper ball -> lower ball),
                z = n_i = unit(v_i × u_i) (the rod revolute axis), x = y × z

@@ -1,4 +1,4 @@
-"""The sampled drive of measurement-format.md and the forward dynamics under it (RK4 between
+"""The sampled drive of docs/formats/measurement.md and the forward dynamics under it (RK4 between
 samples), one parameter set or a batch."""
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ def quantise(q, counts):
 
 @njit(cache=True)
 def pd_update(q_true, qprev, vf, qref, qdref, ff, kp, kd, alpha_f, counts, Ts):
-    """One sample of the drive of measurement-format.md: read the encoder, backward
+    """One sample of the drive of docs/formats/measurement.md: read the encoder, backward
     difference through the first-order low-pass, PD law. Returns (tau, q_read, vf_new);
     pass q_read and vf_new back as qprev and vf at the next sample."""
     qm = quantise(q_true, counts)
@@ -101,7 +101,7 @@ def _rk4_step(th, w, tau, h, linkage, dyn, ws, stages, first):
 
 @njit(cache=True)
 def pd_forward(theta0, thd0, signals, law, linkage, dyn):
-    """Forward dynamics under the sampled PD drive of measurement-format.md.
+    """Forward dynamics under the sampled PD drive of docs/formats/measurement.md.
 
     At sample n (t = n Ts) the drive (``law``, DriveLaw) reads q_n (quantised to ``counts``
     per revolution when counts > 0), forms the backward-difference velocity through a

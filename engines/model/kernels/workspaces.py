@@ -133,7 +133,7 @@ class DriveSignals(NamedTuple):
 
 
 class DriveLaw(NamedTuple):
-    """The sampled PD drive of measurement-format.md: sample period ``Ts``, RK4 steps per
+    """The sampled PD drive of docs/formats/measurement.md: sample period ``Ts``, RK4 steps per
     sample ``nsub``, gains ``kp``, ``kd`` (3,), velocity low-pass ``alpha_f`` (1:
     unfiltered), encoder ``counts`` per revolution (0: exact reading)."""
     Ts: float

@@ -1,0 +1,206 @@
+"""The file formats: shipped schemas, the format key of every JSON written, readers refusing
+other kinds and unknown versions with the field's name, the documented examples accepted.
+
+The schemas are checked against real outputs everywhere in the suite: conftest sets
+deltabench.files.CHECK_FORMATS, so every JSON a test makes a verb write is validated before
+it is written (test_the_write_check_is_on below proves it is on and can fail).
+"""
+
+import json
+import re
+import sys
+from pathlib import Path
+
+import pytest
+from jsonschema import Draft202012Validator
+
+from deltabench import formats
+from deltabench.app.main import main
+from deltabench.engines.model.description import RobotDescription, default_mass_properties_file
+from deltabench.engines.model.geometry import D3S800
+from deltabench.engines.model.robot_file import read_robot_file
+from deltabench.files import atomic_write_json
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
+sys.path.insert(0, str(DOCS / "_ext"))
+from schema_table import rows_of  # noqa: E402 - the docs' own directive: what the pages render
+
+
+@pytest.mark.parametrize("name", sorted(formats.FORMATS))
+def test_every_format_has_a_valid_schema_that_describes_every_field(name):
+    s = formats.schema(name)
+    Draft202012Validator.check_schema(s)
+    assert s["$id"].endswith(f"/{name}/{formats.FORMATS[name]}")
+    assert s["properties"]["format"]["const"] == formats.format_id(name)
+    rows = list(rows_of(s, s))
+    assert rows and all(desc for _, _, _, desc in rows), [p for p, _, _, d in rows if not d]
+
+
+def test_the_write_check_is_on_and_refuses_a_document_that_leaves_its_format(tmp_path):
+    from deltabench.files import CHECK_FORMATS
+
+    assert CHECK_FORMATS in __import__("os").environ
+    with pytest.raises(formats.FormatError, match="field 'bodies' missing"):
+        atomic_write_json(tmp_path / "m.json", {"name": "x"}, "mass_properties")
+    assert not (tmp_path / "m.json").exists()
+
+
+def _real_mass_properties() -> dict:
+    return json.loads(default_mass_properties_file().read_text())
+
+
+def _run(argv, capsys):
+    """main's exit code and stderr; an input refused before the verb starts leaves as the
+    SystemExit whose message the interpreter prints (exit 1), as for a user."""
+    try:
+        code = main([str(a) for a in argv])
+    except SystemExit as exc:
+        if not isinstance(exc.code, str):
+            raise
+        print(exc.code, file=sys.stderr)
+        code = 1
+    return code, capsys.readouterr().err
+
+
+def _robot(**changes) -> dict:
+    return {"format": formats.format_id("robot"), "name": "my-d3s800", "geometry": D3S800.to_dict(), **changes}
+
+
+BROKEN = [  # (option, the real file it starts from, the break, what the refusal must name)
+    ("--mass-properties", _real_mass_properties, lambda d: d["bodies"]["arm"].pop("mass"), "bodies.arm.mass"),
+    ("--mass-properties", _real_mass_properties, lambda d: d["bodies"]["platform"].update(mass="heavy"),
+     "bodies.platform.mass"),
+    ("--mass-properties", _real_mass_properties, lambda d: d.update(format="deltabench.mass_properties/2"),
+     "version 2"),
+    ("--mass-properties", _real_mass_properties, lambda d: d.update(format="deltabench.estimate/1"),
+     "deltabench.estimate file"),
+    ("--robot", _robot, lambda d: d["geometry"].pop(next(iter(d["geometry"]))), "geometry."),
+    ("--robot", _robot, lambda d: d.update(rods="yes"), "rods"),
+    ("--robot", _robot, lambda d: d.update(wheels=3), "wheels"),
+    ("--robot", _robot, lambda d: d.update(format="deltabench.robot/9"), "version 9"),
+]
+
+
+@pytest.mark.parametrize("option, make, edit, field", BROKEN)
+def test_a_broken_input_file_is_refused_with_its_field(tmp_path, capsys, option, make, edit, field):
+    data = make()
+    edit(data)
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(data))
+    code, err = _run(["info", option, bad], capsys)
+    assert code == 1 and str(bad) in err and field in err and "Traceback" not in err
+
+
+def test_a_robot_file_with_a_non_finite_length_names_the_field(tmp_path):
+    data = _robot()
+    key = next(k for k, v in data["geometry"].items() if isinstance(v, float))
+    text = json.dumps(data).replace(json.dumps(data["geometry"][key]), "NaN", 1)
+    bad = tmp_path / "robot.json"
+    bad.write_text(text)
+    with pytest.raises(ValueError, match=rf"geometry\.{key}"):
+        read_robot_file(bad)
+
+
+def test_a_robot_file_with_bodies_gives_those_bodies(tmp_path):
+    bodies = _real_mass_properties()["bodies"]
+    bodies["platform"] = {**bodies["platform"], "mass": bodies["platform"]["mass"] + 0.5}
+    path = tmp_path / "robot.json"
+    path.write_text(json.dumps(_robot(bodies=bodies)))
+    desc = read_robot_file(path)
+    assert desc.bodies["platform"].mass == pytest.approx(RobotDescription.default().bodies["platform"].mass + 0.5)
+
+
+def test_schema_verb_lists_prints_and_writes(tmp_path, capsys):
+    assert main(["schema"]) == 0
+    listing = capsys.readouterr().out
+    assert all(formats.format_id(n) in listing for n in formats.FORMATS)
+    assert main(["schema", "model", "--out", str(tmp_path)]) == 0  # an alias: model.json's format
+    printed = json.loads(capsys.readouterr().out)
+    assert printed == formats.schema("mass_properties")
+    assert json.loads((tmp_path / "mass_properties.schema.json").read_text()) == printed
+    with pytest.raises(SystemExit):  # argparse's own refusal, exit 2, with the known names
+        main(["schema", "wheel"])
+
+
+SUFFIXES = {".md", ".py", ".json", ".toml", ".txt", ""}
+OUTSIDE = re.compile(r"\.\./shared|(?<![\w/])spec/[\w-]+\.md")
+TREES = ("README.md", "docs", "deltabench", "engines", "estimation", "benchmarks", "reports", "cad", "tests")
+
+
+def test_nothing_refers_to_a_path_outside_the_repository():
+    found = []
+    for tree in TREES:
+        root = ROOT / tree
+        for path in [root] if root.is_file() else root.rglob("*"):
+            if path.is_dir() or "_build" in path.parts or path.suffix not in SUFFIXES:
+                continue
+            if path == Path(__file__).resolve():
+                continue  # this file names the pattern it looks for
+            for n, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
+                if OUTSIDE.search(line):
+                    found.append(f"{path.relative_to(ROOT)}:{n}: {line.strip()}")
+    assert not found, "\n".join(found)
+
+
+def _example(page: str, name: str) -> str:
+    """The text of the code block ``:name: NAME`` of a documentation page."""
+    text = (DOCS / page).read_text()
+    m = re.search(rf"```{{code-block}} \w+\n:name: {re.escape(name)}\n\n(.*?)\n```", text, re.S)
+    assert m, f"{page}: no code block named {name}"
+    return m.group(1) + "\n"
+
+
+def test_the_documented_examples_are_files_the_verbs_accept(tmp_path, capsys):
+    """What a user who read only docs/formats writes: the robot file of its example, and a
+    measurement in the columns and with the sidecar of its examples."""
+    import numpy as np
+
+    from deltabench.estimation.measurement import load
+
+    robot = tmp_path / "robot.json"
+    robot.write_text(_example("formats/robot.md", "example-robot-file"))
+    assert _run(["info", "--robot", robot], capsys)[0] == 0
+
+    csv_text = _example("formats/measurement.md", "example-measurement-csv")
+    sidecar = _example("formats/measurement.md", "example-measurement-sidecar")
+    short = tmp_path / "short.csv"
+    short.write_text(csv_text)
+    short.with_suffix(".json").write_text(sidecar)
+    rows = len(csv_text.splitlines()) - 1
+    assert len(load(short).t) == rows  # the example itself reads as it stands
+
+    # the example's columns, filled with a virtual experiment long enough to fit (its gains are
+    # the sidecar's); velocities as a logger differentiates its encoder
+    assert _run(["experiment", "--duration", "2", "--seed", "5", "--name", "v", "--out", tmp_path], capsys)[0] == 0
+    with open(tmp_path / "v.csv") as f:
+        header = f.readline().strip().split(",")
+    data = dict(zip(header, np.loadtxt(tmp_path / "v.csv", delimiter=",", skiprows=1).T))
+    for j in "123":
+        data[f"qd{j}"] = np.gradient(data[f"q{j}"], data["t"])
+    columns = csv_text.splitlines()[0].split(",")
+    log = tmp_path / "mylog.csv"
+    np.savetxt(log, np.column_stack([data[c] for c in columns]), delimiter=",", header=",".join(columns),
+               comments="", fmt="%.9g")
+    log.with_suffix(".json").write_text(sidecar)
+    code, err = _run(["estimate", log, "--robot", robot, "--out", tmp_path / "est"], capsys)
+    assert code == 0, err
+    record = json.loads((tmp_path / "est" / "estimate.json").read_text())
+    assert record["status"] == "ok"
+
+    # the same estimate from a later major version: validate refuses it, naming the version
+    (tmp_path / "later.json").write_text(json.dumps({**record, "format": "deltabench.estimate/7"}))
+    code, err = _run(["validate", tmp_path / "later.json", log, "--out", tmp_path / "val"], capsys)
+    assert code == 1 and "version 7 of deltabench.estimate" in err and "Traceback" not in err
+
+
+def test_the_benchmark_scripts_write_their_formats(tmp_path):
+    """The two benchmark outputs no verb test writes, on their shortest settings (the write
+    check validates them; here that they name their format)."""
+    from deltabench.benchmarks import bench_engines, convergence
+
+    assert bench_engines.main(["--engines", "fastpath", "--duration", "0.2", "--out", str(tmp_path)]) == 0
+    assert convergence.main(["--engines", "fastpath", "--out", str(tmp_path)]) == 0
+    for name, fmt in (("bench_engines.json", "bench"), ("convergence.json", "convergence")):
+        doc = json.loads((tmp_path / name).read_text())
+        assert doc["format"] == formats.format_id(fmt) and not formats.problems(doc, fmt)
