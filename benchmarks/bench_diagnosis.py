@@ -22,7 +22,7 @@ from deltabench.files import OUT_ROOT, atomic_write_json
 TARGET_S = 30.0
 
 
-def main(argv=None):
+def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sweep-s", type=float, default=4.0, help="length of each reference-engine file")
     ap.add_argument("--no-sweep", action="store_true")
@@ -53,7 +53,8 @@ def main(argv=None):
             print(eff, json.dumps(rec["found"]), f"gap {r.gap['before']:.4g} -> {r.gap['after']:.4g} "
                   f"(floor {r.gap['noise_floor']:.4g})", flush=True)
     atomic_write_json(out / "bench_diagnosis.json", res, "bench")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -81,7 +81,7 @@ def baseline_exudyn_minimize(engine, meas, maxiter=400):
     return time.perf_counter() - t0, [pars[n] for n in MASSES], calls[0]
 
 
-def main(argv=None):
+def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration", type=float, default=8.0)
     ap.add_argument("--engines", default="fastpath,exudyn,pybullet")
@@ -134,7 +134,8 @@ def main(argv=None):
         tgt = TARGETS.get(k)
         wall = v.get("wall_s", v.get("wall_s_per_8s_equivalent"))
         print(f"{k:40s} {wall if wall is not None else float('nan'):10.2f} s" + (f"  target {tgt} s" if tgt else ""))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -77,6 +77,13 @@ def stamped(obj: dict, name: str) -> dict:
     return {"format": format_id(name), **{k: v for k, v in obj.items() if k != "format"}}
 
 
+def kind(obj) -> str | None:
+    """The deltabench format a document names (``estimate``, ...), or None."""
+    fmt = obj.get("format") if isinstance(obj, dict) else None
+    m = _ID.match(fmt) if isinstance(fmt, str) else None
+    return m.group(1) if m else None
+
+
 def check_format(obj, name: str, where: str, required: bool = True) -> None:
     """Refuse a document of another kind or of a major version this release does not read.
     ``required=False``: a document without the key passes (sidecars, whose keys are all
@@ -102,20 +109,28 @@ def check_format(obj, name: str, where: str, required: bool = True) -> None:
                           f"known to this release, which reads version {FORMATS[name]} ({format_id(name)})")
 
 
-def problems(obj, name: str) -> list[str]:
-    """Every schema violation of ``obj``, one line each, naming the field's dotted path."""
-    return [_describe(e) for e in sorted(_validator(canonical(name)).iter_errors(obj),
-                                         key=lambda e: list(map(str, e.absolute_path)))]
+def problems(obj, name: str, skip: frozenset = frozenset()) -> list[str]:
+    """Every schema violation of ``obj``, one line each, naming the field's dotted path
+    (violations of the keywords in ``skip`` left out)."""
+    errors = (e for e in _validator(canonical(name)).iter_errors(obj) if e.validator not in skip)
+    return [_describe(e) for e in sorted(errors, key=lambda e: list(map(str, e.absolute_path)))]
 
 
-def validate(obj, name: str, where: str, required: bool = True) -> dict:
+# What a reader of an output format lets pass that the write check refuses: a later minor
+# version may add fields, and engines, effects or methods this release does not know.
+LATER_MINOR = frozenset({"additionalProperties", "enum"})
+
+
+def validate(obj, name: str, where: str, required: bool = True, strict: bool = True) -> dict:
     """check_format, then the schema: the first violation is refused as a FormatError.
     ``required=False``: a document without the format key was written before files named their
-    format (or by hand); it is left to its reader's own field checks, not held to the schema."""
+    format (or by hand); it is left to its reader's own field checks, not held to the schema.
+    ``strict=False`` (readers of outputs): fields and values a later minor version may add
+    pass; what this version needs must still be there with its type."""
     check_format(obj, name, where, required)
     if not required and isinstance(obj, dict) and "format" not in obj:
         return obj
-    found = problems(obj, name)
+    found = problems(obj, name, skip=frozenset() if strict else LATER_MINOR)
     if found:
         more = f" (and {len(found) - 1} more)" if len(found) > 1 else ""
         raise FormatError(f"{where}: {found[0]}{more}")

@@ -18,13 +18,16 @@ that need not be physical) to engines that integrate the reduced equations
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from deltabench.engines.model import base_parameters as bp
 from deltabench.engines.model import parameters as registry
-from deltabench.engines.model.description import DynamicParameters, RobotDescription
+from deltabench.engines.model.description import DynamicParameters, ParameterView, RobotDescription
 from deltabench.engines.model.effects import JOINT_SLOTS
 from deltabench.engines.model.engine import ParameterSetSimulator
+from deltabench.engines.model.geometry import KINDS
 from deltabench.engines.model.parameters import N_STANDARD
 
 from . import consistent
@@ -33,6 +36,9 @@ from .results import Analysis, BaseBlock
 from .uncertainty import verdict as data_verdict
 
 DEFAULT_DERIVED = ("m_arm", "m_forearm", "m_rod", "m_platform")
+# the physical margin at which an engine's design columns are taken (design_from_runs): a tenth
+# of each body's own inertia added on its diagonal
+WIDEN = 0.1
 
 
 def joint_effect_columns(desc: RobotDescription) -> list[str]:
@@ -101,28 +107,62 @@ class BaseParameterModel:
 
     def design_from_runs(self, torques) -> np.ndarray:
         """(S, 3, r) column by column from an engine: ``torques(description)`` gives the drive
-        torques (S, 3) of a physical description. The torque is linear in the parameters, so
-        one step per base parameter is exact up to the engine's own error; each step is a
-        tenth of the base parameter's prior sigma, realised physically (a slender forearm
-        cannot take a change of one inertia entry alone)."""
-        base = torques(self.prior)
-        prior_std = np.sqrt(np.einsum("ki,ij,kj->k", self.basis.K, self.cov0, self.basis.K))
+        torques (S, 3) of a physical description. Base parameter k's column is the torque's
+        derivative along its representative alone (``design`` takes the representatives'
+        columns); the torque is linear in the standard parameters, so that derivative is the
+        same at every point, and is taken as the difference of two runs at a point of ample
+        physical margin: the prior with WIDEN of its own size added to every body's
+        inertia about its centre of mass (a slender forearm's inertia about its axis is 1e-3
+        of its others, so on the prior itself an inertia step had to stay below 7e-5 kg m^2 to
+        keep the triangle inequality, and the column drowned in the engine's own error). No
+        base-parameter vector has to be realised as bodies."""
+        wide = self._widened()
+        at = torques(wide)
         cols = []
-        for k in range(self.count):
-            for h in (0.1 * prior_std[k], -0.1 * prior_std[k], 0.01 * prior_std[k], -0.01 * prior_std[k]):
-                beta = self.beta0.copy()
-                beta[k] += h
-                try:
-                    r = self.realise(beta)
-                except consistent.ConsistencyError:  # not even a body near the step: a smaller one
-                    continue
-                if r.exact:  # a column is only right where the step is a physical body's
-                    break
-            else:
-                raise consistent.ConsistencyError(f"design column of '{self.names[k]}': no physical body has the "
-                                                  "prior's base parameters moved along it")
-            cols.append((torques(r.description) - base) / h)
+        for j in self.basis.independent:
+            stepped, h = self._stepped(wide, j)
+            cols.append((torques(stepped) - at) / h)
         return np.stack(cols, axis=-1)
+
+    def _widened(self) -> RobotDescription:
+        """The prior, each body's inertia about its centre of mass plus WIDEN x its half trace
+        on the diagonal: every eigenvalue and every triangle-inequality margin grows by it."""
+        bodies = {}
+        for k, b in self.prior.bodies.items():
+            extra = WIDEN * float(np.trace(b.inertia_matrix)) / 2.0
+            bodies[k] = replace(b, inertia=tuple(map(tuple, b.inertia_matrix + extra * np.eye(3))))
+        return replace(self.prior, bodies=bodies)
+
+    def _stepped(self, at: RobotDescription, j: int) -> tuple[RobotDescription, float]:
+        """``at`` with column j alone moved, by a step of a quarter of WIDEN of its body's own
+        size (mass, inertia, their geometric mean for a first moment), either sign, halved
+        while a body would not be physical."""
+        name = self.columns[j]
+        if j < N_STANDARD:
+            raw = np.concatenate([at.bodies[k].standard() for k in KINDS])  # no inertial effects
+            body = at.bodies[registry.parameter(name).kind]
+            size_i = float(np.trace(body.inertia_matrix)) / 2.0
+            size = {"kg": body.mass, "kg m": np.sqrt(body.mass * size_i), "kg m^2": size_i}[registry.unit(name)]
+
+            def move(h):
+                pi = raw.copy()
+                pi[j] += h
+                return at.with_standard_parameters(pi)
+        else:
+            view = ParameterView([name])
+            v0 = float(view.get(at)[0])
+            size = registry.scale(name, v0)
+
+            def move(h):
+                return view.set(at, [v0 + h])
+        for h in (sign * 0.25 * WIDEN * size * 0.5 ** i for i in range(40) for sign in (1.0, -1.0)):
+            try:
+                stepped = move(h)
+            except ValueError:  # a mass stepped through zero
+                continue
+            if all(b.physically_consistent() for b in stepped.bodies.values()):
+                return stepped, h
+        raise consistent.ConsistencyError(f"design column of '{name}': no step of it keeps the bodies physical")
 
     # -- results ------------------------------------------------------------------------------
     def finish(self, beta, cov_beta, analysis: Analysis) -> BaseBlock:

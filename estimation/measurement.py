@@ -13,13 +13,14 @@ import io
 import json
 import math
 from dataclasses import dataclass, field, replace
+from decimal import Decimal
 from pathlib import Path
 from typing import NoReturn
 
 import numpy as np
 
 from deltabench.files import atomic_write_json, atomic_write_text
-from deltabench.formats import FormatError, check_format
+from deltabench.formats import FormatError, check_format, kind
 
 REQUIRED = ("t", "q1", "q2", "q3", "tau1", "tau2", "tau3")
 OPTIONAL_GROUPS = {"qd": ("qd1", "qd2", "qd3"), "qref": ("qref1", "qref2", "qref3"), "xyz": ("x", "y", "z")}
@@ -43,6 +44,10 @@ class Measurement:
     extra: dict = field(default_factory=dict)  # other columns: kept, ignored
     meta: dict = field(default_factory=dict)  # the sidecar
     notes: list = field(default_factory=list)  # what loading noticed or converted (recorded in outputs)
+    # the first time stamp as logged (s): ``t`` is relative to it, so a log stamped in Unix-epoch
+    # seconds fits exactly as the same log stamped from 0 (float64 holds 1.7e9 s to 2.4e-7 s,
+    # a 2.4e-4 jitter on a 1 ms step that the spline's second derivative would amplify)
+    t0: str = "0"
 
     @property
     def n(self) -> int:
@@ -78,9 +83,9 @@ class Measurement:
                                    f"{MIN_SAMPLES} are needed")
         return replace(self, path=label or f"{self.path}[0:{t_end:g} s]", t=self.t[:k], q=self.q[:k],
                        tau=self.tau[:k], extra={n: v[:k] for n, v in self.extra.items()}, meta=dict(self.meta),
-                       notes=list(self.notes),
-                       **{key: (None if getattr(self, key) is None else getattr(self, key)[:k])
-                          for key in OPTIONAL_GROUPS})
+                       notes=list(self.notes), qd=None if self.qd is None else self.qd[:k],
+                       qref=None if self.qref is None else self.qref[:k],
+                       xyz=None if self.xyz is None else self.xyz[:k])
 
     def save(self, path) -> dict:
         """Write ``stem.csv`` and ``stem.json`` (atomically)."""
@@ -130,6 +135,11 @@ def _read_sidecar(csv_path: Path, notes: list | None = None) -> dict:
         _fail(side, "file", f"cannot read: {exc}")
     if not isinstance(meta, dict):
         _fail(side, "top level", "must be a JSON object")
+    other = kind(meta)
+    if other is not None and other != "measurement":  # e.g. what `simulate` writes beside its CSV
+        if notes is not None:
+            notes.append(f"{side.name} is a deltabench.{other} file, not a measurement sidecar: read without one")
+        return {}
     try:  # every sidecar key is optional, the format key too (a logger's own sidecar)
         check_format(meta, "measurement", str(side), required=False)
     except FormatError as exc:
@@ -190,13 +200,13 @@ TORQUE_UNITS = {"Nm": 1.0, "mNm": 1e-3, "kNm": 1e3}
 
 
 def _read_rows(path: Path, rename: dict):
-    """The header (columns renamed), its line number and the (line number, values) of every
-    data row of a CSV file, each value checked to be a finite number."""
+    """The header (columns renamed), its line number, the (line number, values) of every data
+    row of a CSV file, each value checked to be a finite number, and the time column's text."""
     try:
         text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is not part of the header
     except (OSError, UnicodeDecodeError) as exc:
         raise MeasurementError(f"{path}: cannot read: {getattr(exc, 'strerror', None) or exc}") from None
-    rows = []
+    rows, stamps = [], []
     header, header_line = None, None
     for lineno, line in enumerate(text.splitlines(), start=1):
         if not line.strip() or line.lstrip().startswith("#"):
@@ -215,6 +225,7 @@ def _read_rows(path: Path, rename: dict):
         if len(fields) != len(header):
             _fail(path, f"line {lineno}", f"{len(fields)} values for {len(header)} columns")
         vals = []
+        stamps.append(fields[header.index("t")])
         for name, raw in zip(header, fields):
             try:
                 v = float(raw)
@@ -224,7 +235,17 @@ def _read_rows(path: Path, rename: dict):
                 _fail(path, f"line {lineno}, column '{name}'", f"non-finite value {raw.strip()!r}")
             vals.append(v)
         rows.append((lineno, vals))
-    return header, header_line, rows
+    return header, header_line, rows, stamps
+
+
+def _relative_time(stamps: list[str], parsed: np.ndarray) -> tuple[np.ndarray, str]:
+    """Time since the first stamp, each difference taken in decimal on the logged text, so
+    epoch stamps lose nothing (a log stamped from 0 is returned as parsed); and that stamp."""
+    first = stamps[0].strip()
+    if float(first) == 0.0:
+        return parsed, "0"
+    origin = Decimal(first)
+    return np.array([float(Decimal(s.strip()) - origin) for s in stamps]), first
 
 
 def load(path, angle_unit: str = "rad", torque_unit: str = "Nm", columns: dict | None = None) -> Measurement:
@@ -240,21 +261,23 @@ def load(path, angle_unit: str = "rad", torque_unit: str = "Nm", columns: dict |
     if torque_unit not in TORQUE_UNITS:
         raise MeasurementError(f"torque unit {torque_unit!r}: use one of {', '.join(TORQUE_UNITS)}")
     rename = {v: k for k, v in (columns or {}).items()}
-    header, header_line, rows = _read_rows(path, rename)
+    header, header_line, rows, stamps = _read_rows(path, rename)
     if header is None:
         _fail(path, "line 1", "no header line")
     if len(rows) < MIN_SAMPLES:
         _fail(path, f"after line {header_line}", f"{len(rows)} samples; at least {MIN_SAMPLES} are needed")
     data = np.array([r[1] for r in rows])
     col = {h: data[:, k] for k, h in enumerate(header)}
-    t = col["t"]
+    t, t0 = _relative_time(stamps, col["t"])
     dt = np.diff(t)
     bad = np.flatnonzero(dt <= 0)
     if bad.size:
         k = int(bad[0]) + 1
         _fail(path, f"line {rows[k][0]}, column 't'",
-              f"time not strictly increasing ({float(t[k - 1]):.9g} then {float(t[k]):.9g})")
+              f"time not strictly increasing ({stamps[k - 1].strip()} then {stamps[k].strip()})")
     notes: list[str] = []
+    if t0 != "0":
+        notes.append(f"time taken relative to the first stamp, t = {t0} s (line {rows[0][0]})")
     meta = _read_sidecar(path, notes)
     rate = meta.get("sample_rate_hz")
     if rate is not None and np.max(np.abs(dt * rate - 1.0)) > 1e-3:
@@ -282,7 +305,7 @@ def load(path, angle_unit: str = "rad", torque_unit: str = "Nm", columns: dict |
         notes.append(f"torques converted from {torque_unit} to N m (x {kt:g})")
     return Measurement(path=str(path), t=t, q=np.column_stack([col[f"q{i}"] for i in (1, 2, 3)]) * ka,
                        tau=np.column_stack([col[f"tau{i}"] for i in (1, 2, 3)]) * kt, extra=extra, meta=meta,
-                       notes=notes, **groups)
+                       notes=notes, t0=t0, **groups)
 
 
 def channel_noise(meas: Measurement) -> np.ndarray:
@@ -300,10 +323,24 @@ def channel_noise(meas: Measurement) -> np.ndarray:
 
 
 def lowpassed_noise_floor(meas: Measurement, cutoff_hz: float) -> float:
-    """The rms torque noise left after a low-pass at cutoff_hz, if the high-frequency torque
-    content were white: the floor of a low-passed residual the data themselves imply."""
-    st = channel_noise(meas)[3:]
-    return float(np.sqrt(np.mean(st**2)) * np.sqrt(min(1.0, 2.0 * cutoff_hz / meas.sample_rate_hz)))
+    """The rms torque noise left after a low-pass at cutoff_hz: the torque's power spectral
+    density in the octave above the cutoff (Welch), where the fits treat everything as noise,
+    taken as flat across the pass band. Not the whole content above a tenth of the sample rate
+    taken as white: most of that is the drive's answer to encoder quantisation, at hundreds of
+    Hz, and it put the floor at 0.13 N m on a clean 4 s log whose fit reached 0.033 N m (the
+    band gives 0.042), so a fit that never left its prior (0.93 N m) passed as converged."""
+    from scipy import signal
+
+    fs = meas.sample_rate_hz
+    top = min(2.0 * cutoff_hz, 0.5 * fs)
+    if cutoff_hz >= 0.45 * fs or len(meas.t) < 64:  # no band above the cutoff: all content taken as white
+        st = channel_noise(meas)[3:]
+        return float(np.sqrt(np.mean(st**2)) * np.sqrt(min(1.0, 2.0 * cutoff_hz / fs)))
+    f, psd = signal.welch(meas.tau, fs=fs, nperseg=min(len(meas.t), 1024), axis=0)
+    band = (f >= cutoff_hz) & (f <= top)
+    if not band.any():
+        band = f >= cutoff_hz
+    return float(np.sqrt(np.mean(psd[band].mean(axis=0)) * cutoff_hz))
 
 
 def load_many(paths, **options) -> list[Measurement]:

@@ -58,7 +58,8 @@ def read_estimate(path) -> dict:
     except (OSError, json.JSONDecodeError) as exc:
         raise ValueError(f"{path}: cannot read the estimate: {exc}") from None
     # an estimate written before files named their format has no key: read as version 1
-    return validate_format(record, "estimate", str(path), required=False)
+    # a later 1.x may add fields, engines or methods: what this release needs is checked
+    return validate_format(record, "estimate", str(path), required=False, strict=False)
 
 
 def validate(model_file, files, engine=None, progress=None) -> dict:

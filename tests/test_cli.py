@@ -11,6 +11,7 @@ import pytest
 from deltabench.app.main import main
 from deltabench.engines.fastpath import FastPath
 from deltabench.engines.model.trajectory import Trajectory
+from deltabench.estimation.measurement import load
 from deltabench.formats import FormatError
 
 
@@ -49,6 +50,9 @@ def test_simulate_writes_trajectory_and_figures(tmp_path):
     with np.load(out / "paper_fastpath.npz") as z:
         assert z["tau"].shape == (201, 3)
     assert Trajectory.load(out / "paper_fastpath.npz").t.shape == (201,)
+    # the CSV reads as a measurement; the trajectory's JSON beside it is not taken for a sidecar
+    sim = load(out / "paper_fastpath.csv")
+    assert sim.meta == {} and any("deltabench.trajectory file, not a measurement sidecar" in n for n in sim.notes)
     meta["format"] = "deltabench.trajectory/2"  # a later major version: refused, naming it
     (out / "paper_fastpath.json").write_text(json.dumps(meta))
     with pytest.raises(FormatError, match="version 2 of deltabench.trajectory"):

@@ -10,7 +10,7 @@ from deltabench.engines.model.geometry import Geometry
 
 def test_table2_frames(paper_desc):
     arm = paper_desc.bodies["arm"]
-    # Table 2's arm inertia is read about the motor joint (spec); stored about the COM
+    # Table 2's arm inertia is read about the motor joint (docs/conventions.md); stored about the COM
     assert np.allclose(np.diag(arm.inertia_about([0, 0, 0])), [0.0051, 0.12448, 0.125448])
     assert np.allclose(arm.com, [0.185, 0, 0])
     for k in ("arm", "forearm", "rod", "platform"):

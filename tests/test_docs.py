@@ -12,7 +12,8 @@ DOCS = ROOT / "docs"
 
 
 def _build(src: Path, out: Path) -> subprocess.CompletedProcess:
-    # README.md's command, with the doctrees beside the output so parallel runs do not share them
+    # README.md's command, plus --keep-going (every warning, not the first) and the doctrees beside
+    # the output, so that parallel runs do not share them
     return subprocess.run([sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html",
                            "-d", str(out / ".doctrees"), str(src), str(out)],
                           capture_output=True, text=True, timeout=600)

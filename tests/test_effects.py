@@ -1,4 +1,4 @@
-"""Every engine carries the effects of the library (spec ids) the same way: joint friction
+"""Every engine carries the effects of the library (their ids) the same way: joint friction
 and rotor inertia, payload, gravity tilt. Checked against the fast path, kinematically and
 under the sampled PD drive."""
 

@@ -181,3 +181,17 @@ def test_bad_input_and_non_convergence(tmp_path):
                                                              f"{i * 1e-3},0,0,0,1,1,1" for i in range(20)))
     with pytest.raises(ValueError, match=r"bad.csv: line 7, column 'tau3'"):
         load(bad)
+
+
+def test_the_noise_floor_is_what_a_right_model_reaches_and_the_prior_is_far_above_it():
+    """The floor a fit is judged against: a right model's low-passed residual sits at it
+    (within a factor 2 either way), and the residual of the prior the fit starts from is more
+    than the failure factor above it, so an estimate that never left its prior is no answer.
+    (The floor of the white-noise reading of the torque above 100 Hz was 0.13 N m here, 4x the
+    fit's residual, and passed the prior's 0.93 N m.)"""
+    from deltabench.estimation.estimate import FAIL_FACTOR
+
+    est = IDIM(description=PAPER).fit([data(4.0, seed=3)])
+    fit = est.fit
+    assert 0.5 * fit.noise_floor < fit.final < 2.0 * fit.noise_floor, fit
+    assert fit.initial > FAIL_FACTOR * fit.noise_floor, fit

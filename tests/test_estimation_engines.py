@@ -118,3 +118,37 @@ def test_output_stride_holds_every_fit_sample_and_the_engines_steps():
     assert output_stride(FixedStep(1e-3), prep(2000.0, 150, 50)) == 1  # half a step a sample
     assert output_stride(FixedStep(1e-3), prep(1200.0, 150, 30)) == 1  # 0.83 ms samples
     assert output_stride(FixedStep(5e-4), prep(2000.0, 150, 50)) == 50
+
+
+@pytest.fixture(scope="module")
+def fastpath_base(measured):
+    from deltabench.estimation.idim import IDIM
+
+    return IDIM(description=PAPER).fit([measured])
+
+
+@pytest.mark.parametrize("engine", ["reference", "exudyn", "pybullet"])
+def test_base_parameter_idim_without_a_regressor(engine, measured, fastpath_base):
+    """The default estimation (IDIM in the 13 base parameters) on an engine without a
+    regressor: its design columns come from runs, one standard parameter stepped at a time
+    off the prior widened to an ample physical margin (base_model.design_from_runs; before,
+    each step had to be realised as bodies, and the forearm's slender inertia left none, so
+    every such engine exited 1). Known errors: the reference DAE is exact (design columns
+    within 2e-8 of the regressor's, measured), so its estimate is the fast path's; Exudyn's
+    torque error along the motion is 0.003 N m rms, a tenth of the fit's residual (measured on
+    4 s: within 2.9 sigma); pybullet's constraint softness leaves 0.026 N m, the size of the
+    residual itself (measured on 4 s: up to 8.3 sigma), so it is held to a small error only."""
+    from deltabench.estimation.idim import IDIM
+
+    est = IDIM(description=PAPER, engine=engine).fit([measured])
+    assert est.status == "ok", est.failure
+    fp = fastpath_base.base.base_parameters["items"]
+    mine = est.base.base_parameters["items"]
+    dev = np.array([abs(a["value"] - b["value"]) / b["std"] for a, b in zip(mine, fp)])
+    print(engine, "deviation in sigma", dev.round(3))
+    if engine == "reference":
+        assert dev.max() < 1e-3
+    elif engine == "exudyn":
+        assert dev.max() < 3.0
+    else:
+        assert all(abs(a["value"] - b["value"]) <= 0.01 * abs(b["value"]) + 3 * b["std"] for a, b in zip(mine, fp))

@@ -19,7 +19,7 @@ def test_holding_torque_equals_virtual_work(fastpath, paper_desc):
     vw = checks.virtual_work_torque(paper_desc)
     # virtual work by a 6th-order difference of the potential: its error is ~1e-11 N m
     assert np.abs(tau - vw).max() < 1e-9
-    assert tau == pytest.approx([-19.851] * 3, abs=5e-4)  # spec check value (3 decimals)
+    assert tau == pytest.approx([-19.851] * 3, abs=5e-4)  # the conventions' check value (3 decimals)
     t3 = paper_desc.with_masses({k[2:]: v[1] for k, v in PAPER_TABLE3.items()})
     assert FastPath(t3).inverse_dynamics(th, ZERO, ZERO)[0] == pytest.approx([-19.053] * 3, abs=5e-4)
 

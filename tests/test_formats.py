@@ -8,6 +8,7 @@ it is written (test_the_write_check_is_on below proves it is on and can fail).
 
 import json
 import re
+import subprocess
 import sys
 from pathlib import Path
 
@@ -123,23 +124,23 @@ def test_schema_verb_lists_prints_and_writes(tmp_path, capsys):
         main(["schema", "wheel"])
 
 
-SUFFIXES = {".md", ".py", ".json", ".toml", ".txt", ""}
-OUTSIDE = re.compile(r"\.\./shared|(?<![\w/])spec/[\w-]+\.md")
-TREES = ("README.md", "docs", "deltabench", "engines", "estimation", "benchmarks", "reports", "cad", "tests")
+# a path outside the repository, or the contract folder it once pointed to, named in prose
+OUTSIDE = re.compile(r"\.\./shared|\bshared/spec\b|\bspec/[\w-]+\.md|\bthe spec\b|\bspec's\b|\(spec\)|\bspec:")
 
 
 def test_nothing_refers_to_a_path_outside_the_repository():
+    files = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard"], cwd=ROOT,
+                           capture_output=True, text=True, check=True).stdout.split()
     found = []
-    for tree in TREES:
-        root = ROOT / tree
-        for path in [root] if root.is_file() else root.rglob("*"):
-            if path.is_dir() or "_build" in path.parts or path.suffix not in SUFFIXES:
-                continue
-            if path == Path(__file__).resolve():
-                continue  # this file names the pattern it looks for
-            for n, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
-                if OUTSIDE.search(line):
-                    found.append(f"{path.relative_to(ROOT)}:{n}: {line.strip()}")
+    for name in files:
+        path = ROOT / name
+        if path == Path(__file__).resolve() or path.suffix in {".png", ".step", ".stl", ".glb", ".npz"}:
+            continue  # this file names the pattern it looks for; binaries
+        try:
+            text = path.read_text()
+        except (UnicodeDecodeError, OSError):
+            continue
+        found += [f"{name}:{n}: {line.strip()}" for n, line in enumerate(text.splitlines(), 1) if OUTSIDE.search(line)]
     assert not found, "\n".join(found)
 
 
@@ -188,19 +189,40 @@ def test_the_documented_examples_are_files_the_verbs_accept(tmp_path, capsys):
     record = json.loads((tmp_path / "est" / "estimate.json").read_text())
     assert record["status"] == "ok"
 
+    # from a later minor version (a field and an engine this release does not know): read; the
+    # write check, which holds this release's writers to this release's schema, would refuse it
+    from deltabench.estimation.workflow import read_estimate
+
+    later_minor = {**record, "engine": "an-engine-of-1.9", "field_of_1_9": 1}
+    (tmp_path / "minor.json").write_text(json.dumps(later_minor))
+    assert read_estimate(tmp_path / "minor.json")["field_of_1_9"] == 1
+    with pytest.raises(formats.FormatError, match="field_of_1_9"):
+        formats.validate(later_minor, "estimate", "minor.json")
+    del later_minor["parameters"]  # what this release needs is still required
+    (tmp_path / "minor.json").write_text(json.dumps(later_minor))
+    with pytest.raises(formats.FormatError, match="field 'parameters' missing"):
+        read_estimate(tmp_path / "minor.json")
+
     # the same estimate from a later major version: validate refuses it, naming the version
     (tmp_path / "later.json").write_text(json.dumps({**record, "format": "deltabench.estimate/7"}))
     code, err = _run(["validate", tmp_path / "later.json", log, "--out", tmp_path / "val"], capsys)
     assert code == 1 and "version 7 of deltabench.estimate" in err and "Traceback" not in err
 
 
-def test_the_benchmark_scripts_write_their_formats(tmp_path):
-    """The two benchmark outputs no verb test writes, on their shortest settings (the write
-    check validates them; here that they name their format)."""
-    from deltabench.benchmarks import bench_engines, convergence
+@pytest.mark.parametrize("script, argv, written, fmt", [
+    ("bench_engines", ["--engines", "fastpath", "--duration", "0.2"], "bench_engines.json", "bench"),
+    ("convergence", ["--engines", "fastpath"], "convergence.json", "convergence"),
+    ("bench_foundation", ["--repeat", "1", "--skip-reference"], "bench_foundation.json", "bench"),
+    ("bench_estimation", ["--duration", "1", "--engines", "fastpath", "--no-baselines"], "bench_estimation.json",
+     "bench"),
+    ("bench_diagnosis", ["--no-sweep"], "bench_diagnosis.json", "bench"),
+])
+def test_the_benchmark_scripts_write_their_formats(tmp_path, script, argv, written, fmt):
+    """The benchmark outputs no verb test writes, on their shortest settings (8-17 s each on
+    the 2-core machine): the write check validates them, and they name their format."""
+    import importlib
 
-    assert bench_engines.main(["--engines", "fastpath", "--duration", "0.2", "--out", str(tmp_path)]) == 0
-    assert convergence.main(["--engines", "fastpath", "--out", str(tmp_path)]) == 0
-    for name, fmt in (("bench_engines.json", "bench"), ("convergence.json", "convergence")):
-        doc = json.loads((tmp_path / name).read_text())
-        assert doc["format"] == formats.format_id(fmt) and not formats.problems(doc, fmt)
+    module = importlib.import_module(f"deltabench.benchmarks.{script}")
+    assert module.main([*argv, "--out", str(tmp_path)]) == 0
+    doc = json.loads((tmp_path / written).read_text())
+    assert doc["format"] == formats.format_id(fmt) and not formats.problems(doc, fmt)

@@ -340,7 +340,9 @@ def test_estimate_on_a_bound_says_which_parameter_and_which_bound():
     oe = exc.value.partial
     assert any("m_rod" in n and "floor" in n for n in oe.notes), oe.notes
     assert oe.to_json()["status"] == "failed"
-    with pytest.raises(EstimationError, match="on a bound") as exc:
+    # IDIM's residual, 0.62 N m, is 11x the floor of the torque's spectrum above the cutoff
+    # (0.054 N m): that reason is given first; the body at the edge is in the notes either way
+    with pytest.raises(EstimationError, match="on a bound|noise floor") as exc:
         IDIM(MASSES, description=heavy).fit([m])
     idim = exc.value.partial
     assert idim.notes and "rod" in " ".join(idim.notes)

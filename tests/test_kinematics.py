@@ -91,7 +91,7 @@ def test_singular_and_bad_input_refused():
 
 
 def test_singularity_measures_are_their_definitions(rng):
-    """The compiled measures against their definitions written out from the spec geometry:
+    """The compiled measures against their definitions written out from the D3S-800 geometry:
     transmission |d_i . db_i/dtheta_i| / (L_f L_a), platform |det(D / L_f)| with the forearm
     vectors d_i = P + r e_i - b_i and P from the forward kinematics."""
     g = D3S800

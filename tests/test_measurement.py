@@ -79,3 +79,36 @@ def test_bad_sidecars_refused(tmp_path):
         load(p)
     with pytest.raises(MeasurementError, match=r"cannot read"):
         load(tmp_path / "absent.csv")
+
+
+def test_epoch_stamps_fit_exactly_as_the_same_log_from_zero(tmp_path, capsys):
+    """A logger's Unix-epoch stamps (t + 1.7e9 s, the text of each stamp shifted exactly): the
+    estimate and the diagnosis equal those of the file stamped from 0. Parsed as float64 the
+    epoch stamps carry a 2.4e-7 s jitter; through the spline's second derivative it moved
+    IDIM's arm mass by 0.6 % and left diagnose a gap of 4x the noise."""
+    from decimal import Decimal
+
+    from deltabench.app.main import main
+
+    assert main(["experiment", "--duration", "3", "--seed", "11", "--name", "zero", "--out", str(tmp_path)]) == 0
+    lines = (tmp_path / "zero.csv").read_text().splitlines()
+    shifted = [lines[0]] + [str(Decimal("1700000000") + Decimal(l.split(",", 1)[0])) + "," + l.split(",", 1)[1]
+                            for l in lines[1:]]
+    (tmp_path / "epoch.csv").write_text("\n".join(shifted) + "\n")
+    (tmp_path / "epoch.json").write_text((tmp_path / "zero.json").read_text())
+    zero, epoch = load(tmp_path / "zero.csv"), load(tmp_path / "epoch.csv")
+    assert np.array_equal(zero.t, epoch.t) and Decimal(epoch.t0) == 1700000000
+    assert any("relative to the first stamp" in n for n in epoch.notes)
+    # what float64 alone would have made of them: steps off by up to 2.4e-7 s
+    assert np.ptp(np.diff(np.array([float(l.split(",")[0]) for l in shifted[1:]]))) > 1e-7
+
+    results = {}
+    for stem in ("zero", "epoch"):
+        assert main(["estimate", str(tmp_path / f"{stem}.csv"), "--out", str(tmp_path / f"est_{stem}")]) == 0
+        assert main(["diagnose", str(tmp_path / f"{stem}.csv"), "--out", str(tmp_path / f"diag_{stem}")]) == 0
+        est = json.loads((tmp_path / f"est_{stem}" / "estimate.json").read_text())
+        diag = json.loads((tmp_path / f"diag_{stem}" / "diagnosis.json").read_text())
+        results[stem] = ({n: p["value"] for n, p in est["parameters"].items()}, diag["status"],
+                         [e["id"] for e in diag["effects"]])
+    assert results["epoch"] == results["zero"]
+    assert results["zero"][1] == "explained"

@@ -71,10 +71,13 @@ def measurements(args, verb: str, method: str, desc):
         warnings = plausibility.require(meas, desc, method, force=args.force)
     except MeasurementError as exc:
         raise SystemExit(f"deltabench {verb}: {exc}") from exc
-    if warnings:
-        print(f"deltabench {verb}: WARNING: going on with {sum(not w['ok'] for w in warnings)} failed plausibility "
-              f"check(s) (--force): " + "; ".join(f"{w['file']}: {w['check']}: {w['cause']}" for w in warnings
-                                                if not w["ok"]), file=sys.stderr)
+    failed = [w for w in warnings if not w["ok"]]
+    if failed:
+        print(f"deltabench {verb}: WARNING: going on with {len(failed)} failed plausibility check(s) (--force): "
+              + "; ".join(f"{w['file']}: {w['check']}: {w['cause']}" for w in failed), file=sys.stderr)
+    for w in warnings:  # what loading converted or noticed: said, and kept in the outputs' warnings
+        if w["ok"]:
+            print(f"deltabench {verb}: note: {w['file']}: {w['value']}", file=sys.stderr)
     return meas, warnings
 
 

@@ -66,7 +66,8 @@ def add_engine(p, what: str = "engine") -> None:
 
 
 def add_data_options(p) -> None:
-    p.add_argument("--angle-unit", choices=["rad", "deg"], default="rad", help="unit of the q columns (default rad)")
+    p.add_argument("--angle-unit", choices=["rad", "deg"], default="rad",
+                   help="unit of the q, qd and qref columns (default rad; qd in unit/s)")
     p.add_argument("--torque-unit", choices=["Nm", "mNm", "kNm"], default="Nm",
                    help="unit of the tau columns (default Nm)")
     p.add_argument("--columns", default="", metavar="NAME=COLUMN,...",

@@ -41,6 +41,10 @@ def geometry_differences(geo: dict) -> list[str]:
 
 
 def read_robot_file(path) -> RobotDescription:
+    """The description of a robot file (docs/formats/robot.md): its bodies, or the built-in
+    CAD's when it has none. Refused, with the file and the field named: a file that breaks the
+    schema (a missing or unknown field, a wrong type, a non-finite or non-positive length), a
+    geometry other than the D3S-800's, ``rods: false``, bodies that are not physical."""
     path = Path(path)
     data = validate(_load(path), "robot", str(path))
     diff = geometry_differences(data["geometry"])
