@@ -295,6 +295,8 @@ def load(path, angle_unit: str = "rad", torque_unit: str = "Nm", columns: dict |
     if rename:
         notes.append(f"columns renamed: {', '.join(f'{v} -> {k}' for k, v in (columns or {}).items())}")
     ka, kt = ANGLE_UNITS[angle_unit], TORQUE_UNITS[torque_unit]
+    q = np.column_stack([col[f"q{i}"] for i in (1, 2, 3)]) * ka
+    notes += _unwrapped(q, rows)
     if ka != 1.0:
         for key in ("qd", "qref"):
             g = groups[key]
@@ -303,9 +305,22 @@ def load(path, angle_unit: str = "rad", torque_unit: str = "Nm", columns: dict |
         notes.append(f"angles converted from {angle_unit} to rad (x {ka:.9g})")
     if kt != 1.0:
         notes.append(f"torques converted from {torque_unit} to N m (x {kt:g})")
-    return Measurement(path=str(path), t=t, q=np.column_stack([col[f"q{i}"] for i in (1, 2, 3)]) * ka,
+    return Measurement(path=str(path), t=t, q=q,
                        tau=np.column_stack([col[f"tau{i}"] for i in (1, 2, 3)]) * kt, extra=extra, meta=meta,
                        notes=notes, t0=t0, **groups)
+
+
+def _unwrapped(q: np.ndarray, rows) -> list[str]:
+    """Unwrap, in place, an encoder that wraps (a step of more than pi between two samples: a
+    delta's arm moves a few milliradians per sample), and say where."""
+    notes = []
+    for i in range(3):
+        jumps = np.flatnonzero(np.abs(np.diff(q[:, i])) > math.pi)
+        if jumps.size:
+            q[:, i] = np.unwrap(q[:, i])
+            where = ", ".join(f"line {rows[k + 1][0]}" for k in jumps[:3]) + (" ..." if jumps.size > 3 else "")
+            notes.append(f"q{i + 1} wraps {jumps.size} time(s) ({where}): unwrapped by whole turns")
+    return notes
 
 
 def channel_noise(meas: Measurement) -> np.ndarray:

@@ -20,6 +20,10 @@ Checks (per file):
                   scale between them in GRAVITY_SCALE)
     excitation    the base-parameter design along the motion is not rank deficient
                   (condition number below MAX_CONDITION)
+    sensor:CH     per channel (estimation/sensor_faults.py): noisy against its siblings,
+                  stuck or saturated; a
+                  refusal naming the channel, or, for a noisy torque (each fit weights each
+                  motor by its own noise), a warning with the measured figure in the outputs
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from scipy import signal
 from deltabench.engines.model import base_parameters as bp
 from deltabench.engines.model import kinematics, regressor
 
+from . import sensor_faults
 from .measurement import Measurement, MeasurementError
 
 ANGLE_RANGE = 1.2  # rad from home: the arms' mechanical travel is well inside this
@@ -133,6 +138,20 @@ def _excitation_condition(meas: Measurement, description, cutoff_hz: float) -> f
         return np.inf
 
 
+def _sensor_checks(meas: Measurement) -> list[Check]:
+    """The channel checks that need no model: noisy, stuck, saturated (sensor_faults)."""
+    out = [Check(f"sensor:{ch}", what, f"within {sensor_faults.NOISY_RATIO:g} x its siblings", not refused,
+                 "a noisy encoder: the filters and the spline differentiate it; check its cable and shield"
+                 if refused else "a noisy torque reading (a broken shield?): the fits weight this motor by its "
+                 "own noise, so its information is that much smaller")
+           for ch, what, refused in sensor_faults.noisy(meas)]
+    out += [Check(f"sensor:{ch}", what, "a live reading", False, "a frozen channel: the sensor or its logging "
+                  "stopped") for ch, what in sensor_faults.stuck(meas)]
+    out += [Check(f"sensor:{ch}", what, "no flat tops", False, "a saturated channel: the logged value is not "
+                  "the robot's beyond its limit") for ch, what in sensor_faults.saturated(meas)]
+    return out
+
+
 def check(meas: Measurement, description, method: str = "idim", cutoff_hz: float = 20.0) -> list[Check]:
     """Every check of the module docstring on one file, in order; later checks are skipped
     when an earlier one makes them meaningless (no angles in reach: no gravity load)."""
@@ -143,6 +162,7 @@ def check(meas: Measurement, description, method: str = "idim", cutoff_hz: float
     out.append(Check("sampling", f"time steps within {dev:.2g} of their median {med:.6g} s",
                      f"uniform within {UNIFORM_SAMPLING:g}", dev <= UNIFORM_SAMPLING,
                      "" if dev <= UNIFORM_SAMPLING else "irregular sampling: resample to a fixed rate first"))
+    out += _sensor_checks(meas)
     need = min_samples(method, meas.sample_rate_hz, cutoff_hz)
     out.append(Check("samples", f"{meas.n}", f">= {need} for {method} at {meas.sample_rate_hz:g} Hz",
                      meas.n >= need, "" if meas.n >= need else
@@ -193,10 +213,13 @@ def require(measurements, description, method: str = "idim", force: bool = False
     warnings to record in the outputs (empty when every check passed)."""
     warnings = []
     for m in measurements:
-        failed = [c for c in check(m, description, method, cutoff_hz) if not c.ok]
+        checks = check(m, description, method, cutoff_hz)
+        failed = [c for c in checks if not c.ok]
         if failed and not force:
             raise ImplausibleData(m.path, failed)
         warnings += [{"file": m.path, **c.to_dict()} for c in failed]
+        # passed with a word to say (a noisy torque): a warning with its figure, never silence
+        warnings += [{"file": m.path, **c.to_dict()} for c in checks if c.ok and c.cause]
         warnings += [{"file": m.path, "check": "loading", "value": n, "plausible": "", "ok": True, "cause": ""}
                      for n in m.notes]
     return warnings

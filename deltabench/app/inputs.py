@@ -75,8 +75,10 @@ def measurements(args, verb: str, method: str, desc):
     if failed:
         print(f"deltabench {verb}: WARNING: going on with {len(failed)} failed plausibility check(s) (--force): "
               + "; ".join(f"{w['file']}: {w['check']}: {w['cause']}" for w in failed), file=sys.stderr)
-    for w in warnings:  # what loading converted or noticed: said, and kept in the outputs' warnings
-        if w["ok"]:
+    for w in warnings:  # what loading noticed, and checks passed with a word: said, and kept in the outputs
+        if w["ok"] and w["cause"]:
+            print(f"deltabench {verb}: WARNING: {w['file']}: {w['check']}: {w['value']}: {w['cause']}", file=sys.stderr)
+        elif w["ok"]:
             print(f"deltabench {verb}: note: {w['file']}: {w['value']}", file=sys.stderr)
     return meas, warnings
 

@@ -1,0 +1,80 @@
+"""Sensor faults, channel by channel: each named, by a refusal or (a noisy torque, which the
+fits weight away) a warning with its figure in the outputs; an encoder that wraps unwrapped
+with a note; a clean log says nothing. The faults are made on one clean 4 s virtual log."""
+
+import copy
+import json
+
+import numpy as np
+import pytest
+from test_estimation import PAPER, data
+
+from deltabench.estimation import plausibility, sensor_faults
+from deltabench.estimation.idim import IDIM
+from deltabench.estimation.measurement import load
+
+
+@pytest.fixture(scope="module")
+def clean():
+    return data(4.0, seed=21)
+
+
+def faults(meas):
+    return {c.name: c for c in plausibility.check(meas, PAPER) if not c.ok or c.cause}
+
+
+def test_a_clean_log_has_no_fault(clean):
+    assert faults(clean) == {}
+    assert sensor_faults.noisy(clean) == sensor_faults.stuck(clean) == sensor_faults.saturated(clean) == []
+
+
+def _broken(clean, edit):
+    m = copy.deepcopy(clean)
+    edit(m)
+    return m
+
+
+@pytest.mark.parametrize("name, edit, refused", [
+    ("sensor:tau2", lambda m: m.tau.__setitem__((slice(None), 1), m.tau[:, 1] + np.random.default_rng(2).normal(
+        0.0, 15.0, m.n)), False),  # a broken shield: 15 N m of noise
+    ("sensor:q2", lambda m: m.q.__setitem__((slice(None), 1), m.q[:, 1] + np.random.default_rng(3).normal(
+        0.0, 1e-3, m.n)), True),
+    ("sensor:tau1", lambda m: m.tau.__setitem__((slice(1000, 1200), 0), m.tau[1000, 0]), True),  # frozen 0.2 s
+    ("sensor:q3", lambda m: m.q.__setitem__((slice(2500, None), 2), m.q[2500, 2]), True),  # stopped logging
+    ("sensor:tau3", lambda m: m.tau.__setitem__((slice(None), 2), np.minimum(m.tau[:, 2], np.percentile(
+        m.tau[:, 2], 97))), True),  # clipped at a drive limit
+])
+def test_each_fault_is_named_on_its_channel(clean, name, edit, refused):
+    found = faults(_broken(clean, edit))
+    assert set(found) == {name}, {k: c.line() for k, c in found.items()}
+    assert found[name].ok is (not refused) and found[name].cause
+
+
+def test_a_noisy_torque_is_estimated_right_and_said(clean, tmp_path, capsys):
+    """15 N m of noise on one torque (23x its siblings): the estimate stays within 3 sigma of
+    the clean one, and estimate.json and the terminal carry the warning with its figure."""
+    from deltabench.app.main import main
+
+    noisy = _broken(clean, lambda m: m.tau.__setitem__((slice(None), 1), m.tau[:, 1] + np.random.default_rng(
+        2).normal(0.0, 15.0, m.n)))
+    a, b = IDIM(description=PAPER).fit([clean]), IDIM(description=PAPER).fit([noisy])
+    dev = [abs(x["value"] - y["value"]) / x["std"] for x, y in zip(b.base.base_parameters["items"],
+                                                                    a.base.base_parameters["items"])]
+    assert max(dev) < 3.0, dev
+    noisy.save(tmp_path / "noisy.csv")
+    assert main(["estimate", str(tmp_path / "noisy.csv"), "--mass-properties", str(PAPER.source),
+                 "--out", str(tmp_path / "est")]) == 0
+    said = capsys.readouterr().err
+    assert "WARNING" in said and "sensor:tau2" in said and "x its siblings" in said
+    warned = json.loads((tmp_path / "est" / "estimate.json").read_text())["warnings"]
+    assert [w["check"] for w in warned if w["check"].startswith("sensor:")] == ["sensor:tau2"]
+
+
+def test_an_encoder_that_wraps_is_unwrapped_with_a_note(clean, tmp_path):
+    clean.save(tmp_path / "clean.csv")
+    wrapped = copy.deepcopy(clean)
+    wrapped.q[2000:, 0] += 2 * np.pi  # a motor-side count that rolled over
+    wrapped.save(tmp_path / "wrapped.csv")
+    m = load(tmp_path / "wrapped.csv")
+    assert np.allclose(m.q, load(tmp_path / "clean.csv").q, atol=1e-12)
+    assert any("q1 wraps 1 time(s) (line 2002)" in n for n in m.notes), m.notes
