@@ -22,6 +22,8 @@ import numpy as np
 from deltabench.files import atomic_write_json, atomic_write_text
 from deltabench.formats import FormatError, check_format, kind
 
+from . import log_timing
+
 REQUIRED = ("t", "q1", "q2", "q3", "tau1", "tau2", "tau3")
 OPTIONAL_GROUPS = {"qd": ("qd1", "qd2", "qd3"), "qref": ("qref1", "qref2", "qref3"), "xyz": ("x", "y", "z")}
 MIN_SAMPLES = 10  # "fewer than a handful of samples" is refused
@@ -86,6 +88,24 @@ class Measurement:
                        notes=list(self.notes), qd=None if self.qd is None else self.qd[:k],
                        qref=None if self.qref is None else self.qref[:k],
                        xyz=None if self.xyz is None else self.xyz[:k])
+
+    def segments(self) -> list["Measurement"]:
+        """The gap-free stretches (estimation/log_timing.py), each a measurement of its own;
+        one shorter than MIN_SAMPLES is dropped, and said in the notes of the others."""
+        parts = log_timing.runs(self.t)
+        if len(parts) == 1:
+            return [self]
+        keep = [r for r in parts if r.stop - r.start >= MIN_SAMPLES]
+        if not keep:
+            raise MeasurementError(f"{self.path}: column 't': gaps leave no segment of {MIN_SAMPLES} samples")
+        dropped = [f"{self.t[r.start]:.6g}-{self.t[r.stop - 1]:.6g} s" for r in parts if r not in keep]
+        notes = self.notes + ([f"segments too short to fit dropped: {', '.join(dropped)}"] if dropped else [])
+        return [replace(self, path=f"{self.path}[segment {i + 1}/{len(keep)}: {self.t[r.start]:.6g}-"
+                                   f"{self.t[r.stop - 1]:.6g} s]", t=self.t[r], q=self.q[r], tau=self.tau[r],
+                        extra={n: v[r] for n, v in self.extra.items()}, meta=dict(self.meta), notes=list(notes),
+                        qd=None if self.qd is None else self.qd[r], qref=None if self.qref is None else self.qref[r],
+                        xyz=None if self.xyz is None else self.xyz[r])
+                for i, r in enumerate(keep)]
 
     def save(self, path) -> dict:
         """Write ``stem.csv`` and ``stem.json`` (atomically)."""
@@ -278,12 +298,14 @@ def load(path, angle_unit: str = "rad", torque_unit: str = "Nm", columns: dict |
     notes: list[str] = []
     if t0 != "0":
         notes.append(f"time taken relative to the first stamp, t = {t0} s (line {rows[0][0]})")
+    t, notes = _timing(t, rows, notes)
     meta = _read_sidecar(path, notes)
     rate = meta.get("sample_rate_hz")
+    dt = np.delete(np.diff(t), log_timing.gaps(t))
     if rate is not None and np.max(np.abs(dt * rate - 1.0)) > 1e-3:
-        k = int(np.argmax(np.abs(dt * rate - 1.0))) + 1
+        k = int(np.argmax(np.abs(np.diff(t) * rate - 1.0))) + 1
         _fail(path.with_suffix(".json"), "field 'sample_rate_hz'",
-              f"{rate} Hz does not match the time column (step {dt[k - 1]:.6g} s at line {rows[k][0]})")
+              f"{rate} Hz does not match the time column (step {np.diff(t)[k - 1]:.6g} s at line {rows[k][0]})")
     groups: dict[str, np.ndarray | None] = {}
     for key, names in OPTIONAL_GROUPS.items():
         present = [n for n in names if n in col]
@@ -308,6 +330,19 @@ def load(path, angle_unit: str = "rad", torque_unit: str = "Nm", columns: dict |
     return Measurement(path=str(path), t=t, q=q,
                        tau=np.column_stack([col[f"tau{i}"] for i in (1, 2, 3)]) * kt, extra=extra, meta=meta,
                        notes=notes, t0=t0, **groups)
+
+
+def _timing(t: np.ndarray, rows, notes: list) -> tuple[np.ndarray, list]:
+    """Jittered stamps put on their uniform grid and gaps found (estimation/log_timing.py),
+    each said in the notes with its lines."""
+    t, worst = log_timing.restamped(t)
+    if worst:
+        notes = [*notes, f"time stamps jitter by up to {1e3 * worst:.3g} ms: put on the uniform grid through "
+                         f"them (within {log_timing.JITTER_STEPS:g} of a step; the samples are as logged)"]
+    for k in log_timing.gaps(t):
+        notes = [*notes, f"a gap of {t[k + 1] - t[k]:.6g} s between lines {rows[k][0]} and {rows[k + 1][0]}: "
+                         "the file is split there into segments, each fitted as an experiment of its own"]
+    return t, notes
 
 
 def _unwrapped(q: np.ndarray, rows) -> list[str]:
@@ -359,8 +394,9 @@ def lowpassed_noise_floor(meas: Measurement, cutoff_hz: float) -> float:
 
 
 def load_many(paths, **options) -> list[Measurement]:
-    """Several files forming one estimation; each is validated on its own (options: load)."""
-    out = [load(p, **options) for p in paths]
+    """Several files forming one estimation; each is validated on its own (options: load), and
+    a file with gaps gives its segments."""
+    out = [seg for p in paths for seg in load(p, **options).segments()]
     if not out:
         raise MeasurementError("no measurement files given")
     return out
