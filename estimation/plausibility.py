@@ -21,7 +21,7 @@ Checks (per file):
     excitation    the base-parameter design along the motion is not rank deficient
                   (condition number below MAX_CONDITION)
     sensor:CH     per channel (estimation/sensor_faults.py): noisy against its siblings,
-                  stuck or saturated; a
+                  stuck, saturated, or shifted in time against the other joints; a
                   refusal naming the channel, or, for a noisy torque (each fit weights each
                   motor by its own noise), a warning with the measured figure in the outputs
 """
@@ -149,6 +149,8 @@ def _sensor_checks(meas: Measurement) -> list[Check]:
                   "stopped") for ch, what in sensor_faults.stuck(meas)]
     out += [Check(f"sensor:{ch}", what, "no flat tops", False, "a saturated channel: the logged value is not "
                   "the robot's beyond its limit") for ch, what in sensor_faults.saturated(meas)]
+    out += [Check(f"sensor:{ch}", what, "every joint on one clock", False, "a channel shifted in time: log "
+                  "every channel on one clock") for ch, what in sensor_faults.shifted(meas)]
     return out
 
 

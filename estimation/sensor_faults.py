@@ -14,9 +14,11 @@ so it needs no model of the robot's motion:
                a reading clipped at a limit
 
 An encoder that wraps is unwrapped when the file is read (measurement.load), with a note.
-A channel shifted in time against the others is not detected yet: the lag of one torque
-against a model fitted to the three moved by up to 2 ms on clean logs of slow excitations,
-as large as the shifts to find (a common delay of the whole log is `diagnose`'s time_delay).
+    shifted    when the log has the drive's reference and gains: the lag, in whole samples,
+               between each motor's torque and the PD law along its own logged angle and
+               reference, against the other motors' (the law holds sample by sample, encoder
+               jitter included, so the lag is exact; a lag common to all is a delay of the
+               whole log, which `diagnose` names as time_delay). Without them: not checked.
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ STUCK_TORQUE_S = 0.05  # s of one repeated torque value
 STUCK_ANGLE_S = 0.5  # s of one repeated angle value (an encoder at rest may repeat its count)
 SATURATED_FRACTION = 0.005  # of the samples held at an extreme in runs
 SATURATED_RUN = {"q": 0.1, "tau": 0.003}  # s: the shortest run at an extreme that counts
+SHIFT_SEARCH = 20  # samples searched each way for a joint's lag against its PD law
+SHIFT_MATCH = 0.5  # correlation of a torque with its PD law below which its lag is not known
 CHANNELS = {"q": ("q1", "q2", "q3"), "tau": ("tau1", "tau2", "tau3")}
 
 
@@ -91,4 +95,47 @@ def saturated(meas) -> list[tuple[str, str]]:
                     out.append((name, f"{name} is held at its {side} extreme {extreme:.6g} for {held} samples "
                                       f"({100 * held / meas.n:.2g} % of the file) in runs of {shortest} or more: "
                                       "a reading clipped at a limit"))
+    return out
+
+
+def pd_lags(meas) -> np.ndarray | None:
+    """Per joint, the lag in samples (positive: the torque logged late) at which the logged
+    torque best matches kp (qref - q) - kd qd along the logged angle and reference, both
+    high-passed above a twentieth of the sample rate, where the drive's answer to the encoder's
+    counts is all there is; NaN for a joint whose best match correlates below SHIFT_MATCH (a
+    noisy channel hides its lag: it is named as noisy instead); None without a PD controller
+    or qref."""
+    c = meas.controller
+    if not c or c.get("type") != "pd" or meas.qref is None or meas.n < 8 * SHIFT_SEARCH:
+        return None
+    rate = meas.sample_rate_hz
+    law = np.asarray(c["kp"], float) * (meas.qref - meas.q) - np.asarray(c["kd"], float) * np.gradient(
+        meas.q, meas.t, axis=0)
+    hp = signal.butter(4, 0.05 * rate, btype="highpass", fs=rate, output="sos")
+    a, b = signal.sosfiltfilt(hp, meas.tau, axis=0), signal.sosfiltfilt(hp, law, axis=0)
+    k = SHIFT_SEARCH
+    inner = slice(k, meas.n - k)
+    lags = []
+    for j in range(3):
+        cc = np.array([np.dot(a[inner, j], np.roll(b[:, j], s)[inner]) for s in range(-k, k + 1)])
+        best = int(np.argmax(cc))
+        rho = cc[best] / max(np.linalg.norm(a[inner, j]) * np.linalg.norm(b[inner, j]), 1e-300)
+        lags.append(best - k if rho >= SHIFT_MATCH else np.nan)
+    return np.array(lags, float)
+
+
+def shifted(meas) -> list[tuple[str, str]]:
+    """(channel, what was measured) of a joint whose angle and torque are logged at another
+    time than the other joints' (both others agreeing on their lag)."""
+    lags = pd_lags(meas)
+    if lags is None:
+        return []
+    out = []
+    for j in range(3):
+        others = np.delete(lags, j)
+        if np.isfinite(lags).all() and others[0] == others[1] != lags[j]:
+            n, m = int(lags[j]), int(others[0])
+            out.append((f"tau{j + 1}", f"joint {j + 1}'s torque matches its PD law along q{j + 1}, qref{j + 1} "
+                                       f"{n} samples apart, the other joints' {m}: q{j + 1} or tau{j + 1} is "
+                                       f"logged {n - m:+d} samples off"))
     return out

@@ -26,6 +26,16 @@ def faults(meas):
 def test_a_clean_log_has_no_fault(clean):
     assert faults(clean) == {}
     assert sensor_faults.noisy(clean) == sensor_faults.stuck(clean) == sensor_faults.saturated(clean) == []
+    lags = sensor_faults.pd_lags(clean)
+    assert lags is not None and len(set(lags.tolist())) == 1  # the three joints on one clock
+    nolaw = copy.deepcopy(clean)
+    nolaw.meta = {k: v for k, v in nolaw.meta.items() if k != "controller"}
+    assert sensor_faults.pd_lags(nolaw) is None and sensor_faults.shifted(nolaw) == []  # not checked
+
+
+def late(x, n):
+    """x logged n samples late (its first value held before)."""
+    return np.concatenate([np.full(n, x[0]), x[:-n]])
 
 
 def _broken(clean, edit):
@@ -43,6 +53,8 @@ def _broken(clean, edit):
     ("sensor:q3", lambda m: m.q.__setitem__((slice(2500, None), 2), m.q[2500, 2]), True),  # stopped logging
     ("sensor:tau3", lambda m: m.tau.__setitem__((slice(None), 2), np.minimum(m.tau[:, 2], np.percentile(
         m.tau[:, 2], 97))), True),  # clipped at a drive limit
+    ("sensor:tau2", lambda m: m.tau.__setitem__((slice(None), 1), late(m.tau[:, 1], 2)), True),  # 2 ms late
+    ("sensor:tau3", lambda m: m.q.__setitem__((slice(None), 2), late(m.q[:, 2], 3)), True),  # its angle late
 ])
 def test_each_fault_is_named_on_its_channel(clean, name, edit, refused):
     found = faults(_broken(clean, edit))
