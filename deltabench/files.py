@@ -6,7 +6,10 @@ import io
 import json
 import os
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 
@@ -23,27 +26,43 @@ OUT_ROOT = Path("deltabench-out")
 CHECK_FORMATS = "DELTABENCH_CHECK_FORMATS"
 
 
-def atomic_write_bytes(path, data: bytes) -> Path:
-    path = Path(path)
+@contextmanager
+def _replacing(path: Path, mode: str) -> Iterator:
+    """A file opened in ``mode`` on a hidden temporary beside ``path``, which replaces ``path``
+    when the block ends and is removed if it raises: a reader never sees half a file."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; results are ordinary files
     try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
+        with (os.fdopen(fd, "wb") if mode == "wb" else os.fdopen(fd, "w", encoding="utf-8", newline="\n")) as f:
+            yield f
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_write_bytes(path, data: bytes) -> Path:
+    path = Path(path)
+    with _replacing(path, "wb") as f:
+        f.write(data)
     return path
 
 
 def atomic_write_text(path, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+@contextmanager
+def atomic_stream(path) -> Iterator[TextIO]:
+    """A text file written line by line that appears at ``path`` only whole (a long conversion
+    that fails or is interrupted leaves nothing half-written)."""
+    with _replacing(Path(path), "w") as f:
+        yield f
 
 
 def _jsonable(o):

@@ -31,6 +31,7 @@ FORMATS: dict[str, int] = {
     "virtual_truth": 1,    # the hidden truth of a virtual experiment (stem.truth.json)
     "bench": 1,
     "convergence": 1,
+    "excitation": 1,       # excitation.json of `deltabench excite`
 }
 ALIASES = {"model": "mass_properties", "sidecar": "measurement"}  # names a user may look for
 _ID = re.compile(r"^deltabench\.([a-z_]+)/(\d+)$")

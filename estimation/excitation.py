@@ -44,6 +44,32 @@ WORKSPACE_MARGIN = 3.0  # x the engines' minimum transmission / platform measure
 GRID_HZ = 50.0
 
 
+@dataclass(frozen=True)
+class Limits:
+    """What an excitation may ask of the robot, per motor (a user sets them to their robot's
+    joint travel and drive ratings; the defaults hold the D3S-800 well inside its workspace)."""
+
+    angle_rad: float = 0.6  # |q - home|
+    velocity_rad_s: float = 3.0
+    acceleration_rad_s2: float = 40.0
+    torque_Nm: float = TORQUE_LIMIT
+
+    def __post_init__(self) -> None:
+        for name, v in self.to_dict().items():
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"limit {name} must be positive and finite, got {v!r}")
+
+    def to_dict(self) -> dict:
+        return {"angle_rad": self.angle_rad, "velocity_rad_s": self.velocity_rad_s,
+                "acceleration_rad_s2": self.acceleration_rad_s2, "torque_Nm": self.torque_Nm}
+
+    def excess(self, q, qd, qdd, tau, home) -> float:
+        """The largest relative excess over a limit along a motion (0 when all are held)."""
+        ratios = (np.abs(q - home).max() / self.angle_rad, np.abs(qd).max() / self.velocity_rad_s,
+                  np.abs(qdd).max() / self.acceleration_rad_s2, np.abs(tau).max() / self.torque_Nm)
+        return float(max(0.0, max(ratios) - 1.0))
+
+
 @dataclass
 class ExcitationResult:
     motion: FourierMotion
@@ -86,9 +112,12 @@ def condition(fp, view, desc, motion, t) -> tuple[float, float]:
 
 def optimise(params=None, description: RobotDescription | None = None, harmonics: int = HARMONICS,
              base_frequency: float = 0.8, amplitude: float = AMPLITUDE, seed: int = 0, starts: int = 4,
-             maxiter: int = 400, progress=None) -> ExcitationResult:
-    """``params``: names, or None for the base parameters of the description (the default)."""
+             maxiter: int = 400, progress=None, limits: Limits | None = None) -> ExcitationResult:
+    """``params``: names, or None for the base parameters of the description (the default).
+    ``limits``: the angle, velocity, acceleration and torque limits (penalties; default the
+    torque limit alone, as before)."""
     desc = description or RobotDescription.default()
+    home = kinematics.home_angles(desc.geometry)
     view: BaseParameterModel | ParameterView
     if params is None:
         from .base_model import BaseParameterModel
@@ -113,7 +142,7 @@ def optimise(params=None, description: RobotDescription | None = None, harmonics
     def cost(x):
         evals[0] += 1
         m = motion_of(x)
-        q, _, _ = m.evaluate(t)
+        q, qd, qdd = m.evaluate(t)
         try:
             tr, pl = kinematics.singularity_measures(q, desc.geometry)
         except KinematicsError:
@@ -127,7 +156,9 @@ def optimise(params=None, description: RobotDescription | None = None, harmonics
             c, peak = condition(fp, view, desc, m, t)
         except KinematicsError:
             return 1e6
-        return np.log(c) + 10.0 * max(0.0, peak / TORQUE_LIMIT - 1.0)
+        if limits is None:
+            return np.log(c) + 10.0 * max(0.0, peak / TORQUE_LIMIT - 1.0)
+        return np.log(c) + 10.0 * limits.excess(q, qd, qdd, np.array([peak]), home)
 
     best, best_x, first = np.inf, None, None
     for k in range(starts):

@@ -4,6 +4,22 @@ Each module has ``add_parser(sub)`` (its sub-parser: options, help, description;
 ``func``) and ``run(args) -> int`` (the exit code). A new verb is a module here and a line
 in ``VERBS``."""
 
-from . import bench, cad, campaign, compare, diagnose, estimate, experiment, info, run, schema, simulate, validate
+from . import (
+    bench,
+    cad,
+    campaign,
+    compare,
+    diagnose,
+    estimate,
+    excite,
+    experiment,
+    import_bag,
+    info,
+    run,
+    schema,
+    simulate,
+    validate,
+)
 
-VERBS = (run, simulate, compare, cad, experiment, estimate, validate, diagnose, campaign, bench, info, schema)
+VERBS = (run, simulate, compare, cad, excite, experiment, import_bag, estimate, validate, diagnose, campaign, bench,
+         info, schema)
