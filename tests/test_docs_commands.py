@@ -20,7 +20,8 @@ each recorded call then runs in this process through ``deltabench.app.main.main`
 interpreter start-up, the compiled kernels loaded once) and must exit 0. ``python`` in a
 command is this interpreter; a ``dask`` command (a scheduler or worker that runs until
 stopped) is not run. Shortened inputs: ``--duration`` of an experiment or a campaign is 2 s,
-a simulation 0.3 s, a campaign runs one seed in this process (``--executor serial``) and
+a simulation 0.3 s, an excitation 3 s (one optimiser start of 30 iterations), a campaign runs
+one seed in this process (``--executor serial``) and
 ``--scheduler ADDRESS`` becomes an in-process dask cluster (``--executor dask``).
 
 Output shown after ``ls DIR`` must be exactly DIR's files (in any layout); output shown after
@@ -106,6 +107,8 @@ def shortened(argv: list[str]) -> list[str]:
         argv = _set(argv, "--duration", "2")
     elif verb == "simulate":
         argv = _set(argv, "--duration", "0.3")
+    elif verb == "excite":
+        argv = _set(_set(_set(argv, "--duration", "3"), "--starts", "1"), "--maxiter", "30")
     elif verb == "campaign":
         argv = _set(_set(argv, "--duration", "2"), "--seeds", "0")
         if "--scheduler" in argv:  # no cluster here: the same dask path, in-process

@@ -11,6 +11,7 @@ from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.model.scenario import FourierMotion
 from deltabench.engines.registry import create
 from deltabench.estimation.idim import IDIM
+from deltabench.estimation.measurement import load
 from deltabench.estimation.virtual import VirtualExperiment
 
 
@@ -63,3 +64,42 @@ def test_limits_that_cannot_be_met_are_refused(tmp_path, capsys):
     with pytest.raises(SystemExit):  # argparse: a limit must be positive
         main(["excite", "--max-torque", "0", "--out", str(tmp_path)])
     assert "--max-torque" in capsys.readouterr().err
+
+
+def test_the_excitation_as_a_ros_bag_and_back_as_a_robot_would_log_it(excited, tmp_path):
+    """Round trip as a user would: the excitation's bag read back with rosbags (one
+    JointTrajectory, every sample a point); the robot running it (a virtual experiment of the
+    motion), logged as a ROS 2 bag with epoch stamps, a gear and a flipped motor; imported; the
+    estimate from the import equals the estimate from the experiment's own file."""
+    pytest.importorskip("rosbags.rosbag2")
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+    from test_import import JOINTS, write_bag
+
+    from deltabench.estimation.rosbag_export import write_trajectory_bag
+
+    out, rec = excited
+    data = np.loadtxt(out / "excitation.csv", delimiter=",", skiprows=1)
+    bag = write_trajectory_bag(tmp_path / "excitation_bag", data[:, 0], data[:, 1:4], data[:, 4:7], data[:, 7:10],
+                               ["a", "b", "c"])
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+        (conn, _, raw), = list(reader.messages())
+        msg = reader.deserialize(raw, conn.msgtype)
+    assert msg.joint_names == ["a", "b", "c"] and len(msg.points) == len(data)
+    last = msg.points[-1]
+    assert np.allclose(last.positions, data[-1, 1:4]) and last.time_from_start.sec + 1e-9 * \
+        last.time_from_start.nanosec == pytest.approx(data[-1, 0])
+
+    m = rec["motion"]
+    motion = FourierMotion(tuple(map(tuple, m["a"])), tuple(map(tuple, m["b"])), m["base_frequency"], m["fade"])
+    exp = VirtualExperiment(RobotDescription.default(), motion=motion, duration=rec["duration_s"], seed=7)
+    exp.write(tmp_path / "robot", "run")
+    logged = load(tmp_path / "robot" / "run.csv")
+    write_bag(tmp_path / "run_bag", logged)
+    assert main(["import", str(tmp_path / "run_bag"), *JOINTS, "--qref-topic", "/arm_controller/joint_trajectory",
+                 "--kp", "4000", "--kd", "60", "--controller-rate", "1000", "--velocity-cutoff", "150",
+                 "--encoder-counts", str(2**17 // 8), "--out", str(tmp_path / "imported"), "--name", "run"]) == 0
+    a = IDIM(description=RobotDescription.default()).fit([load(tmp_path / "imported" / "run.csv")])
+    b = IDIM(description=RobotDescription.default()).fit([logged])
+    for x, y in zip(a.base.base_parameters["items"], b.base.base_parameters["items"]):
+        assert abs(x["value"] - y["value"]) <= 1e-6 * y["std"]

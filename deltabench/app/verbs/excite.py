@@ -37,8 +37,40 @@ def add_parser(sub) -> None:
     x.add_argument("--starts", type=positive(int), default=2, help="optimiser starts (default 2)")
     x.add_argument("--maxiter", type=positive(int), default=150, help="iterations per start (default 150)")
     x.add_argument("--no-verify", action="store_true", help="skip the run on the reference engine")
+    x.add_argument("--bag", action="store_true",
+                   help="also write excitation_bag/, a ROS 2 bag (sqlite3) of one trajectory_msgs/JointTrajectory "
+                        "(needs the ros extra: rosbags)")
+    x.add_argument("--joints", default="joint1,joint2,joint3", metavar="A,B,C",
+                   help="the controller's names of motors 1, 2, 3 in the bag (default joint1,joint2,joint3)")
     add_out(x, "excite")
     x.set_defaults(func=run)
+
+
+def _joint_names(joints: str) -> list[str]:
+    names = [j.strip() for j in joints.split(",")]
+    if len(names) != 3 or not all(names) or len(set(names)) != 3:
+        raise SystemExit(f"deltabench excite: --joints: {joints!r} is not three distinct names A,B,C")
+    return names
+
+
+def _bag(plan, names: list[str], out):
+    """excitation_bag/ beside the CSV, written whole or not at all (into a temporary folder
+    that then replaces it: rosbags refuses to write into an existing bag)."""
+    import shutil
+
+    try:
+        from deltabench.estimation.rosbag_export import write_trajectory_bag
+    except ImportError as exc:
+        raise SystemExit(f"deltabench excite: --bag needs rosbags (pip install -e '.[ros]'): {exc}") from None
+    target, scratch = out / "excitation_bag", out / ".excite-bag.tmp"  # the bag's file takes its folder's name
+    shutil.rmtree(scratch, ignore_errors=True)
+    try:
+        write_trajectory_bag(scratch / target.name, plan.t, plan.q, plan.qd, plan.qdd, names)
+        shutil.rmtree(target, ignore_errors=True)
+        (scratch / target.name).rename(target)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    return target
 
 
 def run(args) -> int:
@@ -49,6 +81,7 @@ def run(args) -> int:
 
     out = out_dir(args.out)
     desc = description(args)
+    names = _joint_names(args.joints) if args.bag else []
     try:
         limits = Limits(args.max_angle, args.max_velocity, args.max_acceleration, args.max_torque)
     except ValueError as err:
@@ -71,6 +104,8 @@ def run(args) -> int:
         prog.note("reference engine under the PD drive: " + ", ".join(
             f"{k} {v:.3g} ({'held' if held[k] else 'EXCEEDED'})" for k, v in checked["peaks"].items()))
     paths = write_excitation(plan, checked, desc.to_dict(), args.rate, out)
+    if args.bag:
+        paths["bag"] = _bag(plan, names, out)
     for p in paths.values():
         print(p)
     if checked is not None and not checked["ok"]:
