@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .estimation_report import data_warnings
 from .plots import CHAIN_COLORS, plt, save
 
 
@@ -103,6 +104,7 @@ def section(res: dict, figs, title="Diagnosis: where model and data disagree, an
                          e["evidence"]])
     if not res["effects"]:
         text.append("No effect named: the nominal model explains the data within its noise.")
+    text += data_warnings(res.get("warnings", []))
     for s in res["steps"]:
         if "stop" in s:
             text.append(f"Stopped: {s['stop']}.")

@@ -41,6 +41,20 @@ def parameter_table(est: dict) -> Table:
                   "verdict"], parameter_rows(est), f"values {what}; std = data and prior together")
 
 
+def data_warnings(warnings: list) -> list[str]:
+    """The data's warnings as report lines: failed checks a forced run went past, checks that
+    passed with a word (a noisy torque), and what loading converted or noticed."""
+    out = []
+    for w in warnings:
+        if not w.get("ok"):
+            out.append(f"WARNING (forced past a failed check): {w['file']}: {w['check']}: {w['value']}: {w['cause']}")
+        elif w.get("cause"):
+            out.append(f"WARNING: {w['file']}: {w['check']}: {w['value']}: {w['cause']}")
+        else:
+            out.append(f"Data note: {w['file']}: {w['value']}")
+    return out
+
+
 def estimate_section(est: dict, figures, title: str | None = None) -> Section:
     ident = est.get("identifiability", {})
     fit = est.get("fit", {})
@@ -54,6 +68,7 @@ def estimate_section(est: dict, figures, title: str | None = None) -> Section:
     if est.get("consistency"):
         text.append(f"Full model: {est['consistency']}.")
     text += [f"Note: {n}" for n in est.get("notes", [])]
+    text += data_warnings(est.get("warnings", []))
     if ident.get("null_directions"):
         text.append("Directions the data do not identify (left at their initial values): "
                     + "; ".join(json.dumps({k: round(v, 3) for k, v in d.items()}) for d in ident["null_directions"]))

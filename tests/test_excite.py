@@ -103,3 +103,10 @@ def test_the_excitation_as_a_ros_bag_and_back_as_a_robot_would_log_it(excited, t
     b = IDIM(description=RobotDescription.default()).fit([logged])
     for x, y in zip(a.base.base_parameters["items"], b.base.base_parameters["items"]):
         assert abs(x["value"] - y["value"]) <= 1e-6 * y["std"]
+    # then diagnose, both: the same verdict, nothing named, the same gap
+    verdicts = []
+    for name, path in (("imported", tmp_path / "imported" / "run.csv"), ("logged", tmp_path / "robot" / "run.csv")):
+        assert main(["diagnose", str(path), "--out", str(tmp_path / f"diag_{name}")]) == 0
+        d = json.loads((tmp_path / f"diag_{name}" / "diagnosis.json").read_text())
+        verdicts.append((d["status"], [e["id"] for e in d["effects"]], round(d["gap"]["after"], 9)))
+    assert verdicts[0] == verdicts[1] and verdicts[0][0] == "explained" and verdicts[0][1] == []

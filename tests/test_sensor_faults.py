@@ -80,6 +80,8 @@ def test_a_noisy_torque_is_estimated_right_and_said(clean, tmp_path, capsys):
     assert "WARNING" in said and "sensor:tau2" in said and "x its siblings" in said
     warned = json.loads((tmp_path / "est" / "estimate.json").read_text())["warnings"]
     assert [w["check"] for w in warned if w["check"].startswith("sensor:")] == ["sensor:tau2"]
+    assert "WARNING: " in (tmp_path / "est" / "summary.md").read_text()  # and in the report
+    assert "sensor:tau2" in (tmp_path / "est" / "summary.md").read_text()
 
 
 def test_an_encoder_that_wraps_is_unwrapped_with_a_note(clean, tmp_path):
@@ -90,3 +92,12 @@ def test_an_encoder_that_wraps_is_unwrapped_with_a_note(clean, tmp_path):
     m = load(tmp_path / "wrapped.csv")
     assert np.allclose(m.q, load(tmp_path / "clean.csv").q, atol=1e-12)
     assert any("q1 wraps 1 time(s) (line 2002)" in n for n in m.notes), m.notes
+
+
+def test_clean_logs_raise_no_false_alarm_over_ten_seeds():
+    """Ten clean 4 s logs, each its own random excitation and noise: no check fires."""
+    from deltabench.estimation.excitation import random_motion
+
+    for seed in range(10):
+        m = data(4.0, seed=100 + seed, motion=random_motion(100 + seed))
+        assert faults(m) == {}, (seed, {k: c.line() for k, c in faults(m).items()})
