@@ -19,7 +19,7 @@ from deltabench.engines.registry import create, exact_engine, virtual_data_engin
 
 from .base_model import BaseParameterModel
 from .excitation import Limits, optimise
-from .virtual import DEFAULT_COUNTS, SensorModel, VirtualExperiment
+from .virtual import DEFAULT_COUNTS, DEFAULT_TORQUE_NOISE, SensorModel, VirtualExperiment
 
 FIT_RATE_HZ = 40.0  # IDIM's decimated rate (twice its 20 Hz cutoff): the rows the std is counted on
 SHRINK = 0.97  # the factor a motion's amplitudes are scaled by, repeatedly, until every limit holds
@@ -37,7 +37,9 @@ class Excitation:
     expected_std: list  # per base parameter: name, value, std, unit
     limits: Limits
     peaks: dict
-    optimisation: dict
+    optimisation: dict  # the record of how it was found (excitation.json's field)
+    unscaled: FourierMotion  # the optimiser's motion; ``motion`` is it times amplitude_scale
+    torque_noise: float  # of the virtual experiment expected_std comes from, N m
 
 
 def _scaled(m: FourierMotion, k: float) -> FourierMotion:
@@ -76,7 +78,8 @@ def expected_std(desc: RobotDescription, motion, t, torque_noise: float, seed: i
 
 
 def design(desc: RobotDescription, limits: Limits, duration: float, rate_hz: float, seed: int = 0,
-           starts: int = 2, maxiter: int = 150, torque_noise: float = 0.04, progress=None) -> Excitation:
+           starts: int = 2, maxiter: int = 150, torque_noise: float = DEFAULT_TORQUE_NOISE,
+           progress=None) -> Excitation:
     """The optimised Fourier excitation (excitation.optimise with the limits as penalties),
     its amplitudes then scaled down until every limit holds on the whole trajectory at the
     controller's rate (the optimiser sees one period on a coarse grid, not the fade-in)."""
@@ -107,7 +110,8 @@ def rescaled(desc, motion: FourierMotion, scale: float, t, limits: Limits, torqu
     cond, stds = expected_std(desc, m, t, torque_noise, optimisation["seed"])
     home = kinematics.home_angles(desc.geometry)
     return Excitation(m, t, q, qd, qdd, tau, cond, stds, limits, _peaks(q, qd, qdd, tau, home),
-                      {**optimisation, "amplitude_scale": scale, "unscaled_motion": motion.describe()})
+                      {**optimisation, "amplitude_scale": scale, "unscaled_motion": motion.describe()}, motion,
+                      torque_noise)
 
 
 def verified(desc, exc: Excitation, engine: str | None = None, rounds: int = 4, progress=None):
@@ -122,15 +126,9 @@ def verified(desc, exc: Excitation, engine: str | None = None, rounds: int = 4, 
             break
         lim = exc.limits.to_dict()
         over = max(run["peaks"][k] / lim[k] for k in run["peaks"])
-        o = exc.optimisation
-        exc = rescaled(desc, FourierMotion(**_motion_args(o["unscaled_motion"])), o["amplitude_scale"] * SHRINK / over,
-                       exc.t, exc.limits, o["torque_noise_Nm"], {k: v for k, v in o.items() if k != "amplitude_scale"})
+        exc = rescaled(desc, exc.unscaled, exc.optimisation["amplitude_scale"] * SHRINK / over, exc.t, exc.limits,
+                       exc.torque_noise, exc.optimisation)
     return exc, run
-
-
-def _motion_args(d: dict) -> dict:
-    return {"a": tuple(map(tuple, d["a"])), "b": tuple(map(tuple, d["b"])), "base_frequency": d["base_frequency"],
-            "fade": d["fade"]}
 
 
 def verify(desc: RobotDescription, exc: Excitation, engine: str, progress=None) -> dict:

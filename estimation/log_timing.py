@@ -19,12 +19,21 @@ import numpy as np
 GAP_STEPS = 3.0  # a step this many median steps long is a gap
 JITTER_STEPS = 0.25  # stamps within this fraction of a step of a uniform grid are jitter
 UNIFORM = 1e-3  # of a step: stamps this close to the grid are left exactly as logged
+RATE_TOLERANCE = 1e-3  # the contract's: every step (gaps aside) equals 1 / sample_rate_hz within it
 
 
 def gaps(t: np.ndarray) -> np.ndarray:
     """Indices k with t[k + 1] - t[k] a gap."""
     dt = np.diff(t)
     return np.flatnonzero(dt > GAP_STEPS * float(np.median(dt))) if dt.size else np.array([], int)
+
+
+def worst_step(t: np.ndarray, rate_hz: float) -> tuple[int, float]:
+    """The step k (t[k] to t[k + 1]) furthest off 1 / rate_hz, gaps aside, and how far, relative."""
+    off = np.abs(np.diff(t) * rate_hz - 1.0)
+    off[gaps(t)] = 0.0
+    k = int(np.argmax(off)) if off.size else 0
+    return k, float(off[k]) if off.size else 0.0
 
 
 def runs(t: np.ndarray) -> list[slice]:

@@ -77,17 +77,23 @@ class Measurement:
         cols.update(self.extra)
         return cols
 
+    def sliced(self, rows: slice, path: str, notes: list | None = None) -> "Measurement":
+        """The samples ``rows`` as a measurement of their own (same sidecar), named ``path``."""
+        def cut(a):
+            return None if a is None else a[rows]
+
+        return replace(self, path=path, t=self.t[rows], q=self.q[rows], tau=self.tau[rows],
+                       extra={n: v[rows] for n, v in self.extra.items()}, meta=dict(self.meta),
+                       notes=list(self.notes if notes is None else notes), qd=cut(self.qd), qref=cut(self.qref),
+                       xyz=cut(self.xyz))
+
     def window(self, t_end: float, label: str | None = None) -> "Measurement":
         """The samples with t - t[0] <= t_end (a shorter experiment, same sidecar)."""
         k = int(np.searchsorted(self.t - self.t[0], t_end + 1e-12, side="right"))
         if k < MIN_SAMPLES:
             raise MeasurementError(f"{self.path}: a window of {t_end} s keeps {k} samples; at least "
                                    f"{MIN_SAMPLES} are needed")
-        return replace(self, path=label or f"{self.path}[0:{t_end:g} s]", t=self.t[:k], q=self.q[:k],
-                       tau=self.tau[:k], extra={n: v[:k] for n, v in self.extra.items()}, meta=dict(self.meta),
-                       notes=list(self.notes), qd=None if self.qd is None else self.qd[:k],
-                       qref=None if self.qref is None else self.qref[:k],
-                       xyz=None if self.xyz is None else self.xyz[:k])
+        return self.sliced(slice(0, k), label or f"{self.path}[0:{t_end:g} s]")
 
     def segments(self) -> list["Measurement"]:
         """The gap-free stretches (estimation/log_timing.py), each a measurement of its own;
@@ -100,11 +106,8 @@ class Measurement:
             raise MeasurementError(f"{self.path}: column 't': gaps leave no segment of {MIN_SAMPLES} samples")
         dropped = [f"{self.t[r.start]:.6g}-{self.t[r.stop - 1]:.6g} s" for r in parts if r not in keep]
         notes = self.notes + ([f"segments too short to fit dropped: {', '.join(dropped)}"] if dropped else [])
-        return [replace(self, path=f"{self.path}[segment {i + 1}/{len(keep)}: {self.t[r.start]:.6g}-"
-                                   f"{self.t[r.stop - 1]:.6g} s]", t=self.t[r], q=self.q[r], tau=self.tau[r],
-                        extra={n: v[r] for n, v in self.extra.items()}, meta=dict(self.meta), notes=list(notes),
-                        qd=None if self.qd is None else self.qd[r], qref=None if self.qref is None else self.qref[r],
-                        xyz=None if self.xyz is None else self.xyz[r])
+        return [self.sliced(r, f"{self.path}[segment {i + 1}/{len(keep)}: {self.t[r.start]:.6g}-"
+                               f"{self.t[r.stop - 1]:.6g} s]", notes)
                 for i, r in enumerate(keep)]
 
     def save(self, path) -> dict:
@@ -241,11 +244,12 @@ def _read_rows(path: Path, rename: dict):
             missing = [c for c in REQUIRED if c not in header]
             if missing:
                 _fail(path, f"line {lineno} (header)", f"missing required column(s) {missing}")
+            t_col = header.index("t")
             continue
         if len(fields) != len(header):
             _fail(path, f"line {lineno}", f"{len(fields)} values for {len(header)} columns")
         vals = []
-        stamps.append(fields[header.index("t")])
+        stamps.append(fields[t_col])
         for name, raw in zip(header, fields):
             try:
                 v = float(raw)
@@ -301,11 +305,11 @@ def load(path, angle_unit: str = "rad", torque_unit: str = "Nm", columns: dict |
     t, notes = _timing(t, rows, notes)
     meta = _read_sidecar(path, notes)
     rate = meta.get("sample_rate_hz")
-    dt = np.delete(np.diff(t), log_timing.gaps(t))
-    if rate is not None and np.max(np.abs(dt * rate - 1.0)) > 1e-3:
-        k = int(np.argmax(np.abs(np.diff(t) * rate - 1.0))) + 1
-        _fail(path.with_suffix(".json"), "field 'sample_rate_hz'",
-              f"{rate} Hz does not match the time column (step {np.diff(t)[k - 1]:.6g} s at line {rows[k][0]})")
+    if rate is not None:
+        k, off = log_timing.worst_step(t, rate)
+        if off > log_timing.RATE_TOLERANCE:
+            _fail(path.with_suffix(".json"), "field 'sample_rate_hz'",
+                  f"{rate} Hz does not match the time column (step {t[k + 1] - t[k]:.6g} s at line {rows[k + 1][0]})")
     groups: dict[str, np.ndarray | None] = {}
     for key, names in OPTIONAL_GROUPS.items():
         present = [n for n in names if n in col]

@@ -36,7 +36,6 @@ from .rosbag_joints import BAGS_OWN, NS, BagImportError, Decoder, JointMap, requ
 from .rosbag_reference import REFERENCE_TYPES, ReferenceTrack, read_reference
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
-UNIFORM = 1e-3  # the contract's tolerance on a time step against 1 / sample_rate_hz (gaps aside)
 TICK = 500  # messages between two progress reports
 
 
@@ -269,10 +268,8 @@ def _rate(table: Table, bag: str, topic: str) -> tuple[float | None, list[str], 
     if gaps.size:
         notes.append(f"{gaps.size} gap(s) in the stamps (the first before message {table.first_message + gaps[0] + 1}):"
                      " the reader splits the file there into segments")
-    off = np.abs(dt * rate - 1.0)
-    off[gaps] = 0.0
-    k = int(np.argmax(off))
-    if off[k] <= 0.999 * UNIFORM:
+    k, off = log_timing.worst_step(grid, rate)
+    if off <= 0.999 * log_timing.RATE_TOLERANCE:
         return rate, notes, ""
     return None, notes, (f"{bag}: topic {topic}: the header stamps are not uniform: a step of {dt[k]:.6g} s before "
                          f"message {table.first_message + k + 1}, against {1 / rate:.6g} s (the contract allows 0.1 % "

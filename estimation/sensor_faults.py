@@ -2,7 +2,7 @@
 a drive at its limit or a channel logged late does to a log that is otherwise well formed.
 
 Each check compares a channel with its two siblings (the other motors' angles, or torques),
-so it needs no model of the robot's motion:
+so it needs no model of the robot's motion (the time shift, the drive's law only):
 
     noisy      a channel's content above a tenth of the sample rate against its siblings'
                (a torque: a warning, since every fit weights each motor by its own noise; an
@@ -12,13 +12,13 @@ so it needs no model of the robot's motion:
                STUCK_ANGLE_S)
     saturated  flat tops: samples held at the channel's own extreme in runs, the signature of
                a reading clipped at a limit
-
-An encoder that wraps is unwrapped when the file is read (measurement.load), with a note.
     shifted    when the log has the drive's reference and gains: the lag, in whole samples,
                between each motor's torque and the PD law along its own logged angle and
                reference, against the other motors' (the law holds sample by sample, encoder
                jitter included, so the lag is exact; a lag common to all is a delay of the
                whole log, which `diagnose` names as time_delay). Without them: not checked.
+
+An encoder that wraps is unwrapped when the file is read (measurement.load), with a note.
 """
 
 from __future__ import annotations

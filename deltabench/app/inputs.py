@@ -59,6 +59,7 @@ def measurements(args, verb: str, method: str, desc):
     unless --force. Returns (measurements, warnings for the outputs)."""
     from deltabench.estimation import plausibility
     from deltabench.estimation.measurement import MeasurementError, load_many
+    from deltabench.reports.estimation_report import data_warnings
 
     columns = {}
     for item in (c.strip() for c in (args.columns or "").split(",") if c.strip()):
@@ -75,11 +76,9 @@ def measurements(args, verb: str, method: str, desc):
     if failed:
         print(f"deltabench {verb}: WARNING: going on with {len(failed)} failed plausibility check(s) (--force): "
               + "; ".join(f"{w['file']}: {w['check']}: {w['cause']}" for w in failed), file=sys.stderr)
-    for w in warnings:  # what loading noticed, and checks passed with a word: said, and kept in the outputs
-        if w["ok"] and w["cause"]:
-            print(f"deltabench {verb}: WARNING: {w['file']}: {w['check']}: {w['value']}: {w['cause']}", file=sys.stderr)
-        elif w["ok"]:
-            print(f"deltabench {verb}: note: {w['file']}: {w['value']}", file=sys.stderr)
+    # what loading noticed, and checks passed with a word: said as the reports say them
+    for line in data_warnings([w for w in warnings if w["ok"]]):
+        print(f"deltabench {verb}: {line}", file=sys.stderr)
     return meas, warnings
 
 

@@ -108,17 +108,8 @@ class RobotDescription:
                 if isinstance(geo, dict) else ["geometry"]
             raise ValueError(f"{path}: field 'geometry' differs from the D3S-800's ({', '.join(diff)}); the "
                              "mass properties of another robot cannot be used")
-        recs = data.get("bodies", {})
-        if not isinstance(recs, dict):
-            raise ValueError(f"{path}: field 'bodies' must be an object of body kinds")
-        bad = [k for k in KINDS if k in recs and not isinstance(recs[k], dict)]
-        if bad:
-            raise ValueError(f"{path}: bodies.{bad[0]}: must be an object with mass, com and inertia")
-        bodies = {k: body_from_record(recs[k], f"{path}: bodies.{k}") if k in recs else None
-                  for k in KINDS}
-        missing = [k for k, v in bodies.items() if v is None]
-        if missing:
-            raise ValueError(f"{path}: field 'bodies' lacks {missing}")
+        recs = data["bodies"]  # the schema holds every kind, each with mass, com and inertia
+        bodies = {k: body_from_record(recs[k], f"{path}: bodies.{k}") for k in KINDS}
         base = body_from_record(recs["base"], f"{path}: bodies.base") if "base" in recs else None
         return cls(geometry=geometry, bodies=bodies, base=base,
                    name=data.get("name", path.stem), source=str(path))

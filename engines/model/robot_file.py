@@ -54,15 +54,11 @@ def read_robot_file(path) -> RobotDescription:
     if not data.get("rods", True):  # the schema's default
         raise ValueError(f"{path}: field 'rods': false: this release builds the D3S-800 with its connecting "
                          "rods only")
-    recs = data.get("bodies")
+    recs = data.get("bodies")  # the schema holds every kind of a robot with rods
     if recs is None:  # the parts `deltabench cad` builds for this geometry: the built-in CAD's
         default = RobotDescription.default()
         return RobotDescription(bodies=dict(default.bodies), base=default.base, name=data.get("name", path.stem),
                                 source=f"{path} (bodies: {default.source or default.name})")
-    missing = [k for k in KINDS if k not in recs]
-    if missing:
-        raise ValueError(f"{path}: field 'bodies.{missing[0]}' missing (a robot file's bodies hold "
-                         f"{', '.join(KINDS)}, and optionally base)")
     bodies = {k: body_from_record(recs[k], f"{path}: bodies.{k}") for k in KINDS}
     base = body_from_record(recs["base"], f"{path}: bodies.base") if "base" in recs else None
     return RobotDescription(bodies=bodies, base=base, name=data.get("name", path.stem), source=str(path))
