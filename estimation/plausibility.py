@@ -21,9 +21,12 @@ Checks (per file):
     excitation    the base-parameter design along the motion is not rank deficient
                   (condition number below MAX_CONDITION)
     sensor:CH     per channel (estimation/sensor_faults.py): noisy against its siblings,
-                  stuck, saturated, or shifted in time against the other joints; a
-                  refusal naming the channel, or, for a noisy torque (each fit weights each
-                  motor by its own noise), a warning with the measured figure in the outputs
+                  stuck, saturated, or shifted in time against the other joints (by the
+                  drive's law where the log has it, else by the rigid-body model once the
+                  excitation passed); a refusal naming the channel, or, for a noisy torque
+                  (each fit weights each motor by its own noise), a warning with the
+                  measured figure in the outputs; sensor:timing says how finely a slow
+                  motion times the channels
 """
 
 from __future__ import annotations
@@ -154,6 +157,22 @@ def _sensor_checks(meas: Measurement) -> list[Check]:
     return out
 
 
+def _model_shift_checks(meas: Measurement, description, cutoff_hz: float) -> list[Check]:
+    """The time shift of a log without the drive's law, against the rigid-body model: a
+    refusal per channel off, or a note of how finely the motion times them."""
+    try:
+        shifted, note = sensor_faults.model_shifted(meas, description, cutoff_hz)
+    except (kinematics.KinematicsError, ValueError):
+        return []  # the checks before say why a model cannot be fitted
+    limit = (f"within {sensor_faults.SHIFT_SIGMA:g} std or {sensor_faults.SHIFT_MIN_SAMPLES:g} samples of its "
+             "siblings")
+    out = [Check(f"sensor:{ch}", what, limit, False, "a channel shifted in time: log every channel on one clock")
+           for ch, what in shifted]
+    if note:
+        out.append(Check("sensor:timing", note, limit, True, "the channels' timing is checked only that far"))
+    return out
+
+
 def check(meas: Measurement, description, method: str = "idim", cutoff_hz: float = 20.0) -> list[Check]:
     """Every check of the module docstring on one file, in order; later checks are skipped
     when an earlier one makes them meaningless (no angles in reach: no gravity load)."""
@@ -207,6 +226,8 @@ def check(meas: Measurement, description, method: str = "idim", cutoff_hz: float
         out.append(Check("excitation", f"condition number {cond:.3g} of the base-parameter design",
                          f"<= {MAX_CONDITION:g}", ok, "" if ok else
                          "the motion does not excite every base parameter: a richer trajectory is needed"))
+        if ok and sensor_faults.pd_lags(meas) is None:
+            out += _model_shift_checks(meas, description, cutoff_hz)
     return out
 
 

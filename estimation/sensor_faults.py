@@ -1,8 +1,8 @@
 """Sensor faults, channel by channel, before any fit: what a broken shield, a frozen reading,
 a drive at its limit or a channel logged late does to a log that is otherwise well formed.
 
-Each check compares a channel with its two siblings (the other motors' angles, or torques),
-so it needs no model of the robot's motion (the time shift, the drive's law only):
+Each check compares a channel with its two siblings (the other motors' angles, or torques);
+all but the time shift need no model of the robot's motion:
 
     noisy      a channel's content above a tenth of the sample rate against its siblings'
                (a torque: a warning, since every fit weights each motor by its own noise; an
@@ -16,7 +16,13 @@ so it needs no model of the robot's motion (the time shift, the drive's law only
                between each motor's torque and the PD law along its own logged angle and
                reference, against the other motors' (the law holds sample by sample, encoder
                jitter included, so the lag is exact; a lag common to all is a delay of the
-               whole log, which `diagnose` names as time_delay). Without them: not checked.
+               whole log, which `diagnose` names as time_delay). Without them: a lag per
+               channel fitted with the rigid-body model's base parameters and the joints'
+               friction (a torque's lag enters as d dtau/dt, an angle's as d times the
+               model's derivative along its time shift: linear, so one least squares gives
+               all six), each against the mean of its siblings, with its Newey-West std;
+               refused beyond SHIFT_SIGMA std and SHIFT_MIN_SAMPLES; a motion too slow to time
+               the channels to that is said, with the std it reached.
 
 An encoder that wraps is unwrapped when the file is read (measurement.load), with a note.
 """
@@ -26,6 +32,11 @@ from __future__ import annotations
 import numpy as np
 from scipy import signal
 
+from deltabench.engines.model import base_parameters as bp
+
+from . import uncertainty
+from .prepared import DEFAULT_CUTOFF_HZ, Prepared
+
 NOISY_RATIO = 10.0  # a channel's high-frequency rms over its siblings' that is a fault
 NOISE_FLOOR = {"q": 1e-5, "tau": 1e-2}  # rad, N m: below it high-frequency content is no fault
 STUCK_TORQUE_S = 0.05  # s of one repeated torque value
@@ -34,6 +45,10 @@ SATURATED_FRACTION = 0.005  # of the samples held at an extreme in runs
 SATURATED_RUN = {"q": 0.1, "tau": 0.003}  # s: the shortest run at an extreme that counts
 SHIFT_SEARCH = 20  # samples searched each way for a joint's lag against its PD law
 SHIFT_MATCH = 0.5  # correlation of a torque with its PD law below which its lag is not known
+SHIFT_SIGMA = 6.0  # std off zero of a channel's relative lag that is a fault (clean logs: |z| <= 4.0)
+SHIFT_MIN_SAMPLES = 0.5  # the smallest relative lag refused: one channel's torque held half a sample
+SHIFT_WINDOW_S = 60.0  # s of a longer log timed (its middle): the lag of a channel is the log's
+SHIFT_FRICTION = ("b1", "b2", "b3", "fc1", "fc2", "fc3")  # a joint's viscous friction looks like a lag
 CHANNELS = {"q": ("q1", "q2", "q3"), "tau": ("tau1", "tau2", "tau3")}
 
 
@@ -139,3 +154,96 @@ def shifted(meas) -> list[tuple[str, str]]:
                                        f"{n} samples apart, the other joints' {m}: q{j + 1} or tau{j + 1} is "
                                        f"logged {n - m:+d} samples off"))
     return out
+
+
+def model_lags(meas, description, cutoff_hz: float = DEFAULT_CUTOFF_HZ) -> tuple[np.ndarray, np.ndarray]:
+    """(lags, cov): the time (s) by which each channel is logged late, tau1..tau3 then q1..q3,
+    fitted with the description's base parameters and the joints' friction free (only the
+    model's form matters, not its values) on the middle SHIFT_WINDOW_S of the log, and their
+    Newey-West covariance. Rows are weighted by each motor's own residual (a noisy torque
+    times only itself). A lag common to every channel is not determined: only the relative
+    lags (relative_lags) mean something."""
+    if meas.t[-1] - meas.t[0] > SHIFT_WINDOW_S:
+        mid = 0.5 * (meas.t[0] + meas.t[-1])
+        lo, hi = np.searchsorted(meas.t, [mid - 0.5 * SHIFT_WINDOW_S, mid + 0.5 * SHIFT_WINDOW_S])
+        meas = meas.sliced(slice(int(lo), int(hi)), f"{meas.path}[middle {SHIFT_WINDOW_S:g} s]")
+    prep = Prepared(meas, cutoff_hz, "instant", None)
+    basis = bp.for_description(description)
+    geometry, gravity = description.geometry, description.gravity_vector()
+
+    def model(motion=None):
+        return np.concatenate([basis.design(prep.columns(list(basis.columns), geometry, gravity, motion)),
+                               prep.columns(list(SHIFT_FRICTION), geometry, gravity, motion)], axis=-1)
+
+    X = model()
+    # a torque logged d late: tau_log(t) = tau(t - d) ~ tau_log + ... so tau = tau_log + d dtau/dt
+    dtau = np.gradient(signal.sosfiltfilt(prep.sos, meas.tau, axis=0), prep.t, axis=0)[prep.idx]
+    lag_tau = np.zeros(X.shape[:2] + (3,))
+    for j in range(3):
+        lag_tau[:, j, j] = -dtau[:, j]
+    M = np.concatenate([X, lag_tau], axis=-1)
+    y, w = prep.tau, np.ones(3)
+    for _ in range(2):  # unweighted, then each motor by its own residual
+        sol = _wls(M, y, w)
+        w = 1.0 / np.maximum(np.sqrt(np.mean((y - M @ sol) ** 2, axis=0)), 1e-12)
+    # an angle logged late moves every motor's torque: d model / d (its time shift) along the
+    # parameters just fitted, by central differences
+    theta, eps = sol[: X.shape[-1]], 1e-4
+    lag_q = np.zeros(X.shape[:2] + (3,))
+    for j in range(3):
+        ends = []
+        for e in (eps, -eps):
+            q, qd, qdd = (np.array(x) for x in prep.motion.evaluate(prep.t_fit))
+            moved = prep.motion.evaluate(prep.t_fit + e)
+            q[:, j], qd[:, j], qdd[:, j] = (x[:, j] for x in moved)
+            ends.append(model((q, qd, qdd)) @ theta)
+        lag_q[:, :, j] = (ends[0] - ends[1]) / (2 * eps)
+    M = np.concatenate([M, lag_q], axis=-1)
+    sol = _wls(M, y, w)
+    Mw, r = (M * w[None, :, None]).reshape(-1, M.shape[-1]), ((y - M @ sol) * w).reshape(-1)
+    an = uncertainty.analyse(Mw, r, [f"p{i}" for i in range(M.shape[-1])], sol, n_samples=len(prep.idx))
+    return sol[-6:], np.asarray(an.cov, float)[-6:, -6:]
+
+
+def _pair(lags: np.ndarray, cov: np.ndarray, j: int, k: int) -> tuple[float, float]:
+    """The lag of channel j behind channel k, and its std."""
+    return float(lags[j] - lags[k]), float(np.sqrt(max(cov[j, j] + cov[k, k] - 2 * cov[j, k], 0.0)))
+
+
+def _apart(lags: np.ndarray, cov: np.ndarray, j: int, k: int, rate: float) -> bool:
+    """Channels j and k logged at times that differ beyond SHIFT_SIGMA std and SHIFT_MIN_SAMPLES."""
+    d, s = _pair(lags, cov, j, k)
+    return abs(d) * rate >= SHIFT_MIN_SAMPLES and abs(d) > SHIFT_SIGMA * s
+
+
+def model_shifted(meas, description, cutoff_hz: float = DEFAULT_CUTOFF_HZ) -> tuple[list[tuple[str, str]], str]:
+    """((channel, what was measured) of each channel logged at another time than its two
+    siblings (which agree with each other), or of all three when no two agree, by the
+    rigid-body model; a note when the motion cannot time the channels to SHIFT_MIN_SAMPLES,
+    else "")."""
+    lags, cov = model_lags(meas, description, cutoff_hz)
+    rate = meas.sample_rate_hz
+    out, worst = [], 0.0
+    for g, names in enumerate((CHANNELS["tau"], CHANNELS["q"])):
+        d, C = lags[3 * g: 3 * g + 3], cov[3 * g: 3 * g + 3, 3 * g: 3 * g + 3]
+        apart = {(j, k) for j in range(3) for k in range(3) if j != k and _apart(d, C, j, k, rate)}
+        for j, name in enumerate(names):
+            k, m = (x for x in range(3) if x != j)
+            if (j, k) in apart and (j, m) in apart:
+                w = np.array([-0.5 if x != j else 1.0 for x in range(3)])
+                rel, std = float(w @ d) * rate, float(np.sqrt(max(w @ C @ w, 0.0))) * rate
+                siblings = f"{names[k]} and {names[m]}" + (", which agree" if (k, m) not in apart else
+                                                           " (no two of the three agree)")
+                out.append((name, f"{name} is logged {rel:+.2f} +- {std:.2f} samples ({1e3 * rel / rate:+.3g} ms) late "
+                                  f"against {siblings} (a lag per channel fitted with the rigid-body model)"))
+        worst = max([worst] + [_pair(d, C, j, k)[1] * rate for j in range(3) for k in range(j)])
+    note = "" if out or worst * SHIFT_SIGMA <= SHIFT_MIN_SAMPLES else (
+        f"the motion times the channels against each other only to +- {worst:.2g} samples "
+        f"({1e3 * worst / rate:.2g} ms, the rigid-body model's lag per channel): a channel up to "
+        f"{SHIFT_SIGMA * worst:.2g} samples off its siblings could pass; a faster excitation times them")
+    return out, note
+
+
+def _wls(M, y, w):
+    """Least squares of y ~ M p, each motor's rows weighted by w."""
+    return np.linalg.lstsq((M * w[None, :, None]).reshape(-1, M.shape[-1]), (y * w).reshape(-1), rcond=None)[0]

@@ -4,6 +4,7 @@ with a note; a clean log says nothing. The faults are made on one clean 4 s virt
 
 import copy
 import json
+import re
 
 import numpy as np
 import pytest
@@ -30,7 +31,15 @@ def test_a_clean_log_has_no_fault(clean):
     assert lags is not None and len(set(lags.tolist())) == 1  # the three joints on one clock
     nolaw = copy.deepcopy(clean)
     nolaw.meta = {k: v for k, v in nolaw.meta.items() if k != "controller"}
-    assert sensor_faults.pd_lags(nolaw) is None and sensor_faults.shifted(nolaw) == []  # not checked
+    assert sensor_faults.pd_lags(nolaw) is None and sensor_faults.shifted(nolaw) == []  # the model's turn
+    assert faults(without_the_drive(clean)) == {}
+
+
+def without_the_drive(meas):
+    """The log as a drive without its reference and gains writes it."""
+    m = copy.deepcopy(meas)
+    m.meta = {k: v for k, v in m.meta.items() if k != "controller"}
+    return m
 
 
 def late(x, n):
@@ -60,6 +69,43 @@ def test_each_fault_is_named_on_its_channel(clean, name, edit, refused):
     found = faults(_broken(clean, edit))
     assert set(found) == {name}, {k: c.line() for k, c in found.items()}
     assert found[name].ok is (not refused) and found[name].cause
+
+
+@pytest.mark.parametrize("name, edit, lag", [
+    ("sensor:tau2", lambda m: m.tau.__setitem__((slice(None), 1), late(m.tau[:, 1], 2)), 2.0),
+    ("sensor:tau1", lambda m: m.tau.__setitem__((slice(None), 0), late(m.tau[:, 0], 1)), 1.0),
+    ("sensor:q3", lambda m: m.q.__setitem__((slice(None), 2), late(m.q[:, 2], 3)), 3.0),
+])
+def test_a_shifted_channel_is_named_without_the_drives_law(clean, name, edit, lag):
+    """No reference, no gains: the lag per channel against the rigid-body model names the
+    channel (an angle's lag apart from a torque's) and its lag to a few hundredths of a sample."""
+    found = faults(_broken(without_the_drive(clean), edit))
+    assert set(found) == {name}, {k: c.line() for k, c in found.items()}
+    value, std = map(float, re.search(r"logged ([-+.\d]+) \+- ([.\d]+) samples", found[name].value).groups())
+    assert not found[name].ok and abs(value - lag) <= max(3 * std, 0.015) and std <= 0.05, found[name].value
+
+
+def test_a_motion_too_slow_to_time_the_channels_says_so():
+    """A slow, small motion (0.03 rad at 0.2 Hz) times the channels to a few samples only: a
+    note with that figure, not a silent pass."""
+    from deltabench.engines.model.scenario import FourierMotion
+
+    slow = without_the_drive(data(4.0, seed=5, motion=FourierMotion.random(9, amplitude=0.03, harmonics=3,
+                                                                            base_frequency=0.2)))
+    found = faults(slow)
+    assert set(found) == {"sensor:timing"} and found["sensor:timing"].ok, {k: c.line() for k, c in found.items()}
+    assert "only to +- " in found["sensor:timing"].value
+
+
+def test_unmodelled_effects_do_not_look_like_a_shifted_channel():
+    """Eight hidden effects at once (friction, rotor inertia, payload, tilt, an encoder offset,
+    a torque gain, a delay common to all) on pybullet's data: the model's lags are worse
+    determined (said in sensor:timing) but no channel is named (worst 3.2 std, limit 6)."""
+    from deltabench.estimation.virtual import HIDDEN_EFFECTS, hidden_effect_experiment
+
+    m, _ = hidden_effect_experiment(tuple(HIDDEN_EFFECTS), engine="pybullet", duration=4.0, seed=3).run()
+    found = faults(without_the_drive(m))
+    assert set(found) <= {"sensor:timing"}, {k: c.line() for k, c in found.items()}
 
 
 def test_a_noisy_torque_is_estimated_right_and_said(clean, tmp_path, capsys):
@@ -95,9 +141,11 @@ def test_an_encoder_that_wraps_is_unwrapped_with_a_note(clean, tmp_path):
 
 
 def test_clean_logs_raise_no_false_alarm_over_ten_seeds():
-    """Ten clean 4 s logs, each its own random excitation and noise: no check fires."""
+    """Ten clean 4 s logs, each its own random excitation and noise: no check fires, with the
+    drive's law or (timing by the rigid-body model) without."""
     from deltabench.estimation.excitation import random_motion
 
     for seed in range(10):
         m = data(4.0, seed=100 + seed, motion=random_motion(100 + seed))
-        assert faults(m) == {}, (seed, {k: c.line() for k, c in faults(m).items()})
+        for log in (m, without_the_drive(m)):
+            assert faults(log) == {}, (seed, {k: c.line() for k, c in faults(log).items()})
