@@ -12,10 +12,11 @@ ENGINES = {
     "fastpath": ("deltabench.engines.fastpath", "FastPath"),
     "exudyn": ("deltabench.engines.exudyn_engine", "ExudynEngine"),
     "pybullet": ("deltabench.engines.pybullet_engine", "PybulletEngine"),
+    "mujoco": ("deltabench.engines.mujoco_engine", "MujocoEngine"),
 }
 # the distributions an engine needs beyond the project's own dependencies (the reports' provenance
 # names their versions without importing the engines)
-LIBRARIES = {"exudyn": ("exudyn",), "pybullet": ("pybullet",)}
+LIBRARIES = {"exudyn": ("exudyn",), "pybullet": ("pybullet",), "mujoco": ("mujoco",)}
 
 
 def available() -> list[str]:

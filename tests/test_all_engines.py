@@ -8,7 +8,7 @@ import pytest
 
 from deltabench.engines.model import checks
 from deltabench.engines.model import scenario as S
-from deltabench.engines.registry import available, create
+from deltabench.engines.registry import LIBRARIES, available, create
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
@@ -21,12 +21,16 @@ BOUNDS = {
     # speed target): solver residual 1.7e-5 N m; 4.1e-3 J (first order: 5.4e-4 J at 0.1 ms);
     # closure drift 1.9e-6 m (3e-7 m at 0.1 ms and 200 passes)
     "pybullet": (5e-5, 1e-2, 5e-6),
+    # RK4 at 0.25 ms, loops of time constant 1 ms at MuJoCo's stiffest impedance, settled at
+    # rest before the run: 1.9e-8 N m; 3.2e-6 J; 1.3e-9 m (the loops' give under load)
+    "mujoco": (1e-6, 1e-4, 1e-7),
 }
 
 
 @pytest.mark.parametrize("name", available())
 def test_engine_statics_energy_and_closure(name, paper_desc):
-    pytest.importorskip({"exudyn": "exudyn", "pybullet": "pybullet"}.get(name, "numpy"))
+    for library in LIBRARIES.get(name, ()):
+        pytest.importorskip(library)
     tau_tol, energy_tol, closure_tol = BOUNDS[name]
     eng = create(name, paper_desc)
     hold = eng.run(S.Scenario("hold", 0.01, S.Kinematic(S.Hold())))

@@ -40,7 +40,7 @@ def test_cli_campaign_refuses_bad_names_before_work(tmp_path):
     from deltabench.app.main import main
 
     with pytest.raises(SystemExit, match="unknown engine, method or effect"):
-        main(["campaign", "--engines", "mujoco", "--out", str(tmp_path)])
+        main(["campaign", "--engines", "no-such-engine", "--out", str(tmp_path)])
 
 
 def test_process_pool_after_parallel_kernels(tmp_path):

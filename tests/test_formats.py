@@ -38,6 +38,28 @@ def test_every_format_has_a_valid_schema_that_describes_every_field(name):
     assert rows and all(desc for _, _, _, desc in rows), [p for p, _, _, d in rows if not d]
 
 
+def test_every_engine_enum_lists_the_registrys_engines():
+    """The schemas' engine fields name exactly the registry's engines (a new engine's outputs
+    would otherwise be refused by their own write check)."""
+    from deltabench.engines.registry import available, exact_engine
+
+    found = []
+
+    def walk(node, where):
+        if isinstance(node, dict):
+            for k, v in node.items():
+                if k == "enum" and exact_engine() in v:
+                    found.append((where, v))
+                walk(v, f"{where}.{k}")
+        elif isinstance(node, list):
+            for v in node:
+                walk(v, where)
+
+    for name in formats.FORMATS:
+        walk(formats.schema(name), name)
+    assert found and all(sorted(v) == sorted(available()) for _, v in found), found
+
+
 def test_the_write_check_is_on_and_refuses_a_document_that_leaves_its_format(tmp_path):
     from deltabench.files import CHECK_FORMATS
 

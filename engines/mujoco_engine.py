@@ -1,0 +1,296 @@
+"""MuJoCo engine: the delta as MJCF (engines/mujoco_mjcf.py: a tree of hinges and ball joints,
+the loops closed by `connect` equalities), stepped by MuJoCo's own integrator.
+
+Settings (each measured against the fast path, docs/engines.md): RK4 at ``step`` (default
+1e-4 s), Newton solver to ``tolerance`` 1e-12, contacts off, equality solref (2 step, 1)
+(MuJoCo refuses a time constant below two steps) and solimp (0.9999, 0.9999, 0.001), the
+stiffest impedance MuJoCo allows. MuJoCo's constraints are soft by design: the loops give
+by the constraint's impedance, and that softness is this engine's error, reported as the
+closure gap, the platform error and the torque error against the reference, not hidden.
+
+Drives. Torque drives (PD, torque table, zero torque): the motor actuators hold the drive's
+torque over each sample (DriveSampler, the code of the other engines), joint friction applied
+explicitly at each step's velocity. Kinematic drives: MuJoCo has no prescribed joint, so the
+motor torque is solved for at each step, by computed torque: the motors' accelerations are
+affine in the actuator torques (equality constraints only: the solver's answer is linear), so
+one forward pass at zero torque and the sensitivity B (3 passes, once per sample) give the
+torque that produces the reference's acceleration at mid-step plus a stiff PD correction
+(bandwidth 0.2 / step) of what the step left. The torque reported at t_n is the one that
+produces the reference's acceleration at t_n in the state reached, without the correction
+(which would add its 2.9e-7 rad/s velocity error times the bandwidth: 1.2e-3 N m, measured).
+
+Reactions: the interaction wrench of each arm with the world (mj_rnePostConstraint's
+cfrc_int, about the root subtree's centre of mass, moved to the motor joint), which holds the
+motor torque and the arm subtree's share of the loop-closure forces.
+"""
+
+from __future__ import annotations
+
+import time
+
+import mujoco
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .model import kinematics, mechanics
+from .model.description import RobotDescription
+from .model.effects import friction_at, has_friction, joint_array, joint_torque
+from .model.engine import AccuracySweep, EngineError, check_drift, require_same_geometry
+from .model.geometry import BODY_NAMES, N_BODIES, PLATFORM, arm_index, forearm_index, rod_index
+from .model.scenario import DriveSampler, Kinematic, Scenario
+from .model.trajectory import Trajectory
+from .mujoco_mjcf import mjcf
+
+SOLIMP = (0.9999, 0.9999, 0.001)  # MuJoCo's stiffest impedance (it clamps d to 0.9999)
+TRACKING_BANDWIDTH = 0.2  # x 1 / step: the computed-torque law's PD correction (rad/s)
+
+
+class MujocoEngine:
+    name = "mujoco"
+    accuracy_sweeps = {"mujoco": AccuracySweep("step s", (1e-3, 5e-4, 2.5e-4, 1e-4), lambda v: {"step": v})}
+    table3_runs = {"full": (("idim", 3.0),), "quick": (("idim", 0.6),)}
+
+    SETTLE_STEPS = 200  # steps held at rest before a run from rest (100 loop time constants)
+
+    # closure gap (checks.closure_residual) past which a run fails: the soft loops sag by the
+    # impedance (measured 1e-7 m at the default settings, see docs/engines.md)
+    DRIFT_LIMIT = 1e-3
+
+    def __init__(self, description: RobotDescription | None = None, step: float = 2.5e-4,
+                 integrator: str = "RK4", tolerance: float = 1e-12, iterations: int = 100,
+                 solref_steps: float = 4.0):
+        self.description = description or RobotDescription.default()
+        self.step, self.integrator, self.tolerance = float(step), integrator, float(tolerance)
+        self.iterations, self.solref_steps = int(iterations), float(solref_steps)
+        self._build()
+
+    def _build(self):
+        xml, self.layout = mjcf(self.description, self.step, self.integrator, (self.solref_steps * self.step, 1.0),
+                                SOLIMP, self.tolerance, self.iterations)
+        self.mjcf = xml
+        self.model = mujoco.MjModel.from_xml_string(xml)
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self._bodies = np.array([m.body(n).id for n in BODY_NAMES])
+        self._root = m.body_rootid[self._bodies]
+        self._motor_q = np.array([m.joint(f"motor{i + 1}").qposadr[0] for i in range(3)])
+        self._motor_v = np.array([m.joint(f"motor{i + 1}").dofadr[0] for i in range(3)])
+        self._th0 = self.layout.home
+
+    def set_description(self, description: RobotDescription) -> None:
+        """A new MJCF (masses, inertias and gravity are compiled into the model: rebuilding is
+        milliseconds)."""
+        require_same_geometry(self.name, self.description, description)
+        self.description = description
+        self._build()
+
+    def refined(self, factor: int = 2) -> "MujocoEngine":
+        return MujocoEngine(self.description, step=self.step / factor, integrator=self.integrator,
+                            tolerance=self.tolerance, iterations=self.iterations, solref_steps=self.solref_steps)
+
+    # -- state -----------------------------------------------------------------------------
+    def _set_state(self, q0, qd0):
+        """MuJoCo's qpos, qvel of the mechanism at motor angles q0, velocities qd0 (exact
+        kinematics: every joint's coordinate from the body poses)."""
+        m, d, lay = self.model, self.data, self.layout
+        bs = kinematics.body_states(np.asarray(q0, float), np.asarray(qd0, float), geometry=self.description.geometry)
+        pos, R, omg = bs.position[0], bs.rotation[0], bs.angular_velocity[0]
+        mujoco.mj_resetData(m, d)
+        qpos, qvel = d.qpos, d.qvel
+        for i in range(3):
+            a = arm_index(i)
+            qpos[self._motor_q[i]] = q0[i] - self._th0[i]
+            qvel[self._motor_v[i]] = qd0[i]
+            for j in range(2):
+                f = forearm_index(i, j)
+                self._ball(f"{BODY_NAMES[f]}_ball", R[a], R[f], lay.R[a].T @ lay.R[f], omg[f] - omg[a])
+                if j == 0:
+                    for k in range(2):
+                        r = rod_index(i, k)
+                        jt = m.joint(f"{BODY_NAMES[r]}_hinge")
+                        axis = lay.R[r].T @ lay.normal[i]
+                        rel = (lay.R[f].T @ lay.R[r]).T @ (R[f].T @ R[r])  # rotation from its home
+                        qpos[jt.qposadr[0]] = _angle_about(rel, axis)
+                        qvel[jt.dofadr[0]] = float((omg[r] - omg[f]) @ (R[r] @ axis))
+        jp = m.joint("platform")
+        qpos[jp.qposadr[0]:jp.qposadr[0] + 3] = pos[PLATFORM]
+        qpos[jp.qposadr[0] + 3:jp.qposadr[0] + 7] = _wxyz(R[PLATFORM])  # a free joint's is absolute
+        qvel[jp.dofadr[0]:jp.dofadr[0] + 3] = bs.velocity[0, PLATFORM]
+        # a free joint's angular velocity is in the body's local frame
+        qvel[jp.dofadr[0] + 3:jp.dofadr[0] + 6] = R[PLATFORM].T @ omg[PLATFORM]
+        mujoco.mj_forward(m, d)
+
+    def _ball(self, name, R_parent, R_child, R_home, omega_rel):
+        """A ball joint's quaternion (child's rotation from its home pose in the parent) and its
+        angular velocity (in the child's frame, as MuJoCo keeps it)."""
+        jt = self.model.joint(name)
+        Q = R_home.T @ (R_parent.T @ R_child)
+        self.data.qpos[jt.qposadr[0]:jt.qposadr[0] + 4] = _wxyz(Q)
+        self.data.qvel[jt.dofadr[0]:jt.dofadr[0] + 3] = R_child.T @ omega_rel
+
+    # -- runs ------------------------------------------------------------------------------
+    def _motor_acc(self, tau, full: bool = False):
+        """The motors' accelerations under actuator torques ``tau``; ``full``: after a step
+        (positions and velocities new), else only the acceleration stage is redone."""
+        d = self.data
+        d.ctrl[:] = tau
+        if full:
+            mujoco.mj_forward(self.model, d)
+        else:
+            mujoco.mj_forwardSkip(self.model, d, mujoco.mjtStage.mjSTAGE_VEL, 1)
+        return d.qacc[self._motor_v].copy()
+
+    def _sensitivity(self, a0):
+        """B = d motor qacc / d actuator torque at the current state (the map is affine)."""
+        return np.column_stack([self._motor_acc(np.eye(3)[k]) - a0 for k in range(3)])
+
+    def run(self, scenario: Scenario, progress=None) -> Trajectory:
+        scenario.validate()
+        wall0 = time.perf_counter()
+        m, d = self.model, self.data
+        t = scenario.times()
+        Ts = 1.0 / scenario.sample_rate_hz
+        nsub = max(1, int(round(Ts / self.step)))
+        h = Ts / nsub
+        if abs(h - self.step) > 1e-12 * self.step:
+            raise ValueError(f"mujoco: step {self.step} s does not divide the sample interval {Ts} s")
+        q0, qd0 = scenario.initial_state()
+        self._set_state(q0, qd0)
+        if not np.any(qd0):
+            self._settle(q0)
+        drive = scenario.drive
+        kinematic = isinstance(drive, Kinematic)
+        sampler = DriveSampler(scenario) if not kinematic else None
+        if sampler is not None:
+            sampler.reset(self._read_q())
+        ja = joint_array(self.description.effects)
+        friction = has_friction(ja)
+        N = len(t)
+        rec = {k: np.zeros((N, 3)) for k in ("q", "qd", "tau")}
+        rec.update(pos=np.zeros((N, N_BODIES, 3)), R=np.zeros((N, N_BODIES, 3, 3)), vel=np.zeros((N, N_BODIES, 3)),
+                   omg=np.zeros((N, N_BODIES, 3)), F=np.zeros((N, 3, 3)), M=np.zeros((N, 3, 3)))
+        wn = TRACKING_BANDWIDTH / h
+        if kinematic:  # the reference at every step's start and middle, at once
+            fine = t[0] + np.arange((N - 1) * nsub + 1) * h
+            ref_q, ref_qd, _ = scenario.reference(fine)
+            ref_qdd = scenario.reference(np.concatenate([t, fine[:-1] + 0.5 * h]))[2]
+            at_sample, at_mid = ref_qdd[:N], ref_qdd[N:]
+        for n in range(N):
+            if kinematic:
+                a0 = self._motor_acc(np.zeros(3), full=True)
+                B = self._sensitivity(a0)
+                # the torque of the reference's acceleration in the state reached (the
+                # correction that keeps the steps on the reference is the control's)
+                tau = np.linalg.solve(B, at_sample[n] - a0)
+                self._motor_acc(tau)
+            else:
+                assert sampler is not None
+                tau = sampler(n, self._read_q())
+                self._motor_acc(tau, full=True)
+            mujoco.mj_rnePostConstraint(m, d)
+            if not np.isfinite(d.qpos).all() or np.abs(d.xpos).max() > 10:
+                return self._fail(scenario, t, n, rec, wall0, h, "state diverged")
+            self._record(rec, n, tau)
+            if n == N - 1:
+                break
+            if kinematic:
+                for k in range(nsub):
+                    s = n * nsub + k
+                    if k:
+                        a0 = self._motor_acc(np.zeros(3), full=True)
+                    d.ctrl[:] = np.linalg.solve(B, at_mid[s] - a0 + self._correction(ref_q[s], ref_qd[s], wn))
+                    mujoco.mj_step(m, d)
+            elif friction:  # explicit, at each step's velocity
+                for _ in range(nsub):
+                    v = d.qvel[self._motor_v]
+                    d.ctrl[:] = [tau[i] - friction_at(ja, i, v[i]) for i in range(3)]
+                    mujoco.mj_step(m, d)
+            else:
+                d.ctrl[:] = tau
+                mujoco.mj_step(m, d, nsub)
+            if progress is not None and n % 100 == 0:
+                progress(n / N)
+        traj = self._trajectory(scenario, t, rec, {"wall_time_s": time.perf_counter() - wall0, "step_s": h})
+        check_drift(self.name, traj, self.description.geometry, self.DRIFT_LIMIT)
+        return traj
+
+    def _settle(self, q0):
+        """Hold the start at rest for SETTLE_STEPS steps, so that the soft loops take up the
+        static load before the run (from the exact pose, the regulariser leaves 3.4e-4 N m
+        of the holding torque to the first samples; settled: 2.5e-8, measured)."""
+        m, d = self.model, self.data
+        B = self._sensitivity(self._motor_acc(np.zeros(3), full=True))
+        wn = TRACKING_BANDWIDTH / self.step
+        for _ in range(self.SETTLE_STEPS):
+            a0 = self._motor_acc(np.zeros(3), full=True)
+            d.ctrl[:] = np.linalg.solve(B, -a0 + self._correction(q0, np.zeros(3), wn))
+            mujoco.mj_step(m, d)
+        d.time = 0.0
+
+    def _read_q(self):
+        return self.data.qpos[self._motor_q] + self._th0
+
+    def _correction(self, qr, qdr, wn):
+        """The PD correction of the computed-torque law: what the steps left of the reference."""
+        d = self.data
+        e, ed = qr - self._read_q(), qdr - d.qvel[self._motor_v]
+        return wn * wn * e + 2.0 * wn * ed
+
+    def _record(self, rec, n, tau):
+        d, b = self.data, self._bodies
+        rec["q"][n], rec["qd"][n], rec["tau"][n] = self._read_q(), d.qvel[self._motor_v], tau
+        pos = d.xpos[b]
+        R = d.xmat[b].reshape(-1, 3, 3)  # the MJCF's body frames are the kernels'
+
+        c = d.subtree_com[self._root]
+        w, v = d.cvel[b, :3], d.cvel[b, 3:]
+        rec["pos"][n], rec["R"][n], rec["omg"][n] = pos, R, w
+        rec["vel"][n] = v + np.cross(w, pos - c)
+        geo = self.description.geometry
+        for i in range(3):
+            a = b[i]
+            wr = d.cfrc_int[a]
+            F = wr[3:]
+            A = geo.R * geo.e[i]
+            rec["F"][n, i] = F
+            rec["M"][n, i] = wr[:3] + np.cross(d.subtree_com[self._root[i]] - A, F)
+
+    def _fail(self, scenario, t, n, rec, wall0, h, what):
+        traj = self._trajectory(scenario, t[:n], {k: v[:n] for k, v in rec.items()},
+                                {"wall_time_s": time.perf_counter() - wall0, "step_s": h})
+        raise EngineError(self.name, float(t[n]), what, partial=traj)
+
+    def _trajectory(self, scenario, t, rec, diag):
+        z = np.zeros_like(rec["vel"])
+        bs = kinematics.BodyStates(rec["pos"], rec["R"], rec["vel"], rec["omg"], z, z)
+        kin, pot = mechanics.energy(bs, self.description)
+        tau = rec["tau"]
+        if isinstance(scenario.drive, Kinematic):
+            tau = tau + joint_torque(self.description.effects, rec["qd"], np.zeros_like(rec["qd"]))
+        # the platform only translates in the exact model: its rotation here is the loops' give
+        Rp = rec["R"][:, PLATFORM]
+        diag["platform_rotation_max_rad"] = float(Rotation.from_matrix(Rp).magnitude().max()) if len(Rp) else 0.0
+        diag.update({"integrator": f"{self.integrator} (MuJoCo {mujoco.__version__})", "tolerance": self.tolerance,
+                     "solref_s": self.solref_steps * self.step, "solimp": list(SOLIMP),
+                     "reactions": "cfrc_int of each arm (mj_rnePostConstraint)"})
+        geo = self.description.geometry
+        F, Mj = rec["F"], rec["M"]
+        a = geo.R * geo.e
+        base = -np.concatenate([F.sum(axis=1), (np.cross(a[None], F) + Mj).sum(axis=1)], axis=1)
+        normal = np.stack([np.einsum("tij,ij->ti", Mj, geo.e), Mj[..., 2]], -1)
+        return Trajectory(engine=self.name, scenario=scenario.describe(), t=t, q=rec["q"], qd=rec["qd"], tau=tau,
+                          platform=rec["pos"][:, PLATFORM], platform_velocity=rec["vel"][:, PLATFORM],
+                          body_position=rec["pos"], body_rotation=rec["R"], body_velocity=rec["vel"],
+                          body_angular_velocity=rec["omg"], motor_force=F, base_wrench=base,
+                          motor_moment_normal=normal, energy=kin + pot, diagnostics=diag)
+
+
+def _wxyz(R) -> np.ndarray:
+    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    return np.array([w, x, y, z])
+
+
+def _angle_about(rel, axis) -> float:
+    """The angle of rotation ``rel`` (a rotation about ``axis``) about that axis."""
+    rv = Rotation.from_matrix(rel).as_rotvec()
+    return float(rv @ axis)
