@@ -24,6 +24,8 @@ from deltabench.engines.registry import (
 from deltabench.reports.plots import plt, save
 from deltabench.reports.report import Section, Table, write_report
 
+from . import work_precision
+
 # The budgets, stated for a machine whose yardstick engine's 3 s paper path takes its
 # yardstick_paper_s (engine trait); on another machine every budget scales with its own time.
 # name -> (budget there, unit, what the bench measures it with, or None)
@@ -367,6 +369,8 @@ def run_bench(out, quick: bool = False) -> int:
     oe = _output_error_engines(quick, prog)
     sc = scaling(quick, prog)
     wk = workers(quick, out, prog)
+    with prog.task("work-precision of every engine") as cb:
+        wp = work_precision.measure(0.2 if quick else 1.0, progress=cb)
     with prog.task("baselines (fast path, 1 s window)") as cb:
         base_lines = baselines(exact_engine(), 1.0, 150 if quick else 300)
         cb(1.0)
@@ -407,12 +411,20 @@ def run_bench(out, quick: bool = False) -> int:
                    oe_rows)]),
         Section("Estimation and diagnosis cost (fast path, four masses)", [workers_text(wk)], scaling_tables(sc),
                 [scaling_figure(sc, wk, out)]),
+        Section("Work-precision: which engine for which job", [
+            f"Each engine over the settings it declares (step, tolerance, solver passes), on {wp['duration_s']:g} s "
+            "of the paper path kinematically driven and under the sampled PD drive: the largest error against the "
+            "exact solution (the fast path in closed form, or by DOP853 at rtol 1e-13) against the wall time per "
+            "simulated second, measured in this run. The table takes, per job, the cheapest setting measured that "
+            "meets the job's errors."] + [f"Failed: {f['label']}: {f['error']}" for f in wp["failures"]],
+            [Table(["job", "needs", "from", "cheapest setting that meets it", "its errors", "wall s per s"],
+                   work_precision.jobs(wp))], [work_precision.figure(wp, out)]),
         Section("Baselines", ["The same output-error problem solved the ways a user would otherwise "
                               "write it."], [baselines_table(base_lines)], [baselines_figure(base_lines, out)]),
     ]
     write_report(out, "deltabench bench", sections,
                  {"engines": eres, "base_estimation": base, "output_error_engines": oe, "budgets": bud,
-                  "scaling": sc, "workers": wk, "baselines": base_lines, "quick": quick})
+                  "scaling": sc, "workers": wk, "baselines": base_lines, "work_precision": wp, "quick": quick})
     prog.note(f"{bud['yardstick_engine']} 3 s paper path {bud['yardstick_paper_s']} s -> budgets x {bud['scale']}")
     for o, r in eres.get("ratios", {}).items():
         prog.note(f"{exact_engine()} {r['paper']:.0f}x faster than {o} on the paper path (target {r['target']:.0f}x)")

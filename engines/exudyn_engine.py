@@ -302,9 +302,8 @@ class ExudynEngine:
         scenario.validate()
         wall0 = time.perf_counter()
         t = scenario.times()
-        Ts = 1.0 / scenario.sample_rate_hz
-        nsub = max(1, int(round(Ts / self.step)))
-        h = Ts / nsub
+        nsub, h = scenario.substeps(self.step)
+        Ts = nsub * h
         kinematic = isinstance(scenario.drive, Kinematic)
         self._hold(np.zeros(3))
         self._ref_h = h

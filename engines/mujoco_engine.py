@@ -34,7 +34,7 @@ from scipy.spatial.transform import Rotation
 
 from .model import kinematics, mechanics
 from .model.description import RobotDescription
-from .model.effects import friction_at, has_friction, joint_array, joint_torque
+from .model.effects import friction_at, has_friction, joint_array
 from .model.engine import AccuracySweep, EngineError, check_drift, require_same_geometry
 from .model.geometry import BODY_NAMES, N_BODIES, PLATFORM, arm_index, forearm_index, rod_index
 from .model.scenario import DriveSampler, Kinematic, Scenario
@@ -112,7 +112,7 @@ class MujocoEngine:
                         rel = (lay.R[f].T @ lay.R[r]).T @ (R[f].T @ R[r])  # rotation from its home
                         qpos[jt.qposadr[0]] = _angle_about(rel, axis)
                         qvel[jt.dofadr[0]] = float((omg[r] - omg[f]) @ (R[r] @ axis))
-        jp = m.joint("platform")
+        jp = m.joint("platform_free")
         qpos[jp.qposadr[0]:jp.qposadr[0] + 3] = pos[PLATFORM]
         qpos[jp.qposadr[0] + 3:jp.qposadr[0] + 7] = _wxyz(R[PLATFORM])  # a free joint's is absolute
         qvel[jp.dofadr[0]:jp.dofadr[0] + 3] = bs.velocity[0, PLATFORM]
@@ -149,11 +149,9 @@ class MujocoEngine:
         wall0 = time.perf_counter()
         m, d = self.model, self.data
         t = scenario.times()
-        Ts = 1.0 / scenario.sample_rate_hz
-        nsub = max(1, int(round(Ts / self.step)))
-        h = Ts / nsub
-        if abs(h - self.step) > 1e-12 * self.step:
-            raise ValueError(f"mujoco: step {self.step} s does not divide the sample interval {Ts} s")
+        nsub, h = scenario.substeps(self.step)
+        if abs(h - self.step) > 1e-12 * self.step:  # its step is compiled into the model
+            raise ValueError(f"mujoco: step {self.step} s does not divide the sample interval {nsub * h} s")
         q0, qd0 = scenario.initial_state()
         self._set_state(q0, qd0)
         if not np.any(qd0):
@@ -261,28 +259,14 @@ class MujocoEngine:
         raise EngineError(self.name, float(t[n]), what, partial=traj)
 
     def _trajectory(self, scenario, t, rec, diag):
-        z = np.zeros_like(rec["vel"])
-        bs = kinematics.BodyStates(rec["pos"], rec["R"], rec["vel"], rec["omg"], z, z)
-        kin, pot = mechanics.energy(bs, self.description)
-        tau = rec["tau"]
-        if isinstance(scenario.drive, Kinematic):
-            tau = tau + joint_torque(self.description.effects, rec["qd"], np.zeros_like(rec["qd"]))
         # the platform only translates in the exact model: its rotation here is the loops' give
         Rp = rec["R"][:, PLATFORM]
         diag["platform_rotation_max_rad"] = float(Rotation.from_matrix(Rp).magnitude().max()) if len(Rp) else 0.0
         diag.update({"integrator": f"{self.integrator} (MuJoCo {mujoco.__version__})", "tolerance": self.tolerance,
                      "solref_s": self.solref_steps * self.step, "solimp": list(SOLIMP),
                      "reactions": "cfrc_int of each arm (mj_rnePostConstraint)"})
-        geo = self.description.geometry
-        F, Mj = rec["F"], rec["M"]
-        a = geo.R * geo.e
-        base = -np.concatenate([F.sum(axis=1), (np.cross(a[None], F) + Mj).sum(axis=1)], axis=1)
-        normal = np.stack([np.einsum("tij,ij->ti", Mj, geo.e), Mj[..., 2]], -1)
-        return Trajectory(engine=self.name, scenario=scenario.describe(), t=t, q=rec["q"], qd=rec["qd"], tau=tau,
-                          platform=rec["pos"][:, PLATFORM], platform_velocity=rec["vel"][:, PLATFORM],
-                          body_position=rec["pos"], body_rotation=rec["R"], body_velocity=rec["vel"],
-                          body_angular_velocity=rec["omg"], motor_force=F, base_wrench=base,
-                          motor_moment_normal=normal, energy=kin + pot, diagnostics=diag)
+        return mechanics.recorded_trajectory(self.name, scenario, t, rec, self.description,
+                                             isinstance(scenario.drive, Kinematic), diag)
 
 
 def _wxyz(R) -> np.ndarray:

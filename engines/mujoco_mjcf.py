@@ -1,17 +1,15 @@
 """The delta as MJCF text (MuJoCo's model format), built from a description at home.
 
-The tree: each arm on a hinge (the motor) about u_i at its motor joint; on each arm, the two
-forearms on ball joints at the upper ball centres; on forearm a of each chain, the two
-connecting rods on hinges about the parallelogram's normal n_i at forearm a's axis; the
-platform a free body. The loops close by `connect` equalities: each forearm's lower ball to
-the platform, and each rod's far end to forearm b at two points of its hinge axis
-(ROD_AXIS_SPAN apart), so that the rods hold forearm b's spin about its own axis as the
-other engines do (one point would leave that spin free; the second point's moment about the
-rod is the redundant part, which MuJoCo's regularised solver spreads like any other
-indeterminate component).
+The tree is model.spanning_tree's (hinges, ball joints, a free platform). The loops close by
+`connect` equalities: each forearm's lower ball to the platform, and each rod's far end to
+forearm b at two points of its hinge axis (ROD_AXIS_SPAN apart), so that the rods hold
+forearm b's spin about its own axis as the other engines do (one point would leave that spin
+free; the second point's moment about the rod is the redundant part, which MuJoCo's
+regularised solver spreads like any other indeterminate component).
 
-Body frames are those of the kernels (geometry.BODY_NAMES order, their origins and axes at
-home), so positions, rotations and velocities read straight into a Trajectory. Inertias
+Body frames are the kernels', so positions, rotations and velocities read straight into a
+Trajectory. The MJCF has one tree per arm and a free platform: a tool that wants one root
+(Pinocchio's MJCF reader) does not read it. Inertias
 are given about the centre of mass in the body frame (fullinertia); MuJoCo diagonalises them
 itself without moving the body frame, to which every anchor refers.
 """
@@ -20,12 +18,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import kernels, kinematics
 from .model.description import RobotDescription
 from .model.geometry import BODY_NAMES, PLATFORM, arm_index, forearm_index, rod_index
 from .model.mechanics import body_inertias
-
-ROD_AXIS_SPAN = 0.01  # m between the two connect points of a rod's far hinge
+from .model.spanning_tree import ROD_AXIS_SPAN, Layout
 
 
 def _v(x) -> str:
@@ -38,49 +34,6 @@ def _quat(R) -> str:
 
     x, y, z, w = Rotation.from_matrix(R).as_quat()
     return _v([w, x, y, z])
-
-
-class Layout:
-    """The home pose of every body and the points the joints and equalities need, in world
-    coordinates (the MJCF is written from it, and the engine maps its states back with it)."""
-
-    def __init__(self, description: RobotDescription):
-        geo = self.geometry = description.geometry
-        self.home = kinematics.home_angles(geo)
-        bs = kinematics.body_states(self.home, geometry=geo)
-        self.pos, self.R = bs.position[0], bs.rotation[0]
-        self.elbow = kernels.elbows(self.home, geo.kernel_array(), geo.e)
-        self.P = self.pos[PLATFORM]
-        self.normal, self.along = [], []  # per chain: the parallelogram's normal, forearm direction
-        for i in range(3):
-            v = (self.P + geo.r * geo.e[i] - self.elbow[i]) / geo.L_forearm
-            n = np.cross(v, geo.u[i])
-            self.normal.append(n / np.linalg.norm(n))
-            self.along.append(v)
-
-    def local(self, body: int, x) -> np.ndarray:
-        """World point x in body's frame at home."""
-        return self.R[body].T @ (np.asarray(x, float) - self.pos[body])
-
-    def relative(self, parent: int | None, child: int) -> tuple[np.ndarray, np.ndarray]:
-        """(pos, rotation) of child's frame in parent's (world when parent is None)."""
-        if parent is None:
-            return self.pos[child], self.R[child]
-        return self.local(parent, self.pos[child]), self.R[parent].T @ self.R[child]
-
-    def upper_ball(self, i: int, j: int) -> np.ndarray:
-        geo = self.geometry
-        return self.elbow[i] + (j - 0.5) * geo.w * geo.u[i]
-
-    def lower_ball(self, i: int, j: int) -> np.ndarray:
-        geo = self.geometry
-        return self.P + geo.r * geo.e[i] + (j - 0.5) * geo.w * geo.u[i]
-
-    def rod_end(self, i: int, k: int, j: int) -> np.ndarray:
-        """Rod k's end on forearm j (k 0: upper, at s from the upper balls; 1: lower)."""
-        geo = self.geometry
-        d = geo.L_forearm - geo.s if k else geo.s
-        return self.upper_ball(i, j) + d * self.along[i]
 
 
 def mjcf(description: RobotDescription, step: float, integrator: str, solref: tuple, solimp: tuple,
@@ -125,7 +78,7 @@ def mjcf(description: RobotDescription, step: float, integrator: str, solref: tu
                                f'axis="{_v(lay.R[r].T @ lay.normal[i])}"/></body>')
             xml.append("</body>")
         xml.append("</body>")
-    xml.append(open_body(None, PLATFORM) + '<freejoint name="platform"/></body>')
+    xml.append(open_body(None, PLATFORM) + '<freejoint name="platform_free"/></body>')
     xml.append("</worldbody><equality>")
     for i in range(3):
         for j in range(2):

@@ -303,9 +303,7 @@ class PybulletEngine:
         pb.restoreState(self.home_state, physicsClientId=cl)
         drive = scenario.drive
         t = scenario.times()
-        Ts = 1.0 / scenario.sample_rate_hz
-        nsub = max(1, int(round(Ts / self.step)))
-        h = Ts / nsub
+        nsub, h = scenario.substeps(self.step)
         pb.setTimeStep(h, physicsClientId=cl)
         kinematic = isinstance(drive, Kinematic)
         if not kinematic and scenario.initial_angles is not None and not np.allclose(

@@ -13,10 +13,11 @@ ENGINES = {
     "exudyn": ("deltabench.engines.exudyn_engine", "ExudynEngine"),
     "pybullet": ("deltabench.engines.pybullet_engine", "PybulletEngine"),
     "mujoco": ("deltabench.engines.mujoco_engine", "MujocoEngine"),
+    "pinocchio": ("deltabench.engines.pinocchio_engine", "PinocchioEngine"),
 }
 # the distributions an engine needs beyond the project's own dependencies (the reports' provenance
 # names their versions without importing the engines)
-LIBRARIES = {"exudyn": ("exudyn",), "pybullet": ("pybullet",), "mujoco": ("mujoco",)}
+LIBRARIES = {"exudyn": ("exudyn",), "pybullet": ("pybullet",), "mujoco": ("mujoco",), "pinocchio": ("pin",)}
 
 
 def available() -> list[str]:

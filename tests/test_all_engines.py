@@ -8,7 +8,7 @@ import pytest
 
 from deltabench.engines.model import checks
 from deltabench.engines.model import scenario as S
-from deltabench.engines.registry import LIBRARIES, available, create
+from deltabench.engines.registry import LIBRARIES, available, create, installed
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
@@ -24,13 +24,17 @@ BOUNDS = {
     # RK4 at 0.25 ms, loops of time constant 1 ms at MuJoCo's stiffest impedance, settled at
     # rest before the run: 1.9e-8 N m; 3.2e-6 J; 1.3e-9 m (the loops' give under load)
     "mujoco": (1e-6, 1e-4, 1e-7),
+    # RK4 (Munthe-Kaas) at 1 ms on constraintDynamics, Baumgarte at 10 steps: 1.4e-11 N m;
+    # 1.6e-6 J (the reported torque is the reference acceleration's, the applied one adds the
+    # drive's correction of 2.8e-9 rad); 4.4e-12 m
+    "pinocchio": (1e-9, 1e-5, 1e-9),
 }
 
 
 @pytest.mark.parametrize("name", available())
 def test_engine_statics_energy_and_closure(name, paper_desc):
-    for library in LIBRARIES.get(name, ()):
-        pytest.importorskip(library)
+    if name not in installed([name]):
+        pytest.skip(f"{name}: its library ({', '.join(LIBRARIES.get(name, ()))}) is not installed")
     tau_tol, energy_tol, closure_tol = BOUNDS[name]
     eng = create(name, paper_desc)
     hold = eng.run(S.Scenario("hold", 0.01, S.Kinematic(S.Hold())))

@@ -169,7 +169,14 @@ def compute(columns=None, geometry: Geometry = D3S800, gravity=GRAVITY, samples:
 @lru_cache(maxsize=32)
 def _compute(cols, geometry, gravity, samples, seed) -> BaseParameters:
     q, qd, qdd = workspace_samples(geometry, samples, seed)
-    A = regressor(cols, q, qd, qdd, geometry, np.array(gravity)).reshape(-1, len(cols))
+    return from_design(cols, regressor(cols, q, qd, qdd, geometry, np.array(gravity)), samples, seed)
+
+
+def from_design(cols, Y, samples: int, seed: int) -> BaseParameters:
+    """Base parameters over ``cols`` from a regressor Y (S, 3, len(cols)) stacked over
+    workspace samples (any engine's: the Pinocchio engine's confirms the fast path's)."""
+    cols = tuple(cols)
+    A = np.asarray(Y, float).reshape(-1, len(cols))
     norms = np.linalg.norm(A, axis=0)
     live = norms > RANK_TOL * norms.max()
     An = np.zeros_like(A)

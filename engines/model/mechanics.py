@@ -10,7 +10,7 @@ import numpy as np
 
 from .description import RobotDescription
 from .effects import rotor_inertia
-from .geometry import BODY_KIND, KINDS
+from .geometry import BODY_KIND, KINDS, PLATFORM
 from .kinematics import BodyStates
 
 
@@ -54,3 +54,32 @@ def base_wrench(bs: BodyStates, desc: RobotDescription) -> np.ndarray:
     """Total wrench (T, 6) the moving bodies exert on the base, moment about the base origin:
     gravity minus the rate of change of momentum (all joint and motor reactions summed)."""
     return _mechanics(bs, desc)[2]
+
+
+def recorded_trajectory(engine: str, scenario, t, rec: dict, desc: RobotDescription, kinematic: bool,
+                        diagnostics: dict):
+    """The Trajectory of an engine that records body states and motor reactions per sample:
+    ``rec`` holds q, qd, tau (T, 3), pos, R, vel, omg (body origins, rotations, velocities,
+    angular velocities) and F, M (T, 3, 3: the base's force on each arm at its motor joint and
+    the moment about it, motor torque included, world axes). Adds the energy, the base wrench
+    (the motor reactions summed, moments about the base origin), the moments normal to the
+    motor axes (indeterminate), and, for a kinematic drive, joint friction to the torque (the
+    engines' models have none)."""
+    from .effects import joint_torque
+    from .trajectory import Trajectory
+
+    z = np.zeros_like(rec["vel"])
+    kin, pot = energy(BodyStates(rec["pos"], rec["R"], rec["vel"], rec["omg"], z, z), desc)
+    tau = rec["tau"]
+    if kinematic:
+        tau = tau + joint_torque(desc.effects, rec["qd"], np.zeros_like(rec["qd"]))
+    geo = desc.geometry
+    F, Mj = rec["F"], rec["M"]
+    a = geo.R * geo.e
+    base = -np.concatenate([F.sum(axis=1), (np.cross(a[None], F) + Mj).sum(axis=1)], axis=1)
+    normal = np.stack([np.einsum("tij,ij->ti", Mj, geo.e), Mj[..., 2]], -1)
+    return Trajectory(engine=engine, scenario=scenario.describe(), t=t, q=rec["q"], qd=rec["qd"], tau=tau,
+                      platform=rec["pos"][:, PLATFORM], platform_velocity=rec["vel"][:, PLATFORM],
+                      body_position=rec["pos"], body_rotation=rec["R"], body_velocity=rec["vel"],
+                      body_angular_velocity=rec["omg"], motor_force=F, base_wrench=base,
+                      motor_moment_normal=normal, energy=kin + pot, diagnostics=diagnostics)

@@ -281,6 +281,13 @@ class Scenario:
             return float(self.drive.rate_hz)
         return float(self.output_rate_hz)
 
+    def substeps(self, step: float) -> tuple[int, float]:
+        """(steps per sample, their length) of an engine of fixed ``step``: a whole number of
+        steps in each sample interval, the nearest to ``step``."""
+        Ts = 1.0 / self.sample_rate_hz
+        n = max(1, int(round(Ts / step)))
+        return n, Ts / n
+
     def times(self) -> np.ndarray:
         n = int(round(self.duration * self.sample_rate_hz))
         return np.arange(n + 1) / self.sample_rate_hz
