@@ -32,6 +32,7 @@ FORMATS: dict[str, int] = {
     "bench": 1,
     "convergence": 1,
     "excitation": 1,       # excitation.json of `deltabench excite`
+    "export": 1,           # export.json of `deltabench export`: the model file and its check
 }
 ALIASES = {"model": "mass_properties", "sidecar": "measurement"}  # names a user may look for
 _ID = re.compile(r"^deltabench\.([a-z_]+)/(\d+)$")

@@ -56,17 +56,30 @@ class MujocoEngine:
     # impedance (measured 1e-7 m at the default settings, see docs/engines.md)
     DRIFT_LIMIT = 1e-3
 
+    # the errors this engine is held to on 0.5 s of the paper path (tests/test_mujoco.py; an
+    # exported model file is checked against them, deltabench export)
+    KNOWN_ERROR = {"platform_position_m": 1e-7, "motor_torque_Nm": 1e-3, "motor_force_N": 3e-3}
+
     def __init__(self, description: RobotDescription | None = None, step: float = 2.5e-4,
                  integrator: str = "RK4", tolerance: float = 1e-12, iterations: int = 100,
-                 solref_steps: float = 4.0):
+                 solref_steps: float = 4.0, mjcf_file: str | None = None):
+        """``mjcf_file``: a model written by `deltabench export` (or edited from one) instead of
+        the one built from the description, which still gives the home pose and the checks."""
         self.description = description or RobotDescription.default()
         self.step, self.integrator, self.tolerance = float(step), integrator, float(tolerance)
         self.iterations, self.solref_steps = int(iterations), float(solref_steps)
+        self.mjcf_file = mjcf_file
         self._build()
 
     def _build(self):
         xml, self.layout = mjcf(self.description, self.step, self.integrator, (self.solref_steps * self.step, 1.0),
                                 SOLIMP, self.tolerance, self.iterations)
+        if self.mjcf_file is not None:
+            with open(self.mjcf_file, encoding="utf-8") as f:
+                xml = f.read()
+            step = mujoco.MjModel.from_xml_string(xml).opt.timestep
+            if abs(step - self.step) > 1e-12 * self.step:
+                raise ValueError(f"{self.mjcf_file}: option timestep {step} s, the engine's step is {self.step} s")
         self.mjcf = xml
         self.model = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.model)

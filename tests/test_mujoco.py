@@ -37,10 +37,9 @@ def test_paper_scenario_within_mujoco_error(mujoco_engine, fastpath):
     sc = S.paper_scenario(0.5)
     tr = mujoco_engine.run(sc)
     c = compare(fastpath.run(sc), tr)
-    assert c["platform_position_m"]["max"] <= 1e-7  # measured 8.7e-9 over the 3 s path
+    # MujocoEngine.KNOWN_ERROR, measured 8.7e-9 m, 2.7e-5 N m, 7.5e-5 N over the 3 s path
+    assert all(c[k]["max"] <= v for k, v in mujoco_engine.KNOWN_ERROR.items()), c
     assert c["body_position_m"]["max"] <= 1e-7
-    assert c["motor_torque_Nm"]["max"] <= 1e-3  # measured 2.7e-5 (3 s)
-    assert c["motor_force_N"]["max"] <= 3e-3  # measured 7.5e-5 (3 s)
     assert c["base_moment_Nm"]["max"] <= 1e-3  # measured 3.4e-5
     # the softness, reported: the loops' gap and the platform's turn, which the exact model has not
     assert 0 < tr.diagnostics["closure_residual_max_m"] <= 1e-7  # measured 1.6e-9

@@ -13,6 +13,7 @@ from . import (
     estimate,
     excite,
     experiment,
+    export,
     import_bag,
     info,
     run,
@@ -21,5 +22,5 @@ from . import (
     validate,
 )
 
-VERBS = (run, simulate, compare, cad, excite, experiment, import_bag, estimate, validate, diagnose, campaign, bench,
-         info, schema)
+VERBS = (run, simulate, compare, export, cad, excite, experiment, import_bag, estimate, validate, diagnose, campaign,
+         bench, info, schema)

@@ -1,0 +1,58 @@
+"""`deltabench export`: the robot as a model file for another tool, checked in its engine."""
+
+from __future__ import annotations
+
+from ..inputs import description, out_dir
+from ..options import add_description, add_out
+
+CHECK_S = 0.5  # s of the paper path the exported file runs against the exact engine
+
+
+def add_parser(sub) -> None:
+    e = sub.add_parser("export", help="write the robot as an MJCF model (MuJoCo), checked by running it",
+                       description="Write the robot (the built-in D3S-800, a robot file, or an estimate's "
+                                   "model.json) as a model file for another tool, then load that file back into "
+                                   f"its engine and run {CHECK_S:g} s of the paper path against the exact engine; "
+                                   "export.json records the errors and the bounds they are held to (exit 1 past "
+                                   "them). MJCF: the tree of hinges and ball joints with the loop closures as "
+                                   "connect equalities, at the engine's settings.")
+    e.add_argument("--format", dest="model_format", choices=["mjcf"], default="mjcf",
+                   help="mjcf (MuJoCo; the only format of this release)")
+    e.add_argument("--name", default="delta", help="file stem (default delta: delta.xml)")
+    add_description(e, "the robot exported")
+    add_out(e, "export")
+    e.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from deltabench.engines.harness import compare
+    from deltabench.engines.model.scenario import paper_scenario
+    from deltabench.engines.mujoco_engine import MujocoEngine
+    from deltabench.engines.registry import create, exact_engine
+    from deltabench.files import atomic_write_json, atomic_write_text
+    from deltabench.reports.report import provenance
+
+    desc = description(args)
+    out = out_dir(args.out)
+    built = MujocoEngine(desc)
+    path = out / f"{args.name}.xml"
+    atomic_write_text(path, built.mjcf)
+    engine = MujocoEngine(desc, mjcf_file=str(path))  # the file as written, not the text in memory
+    sc = paper_scenario(CHECK_S)
+    c = compare(create(exact_engine(), desc).run(sc), engine.run(sc))
+    errors = {k: c[k]["max"] for k in engine.KNOWN_ERROR}
+    ok = all(errors[k] <= v for k, v in engine.KNOWN_ERROR.items())
+    rec = {"model_format": args.model_format, "file": path.name, "engine": engine.name,
+           "description": {"name": desc.name, "source": desc.source},
+           "settings": {"step_s": engine.step, "integrator": engine.integrator, "tolerance": engine.tolerance,
+                        "solref_s": engine.solref_steps * engine.step},
+           "check": {"scenario": sc.name, "duration_s": CHECK_S, "against": exact_engine(), "errors": errors,
+                     "bounds": dict(engine.KNOWN_ERROR), "ok": ok},
+           "provenance": provenance()}
+    atomic_write_json(out / "export.json", rec, "export")
+    worst = ", ".join(f"{k} {errors[k]:.2g} (bound {v:g})" for k, v in engine.KNOWN_ERROR.items())
+    print(f"{path}: loaded back into {engine.name}, {CHECK_S:g} s of the paper path against {exact_engine()}: {worst}")
+    if not ok:
+        print(f"deltabench export: {path} does not run within {engine.name}'s known error", flush=True)
+        return 1
+    return 0
