@@ -58,29 +58,30 @@ class MujocoEngine:
 
     # the errors this engine is held to on 0.5 s of the paper path (tests/test_mujoco.py; an
     # exported model file is checked against them, deltabench export)
-    KNOWN_ERROR = {"platform_position_m": 1e-7, "motor_torque_Nm": 1e-3, "motor_force_N": 3e-3}
+    known_error = {"platform_position_m": 1e-7, "motor_torque_Nm": 1e-3, "motor_force_N": 3e-3}
+    model_format = "mjcf"
 
     def __init__(self, description: RobotDescription | None = None, step: float = 2.5e-4,
                  integrator: str = "RK4", tolerance: float = 1e-12, iterations: int = 100,
-                 solref_steps: float = 4.0, mjcf_file: str | None = None):
-        """``mjcf_file``: a model written by `deltabench export` (or edited from one) instead of
+                 solref_steps: float = 4.0, model_file: str | None = None):
+        """``model_file``: an MJCF written by `deltabench export` (or edited from one) instead of
         the one built from the description, which still gives the home pose and the checks."""
         self.description = description or RobotDescription.default()
         self.step, self.integrator, self.tolerance = float(step), integrator, float(tolerance)
         self.iterations, self.solref_steps = int(iterations), float(solref_steps)
-        self.mjcf_file = mjcf_file
+        self.model_file = model_file
         self._build()
 
     def _build(self):
         xml, self.layout = mjcf(self.description, self.step, self.integrator, (self.solref_steps * self.step, 1.0),
                                 SOLIMP, self.tolerance, self.iterations)
-        if self.mjcf_file is not None:
-            with open(self.mjcf_file, encoding="utf-8") as f:
+        if self.model_file is not None:
+            with open(self.model_file, encoding="utf-8") as f:
                 xml = f.read()
             step = mujoco.MjModel.from_xml_string(xml).opt.timestep
             if abs(step - self.step) > 1e-12 * self.step:
-                raise ValueError(f"{self.mjcf_file}: option timestep {step} s, the engine's step is {self.step} s")
-        self.mjcf = xml
+                raise ValueError(f"{self.model_file}: option timestep {step} s, the engine's step is {self.step} s")
+        self.model_text = xml
         self.model = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -89,6 +90,11 @@ class MujocoEngine:
         self._motor_q = np.array([m.joint(f"motor{i + 1}").qposadr[0] for i in range(3)])
         self._motor_v = np.array([m.joint(f"motor{i + 1}").dofadr[0] for i in range(3)])
         self._th0 = self.layout.home
+
+    def model_settings(self) -> dict:
+        """The settings its model file holds (deltabench export records them)."""
+        return {"step_s": self.step, "integrator": self.integrator, "tolerance": self.tolerance,
+                "solref_s": self.solref_steps * self.step}
 
     def set_description(self, description: RobotDescription) -> None:
         """A new MJCF (masses, inertias and gravity are compiled into the model: rebuilding is

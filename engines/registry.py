@@ -108,5 +108,18 @@ def data_engine(names) -> str:
     return max(ranked, key=lambda n: trait(n, "virtual_data_rank")) if ranked else exact_engine()
 
 
+def model_formats() -> dict[str, str]:
+    """Model file format -> the engine that is built from it and writes it (trait model_format)."""
+    return {f: n for n in ENGINES for f in [trait_or_none(n, "model_format")] if f}
+
+
+def trait_or_none(name: str, key: str):
+    """trait(), or None when the engine's library is not installed."""
+    try:
+        return trait(name, key)
+    except ImportError:
+        return None
+
+
 def estimation_settings(name: str, method: str) -> dict:
     return dict(trait(name, "estimation_settings").get(method, {}))

@@ -14,7 +14,7 @@ from scipy import signal
 
 from deltabench.engines.model.engine import EngineError
 from deltabench.engines.model.kinematics import KinematicsError
-from deltabench.engines.registry import estimation_engine
+from deltabench.engines.registry import estimation_engine, estimation_settings
 from deltabench.formats import validate as validate_format
 
 from .base_model import DEFAULT_DERIVED
@@ -34,7 +34,12 @@ def make_estimator(method: str, params=None, engine=None, description=None, **op
     None: the estimators' default (registry.estimation_engine)."""
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; available: {', '.join(METHODS)}")
-    return METHODS[method](params, engine=engine or estimation_engine(), description=description, **options)
+    engine = engine or estimation_engine()
+    if isinstance(engine, str) and "engine_settings" not in options:
+        # the settings the engine states its estimation runs need (its estimation_settings:
+        # pybullet's IDIM runs at a finer step than its default), as Table 3 runs them
+        options["engine_settings"] = estimation_settings(engine, method)
+    return METHODS[method](params, engine=engine, description=description, **options)
 
 
 def estimate(files, engine=None, method=DEFAULT_METHOD, params=None, description=None,

@@ -127,7 +127,7 @@ def fastpath_base(measured):
     return IDIM(description=PAPER).fit([measured])
 
 
-@pytest.mark.parametrize("engine", ["reference", "exudyn", "pybullet"])
+@pytest.mark.parametrize("engine", ["reference", "exudyn", "pybullet", "mujoco", "pinocchio"])
 def test_base_parameter_idim_without_a_regressor(engine, measured, fastpath_base):
     """The default estimation (IDIM in the 13 base parameters) on an engine without a
     regressor: its design columns come from runs, one standard parameter stepped at a time
@@ -137,8 +137,15 @@ def test_base_parameter_idim_without_a_regressor(engine, measured, fastpath_base
     within 2e-8 of the regressor's, measured), so its estimate is the fast path's; Exudyn's
     torque error along the motion is 0.003 N m rms, a tenth of the fit's residual (measured on
     4 s: within 2.9 sigma); pybullet's constraint softness leaves 0.026 N m, the size of the
-    residual itself (measured on 4 s: up to 8.3 sigma), so it is held to a small error only."""
+    residual itself (measured on 4 s: up to 8.3 sigma), so it is held to a small error only.
+    Pinocchio's inverse dynamics are exact (rigid constraints: 1.2e-11 N m), so its estimate is
+    the fast path's (5e-8 sigma on 8 s); MuJoCo's soft loops leave 2.7e-5 N m on the paper path
+    (0.03 sigma on 8 s)."""
+    from deltabench.engines.registry import installed
     from deltabench.estimation.idim import IDIM
+
+    if engine not in installed([engine]):
+        pytest.skip(f"{engine} is not installed")
 
     est = IDIM(description=PAPER, engine=engine).fit([measured])
     assert est.status == "ok", est.failure
@@ -146,9 +153,9 @@ def test_base_parameter_idim_without_a_regressor(engine, measured, fastpath_base
     mine = est.base.base_parameters["items"]
     dev = np.array([abs(a["value"] - b["value"]) / b["std"] for a, b in zip(mine, fp)])
     print(engine, "deviation in sigma", dev.round(3))
-    if engine == "reference":
+    if engine in ("reference", "pinocchio"):
         assert dev.max() < 1e-3
-    elif engine == "exudyn":
+    elif engine in ("exudyn", "mujoco"):
         assert dev.max() < 3.0
     else:
         assert all(abs(a["value"] - b["value"]) <= 0.01 * abs(b["value"]) + 3 * b["std"] for a, b in zip(mine, fp))

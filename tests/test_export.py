@@ -43,7 +43,7 @@ def test_an_estimates_model_exported_reproduces_its_residual(tmp_path):
     prep = Prepared(meas, 20.0, "zoh", None)
     mine = np.sqrt(np.mean((prep.tau - engine_torques(FastPath(desc), prep)) ** 2))
     theirs = np.sqrt(np.mean((prep.tau - engine_torques(
-        MujocoEngine(desc, mjcf_file=str(tmp_path / "mj" / "delta.xml")), prep)) ** 2))
+        MujocoEngine(desc, model_file=str(tmp_path / "mj" / "delta.xml")), prep)) ** 2))
     prior = np.sqrt(np.mean((prep.tau - engine_torques(FastPath(RobotDescription.default()), prep)) ** 2))
     assert abs(theirs - mine) <= 0.1 * mine, (mine, theirs, prior)
     assert mine < 0.2 * prior  # not vacuous: the estimate moved the model

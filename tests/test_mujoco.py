@@ -37,8 +37,8 @@ def test_paper_scenario_within_mujoco_error(mujoco_engine, fastpath):
     sc = S.paper_scenario(0.5)
     tr = mujoco_engine.run(sc)
     c = compare(fastpath.run(sc), tr)
-    # MujocoEngine.KNOWN_ERROR, measured 8.7e-9 m, 2.7e-5 N m, 7.5e-5 N over the 3 s path
-    assert all(c[k]["max"] <= v for k, v in mujoco_engine.KNOWN_ERROR.items()), c
+    # MujocoEngine.known_error, measured 8.7e-9 m, 2.7e-5 N m, 7.5e-5 N over the 3 s path
+    assert all(c[k]["max"] <= v for k, v in mujoco_engine.known_error.items()), c
     assert c["body_position_m"]["max"] <= 1e-7
     assert c["base_moment_Nm"]["max"] <= 1e-3  # measured 3.4e-5
     # the softness, reported: the loops' gap and the platform's turn, which the exact model has not
@@ -102,7 +102,7 @@ def test_the_model_is_the_mechanism(mujoco_engine):
     loop closures as connect equalities (6 lower balls, 12 rod points)."""
     import mujoco
 
-    m = mujoco.MjModel.from_xml_string(mujoco_engine.mjcf)
+    m = mujoco.MjModel.from_xml_string(mujoco_engine.model_text)
     kinds = np.bincount(m.jnt_type, minlength=4)  # free, ball, slide, hinge
     assert kinds.tolist() == [1, 6, 0, 9]
     assert m.neq == 18 and set(m.eq_type.tolist()) == {int(mujoco.mjtEq.mjEQ_CONNECT)}

@@ -74,6 +74,13 @@ TRAITS = {
     # Table 3 on every engine (estimation/table3.py): per plan ("full", "quick"), the runs of
     # (method, seconds of the virtual file it fits), sized to the engine's speed
     "table3_runs": {},
+    # the model file format the engine is built from and writes (deltabench export): its text is
+    # the engine's ``model_text``, ``model_file=PATH`` builds the engine from such a file, and
+    # ``model_settings()`` names the settings the file holds
+    "model_format": None,
+    # quantity -> the largest error the engine is held to on 0.5 s of the paper path (its tests;
+    # an exported model file is checked against it)
+    "known_error": None,
 }
 
 

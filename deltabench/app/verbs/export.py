@@ -6,19 +6,24 @@ from ..inputs import description, out_dir
 from ..options import add_description, add_out
 
 CHECK_S = 0.5  # s of the paper path the exported file runs against the exact engine
+SUFFIX = {"mjcf": ".xml"}
 
 
 def add_parser(sub) -> None:
-    e = sub.add_parser("export", help="write the robot as an MJCF model (MuJoCo), checked by running it",
+    from deltabench.engines.registry import model_formats
+
+    formats = model_formats()  # format -> the engine built from it
+    e = sub.add_parser("export", help="write the robot as a model file (MJCF) for another tool, checked by running it",
                        description="Write the robot (the built-in D3S-800, a robot file, or an estimate's "
                                    "model.json) as a model file for another tool, then load that file back into "
                                    f"its engine and run {CHECK_S:g} s of the paper path against the exact engine; "
                                    "export.json records the errors and the bounds they are held to (exit 1 past "
                                    "them). MJCF: the tree of hinges and ball joints with the loop closures as "
                                    "connect equalities, at the engine's settings.")
-    e.add_argument("--format", dest="model_format", choices=["mjcf"], default="mjcf",
-                   help="mjcf (MuJoCo; the only format of this release)")
-    e.add_argument("--name", default="delta", help="file stem (default delta: delta.xml)")
+    e.add_argument("--format", dest="model_format", choices=sorted(formats) or None,
+                   default=next(iter(sorted(formats)), None),
+                   help="; ".join(f"{f}: for {n}" for f, n in sorted(formats.items())) or "no engine installed")
+    e.add_argument("--name", default="delta", help="file stem (default delta)")
     add_description(e, "the robot exported")
     add_out(e, "export")
     e.set_defaults(func=run)
@@ -27,32 +32,35 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from deltabench.engines.harness import compare
     from deltabench.engines.model.scenario import paper_scenario
-    from deltabench.engines.mujoco_engine import MujocoEngine
-    from deltabench.engines.registry import create, exact_engine
+    from deltabench.engines.registry import create, exact_engine, model_formats, trait
     from deltabench.files import atomic_write_json, atomic_write_text
     from deltabench.reports.report import provenance
 
+    formats = model_formats()
+    if args.model_format not in formats:
+        raise SystemExit(f"deltabench export: no installed engine writes {args.model_format!r}; pip install -e "
+                         '".[all]" installs them')
+    name = formats[args.model_format]
     desc = description(args)
     out = out_dir(args.out)
-    built = MujocoEngine(desc)
-    path = out / f"{args.name}.xml"
-    atomic_write_text(path, built.mjcf)
-    engine = MujocoEngine(desc, mjcf_file=str(path))  # the file as written, not the text in memory
+    path = out / f"{args.name}{SUFFIX.get(args.model_format, '.txt')}"
+    atomic_write_text(path, create(name, desc).model_text)
+    engine = create(name, desc, model_file=str(path))  # the file as written, not the text in memory
+    bounds = dict(trait(name, "known_error"))
     sc = paper_scenario(CHECK_S)
     c = compare(create(exact_engine(), desc).run(sc), engine.run(sc))
-    errors = {k: c[k]["max"] for k in engine.KNOWN_ERROR}
-    ok = all(errors[k] <= v for k, v in engine.KNOWN_ERROR.items())
-    rec = {"model_format": args.model_format, "file": path.name, "engine": engine.name,
+    errors = {k: c[k]["max"] for k in bounds}
+    ok = all(errors[k] <= v for k, v in bounds.items())
+    rec = {"model_format": args.model_format, "file": path.name, "engine": name,
            "description": {"name": desc.name, "source": desc.source},
-           "settings": {"step_s": engine.step, "integrator": engine.integrator, "tolerance": engine.tolerance,
-                        "solref_s": engine.solref_steps * engine.step},
+           "settings": engine.model_settings(),
            "check": {"scenario": sc.name, "duration_s": CHECK_S, "against": exact_engine(), "errors": errors,
-                     "bounds": dict(engine.KNOWN_ERROR), "ok": ok},
+                     "bounds": bounds, "ok": ok},
            "provenance": provenance()}
     atomic_write_json(out / "export.json", rec, "export")
-    worst = ", ".join(f"{k} {errors[k]:.2g} (bound {v:g})" for k, v in engine.KNOWN_ERROR.items())
-    print(f"{path}: loaded back into {engine.name}, {CHECK_S:g} s of the paper path against {exact_engine()}: {worst}")
+    worst = ", ".join(f"{k} {errors[k]:.2g} (bound {v:g})" for k, v in bounds.items())
+    print(f"{path}: loaded back into {name}, {CHECK_S:g} s of the paper path against {exact_engine()}: {worst}")
     if not ok:
-        print(f"deltabench export: {path} does not run within {engine.name}'s known error", flush=True)
+        print(f"deltabench export: {path} does not run within {name}'s known error", flush=True)
         return 1
     return 0
