@@ -17,6 +17,9 @@ ENGINES = {
 }
 # the distributions an engine needs beyond the project's own dependencies (the reports' provenance
 # names their versions without importing the engines)
+# model file format -> the engine built from it (that engine's model_format trait; a test checks
+# both agree): known without importing the engine, which the command line's parser must not do
+MODEL_FORMATS = {"mjcf": "mujoco"}
 LIBRARIES = {"exudyn": ("exudyn",), "pybullet": ("pybullet",), "mujoco": ("mujoco",), "pinocchio": ("pin",)}
 
 
@@ -109,16 +112,9 @@ def data_engine(names) -> str:
 
 
 def model_formats() -> dict[str, str]:
-    """Model file format -> the engine that is built from it and writes it (trait model_format)."""
-    return {f: n for n in ENGINES for f in [trait_or_none(n, "model_format")] if f}
-
-
-def trait_or_none(name: str, key: str):
-    """trait(), or None when the engine's library is not installed."""
-    try:
-        return trait(name, key)
-    except ImportError:
-        return None
+    """Model file format -> the engine that is built from it and writes it (its trait
+    model_format), without importing any engine (the command line's parser asks)."""
+    return dict(MODEL_FORMATS)
 
 
 def estimation_settings(name: str, method: str) -> dict:

@@ -129,3 +129,15 @@ def test_interrupted_run_keeps_the_finished_stages(tmp_path, monkeypatch):
     html = (out / "index.html").read_text()
     assert html.count("data:image/png;base64,") >= 3  # the finished stages' figures, drawn and embedded
     assert "Interrupted" in html
+
+
+def test_building_the_command_line_imports_no_engine():
+    """Every verb's parser is built at each call: an engine library imported there costs every
+    verb its start-up and prints its banner first (pybullet's did, through the export verb)."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from deltabench.app.parser import build_parser; build_parser(); "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in {'exudyn', 'pybullet', 'mujoco', 'pinocchio'}))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and r.stdout.strip() == "[]", (r.stdout, r.stderr)

@@ -14,6 +14,13 @@ from test_estimation import data  # noqa: E402
 from deltabench.app.main import main  # noqa: E402
 
 
+def test_the_registrys_model_formats_are_the_engines_own():
+    from deltabench.engines.registry import ENGINES, model_formats, trait
+
+    declared = {trait(n, "model_format"): n for n in ENGINES if trait(n, "model_format")}
+    assert declared == model_formats()
+
+
 def test_export_writes_a_file_that_runs_within_mujocos_known_error(tmp_path, capsys):
     assert main(["export", "--out", str(tmp_path)]) == 0
     rec = json.loads((tmp_path / "export.json").read_text())

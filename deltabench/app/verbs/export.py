@@ -32,15 +32,14 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from deltabench.engines.harness import compare
     from deltabench.engines.model.scenario import paper_scenario
-    from deltabench.engines.registry import create, exact_engine, model_formats, trait
+    from deltabench.engines.registry import create, exact_engine, installed, model_formats, trait
     from deltabench.files import atomic_write_json, atomic_write_text
     from deltabench.reports.report import provenance
 
-    formats = model_formats()
-    if args.model_format not in formats:
-        raise SystemExit(f"deltabench export: no installed engine writes {args.model_format!r}; pip install -e "
-                         '".[all]" installs them')
-    name = formats[args.model_format]
+    name = model_formats()[args.model_format]
+    if name not in installed([name]):
+        raise SystemExit(f"deltabench export: {args.model_format} needs the {name} engine, whose library is not "
+                         'installed: pip install -e ".[all]" installs it')
     desc = description(args)
     out = out_dir(args.out)
     path = out / f"{args.name}{SUFFIX.get(args.model_format, '.txt')}"
