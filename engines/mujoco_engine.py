@@ -2,7 +2,7 @@
 the loops closed by `connect` equalities), stepped by MuJoCo's own integrator.
 
 Settings (each measured against the fast path, docs/engines.md): RK4 at ``step`` (default
-1e-4 s), Newton solver to ``tolerance`` 1e-12, contacts off, equality solref (2 step, 1)
+2.5e-4 s), Newton solver to ``tolerance`` 1e-12, contacts off, equality solref (4 steps, 1)
 (MuJoCo refuses a time constant below two steps) and solimp (0.9999, 0.9999, 0.001), the
 stiffest impedance MuJoCo allows. MuJoCo's constraints are soft by design: the loops give
 by the constraint's impedance, and that softness is this engine's error, reported as the
@@ -52,12 +52,16 @@ class MujocoEngine:
 
     SETTLE_STEPS = 200  # steps held at rest before a run from rest (100 loop time constants)
 
-    # closure gap (checks.closure_residual) past which a run fails: the soft loops sag by the
-    # impedance (measured 1e-7 m at the default settings, see docs/engines.md)
+    # closure gap (checks.closure_residual) past which a run fails: a broken model or a diverging
+    # run, not the loops' give (3.3e-9 m over the 3 s paper path at the defaults, docs/engines.md),
+    # the bound pybullet's runs are held to
     DRIFT_LIMIT = 1e-3
 
     # the errors this engine is held to on 0.5 s of the paper path (tests/test_mujoco.py; an
-    # exported model file is checked against them, deltabench export)
+    # exported model file is checked against them, deltabench export). Above the defaults'
+    # 3.2e-9 m, 2.7e-5 N m, 7.5e-5 N so that the coarsest step a user may pick still passes (1 ms:
+    # 6.6e-8 m, 2.7e-4 N m, 7.3e-4 N, the work-precision study); a file with a wrong loop or body
+    # is off by far more (a 1 % heavier arm moves the holding torque by 0.045 N m)
     known_error = {"platform_position_m": 1e-7, "motor_torque_Nm": 1e-3, "motor_force_N": 3e-3}
     model_format = "mjcf"
 
@@ -100,6 +104,9 @@ class MujocoEngine:
         """A new MJCF (masses, inertias and gravity are compiled into the model: rebuilding is
         milliseconds)."""
         require_same_geometry(self.name, self.description, description)
+        if self.model_file is not None:
+            raise ValueError(f"mujoco: an engine built from {self.model_file} has that file's masses; "
+                             "build one from the description to change them")
         self.description = description
         self._build()
 
@@ -169,8 +176,8 @@ class MujocoEngine:
         m, d = self.model, self.data
         t = scenario.times()
         nsub, h = scenario.substeps(self.step)
-        if abs(h - self.step) > 1e-12 * self.step:  # its step is compiled into the model
-            raise ValueError(f"mujoco: step {self.step} s does not divide the sample interval {nsub * h} s")
+        m.opt.timestep = h  # a whole number of steps per sample (300 Hz, 1024 Hz logs); the loops'
+        # time constant stays the model's, at least 2 steps while h <= 2 step
         q0, qd0 = scenario.initial_state()
         self._set_state(q0, qd0)
         if not np.any(qd0):
@@ -234,7 +241,7 @@ class MujocoEngine:
     def _settle(self, q0):
         """Hold the start at rest for SETTLE_STEPS steps, so that the soft loops take up the
         static load before the run (from the exact pose, the regulariser leaves 3.4e-4 N m
-        of the holding torque to the first samples; settled: 2.5e-8, measured)."""
+        of the holding torque to the first samples; settled: 6.5e-10, measured)."""
         m, d = self.model, self.data
         B = self._sensitivity(self._motor_acc(np.zeros(3), full=True))
         wn = TRACKING_BANDWIDTH / self.step

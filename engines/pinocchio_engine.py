@@ -37,7 +37,7 @@ from scipy.spatial.transform import Rotation
 
 from .model import kinematics, mechanics
 from .model.description import RobotDescription
-from .model.effects import friction_at, has_friction, joint_array, joint_array_torque
+from .model.effects import friction, friction_at, has_friction, joint_array
 from .model.engine import AccuracySweep, EngineError, check_drift, require_same_geometry
 from .model.geometry import BODY_KIND, BODY_NAMES, N_BODIES
 from .model.layout import PARAMS_PER_BODY
@@ -332,7 +332,8 @@ class PinocchioEngine:
         constrained accelerations (constraintDynamics, affine in them) are the motion's."""
         q, qd, qdd = (np.atleast_2d(np.asarray(x, float)) for x in (q, qd, qdd))
         tau = np.array([u for *_, u in self._tree_motion(q, qd, qdd)])
-        return tau + joint_array_torque(joint_array(self.description.effects), qd, qdd)
+        # the rotor is part of the arm body (mechanics.body_inertias): friction only here
+        return tau + friction(joint_array(self.description.effects), qd)
 
     def tree_regressor(self, q, qd, qdd) -> np.ndarray:
         """Y (T, 3, 40): rigid-body motor torques = Y @ standard parameters, from the tree's

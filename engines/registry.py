@@ -15,11 +15,11 @@ ENGINES = {
     "mujoco": ("deltabench.engines.mujoco_engine", "MujocoEngine"),
     "pinocchio": ("deltabench.engines.pinocchio_engine", "PinocchioEngine"),
 }
-# the distributions an engine needs beyond the project's own dependencies (the reports' provenance
-# names their versions without importing the engines)
 # model file format -> the engine built from it (that engine's model_format trait; a test checks
 # both agree): known without importing the engine, which the command line's parser must not do
 MODEL_FORMATS = {"mjcf": "mujoco"}
+# the distributions an engine needs beyond the project's own dependencies (the reports' provenance
+# names their versions without importing the engines)
 LIBRARIES = {"exudyn": ("exudyn",), "pybullet": ("pybullet",), "mujoco": ("mujoco",), "pinocchio": ("pin",)}
 
 

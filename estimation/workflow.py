@@ -80,7 +80,7 @@ def validate(model_file, files, engine=None, progress=None) -> dict:
     model = model_from_json(record, str(path))
     initial = initial_from_json(record, model, str(path))
     meas = files if files and isinstance(files[0], Measurement) else load_many(files)
-    eng = create(engine, model)
+    eng = create(engine, model, **estimation_settings(engine, "output_error"))  # its replay settings
     per_file: list[dict] = []
     series: dict[str, list] = {}
     for m in meas:

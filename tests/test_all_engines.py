@@ -22,9 +22,9 @@ BOUNDS = {
     # closure drift 1.9e-6 m (3e-7 m at 0.1 ms and 200 passes)
     "pybullet": (5e-5, 1e-2, 5e-6),
     # RK4 at 0.25 ms, loops of time constant 1 ms at MuJoCo's stiffest impedance, settled at
-    # rest before the run: 1.9e-8 N m; 3.2e-6 J; 1.3e-9 m (the loops' give under load)
+    # rest before the run: 6.5e-10 N m; 3.2e-6 J; 1.6e-9 m (the loops' give under load)
     "mujoco": (1e-6, 1e-4, 1e-7),
-    # RK4 (Munthe-Kaas) at 1 ms on constraintDynamics, Baumgarte at 10 steps: 1.4e-11 N m;
+    # RK4 (Munthe-Kaas) at 1 ms on constraintDynamics, Baumgarte at 0.1 s: 1.4e-11 N m;
     # 1.6e-6 J (the reported torque is the reference acceleration's, the applied one adds the
     # drive's correction of 2.8e-9 rad); 4.4e-12 m
     "pinocchio": (1e-9, 1e-5, 1e-9),

@@ -37,7 +37,8 @@ def test_paper_scenario_within_mujoco_error(mujoco_engine, fastpath):
     sc = S.paper_scenario(0.5)
     tr = mujoco_engine.run(sc)
     c = compare(fastpath.run(sc), tr)
-    # MujocoEngine.known_error, measured 8.7e-9 m, 2.7e-5 N m, 7.5e-5 N over the 3 s path
+    # MujocoEngine.known_error (its reason there), measured 3.2e-9 m, 2.7e-5 N m, 7.5e-5 N here
+    # (8.7e-9 m over 3 s)
     assert all(c[k]["max"] <= v for k, v in mujoco_engine.known_error.items()), c
     assert c["body_position_m"]["max"] <= 1e-7
     assert c["base_moment_Nm"]["max"] <= 1e-3  # measured 3.4e-5

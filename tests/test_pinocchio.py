@@ -70,10 +70,20 @@ def test_torque_drives_are_rk4(pinocchio_engine, paper_desc, exact):
     assert 12.0 < e[0] / e[1] < 20.0, e  # fourth order: 16.0
 
 
-def test_inverse_dynamics_equals_the_fast_paths(pinocchio_engine, fastpath):
+def test_inverse_dynamics_equals_the_fast_paths(paper_desc):
+    """With the joint effects a fit may carry (rotor inertia, viscous and Coulomb friction):
+    the rotor is in the arm body, so only friction is added (it was once counted twice, and
+    the torques were J qdd off: 1.1 N m here)."""
+    from deltabench.engines.model.effects import Effect
+    from deltabench.engines.pinocchio_engine import PinocchioEngine
+
+    desc = paper_desc.with_effects(Effect("rotor_inertia", {"J1": 0.05, "J2": 0.04, "J3": 0.03}),
+                                   Effect("viscous_friction", {"b1": 2.0, "b2": 1.5, "b3": 1.0}),
+                                   Effect("coulomb_friction", {"fc1": 1.0, "fc2": 0.8, "fc3": 1.2}))
     motion = S.FourierMotion.random(3, amplitude=0.15, harmonics=4)
     q, qd, qdd = motion.evaluate(np.linspace(0.0, 2.0, 40))
-    assert np.abs(pinocchio_engine.inverse_dynamics(q, qd, qdd) - fastpath.inverse_dynamics(q, qd, qdd)).max() < 1e-9
+    a, b = PinocchioEngine(desc).inverse_dynamics(q, qd, qdd), FastPath(desc).inverse_dynamics(q, qd, qdd)
+    assert np.abs(a - b).max() < 1e-9
 
 
 def test_tree_regressor_confirms_the_fast_paths_and_its_base_parameters():

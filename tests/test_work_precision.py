@@ -2,12 +2,17 @@
 the jobs table read off them, and the figure (two engines, a short path; the full study is the
 bench's)."""
 
+import pytest
+
 from deltabench.benchmarks import work_precision
 from deltabench.engines.registry import exact_engine, installed, trait
 
 
 def test_points_jobs_and_figure(tmp_path):
-    foreign = [n for n in installed() if n != exact_engine() and trait(n, "accuracy_sweeps")][-1]
+    others = [n for n in installed() if n != exact_engine() and trait(n, "accuracy_sweeps")]
+    if not others:
+        pytest.skip("no engine but the exact one is installed")
+    foreign = others[-1]
     res = work_precision.measure(0.05, engines=[exact_engine(), foreign])
     assert not res["failures"], res["failures"]
     cases = {p["case"] for p in res["points"]}

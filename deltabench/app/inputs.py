@@ -35,10 +35,13 @@ def description(args):
 
 
 def engine_name(name, verb):
-    from deltabench.engines.registry import available
+    from deltabench.engines.registry import LIBRARIES, available, installed
 
     if name not in available():
         raise SystemExit(f"deltabench {verb}: unknown engine {name!r}; available: {', '.join(available())}")
+    if name not in installed([name]):
+        raise SystemExit(f"deltabench {verb}: engine {name} needs {', '.join(LIBRARIES.get(name, ()))}, which is not "
+                         'installed: pip install -e ".[all]" installs it')
     return name
 
 

@@ -31,11 +31,14 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     from deltabench.engines.harness import compare
+    from deltabench.engines.model.engine import EngineError
     from deltabench.engines.model.scenario import paper_scenario
     from deltabench.engines.registry import create, exact_engine, installed, model_formats, trait
     from deltabench.files import atomic_write_json, atomic_write_text
     from deltabench.reports.report import provenance
 
+    if not args.name or "/" in args.name or "\\" in args.name or args.name.startswith("."):
+        raise SystemExit(f"deltabench export: --name {args.name!r}: a file stem, without a folder")
     name = model_formats()[args.model_format]
     if name not in installed([name]):
         raise SystemExit(f"deltabench export: {args.model_format} needs the {name} engine, whose library is not "
@@ -47,7 +50,10 @@ def run(args) -> int:
     engine = create(name, desc, model_file=str(path))  # the file as written, not the text in memory
     bounds = dict(trait(name, "known_error"))
     sc = paper_scenario(CHECK_S)
-    c = compare(create(exact_engine(), desc).run(sc), engine.run(sc))
+    try:
+        c = compare(create(exact_engine(), desc).run(sc), engine.run(sc))
+    except EngineError as exc:  # the file is written; it does not run
+        raise SystemExit(f"deltabench export: {path} was written but does not run in {name}: {exc}") from None
     errors = {k: c[k]["max"] for k in bounds}
     ok = all(errors[k] <= v for k, v in bounds.items())
     rec = {"model_format": args.model_format, "file": path.name, "engine": name,
