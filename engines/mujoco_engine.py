@@ -36,10 +36,10 @@ from .model import kinematics, mechanics
 from .model.description import RobotDescription
 from .model.effects import friction_at, has_friction, joint_array
 from .model.engine import AccuracySweep, EngineError, check_drift, require_same_geometry
-from .model.geometry import BODY_NAMES, N_BODIES, PLATFORM, arm_index, forearm_index, rod_index
+from .model.geometry import BODY_NAMES, N_BODIES, PLATFORM, arm_index
 from .model.scenario import DriveSampler, Kinematic, Scenario
 from .model.trajectory import Trajectory
-from .mujoco_mjcf import mjcf
+from .mujoco_mjcf import mjcf, wxyz
 
 SOLIMP = (0.9999, 0.9999, 0.001)  # MuJoCo's stiffest impedance (it clamps d to 0.9999)
 TRACKING_BANDWIDTH = 0.2  # x 1 / step: the computed-torque law's PD correction (rad/s)
@@ -91,8 +91,9 @@ class MujocoEngine:
         m = self.model
         self._bodies = np.array([m.body(n).id for n in BODY_NAMES])
         self._root = m.body_rootid[self._bodies]
-        self._motor_q = np.array([m.joint(f"motor{i + 1}").qposadr[0] for i in range(3)])
-        self._motor_v = np.array([m.joint(f"motor{i + 1}").dofadr[0] for i in range(3)])
+        self._joints = {b: m.joint(int(m.body_jntadr[i])) for b, i in enumerate(self._bodies)}  # each has one
+        self._motor_q = np.array([self._joints[arm_index(i)].qposadr[0] for i in range(3)])
+        self._motor_v = np.array([self._joints[arm_index(i)].dofadr[0] for i in range(3)])
         self._th0 = self.layout.home
 
     def model_settings(self) -> dict:
@@ -117,42 +118,21 @@ class MujocoEngine:
     # -- state -----------------------------------------------------------------------------
     def _set_state(self, q0, qd0):
         """MuJoCo's qpos, qvel of the mechanism at motor angles q0, velocities qd0 (exact
-        kinematics: every joint's coordinate from the body poses)."""
-        m, d, lay = self.model, self.data, self.layout
+        kinematics: every joint's coordinate from the body poses, Layout.joint_states)."""
+        m, d = self.model, self.data
         bs = kinematics.body_states(np.asarray(q0, float), np.asarray(qd0, float), geometry=self.description.geometry)
-        pos, R, omg = bs.position[0], bs.rotation[0], bs.angular_velocity[0]
         mujoco.mj_resetData(m, d)
-        qpos, qvel = d.qpos, d.qvel
-        for i in range(3):
-            a = arm_index(i)
-            qpos[self._motor_q[i]] = q0[i] - self._th0[i]
-            qvel[self._motor_v[i]] = qd0[i]
-            for j in range(2):
-                f = forearm_index(i, j)
-                self._ball(f"{BODY_NAMES[f]}_ball", R[a], R[f], lay.R[a].T @ lay.R[f], omg[f] - omg[a])
-                if j == 0:
-                    for k in range(2):
-                        r = rod_index(i, k)
-                        jt = m.joint(f"{BODY_NAMES[r]}_hinge")
-                        axis = lay.R[r].T @ lay.normal[i]
-                        rel = (lay.R[f].T @ lay.R[r]).T @ (R[f].T @ R[r])  # rotation from its home
-                        qpos[jt.qposadr[0]] = _angle_about(rel, axis)
-                        qvel[jt.dofadr[0]] = float((omg[r] - omg[f]) @ (R[r] @ axis))
-        jp = m.joint("platform_free")
-        qpos[jp.qposadr[0]:jp.qposadr[0] + 3] = pos[PLATFORM]
-        qpos[jp.qposadr[0] + 3:jp.qposadr[0] + 7] = _wxyz(R[PLATFORM])  # a free joint's is absolute
-        qvel[jp.dofadr[0]:jp.dofadr[0] + 3] = bs.velocity[0, PLATFORM]
-        # a free joint's angular velocity is in the body's local frame
-        qvel[jp.dofadr[0] + 3:jp.dofadr[0] + 6] = R[PLATFORM].T @ omg[PLATFORM]
+        for js in self.layout.joint_states(bs):
+            jt = self._joints[js.body]
+            iq, iv = jt.qposadr[0], jt.dofadr[0]
+            if js.kind == "free":  # MuJoCo's: (w, x, y, z) absolute, linear velocity in world axes
+                d.qpos[iq:iq + 3], d.qpos[iq + 3:iq + 7] = js.position[0], wxyz(js.rotation[0])
+                d.qvel[iv:iv + 3], d.qvel[iv + 3:iv + 6] = js.velocity[0], js.omega[0]
+            elif js.kind == "ball":
+                d.qpos[iq:iq + 4], d.qvel[iv:iv + 3] = wxyz(js.rotation[0]), js.omega[0]
+            else:
+                d.qpos[iq], d.qvel[iv] = js.angle[0], js.rate[0]
         mujoco.mj_forward(m, d)
-
-    def _ball(self, name, R_parent, R_child, R_home, omega_rel):
-        """A ball joint's quaternion (child's rotation from its home pose in the parent) and its
-        angular velocity (in the child's frame, as MuJoCo keeps it)."""
-        jt = self.model.joint(name)
-        Q = R_home.T @ (R_parent.T @ R_child)
-        self.data.qpos[jt.qposadr[0]:jt.qposadr[0] + 4] = _wxyz(Q)
-        self.data.qvel[jt.dofadr[0]:jt.dofadr[0] + 3] = R_child.T @ omega_rel
 
     # -- runs ------------------------------------------------------------------------------
     def _motor_acc(self, tau, full: bool = False):
@@ -293,14 +273,3 @@ class MujocoEngine:
                      "reactions": "cfrc_int of each arm (mj_rnePostConstraint)"})
         return mechanics.recorded_trajectory(self.name, scenario, t, rec, self.description,
                                              isinstance(scenario.drive, Kinematic), diag)
-
-
-def _wxyz(R) -> np.ndarray:
-    x, y, z, w = Rotation.from_matrix(R).as_quat()
-    return np.array([w, x, y, z])
-
-
-def _angle_about(rel, axis) -> float:
-    """The angle of rotation ``rel`` (a rotation about ``axis``) about that axis."""
-    rv = Rotation.from_matrix(rel).as_rotvec()
-    return float(rv @ axis)

@@ -17,30 +17,28 @@ itself without moving the body frame, to which every anchor refers.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from .model.description import RobotDescription
-from .model.geometry import BODY_NAMES, PLATFORM, arm_index, forearm_index, rod_index
+from .model.geometry import BODY_NAMES, arm_index
 from .model.mechanics import body_inertias
-from .model.spanning_tree import ROD_AXIS_SPAN, Layout
+from .model.spanning_tree import Layout
 
 
 def _v(x) -> str:
     return " ".join(f"{float(a):.17g}" for a in np.ravel(x))
 
 
-def _quat(R) -> str:
-    """MuJoCo's (w, x, y, z) of a rotation matrix."""
-    from scipy.spatial.transform import Rotation
-
+def wxyz(R) -> np.ndarray:
+    """MuJoCo's quaternion (w, x, y, z) of a rotation matrix."""
     x, y, z, w = Rotation.from_matrix(R).as_quat()
-    return _v([w, x, y, z])
+    return np.array([w, x, y, z])
 
 
 def mjcf(description: RobotDescription, step: float, integrator: str, solref: tuple, solimp: tuple,
          tolerance: float, iterations: int) -> tuple[str, Layout]:
     """The model's MJCF text and the layout it was written from."""
     lay = Layout(description)
-    geo = description.geometry
     m, c, I = body_inertias(description)
 
     def inertial(b):
@@ -50,7 +48,7 @@ def mjcf(description: RobotDescription, step: float, integrator: str, solref: tu
 
     def open_body(parent, b):
         p, R = lay.relative(parent, b)
-        return f'<body name="{BODY_NAMES[b]}" pos="{_v(p)}" quat="{_quat(R)}">{inertial(b)}'
+        return f'<body name="{BODY_NAMES[b]}" pos="{_v(p)}" quat="{_v(wxyz(R))}">{inertial(b)}'
 
     xml = [f'<mujoco model="{description.name or "delta"}">',
            '<compiler angle="radian" autolimits="true"/>',
@@ -60,39 +58,35 @@ def mjcf(description: RobotDescription, step: float, integrator: str, solref: tu
            f'<default><equality solref="{_v(solref)}" solimp="{_v(solimp)}"/>'
            '<joint damping="0" armature="0" frictionloss="0"/></default>',
            '<worldbody>']
-    for i in range(3):
-        a = arm_index(i)
-        xml.append(open_body(None, a))
-        xml.append(f'<joint name="motor{i + 1}" type="hinge" pos="0 0 0" axis="{_v(lay.R[a].T @ geo.u[i])}"/>')
-        for j in range(2):
-            f = forearm_index(i, j)
-            xml.append(open_body(a, f))
-            top = lay.local(f, lay.upper_ball(i, j))
-            xml.append(f'<joint name="{BODY_NAMES[f]}_ball" type="ball" pos="{_v(top)}"/>')
-            if j == 0:
-                for k in range(2):
-                    r = rod_index(i, k)
-                    xml.append(open_body(f, r))
-                    xml.append(f'<joint name="{BODY_NAMES[r]}_hinge" type="hinge" '
-                               f'pos="{_v(lay.local(r, lay.rod_end(i, k, 0)))}" '
-                               f'axis="{_v(lay.R[r].T @ lay.normal[i])}"/></body>')
-            xml.append("</body>")
+    tree = lay.tree()
+    children: dict[int | None, list] = {}
+    for rec in tree:
+        children.setdefault(rec[1], []).append(rec)
+    motors = [arm_index(i) for i in range(3)]
+
+    def joint(body, kind, point, axis) -> str:
+        if kind == "free":
+            return '<freejoint name="platform_free"/>'
+        name = f"motor{motors.index(body) + 1}" if body in motors else f"{BODY_NAMES[body]}_{kind}"
+        pos = _v(lay.local(body, point))
+        if kind == "ball":
+            return f'<joint name="{name}" type="ball" pos="{pos}"/>'
+        return f'<joint name="{name}" type="hinge" pos="{pos}" axis="{_v(lay.R[body].T @ axis)}"/>'
+
+    def emit(rec):  # a body, its joint, then its subtree
+        body, parent, kind, point, axis = rec
+        xml.append(open_body(parent, body) + joint(body, kind, point, axis))
+        for child in children.get(body, []):
+            emit(child)
         xml.append("</body>")
-    xml.append(open_body(None, PLATFORM) + '<freejoint name="platform_free"/></body>')
+
+    for rec in children[None]:
+        emit(rec)
     xml.append("</worldbody><equality>")
-    for i in range(3):
-        for j in range(2):
-            f = forearm_index(i, j)
-            xml.append(f'<connect body1="{BODY_NAMES[f]}" body2="platform" '
-                       f'anchor="{_v(lay.local(f, lay.lower_ball(i, j)))}"/>')
-        for k in range(2):
-            r = rod_index(i, k)
-            for sg in (-0.5, 0.5):
-                x = lay.rod_end(i, k, 1) + sg * ROD_AXIS_SPAN * lay.normal[i]
-                xml.append(f'<connect body1="{BODY_NAMES[r]}" body2="{BODY_NAMES[forearm_index(i, 1)]}" '
-                           f'anchor="{_v(lay.local(r, x))}"/>')
+    for b1, b2, x in lay.closures():
+        xml.append(f'<connect body1="{BODY_NAMES[b1]}" body2="{BODY_NAMES[b2]}" anchor="{_v(lay.local(b1, x))}"/>')
     xml.append("</equality><actuator>")
-    for i in range(3):
+    for i in range(len(motors)):
         xml.append(f'<motor name="drive{i + 1}" joint="motor{i + 1}" gear="1"/>')
     xml.append("</actuator></mujoco>")
     return "\n".join(xml), lay

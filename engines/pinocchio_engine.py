@@ -83,8 +83,8 @@ class PinocchioEngine:
         model = pin.Model()
         model.gravity = pin.Motion(np.asarray(desc.gravity_vector(), float), np.zeros(3))
         self._joint: dict[int, int] = {}
-        self._point: dict[int, np.ndarray] = {}
-        self._joint_R: dict[int, np.ndarray] = {}  # each joint frame's axes at home
+        self._point: dict[int, np.ndarray] = {}  # each joint frame's origin at home (its axes: the body's)
+        self._offsets = np.zeros((N_BODIES, 3))  # each body's origin in its joint frame
         for body, parent, kind, point, axis in lay.tree():
             R = lay.R[body]
             if kind == "free":  # its configuration is the world pose itself (the platform's home
@@ -94,17 +94,15 @@ class PinocchioEngine:
                 M = oMp.inverse() * pin.SE3(R, point)
                 jm = pin.JointModelSpherical() if kind == "ball" else pin.JointModelRevoluteUnaligned(R.T @ axis)
             jid = model.addJoint(0 if parent is None else self._joint[parent], jm, M, f"{BODY_NAMES[body]}_joint")
-            d = R.T @ (lay.pos[body] - point)  # the body origin in its joint frame
+            d = self._offsets[body] = R.T @ (lay.pos[body] - point)
             model.appendBodyToJoint(jid, pin.Inertia(float(m[body]), c[body] + d, I[body]), pin.SE3.Identity())
-            self._joint[body], self._point[body], self._joint_R[body] = jid, point, R
+            self._joint[body], self._point[body] = jid, point
         self.model, self.data = model, model.createData()
-        self._offset = {b: self._joint_R[b].T @ (lay.pos[b] - self._point[b]) for b in range(N_BODIES)}
-        self._offsets = np.array([self._offset[b] for b in range(N_BODIES)])
         self._jids = [self._joint[b] for b in range(N_BODIES)]
         self.constraints = pin.StdVec_RigidConstraintModel()
         for b1, b2, x in lay.closures():
-            p1 = pin.SE3(self._joint_R[b1].T, self._joint_R[b1].T @ (x - self._point[b1]))
-            p2 = pin.SE3(self._joint_R[b2].T, self._joint_R[b2].T @ (x - self._point[b2]))
+            p1 = pin.SE3(lay.R[b1].T, lay.R[b1].T @ (x - self._point[b1]))
+            p2 = pin.SE3(lay.R[b2].T, lay.R[b2].T @ (x - self._point[b2]))
             cm = pin.RigidConstraintModel(pin.ContactType.CONTACT_3D, model, self._joint[b1], p1, self._joint[b2], p2,
                                           pin.ReferenceFrame.LOCAL)
             bp = cm.m_baumgarte_parameters
@@ -134,34 +132,24 @@ class PinocchioEngine:
 
     def states_of(self, q_motor, qd_motor) -> tuple[np.ndarray, np.ndarray]:
         """(T, nq), (T, nv): tree configurations and velocities along motor samples."""
-        lay, model = self.layout, self.model
+        model = self.model
         bs = kinematics.body_states(np.asarray(q_motor, float), np.asarray(qd_motor, float),
                                     geometry=self.description.geometry)
-        pos, R, omg, vel = bs.position, bs.rotation, bs.angular_velocity, bs.velocity
-        T = len(pos)
+        T = len(bs.position)
         q, v = np.tile(pin.neutral(model), (T, 1)), np.zeros((T, model.nv))
-        for body, parent, kind, _, axis in lay.tree():
-            jt = model.joints[self._joint[body]]
+        for js in self.layout.joint_states(bs):
+            jt = model.joints[self._joint[js.body]]
             iq, iv = jt.idx_q, jt.idx_v
-            Rb = R[:, body]
-            if kind == "free":
-                q[:, iq:iq + 3] = pos[:, body]
-                q[:, iq + 3:iq + 7] = Rotation.from_matrix(Rb).as_quat()  # x, y, z, w
-                v[:, iv:iv + 3] = np.einsum("tji,tj->ti", Rb, vel[:, body])  # local, of the origin
-                v[:, iv + 3:iv + 6] = np.einsum("tji,tj->ti", Rb, omg[:, body])
-                continue
-            Rp = np.broadcast_to(np.eye(3), Rb.shape) if parent is None else R[:, parent]
-            home = lay.R[body] if parent is None else lay.R[parent].T @ lay.R[body]
-            rel = home.T @ np.einsum("tji,tjk->tik", Rp, Rb)  # rotation from its home
-            w_p = 0.0 if parent is None else omg[:, parent]
-            w_rel = np.einsum("tji,tj->ti", Rb, omg[:, body] - w_p)  # in the child's frame
-            if kind == "ball":
-                q[:, iq:iq + 4] = Rotation.from_matrix(rel).as_quat()
-                v[:, iv:iv + 3] = w_rel
+            if js.kind == "free":  # Pinocchio's: (x, y, z, w); velocities in the local frame
+                q[:, iq:iq + 3] = js.position
+                q[:, iq + 3:iq + 7] = Rotation.from_matrix(js.rotation).as_quat()
+                v[:, iv:iv + 3] = np.einsum("tji,tj->ti", js.rotation, js.velocity)
+                v[:, iv + 3:iv + 6] = js.omega
+            elif js.kind == "ball":
+                q[:, iq:iq + 4] = Rotation.from_matrix(js.rotation).as_quat()
+                v[:, iv:iv + 3] = js.omega
             else:
-                a = lay.R[body].T @ axis
-                q[:, iq] = Rotation.from_matrix(rel).as_rotvec() @ a
-                v[:, iv] = w_rel @ a
+                q[:, iq], v[:, iv] = js.angle, js.rate
         return q, v
 
     def _acc(self, q, v, tau_motor):
@@ -369,7 +357,7 @@ class PinocchioEngine:
         for b in range(N_BODIES):
             col = PARAMS_PER_BODY * int(BODY_KIND[b])
             row = 10 * (self._joint[b] - 1)
-            T[row:row + 10, col:col + PARAMS_PER_BODY] = _moved(self._offset[b])[_PIN_ORDER]
+            T[row:row + 10, col:col + PARAMS_PER_BODY] = _moved(self._offsets[b])[_PIN_ORDER]
         return T
 
 

@@ -35,7 +35,7 @@ from scipy.spatial.transform import Rotation
 
 from .model import kernels, kinematics, mechanics
 from .model.description import RobotDescription
-from .model.effects import friction_at, has_friction, joint_array, joint_torque
+from .model.effects import friction_at, has_friction, joint_array
 from .model.engine import AccuracySweep, EngineError, check_drift, require_same_geometry
 from .model.geometry import N_BODIES, PLATFORM
 from .model.mechanics import body_inertias
@@ -416,26 +416,16 @@ class PybulletEngine:
     def _trajectory(self, scenario, t, out, diag):
         fields = self._fields(out["raw"])
         pos, R, vel, omg = self._bodies(fields)
-        z = np.zeros_like(vel)
-        bs = kinematics.BodyStates(pos, R, vel, omg, z, z)
-        kin, pot = mechanics.energy(bs, self.description)
-        tau = out["tau"]
-        if isinstance(scenario.drive, Kinematic):
-            tau = tau + joint_torque(self.description.effects, out["qd"], np.zeros_like(out["qd"]))
         diag.update({"integrator": "semi-implicit Euler (pybullet)", "inner_iterations": self.inner_iterations,
                      "solver_iterations": self.iterations, "solver_residual": self.residual})
-        geo = self.description.geometry
         if "cforce" in out:
             F, Mj = self._newton_euler(out, diag["step_s"], fields, R)
             diag["reactions"] = "Newton-Euler on the bodies with the constraint forces"
         else:
             F = out["reaction"][:, :, :3]  # base -> arm, world (calibrated against the fast path)
-            Mj = out["reaction"][:, :, 3:] + out["tau"][:, :, None] * geo.u[None]  # + the motor torque
+            Mj = out["reaction"][:, :, 3:] + out["tau"][:, :, None] * self.description.geometry.u[None]  # + motor
             diag["reactions"] = "joint force sensors"
-        a = geo.R * geo.e
-        base = -np.concatenate([F.sum(axis=1), (np.cross(a[None], F) + Mj).sum(axis=1)], axis=1)
-        normal = np.stack([np.einsum("tij,ij->ti", Mj, geo.e), Mj[..., 2]], -1)
-        return Trajectory(engine=self.name, scenario=scenario.describe(), t=t, q=out["q"], qd=out["qd"], tau=tau,
-                          platform=pos[:, PLATFORM], platform_velocity=vel[:, PLATFORM], body_position=pos,
-                          body_rotation=R, body_velocity=vel, body_angular_velocity=omg, motor_force=F,
-                          base_wrench=base, motor_moment_normal=normal, energy=kin + pot, diagnostics=diag)
+        rec = {"q": out["q"], "qd": out["qd"], "tau": out["tau"], "pos": pos, "R": R, "vel": vel, "omg": omg,
+               "F": F, "M": Mj}
+        return mechanics.recorded_trajectory(self.name, scenario, t, rec, self.description,
+                                             isinstance(scenario.drive, Kinematic), diag)

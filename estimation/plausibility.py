@@ -141,8 +141,9 @@ def _excitation_condition(meas: Measurement, description, cutoff_hz: float) -> f
         return np.inf
 
 
-def _sensor_checks(meas: Measurement) -> list[Check]:
-    """The channel checks that need no model: noisy, stuck, saturated (sensor_faults)."""
+def _sensor_checks(meas: Measurement, lags) -> list[Check]:
+    """The channel checks that need no model: noisy, stuck, saturated, and shifted against the
+    drive's law (its per-joint ``lags``, sensor_faults.pd_lags)."""
     out = [Check(f"sensor:{ch}", what, f"within {sensor_faults.NOISY_RATIO:g} x its siblings", not refused,
                  "a noisy encoder: the filters and the spline differentiate it; check its cable and shield"
                  if refused else "a noisy torque reading (a broken shield?): the fits weight this motor by its "
@@ -153,7 +154,7 @@ def _sensor_checks(meas: Measurement) -> list[Check]:
     out += [Check(f"sensor:{ch}", what, "no flat tops", False, "a saturated channel: the logged value is not "
                   "the robot's beyond its limit") for ch, what in sensor_faults.saturated(meas)]
     out += [Check(f"sensor:{ch}", what, "every joint on one clock", False, "a channel shifted in time: log "
-                  "every channel on one clock") for ch, what in sensor_faults.shifted(meas)]
+                  "every channel on one clock") for ch, what in sensor_faults.shifted(meas, lags)]
     return out
 
 
@@ -183,7 +184,8 @@ def check(meas: Measurement, description, method: str = "idim", cutoff_hz: float
     out.append(Check("sampling", f"time steps within {dev:.2g} of their median {med:.6g} s",
                      f"uniform within {UNIFORM_SAMPLING:g}", dev <= UNIFORM_SAMPLING,
                      "" if dev <= UNIFORM_SAMPLING else "irregular sampling: resample to a fixed rate first"))
-    out += _sensor_checks(meas)
+    lags = sensor_faults.pd_lags(meas)  # the drive's law, where the log has it (None: the model's turn)
+    out += _sensor_checks(meas, lags)
     need = min_samples(method, meas.sample_rate_hz, cutoff_hz)
     out.append(Check("samples", f"{meas.n}", f">= {need} for {method} at {meas.sample_rate_hz:g} Hz",
                      meas.n >= need, "" if meas.n >= need else
@@ -226,7 +228,7 @@ def check(meas: Measurement, description, method: str = "idim", cutoff_hz: float
         out.append(Check("excitation", f"condition number {cond:.3g} of the base-parameter design",
                          f"<= {MAX_CONDITION:g}", ok, "" if ok else
                          "the motion does not excite every base parameter: a richer trajectory is needed"))
-        if ok and sensor_faults.pd_lags(meas) is None:
+        if ok and lags is None:
             out += _model_shift_checks(meas, description, cutoff_hz)
     return out
 

@@ -139,10 +139,11 @@ def pd_lags(meas) -> np.ndarray | None:
     return np.array(lags, float)
 
 
-def shifted(meas) -> list[tuple[str, str]]:
+def shifted(meas, lags: np.ndarray | None = None) -> list[tuple[str, str]]:
     """(channel, what was measured) of a joint whose angle and torque are logged at another
-    time than the other joints' (both others agreeing on their lag)."""
-    lags = pd_lags(meas)
+    time than the other joints' (both others agreeing on their lag); ``lags``: pd_lags(meas)
+    when the caller has them."""
+    lags = pd_lags(meas) if lags is None else lags
     if lags is None:
         return []
     out = []

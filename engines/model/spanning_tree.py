@@ -10,13 +10,17 @@ Body frames are the kernels' (geometry.BODY_NAMES order, origins and axes at hom
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from . import kernels, kinematics
 from .description import RobotDescription
 from .geometry import PLATFORM
 
 ROD_AXIS_SPAN = 0.01  # m between the two points that close a rod's far revolute
+NOTHING = np.zeros(0)  # a JointState field its joint's kind does not have
 
 
 class Layout:
@@ -93,3 +97,41 @@ class Layout:
                     out.append((rod_index(i, k), forearm_index(i, 1),
                                 self.rod_end(i, k, 1) + sg * ROD_AXIS_SPAN * self.normal[i]))
         return out
+
+    def joint_states(self, bs) -> list[JointState]:
+        """Every tree joint's coordinates along body states ``bs`` (T samples, kinematics
+        .BodyStates), in tree order: a revolute's angle from home and rate, a ball's rotation
+        from its home pose in the parent and the relative angular velocity in the child's
+        frame, the free platform's world pose, origin velocity and its angular velocity in its
+        own frame. Each engine writes them in its own coordinates."""
+        pos, R, omg = bs.position, bs.rotation, bs.angular_velocity
+        out = []
+        for body, parent, kind, _, axis in self.tree():
+            Rb = R[:, body]
+            if kind == "free":
+                out.append(JointState(body, kind, rotation=Rb, omega=np.einsum("tji,tj->ti", Rb, omg[:, body]),
+                                      position=pos[:, body], velocity=bs.velocity[:, body]))
+                continue
+            Rp = np.broadcast_to(np.eye(3), Rb.shape) if parent is None else R[:, parent]
+            home = self.R[body] if parent is None else self.R[parent].T @ self.R[body]
+            rel = home.T @ np.einsum("tji,tjk->tik", Rp, Rb)  # rotation from its home
+            w_rel = np.einsum("tji,tj->ti", Rb, omg[:, body] - (0.0 if parent is None else omg[:, parent]))
+            if kind == "ball":
+                out.append(JointState(body, kind, rotation=rel, omega=w_rel))
+            else:
+                a = self.R[body].T @ np.asarray(axis)  # the axis in the body's frame
+                out.append(JointState(body, kind, angle=Rotation.from_matrix(rel).as_rotvec() @ a, rate=w_rel @ a))
+        return out
+
+
+class JointState(NamedTuple):
+    """One tree joint's coordinates along T samples (Layout.joint_states): the fields its
+    kind has, NOTHING (an empty array) for the others."""
+    body: int
+    kind: str
+    angle: np.ndarray = NOTHING     # (T,) revolute: rad from home
+    rate: np.ndarray = NOTHING      # (T,) revolute: rad/s
+    rotation: np.ndarray = NOTHING  # (T, 3, 3) ball: from its home pose; free: world
+    omega: np.ndarray = NOTHING     # (T, 3) ball: relative, free: the body's, in its frame
+    position: np.ndarray = NOTHING  # (T, 3) free: the origin in the world
+    velocity: np.ndarray = NOTHING  # (T, 3) free: the origin's, world axes
