@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from deltabench.engines.model.description import RobotDescription
+from deltabench.engines.model.geometry import D3S800
 from deltabench.engines.model.scenario import paper_pd_scenario, paper_scenario
 from deltabench.engines.registry import (
     available,
@@ -64,13 +65,14 @@ def _keep_timing(walls: list[float]) -> bool:
     return len(walls) < REPEATS or (sum(walls) < MIN_TIMED_S and len(walls) < MAX_REPEATS)
 
 
-def _engines(quick, prog):
-    """Each engine on the 3 s paper path (kinematic and PD): the first run of a fresh engine
-    (compilation, caches) timed apart from the steady-state runs that the figures quote."""
+def _engines(quick, prog, desc: RobotDescription | None = None):
+    """Each engine on the 3 s paper path (kinematic and PD) of ``desc`` (default the D3S-800):
+    the first run of a fresh engine (compilation, caches) timed apart from the steady-state
+    runs that the figures quote."""
     dur = 0.5 if quick else 3.0
     rows: list[list] = []
     res: dict[str, Any] = {}
-    desc = RobotDescription.default()
+    desc = desc or RobotDescription.default()
     for name in available():
         try:
             t0 = time.perf_counter()
@@ -83,7 +85,7 @@ def _engines(quick, prog):
         t0 = time.perf_counter()
         warm(eng)  # compiled kernels and caches, timed apart
         rec["first_run_s"] = time.perf_counter() - t0
-        for sc in (paper_scenario(dur), paper_pd_scenario(dur)):
+        for sc in (paper_scenario(dur, geometry=desc.geometry), paper_pd_scenario(dur, geometry=desc.geometry)):
             walls: list[float] = []
             with prog.task(f"{sc.name} on {name}") as cb:
                 while _keep_timing(walls):
@@ -109,7 +111,7 @@ def _engines(quick, prog):
     return rows, res
 
 
-def base_estimation(quick, prog, duration: float | None = None):
+def base_estimation(quick, prog, duration: float | None = None, cad: RobotDescription | None = None):
     """Base-parameter IDIM and output error on the fast path, 8 s (quick: 2 s; or
     ``duration``) of 1 kHz data of a robot whose CAD is off (the first fit of a process timed
     apart: compilation)."""
@@ -119,8 +121,8 @@ def base_estimation(quick, prog, duration: float | None = None):
     from deltabench.estimation.virtual import VirtualExperiment, mismatched_truth
 
     dur = duration or (2.0 if quick else 8.0)
-    cad = RobotDescription.default()
-    meas, _ = VirtualExperiment(mismatched_truth(cad), motion=random_motion(500),
+    cad = cad or RobotDescription.default()
+    meas, _ = VirtualExperiment(mismatched_truth(cad), motion=random_motion(500, geometry=cad.geometry),
                                 duration=dur).run()
     meas.path = f"mismatch_{dur:g}s"
     out: dict[str, Any] = {"data_s": dur}
@@ -359,22 +361,25 @@ def scaling_figure(sc, wk, out):
     return save(fig, out, "bench_scaling.png")
 
 
-def run_bench(out, quick: bool = False) -> int:
+def run_bench(out, quick: bool = False, desc: RobotDescription | None = None) -> int:
+    """The bench; ``desc``: a robot other than the D3S-800 for the engines' times, the base-parameter
+    estimation and the work-precision (the machine's yardstick, the D3S-800's paper path, is then
+    not measured, and the budgets are not scaled)."""
     from deltabench.progress import Progress
 
     out = Path(out)
     prog = Progress()
-    erows, eres = _engines(quick, prog)
-    base = base_estimation(quick, prog)
+    erows, eres = _engines(quick, prog, desc)
+    base = base_estimation(quick, prog, cad=desc)
     oe = _output_error_engines(quick, prog)
     sc = scaling(quick, prog)
     wk = workers(quick, out, prog)
     with prog.task("work-precision of every engine") as cb:
-        wp = work_precision.measure(0.2 if quick else 1.0, progress=cb)
+        wp = work_precision.measure(0.2 if quick else 1.0, progress=cb, desc=desc)
     with prog.task("baselines (fast path, 1 s window)") as cb:
         base_lines = baselines(exact_engine(), 1.0, 150 if quick else 300)
         cb(1.0)
-    bud = budgets(eres, base, full=not quick)
+    bud = budgets(eres, base, full=not quick and (desc is None or desc.geometry == D3S800))
     ratio_rows = [[o, r["paper"], r["paper_pd"], r["target"], "met" if r["paper"] >= r["target"] else "MISSED"]
                   for o, r in eres.get("ratios", {}).items()]
     oe_rows = []

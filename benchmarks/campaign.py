@@ -54,18 +54,19 @@ def run_task(task: dict) -> dict:
     from deltabench.estimation.workflow import make_estimator
 
     t0 = time.perf_counter()
+    nominal = RobotDescription.from_dict(task["robot"], "campaign task: robot") if "robot" in task \
+        else RobotDescription.paper()
     effects = [e for e in task["effects"] if e != "none"]
     exp = hidden_effect_experiment(effects, engine=task["data_engine"], duration=task["duration"], seed=task["seed"],
-                                   masses_differ=True)
+                                   masses_differ=True, nominal=nominal)
     meas, truth = exp.run()
     meas.path = f"seed{task['seed']}"
-    nominal = RobotDescription.paper()
     out: dict[str, Any] = {"task": task, "key": task_key(task)}
     if task["method"] == "diagnose":
         # the workflow a user runs: a baseline estimated on a clean run of the same robot
         # (another seed), then the run with the hidden effects diagnosed against it
         clean = hidden_effect_experiment([], engine=task["data_engine"], duration=task["duration"],
-                                         seed=task["seed"] + BASELINE_SEED_OFFSET, masses_differ=True)
+                                         seed=task["seed"] + BASELINE_SEED_OFFSET, masses_differ=True, nominal=nominal)
         cmeas, _ = clean.run()
         cmeas.path = f"seed{task['seed'] + BASELINE_SEED_OFFSET} (clean baseline)"
         baseline = make_estimator("idim", None, task["engine"], nominal).fit([cmeas]).model()
@@ -193,13 +194,15 @@ def make_executor(kind: str = "process", address: str | None = None, workers: in
 
 
 def tasks_of(seeds, engines=None, methods=("idim",), effects=("none",), duration=4.0,
-             data_engine=None) -> list[dict]:
+             data_engine=None, robot=None) -> list[dict]:
     """The tasks of a campaign; ``engines`` and ``data_engine`` default to the estimators'
-    engine (registry.estimation_engine)."""
+    engine (registry.estimation_engine). ``robot``: a description of another robot than the
+    built-in D3S-800 (part of each task, so of its cache key)."""
     engines = engines or (estimation_engine(),)
     data_engine = data_engine or estimation_engine()
+    extra = {} if robot is None else {"robot": robot.to_dict()}
     return [{"format": TASK_FORMAT, "seed": int(s), "engine": e, "method": m, "effects": [x] if x != "none" else [],
-             "duration": float(duration), "data_engine": data_engine}
+             "duration": float(duration), "data_engine": data_engine, **extra}
             for s, e, m, x in itertools.product(seeds, engines, methods, effects)]
 
 

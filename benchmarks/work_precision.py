@@ -21,7 +21,7 @@ from deltabench.engines.registry import create, exact_engine, installed, trait
 
 METRICS = {"platform_position_m": "platform position max, m", "motor_torque_Nm": "motor torque max, N m",
            "motor_force_N": "motor force max, N"}
-CASES: dict[str, Callable[[float], S.Scenario]] = {"kinematic": S.paper_scenario, "pd": S.paper_pd_scenario}
+CASES: dict[str, Callable[..., S.Scenario]] = {"kinematic": S.paper_scenario, "pd": S.paper_pd_scenario}
 FLOOR = 1e-16  # an error below it (the exact engine against itself) is drawn there
 # the jobs of the table: (what, case, the errors it needs, at most)
 JOBS = (
@@ -42,19 +42,23 @@ def _settings(name: str) -> list[tuple[str, str, Any, dict]]:
 
 
 def _timed(engine, sc) -> tuple[Any, float]:
-    engine.run(S.paper_scenario(0.01))  # caches, compiled kernels: not in the figure
+    # caches, compiled kernels: not in the figure
+    engine.run(S.paper_scenario(0.01, geometry=engine.description.geometry))
     t0 = time.perf_counter()
     tr = engine.run(sc)
     return tr, time.perf_counter() - t0
 
 
-def measure(duration: float = 1.0, engines=None, progress=None) -> dict:
+def measure(duration: float = 1.0, engines=None, progress=None, desc: RobotDescription | None = None) -> dict:
     """{"duration_s", "points": [{engine, label, case, setting, wall_s_per_s, errors}],
-    "failures": [...]}; an engine or setting that fails is listed, the others go on."""
-    desc = RobotDescription.default()
+    "failures": [...]}; an engine or setting that fails is listed, the others go on.
+    ``desc``: the robot (default the built-in D3S-800)."""
+    desc = desc or RobotDescription.default()
+    g = desc.geometry
     exact = create(exact_engine(), desc)
-    refs = {"kinematic": exact.run(CASES["kinematic"](duration)),
-            "pd": create(exact_engine(), desc, integrator="DOP853", rtol=1e-13, atol=1e-14).run(CASES["pd"](duration))}
+    refs = {"kinematic": exact.run(CASES["kinematic"](duration, geometry=g)),
+            "pd": create(exact_engine(), desc, integrator="DOP853", rtol=1e-13, atol=1e-14).run(
+                CASES["pd"](duration, geometry=g))}
     names = [n for n in installed() if engines is None or n in engines]
     plan = [(n, sweep, lab, v, kw) for n in names for sweep, lab, v, kw in _settings(n)]
     points, failures = [], []
@@ -62,7 +66,7 @@ def measure(duration: float = 1.0, engines=None, progress=None) -> dict:
         try:
             eng = create(name, desc, **kw)
             for case, make in CASES.items():
-                tr, wall = _timed(eng, make(duration))
+                tr, wall = _timed(eng, make(duration, geometry=g))
                 c = compare(refs[case], tr)
                 points.append({"engine": name, "sweep": sweep, "label": label, "case": case, "setting": value,
                                "wall_s_per_s": wall / duration,

@@ -6,24 +6,40 @@ assembly.png (headless render), mass_properties.json (the file RobotDescription 
 cad_vs_table2.md and .html. `--update` also replaces the committed copies in the package
 (cad/mass_properties.json, cad/cad_vs_table2.md, cad/step/*.step); `--check` regenerates
 into a temporary folder and compares with the committed copies.
+
+Another robot (a Robot: geometry, rods, name) gets the same outputs, its parts sized by
+parameters.for_geometry, with cad_parts.md/.html in place of the Table 2 comparison (Table 2
+is the D3S-800's) and, given its robot file, ``<name>.json``: that file with the CAD's bodies.
+bodies_for gives the mass properties of any robot, cached.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 import re
 import tempfile
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
+from importlib import metadata
+from importlib.util import find_spec
 from pathlib import Path
 
 import numpy as np
 
 from deltabench.engines.model import kinematics
 from deltabench.engines.model.description import MASS_PROPERTIES_FORMAT, RobotDescription
-from deltabench.files import atomic_write_bytes, atomic_write_json, atomic_write_text
+from deltabench.engines.model.geometry import D3S800, Geometry
+from deltabench.files import CHECK_FORMATS, atomic_write_bytes, atomic_write_json, atomic_write_text, json_text
+from deltabench.formats import FormatError, problems, stamped
 
-from . import massprops, parts
-from .parameters import DEFAULTS, MATERIALS
+from . import massprops
+from .parameters import MATERIALS, for_geometry
+
+# CadQuery is imported where parts are built (bodies_for's cache is read without it), but a
+# caller learns it is missing here, at import, as it did when this module imported it
+if find_spec("cadquery") is None:
+    raise ImportError("No module named 'cadquery'", name="cadquery")
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 STEP_TIMESTAMP = "2026-01-01T00:00:00"  # fixed: STEP files are byte-stable run to run
@@ -37,7 +53,10 @@ STEP_TIMESTAMP = "2026-01-01T00:00:00"  # fixed: STEP files are byte-stable run 
 STL_TOLERANCE_MM = 0.01
 STL_ANGULAR = 0.07
 TRIMESH_AGREEMENT = 1e-3  # the issue's 0.1 %
+STEP_AGREEMENT = 1e-9  # the re-imported STEP against the shape it was written from
 CHECK_RTOL = 1e-9
+# bodies_for's cache: $DELTABENCH_CACHE/cad/<key>/, else ~/.cache/deltabench/cad/<key>/
+CACHE_ENV = "DELTABENCH_CACHE"
 
 FRAMES = {
     "base": "origin at the base centre, z up (fixed, not simulated)",
@@ -48,6 +67,20 @@ FRAMES = {
 }
 # how docs/conventions.md reads Table 2's inertias (docs/conventions.md): about the motor joint for the arm
 TABLE2_ABOUT = {"arm": "origin"}
+
+
+@dataclass(frozen=True)
+class Robot:
+    """What the parts are built for: a geometry, with or without connecting rods, and a name."""
+
+    geometry: Geometry = D3S800
+    rods: bool = True
+    name: str = "D3S-800"
+
+    @property
+    def is_d3s800(self) -> bool:
+        """The D3S-800 with its rods: the committed files and Table 2 are its."""
+        return self.rods and self.geometry.to_dict() == D3S800.to_dict()
 
 
 def write_step(shape, path, name: str) -> Path:
@@ -98,13 +131,15 @@ def write_stl(shape, path) -> Path:
     return path
 
 
-def home_poses():
+def home_poses(robot: Robot = Robot()):
     """Pose (rotation, position in mm) of every part of the robot at home."""
-    bs = kinematics.body_states(kinematics.home_angles())
+    g = robot.geometry
+    bs = kinematics.body_states(kinematics.home_angles(g), geometry=g)
     poses = [("base", np.eye(3), np.zeros(3))]
     kinds = ["arm"] * 3 + ["forearm"] * 6 + ["rod"] * 6 + ["platform"]
     for b, kind in enumerate(kinds):
-        poses.append((kind, bs.rotation[0, b], bs.position[0, b] * 1000.0))
+        if robot.rods or kind != "rod":
+            poses.append((kind, bs.rotation[0, b], bs.position[0, b] * 1000.0))
     return poses
 
 
@@ -118,19 +153,20 @@ def _located(shape, R, t):
     return shape.moved(cq.Location(tr))
 
 
-def assembly(shapes):
+def assembly(shapes, robot: Robot = Robot()):
     import cadquery as cq
 
-    located = [_located(shapes[k], R, t) for k, R, t in home_poses()]
-    assy = cq.Assembly(name="D3S-800")
-    for n, (k, R, t) in enumerate(home_poses()):
+    poses = home_poses(robot)
+    located = [_located(shapes[k], R, t) for k, R, t in poses]
+    assy = cq.Assembly(name=robot.name)
+    for n, (k, R, t) in enumerate(poses):
         assy.add(cq.Workplane().add(_located(shapes[k], R, t)), name=f"{k}{n}",
                  color=cq.Color(*{"base": (0.5, 0.5, 0.55), "arm": (0.2, 0.4, 0.8), "forearm": (0.3, 0.3, 0.3),
                                   "rod": (0.8, 0.5, 0.1), "platform": (0.2, 0.7, 0.3)}[k], 1.0))
     return cq.Compound.makeCompound(located), assy
 
 
-def render_png(shapes, path) -> Path:
+def render_png(shapes, path, robot: Robot = Robot()) -> Path:
     """Headless picture of the robot at home (matplotlib on the tessellated parts)."""
     from deltabench.reports.figures import atomic_savefig, pyplot
 
@@ -143,9 +179,11 @@ def render_png(shapes, path) -> Path:
     ax = fig.add_subplot(projection="3d")
     light = np.array([0.4, -0.5, 0.8])
     light /= np.linalg.norm(light)
-    for k, R, t in home_poses():
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for k, R, t in home_poses(robot):
         verts, tris = _located(shapes[k], R, t).tessellate(1.0, 0.3)
         V = np.array([[v.x, v.y, v.z] for v in verts])
+        lo, hi = np.minimum(lo, V.min(axis=0)), np.maximum(hi, V.max(axis=0))
         T = np.array(tris)
         tri = V[T]
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -154,13 +192,17 @@ def render_png(shapes, path) -> Path:
         base = np.array([int(colors[k][i:i + 2], 16) / 255 for i in (1, 3, 5)])  # matplotlib's to_rgb
         pc = Poly3DCollection(tri, facecolors=np.clip(base[None] * shade[:, None], 0, 1), linewidths=0)
         ax.add_collection3d(pc)
-    ax.set_xlim(-450, 450)
-    ax.set_ylim(-450, 450)
-    ax.set_zlim(-1000, 100)
-    ax.set_box_aspect((900, 900, 1100))
+    if robot.is_d3s800:
+        half, zlo, zhi = 450.0, -1000.0, 100.0  # the D3S-800's framing, chosen by eye
+    else:  # another robot framed by its parts
+        half, zlo, zhi = float(np.abs(np.r_[lo[:2], hi[:2]]).max()), float(lo[2]), float(hi[2])
+    ax.set_xlim(-half, half)
+    ax.set_ylim(-half, half)
+    ax.set_zlim(zlo, zhi)
+    ax.set_box_aspect((2 * half, 2 * half, zhi - zlo))
     ax.view_init(elev=18, azim=-60)
     ax.set_axis_off()
-    ax.set_title("D3S-800 at home (deltabench cad)")
+    ax.set_title(f"{robot.name} at home (deltabench cad)")
     atomic_savefig(fig, path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return Path(path)
@@ -175,16 +217,17 @@ def table2(kind):
     return b.mass, (b.inertia_about([0, 0, 0]) if TABLE2_ABOUT.get(kind) == "origin" else b.inertia_matrix)
 
 
-def compute(out, progress=None) -> dict:
+def compute(out, progress=None, robot: Robot = Robot()) -> dict:
     """Build every part, export it, and derive its mass properties three ways."""
+    from . import parts
+
     out = Path(out)
     step = progress or (lambda msg: None)
     shapes, bodies, checks = {}, {}, {}
-    for kind, builder in parts.BUILDERS.items():
+    for kind, p in for_geometry(robot.geometry, robot.rods).items():
         step(f"part {kind}: building")
-        p = DEFAULTS[kind]
         rho = MATERIALS[p.material]
-        shape = builder(p)
+        shape = parts.make(kind, p, robot.geometry, robot.rods)
         shapes[kind] = shape
         step_path = write_step(shape, out / "step" / f"{kind}.step", f"{kind}.step")
         stl_path = write_stl(shape, out / "stl" / f"{kind}.stl")
@@ -206,14 +249,32 @@ def compute(out, progress=None) -> dict:
                         "direct": _plain(direct), "trimesh": _plain(from_stl),
                         "stl_open_edges": from_stl["open_edges"],
                         "parameters": asdict(p)}
-    data = {"format": MASS_PROPERTIES_FORMAT, "name": "cad-d3s800",
-            "source": "deltabench cad: CadQuery parts, mass properties from the exported STEP files",
+    # the D3S-800's file is the one committed: another robot's names its geometry, which
+    # RobotDescription.from_file compares with the geometry it is loaded for
+    named = {} if robot.is_d3s800 else {"geometry": robot.geometry.to_dict(), "rods": robot.rods}
+    data = {"format": MASS_PROPERTIES_FORMAT, "name": "cad-d3s800" if robot.is_d3s800 else f"cad-{robot.name}",
+            "source": "deltabench cad: CadQuery parts, mass properties from the exported STEP files", **named,
             "units": {"mass": "kg", "length": "m", "inertia": "kg m^2"},
             "frames": "body frames of deltabench.engines.model.kernels; inertia about the centre of "
                       "mass in body axes ('inertia'), and about the body origin ('inertia_origin')",
             "stl_tessellation": {"tolerance_mm": STL_TOLERANCE_MM, "angular_rad": STL_ANGULAR},
             "bodies": bodies, "checks": checks}
+    disagree = [] if robot.is_d3s800 else agreement_problems(data)  # the D3S-800's: tests/test_cad.py
+    if disagree:
+        raise ValueError(f"CAD of {robot.name}: the three derivations of the mass properties disagree: "
+                         + "; ".join(disagree))
     return {"data": data, "shapes": shapes}
+
+
+def agreement_problems(data) -> list[str]:
+    """The parts whose STEP, shape and STL mass properties disagree beyond the tolerances."""
+    out = []
+    for kind, c in data["checks"].items():
+        for pair, tol in (("step_vs_shape", STEP_AGREEMENT), ("trimesh_vs_step", TRIMESH_AGREEMENT)):
+            worst = max(c[pair].values())
+            if not worst < tol:
+                out.append(f"{kind} {pair} {worst:.2e} (tolerance {tol:g})")
+    return out
 
 
 def _plain(p):
@@ -235,11 +296,19 @@ def table_rows(data) -> list:
 
 
 def tables(data) -> list:
-    """The CAD-vs-Table-2 table and the agreement of the three derivations (reports use them)."""
+    """The CAD-vs-Table-2 table (the parts' own for another robot than the D3S-800) and the
+    agreement of the three derivations (reports use them)."""
     from deltabench.reports.report import Table
 
-    t = Table(["body", "quantity", "about / axes", "Table 2", "CAD", "relative difference"], table_rows(data),
-              "CAD mass properties (from the exported STEP files) against the paper's Table 2")
+    if "geometry" in data:  # not the D3S-800: Table 2 is not its
+        rows = [[k, rec["material"], rec["mass"], *map(float, rec["com"]), *map(float, np.diag(rec["inertia"]))]
+                for k, rec in data["bodies"].items()]
+        t = Table(["body", "material", "mass kg", "com x m", "com y m", "com z m", "Ixx kg m^2", "Iyy kg m^2",
+                   "Izz kg m^2"], rows, "CAD mass properties (from the exported STEP files), body frames, "
+                   "inertia about the centre of mass")
+    else:
+        t = Table(["body", "quantity", "about / axes", "Table 2", "CAD", "relative difference"], table_rows(data),
+                  "CAD mass properties (from the exported STEP files) against the paper's Table 2")
     chk = [[k, c["step_vs_shape"]["mass"], c["step_vs_shape"]["inertia"], c["trimesh_vs_step"]["mass"],
             c["trimesh_vs_step"]["inertia"]] for k, c in data["checks"].items()]
     t2 = Table(["body", "STEP vs shape: mass", "inertia", "trimesh (STL) vs STEP: mass", "inertia"], chk,
@@ -251,30 +320,67 @@ def write_tables(data, out) -> dict:
     from deltabench.reports.report import Section, provenance, to_html, to_markdown
 
     t, t2 = tables(data)
-    sec = [Section("CAD versus Table 2", [
-        "Each part is modelled in its engine body frame; Table 2's inertias are read as docs/conventions.md "
-        "does (arm about the motor joint, the others about their centre of mass)."], [t, t2])]
+    if "geometry" in data:
+        title, stem = f"{data['name']} CAD", "cad_parts"
+        sec = [Section("CAD parts", [
+            "Parts sized from the D3S-800's by deltabench.cad.parameters.for_geometry; Table 2 is the "
+            "D3S-800's and is not compared."], [t, t2])]
+    else:
+        title, stem = "D3S-800 CAD", "cad_vs_table2"
+        sec = [Section("CAD versus Table 2", [
+            "Each part is modelled in its engine body frame; Table 2's inertias are read as docs/conventions.md "
+            "does (arm about the motor joint, the others about their centre of mass)."], [t, t2])]
     prov = provenance()
     out = Path(out)
-    return {"md": atomic_write_text(out / "cad_vs_table2.md", to_markdown("D3S-800 CAD", sec, prov, out)),
-            "html": atomic_write_text(out / "cad_vs_table2.html", to_html("D3S-800 CAD", sec, prov))}
+    return {"md": atomic_write_text(out / f"{stem}.md", to_markdown(title, sec, prov, out)),
+            "html": atomic_write_text(out / f"{stem}.html", to_html(title, sec, prov))}
 
 
-def regenerate(out, progress=None, pictures: bool = True) -> dict:
+def write_mass_properties(path, data: dict) -> Path:
+    """mass_properties.json. Without rods it has no rod record, which deltabench.mass_properties/1
+    requires (the robot file, which says rods false, holds the same bodies validly): such a file is
+    held to the schema in everything else."""
+    if "rod" in data["bodies"]:
+        return atomic_write_json(path, data, "mass_properties")
+    text = json_text(stamped(data, "mass_properties")) + "\n"
+    found = [p for p in problems(json.loads(text), "mass_properties") if p != "field 'bodies.rod' missing"]
+    if found and os.environ.get(CHECK_FORMATS):
+        raise FormatError(f"{path} (as written): {found[0]}")
+    return atomic_write_text(path, text)
+
+
+def robot_file_name(name: str) -> str:
+    """``<name>.json``, the robot's name made a plain file name."""
+    return (re.sub(r"[^A-Za-z0-9._-]+", "-", name).strip("-.") or "robot") + ".json"
+
+
+def robot_with_bodies(robot_doc: dict, data: dict) -> dict:
+    """The robot file's fields with ``bodies`` from the CAD's mass properties, in the schema's order."""
+    doc = {**robot_doc, "bodies": data["bodies"]}
+    order = ["format", "name", "geometry", "rods", "bodies", "notes"]
+    return {k: doc[k] for k in sorted(doc, key=lambda k: order.index(k) if k in order else len(order))}
+
+
+def regenerate(out, progress=None, pictures: bool = True, robot: Robot = Robot(),
+               robot_doc: dict | None = None) -> dict:
+    """The outputs for ``robot``; ``robot_doc``: its robot file, written again with the bodies."""
     out = Path(out)
-    res = compute(out, progress)
+    res = compute(out, progress, robot)
     data = res["data"]
-    paths = {"mass_properties": atomic_write_json(out / "mass_properties.json", data, "mass_properties")}
+    paths = {"mass_properties": write_mass_properties(out / "mass_properties.json", data)}
+    if robot_doc is not None:
+        paths["robot"] = atomic_write_json(out / robot_file_name(robot.name), robot_with_bodies(robot_doc, data),
+                                           "robot")
     paths.update(write_tables(data, out))
     if pictures:
         (progress or (lambda m: None))("assembly: STEP, GLB, picture")
-        compound, assy = assembly(res["shapes"])
+        compound, assy = assembly(res["shapes"], robot)
         paths["assembly_step"] = write_step(compound, out / "assembly.step", "assembly.step")
         with tempfile.TemporaryDirectory(dir=out) as td:
             tmp = Path(td) / "assembly.glb"
             assy.save(str(tmp), "GLTF", tolerance=0.2, angularTolerance=0.2)
             paths["assembly_glb"] = atomic_write_bytes(out / "assembly.glb", tmp.read_bytes())
-        paths["assembly_png"] = render_png(res["shapes"], out / "assembly.png")
+        paths["assembly_png"] = render_png(res["shapes"], out / "assembly.png", robot)
     return {"paths": paths, "data": data}
 
 
@@ -299,25 +405,93 @@ def _numbers(obj, prefix=""):
         yield prefix, obj
 
 
-def check(fresh_dir) -> list[str]:
-    """Differences between the committed CAD files and a fresh regeneration in fresh_dir."""
-    problems = []
-    committed = PACKAGE_DIR / "mass_properties.json"
-    if not committed.exists():
-        return [f"{committed}: missing (run `deltabench cad --update`)"]
-    a = dict(_numbers(json.loads(committed.read_text())["bodies"]))
-    b = dict(_numbers(json.loads((Path(fresh_dir) / "mass_properties.json").read_text())["bodies"]))
+def _differences(name: str, committed, fresh) -> list[str]:
+    """Fields of two documents that differ (numbers beyond CHECK_RTOL), as dotted paths."""
+    a, b = dict(_numbers(committed)), dict(_numbers(fresh))
+    out = []
     for key in sorted(set(a) | set(b)):
         va, vb = a.get(key), b.get(key)
         if isinstance(va, float) or isinstance(vb, float):
-            if va is None or vb is None or abs(va - vb) > CHECK_RTOL * max(abs(va), abs(vb), 1e-12):
-                problems.append(f"mass_properties.json bodies.{key}: committed {va!r}, regenerated {vb!r}")
-        elif va != vb:
-            problems.append(f"mass_properties.json bodies.{key}: committed {va!r}, regenerated {vb!r}")
-    for f in sorted((Path(fresh_dir) / "step").glob("*.step")):
-        c = PACKAGE_DIR / "step" / f.name
+            same = va is not None and vb is not None and abs(va - vb) <= CHECK_RTOL * max(abs(va), abs(vb), 1e-12)
+        else:
+            same = va == vb
+        if not same:
+            out.append(f"{name} {key}: committed {va!r}, regenerated {vb!r}")
+    return out
+
+
+def body_differences(fresh: dict, used: dict, rtol: float = CHECK_RTOL) -> list[str]:
+    """Where the bodies a description uses (records) differ from a fresh regeneration's."""
+    out = []
+    for kind, rec in used.items():
+        new = fresh.get(kind)
+        if new is None:
+            out.append(f"bodies.{kind}: not in the regeneration")
+            continue
+        for key in ("mass", "com", "inertia"):
+            a, b = np.asarray(rec[key], float), np.asarray(new[key], float)
+            if not np.allclose(a, b, rtol=rtol, atol=rtol * max(1e-12, float(np.abs(b).max()))):
+                out.append(f"bodies.{kind}.{key}: {a.tolist()} used, {b.tolist()} regenerated")
+    return out
+
+
+def check(fresh_dir, committed_dir=None) -> list[str]:
+    """Differences between the committed CAD files (the package's, or another robot's in
+    ``committed_dir``) and a fresh regeneration in fresh_dir: the mass properties' bodies and
+    geometry, the robot file, the STEP files after their header."""
+    fresh_dir = Path(fresh_dir)
+    base = PACKAGE_DIR if committed_dir is None else Path(committed_dir)
+    committed = base / "mass_properties.json"
+    if not committed.exists():
+        how = "deltabench cad --update" if committed_dir is None else f"deltabench cad --robot FILE --out {base}"
+        return [f"{committed}: missing (run `{how}`)"]
+    a, b = json.loads(committed.read_text()), json.loads((fresh_dir / "mass_properties.json").read_text())
+    found = _differences("mass_properties.json", {k: a[k] for k in ("bodies", "geometry") if k in a},
+                         {k: b[k] for k in ("bodies", "geometry") if k in b})
+    for f in sorted(set(fresh_dir.glob("*.json")) - {fresh_dir / "mass_properties.json"}):
+        c = base / f.name
+        found += [f"{c}: missing"] if not c.exists() else \
+            _differences(f.name, json.loads(c.read_text()), json.loads(f.read_text()))
+    fresh_steps = sorted((fresh_dir / "step").glob("*.step"))
+    for f in fresh_steps:
+        c = base / "step" / f.name
         if not c.exists():
-            problems.append(f"{c}: missing")
+            found.append(f"{c}: missing")
         elif massprops.step_body(c) != massprops.step_body(f):
-            problems.append(f"{c}: differs from the regenerated file after the header")
-    return problems
+            found.append(f"{c}: differs from the regenerated file after the header")
+    if committed_dir is not None:  # the package's own folder holds exactly the D3S-800's parts
+        found += [f"{c}: a part the regeneration does not make" for c in sorted((base / "step").glob("*.step"))
+                  if c.name not in {f.name for f in fresh_steps}]
+    return found
+
+
+def cad_version() -> str:
+    """What the CAD's numbers depend on besides the robot: this code and the CadQuery/OCP release."""
+    h = hashlib.sha256(metadata.version("cadquery").encode())
+    for name in ("parameters.py", "parts.py", "massprops.py", "build.py"):
+        h.update((PACKAGE_DIR / name).read_bytes())
+    return h.hexdigest()[:16]
+
+
+def cache_folder(geometry: Geometry, rods: bool) -> Path:
+    root = Path(os.environ[CACHE_ENV]) if os.environ.get(CACHE_ENV) else Path.home() / ".cache" / "deltabench"
+    key = json.dumps({"geometry": geometry.to_dict(), "rods": rods, "cad": cad_version()}, sort_keys=True)
+    return root / "cad" / hashlib.sha256(key.encode()).hexdigest()[:20]
+
+
+def bodies_for(geometry: Geometry, rods: bool = True, progress=None) -> dict:
+    """The mass properties (a mass_properties.json document, ``bodies`` per kind) of the CAD
+    parts of a robot: the committed file for the D3S-800 with rods, else built once and kept
+    in cache_folder. Raises ValueError for a geometry whose parts cannot be built."""
+    robot = Robot(geometry, rods, name="robot")
+    if robot.is_d3s800:
+        return json.loads((PACKAGE_DIR / "mass_properties.json").read_text())
+    path = cache_folder(geometry, rods) / "mass_properties.json"
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        pass  # not built yet, or a file cut short by a crash: build it again
+    with tempfile.TemporaryDirectory() as td:
+        data = compute(td, progress, robot)["data"]
+    write_mass_properties(path, data)
+    return json.loads(path.read_text())

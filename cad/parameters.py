@@ -1,8 +1,10 @@
-"""Dimensions and materials of the D3S-800 CAD parts: the one place they are written.
+"""Dimensions and materials of the CAD parts: the one place they are written.
 
-The joint positions come from the D3S-800 geometry (deltabench.engines.model.geometry); what
-is chosen here is what the geometry leaves open: cross-sections, hubs, sockets and materials.
-Lengths in millimetres (the unit the STEP files declare), densities in kg/m^3.
+The joint positions come from the geometry (deltabench.engines.model.geometry); what is
+chosen here is what the geometry leaves open: cross-sections, hubs, sockets and materials.
+Lengths in millimetres (the unit the STEP files declare), densities in kg/m^3. The classes'
+defaults are the D3S-800's parts; ``for_geometry`` sizes the parts of any Clavel delta from
+them (SECTION_SCALE).
 
 The section sizes were chosen so that, with the named real material, each part's mass is
 within 2 % of Table 2 and its inertia as close to Table 2 as a plausible part allows (the
@@ -11,9 +13,10 @@ achieved values and their differences are in cad_vs_table2.md, written by `delta
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
+from typing import Any
 
-from deltabench.engines.model.geometry import D3S800
+from deltabench.engines.model.geometry import D3S800, Geometry
 
 MM = 1000.0  # mm per m
 
@@ -110,3 +113,36 @@ def validate(params) -> None:
 PartParams = BaseParams | ArmParams | ForearmParams | RodParams | PlatformParams
 DEFAULTS: dict[str, PartParams] = {"base": BaseParams(), "arm": ArmParams(), "forearm": ForearmParams(),
                                    "rod": RodParams(), "platform": PlatformParams()}
+
+
+# The rule that sizes another robot's parts: every dimension the geometry leaves open is the
+# D3S-800's times k = (the geometry length that places the part's joints) / (the D3S-800's).
+# So the D3S-800 scaled by c in every length gets its parts scaled by c (geometric
+# similarity), and each part keeps the proportions of the D3S-800's. The rod shares the
+# forearm's length so that its eyes stay the size of the forearm's bosses; the base plate
+# follows R so that it keeps its overhang beyond the motors, the platform disc follows r so
+# that it stays inside the ball circle.
+SECTION_SCALE = {"base": "R", "arm": "L_arm", "forearm": "L_forearm", "rod": "L_forearm", "platform": "r"}
+
+
+def joints(geometry: Geometry) -> dict[str, dict[str, float]]:
+    """The dimensions taken from the geometry as they are (mm), per part."""
+    g = geometry
+    return {"base": {"motor_radius_from_centre": g.R * MM},
+            "arm": {"length": g.L_arm * MM, "ball_spacing": g.w * MM},
+            "forearm": {"length": g.L_forearm * MM, "boss_offset": g.s * MM},
+            "rod": {"length": g.w * MM},
+            "platform": {"ball_radius_from_centre": g.r * MM, "ball_spacing": g.w * MM}}
+
+
+def for_geometry(geometry: Geometry = D3S800, rods: bool = True) -> dict[str, PartParams]:
+    """The parts of a robot of this geometry (DEFAULTS for the D3S-800); without rods, no rod."""
+    out: dict[str, PartParams] = {}
+    for kind, at in joints(geometry).items():
+        if kind == "rod" and not rods:
+            continue
+        p = DEFAULTS[kind]
+        k = getattr(geometry, SECTION_SCALE[kind]) / getattr(D3S800, SECTION_SCALE[kind])
+        new: dict[str, Any] = {f.name: getattr(p, f.name) * k for f in fields(p) if f.name != "material"}
+        out[kind] = replace(p, **{**new, **at})
+    return out

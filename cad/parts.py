@@ -1,4 +1,5 @@
-"""CadQuery models of the D3S-800 parts, each built in its engine body frame (millimetres):
+"""CadQuery models of a delta robot's parts (the D3S-800's by default), each built in its
+engine body frame (millimetres):
 
     base      origin at the base centre, z up; motor axes through R e_i
     arm       origin at the motor joint, x toward the elbow, y = motor axis
@@ -17,7 +18,7 @@ from typing import Any
 
 import cadquery as cq
 
-from deltabench.engines.model.geometry import D3S800
+from deltabench.engines.model.geometry import D3S800, Geometry
 
 from .parameters import ArmParams, BaseParams, ForearmParams, PlatformParams, RodParams, validate
 
@@ -67,7 +68,8 @@ def arm(p: ArmParams = ArmParams()) -> cq.Solid:
     return single_solid("arm", body, "hub, beam, elbow bar and balls must touch")
 
 
-def forearm(p: ForearmParams = ForearmParams()) -> cq.Solid:
+def forearm(p: ForearmParams = ForearmParams(), bosses: bool = True) -> cq.Solid:
+    """bosses=False for a robot without connecting rods: no rod revolutes to carry."""
     validate(p)
     if p.tube_inner >= p.tube_outer:
         raise CadError(f"CAD part forearm: parameter tube_inner = {p.tube_inner} mm >= tube_outer")
@@ -79,7 +81,7 @@ def forearm(p: ForearmParams = ForearmParams()) -> cq.Solid:
     body = (cq.Workplane("XZ").circle(p.tube_outer / 2).circle(p.tube_inner / 2).extrude(half, both=True))
     for y in (-half, half):
         body = body.union(_sphere(p.socket_radius, (0, y, 0)))
-    for y in (-half + p.boss_offset, half - p.boss_offset):
+    for y in (-half + p.boss_offset, half - p.boss_offset) if bosses else ():
         body = body.union(_zcyl(p.boss_radius, p.boss_length, y=y))
     for y in (-half, half):
         body = body.cut(_sphere(p.socket_bore, (0, y, 0)))
@@ -98,10 +100,10 @@ def rod(p: RodParams = RodParams()) -> cq.Solid:
     return single_solid("rod", body, "bar and eyes must touch")
 
 
-def platform(p: PlatformParams = PlatformParams()) -> cq.Solid:
+def platform(p: PlatformParams = PlatformParams(), azimuth_deg=D3S800.azimuth_deg) -> cq.Solid:
     validate(p)
     body = _zcyl(p.disc_radius, p.thickness)
-    for _i, phi in enumerate(D3S800.azimuth_deg):
+    for phi in azimuth_deg:
         c, s = math.cos(math.radians(phi)), math.sin(math.radians(phi))
         r = p.ball_radius_from_centre
         # a lug from the centre to the ball circle, as wide as the ball pair
@@ -115,14 +117,14 @@ def platform(p: PlatformParams = PlatformParams()) -> cq.Solid:
     return single_solid("platform", body, "disc, lugs and ball studs must touch")
 
 
-def base(p: BaseParams = BaseParams()) -> cq.Solid:
+def base(p: BaseParams = BaseParams(), azimuth_deg=D3S800.azimuth_deg) -> cq.Solid:
     validate(p)
     if p.plate_radius <= p.motor_radius_from_centre:
         raise CadError(f"CAD part base: parameter plate_radius = {p.plate_radius} mm leaves the motors off the plate")
     # plate above the motor axes, overlapping the flanges by 1 mm so that they fuse
     zc = p.flange_radius - 1 + p.plate_thickness / 2
     body = _zcyl(p.plate_radius, p.plate_thickness, z=zc)
-    for phi in D3S800.azimuth_deg:
+    for phi in azimuth_deg:
         c, s = math.cos(math.radians(phi)), math.sin(math.radians(phi))
         R = p.motor_radius_from_centre
         # flange on the motor axis u_i = (-s, c, 0) through a_i = R e_i
@@ -132,5 +134,15 @@ def base(p: BaseParams = BaseParams()) -> cq.Solid:
     return single_solid("base", body, "plate and motor flanges must touch")
 
 
-BUILDERS: dict[str, Callable[[Any], cq.Solid]] = {"base": base, "arm": arm, "forearm": forearm, "rod": rod,
-                                                  "platform": platform}
+BUILDERS: dict[str, Callable[..., cq.Solid]] = {"base": base, "arm": arm, "forearm": forearm, "rod": rod,
+                                                "platform": platform}
+
+
+def make(kind: str, p: Any, geometry: Geometry = D3S800, rods: bool = True) -> cq.Solid:
+    """One part of a robot: the base and the platform at its azimuths, the forearm with rod
+    bosses only when it has rods (the lengths come in ``p``, parameters.for_geometry)."""
+    if kind in ("base", "platform"):
+        return BUILDERS[kind](p, tuple(geometry.azimuth_deg))
+    if kind == "forearm":
+        return forearm(p, bosses=rods)
+    return BUILDERS[kind](p)

@@ -299,6 +299,7 @@ class ExudynEngine:
             self.mbs.SetObjectParameter(j, "constrainedAxes", [1, 1, 1, 1, 1 if locked else 0, 1])
 
     def run(self, scenario: Scenario, progress=None) -> Trajectory:
+        scenario = scenario.for_geometry(self.description.geometry, self.name)
         scenario.validate()
         wall0 = time.perf_counter()
         t = scenario.times()

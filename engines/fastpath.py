@@ -128,13 +128,14 @@ class FastPath:
         unknown = [u for u in uses if u not in WARM_USES]
         if unknown:
             raise ValueError(f"fastpath: unknown warm-up uses {unknown}; known: {', '.join(WARM_USES)}")
-        q = np.tile(kinematics.home_angles(), (2, 1))
+        q = np.tile(kinematics.home_angles(self.description.geometry), (2, 1))
         z = np.zeros_like(q)
         for use in uses:
             _WARM[use](self, q, z)
 
     # -- runs --------------------------------------------------------------------------------
     def run(self, scenario: Scenario, progress=None) -> Trajectory:
+        scenario = scenario.for_geometry(self.description.geometry, self.name)
         t0 = time.perf_counter()
         t = scenario.times()
         drive = scenario.drive
@@ -179,6 +180,7 @@ class FastPath:
     def simulate_drive(self, scenario: Scenario) -> tuple:
         """(t, q, qd, tau) of a sampled-drive run at the samples, without body poses or
         reactions: the inner loop of output-error estimation (RK4 path only)."""
+        scenario = scenario.for_geometry(self.description.geometry, self.name)
         if isinstance(scenario.drive, Kinematic) or self.integrator != "rk4":
             tr = self.run(scenario)
             return tr.t, tr.q, tr.qd, tr.tau
@@ -193,6 +195,7 @@ class FastPath:
         """(t, q (K, N, 3), tau (K, N, 3)) for K parameter sets (DynamicParameters, or
         descriptions of this geometry): the columns of a finite-difference Jacobian in one
         compiled call."""
+        scenario = scenario.for_geometry(self.description.geometry, self.name)
         if isinstance(scenario.drive, Kinematic) or self.integrator != "rk4":
             raise ValueError("fastpath: batched runs need a sampled drive and the rk4 integrator")
         sets = []
@@ -282,7 +285,8 @@ class FastPath:
 def _warm_runs(fp: FastPath, q, z) -> None:
     from .model.scenario import free_swing, paper_pd_scenario, paper_scenario
 
-    for sc in (paper_scenario(0.002), paper_pd_scenario(0.002), free_swing(0.002)):
+    g = fp.description.geometry
+    for sc in (paper_scenario(0.002, geometry=g), paper_pd_scenario(0.002, geometry=g), free_swing(0.002, geometry=g)):
         fp.run(sc)
 
 
@@ -304,13 +308,13 @@ def _warm_model(fp: FastPath, q, z) -> None:
 def _warm_drive(fp: FastPath, q, z) -> None:
     from .model.scenario import paper_pd_scenario
 
-    pd = paper_pd_scenario(0.002)
+    pd = paper_pd_scenario(0.002, geometry=fp.description.geometry)
     fp.simulate_drive(pd)
     fp.simulate_drive_batch(pd, [DynamicParameters.of(fp.description)] * 2)
 
 
 def _warm_kinematics(fp: FastPath, q, z) -> None:
-    kinematics.body_states(q)
+    kinematics.body_states(q, geometry=fp.description.geometry)
 
 
 # What FastPath.warm_up(uses=...) compiles, by use: runs (kinematic, PD and torque-driven),

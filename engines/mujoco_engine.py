@@ -151,6 +151,7 @@ class MujocoEngine:
         return np.column_stack([self._motor_acc(np.eye(3)[k]) - a0 for k in range(3)])
 
     def run(self, scenario: Scenario, progress=None) -> Trajectory:
+        scenario = scenario.for_geometry(self.description.geometry, self.name)
         scenario.validate()
         wall0 = time.perf_counter()
         m, d = self.model, self.data

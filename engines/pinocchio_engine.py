@@ -164,6 +164,7 @@ class PinocchioEngine:
 
     # -- runs ------------------------------------------------------------------------------
     def run(self, scenario: Scenario, progress=None) -> Trajectory:
+        scenario = scenario.for_geometry(self.description.geometry, self.name)
         scenario.validate()
         wall0 = time.perf_counter()
         t = scenario.times()

@@ -297,6 +297,7 @@ class PybulletEngine:
         return pos, R, vel, omg
 
     def run(self, scenario: Scenario, progress=None) -> Trajectory:
+        scenario = scenario.for_geometry(self.description.geometry, self.name)
         scenario.validate()
         wall0 = time.perf_counter()
         cl = self.client

@@ -50,8 +50,9 @@ def warm(engine, uses=None) -> None:
     from .model.compiled_cache import mark_warm
     from .model.scenario import paper_pd_scenario, paper_scenario
 
-    engine.run(paper_scenario(0.01))
-    engine.run(paper_pd_scenario(0.01))
+    g = engine.description.geometry
+    engine.run(paper_scenario(0.01, geometry=g))
+    engine.run(paper_pd_scenario(0.01, geometry=g))
     if isinstance(engine, Warmable):
         engine.warm_up() if uses is None else engine.warm_up(uses=uses)
     cache = getattr(engine, "kernel_cache", None)

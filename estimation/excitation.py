@@ -135,7 +135,7 @@ def optimise(params=None, description: RobotDescription | None = None, harmonics
     def motion_of(x):
         a = (x[:n].reshape(3, harmonics) * scale)
         b = (x[n:].reshape(3, harmonics) * scale)
-        return FourierMotion(tuple(map(tuple, a)), tuple(map(tuple, b)), base_frequency)
+        return FourierMotion(tuple(map(tuple, a)), tuple(map(tuple, b)), base_frequency, geometry=desc.geometry)
 
     evals = [0]
 

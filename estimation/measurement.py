@@ -19,6 +19,7 @@ from typing import NoReturn
 
 import numpy as np
 
+from deltabench.engines.model.geometry import Geometry
 from deltabench.files import atomic_write_json, atomic_write_text
 from deltabench.formats import FormatError, check_format, kind
 
@@ -27,7 +28,8 @@ from . import log_timing
 REQUIRED = ("t", "q1", "q2", "q3", "tau1", "tau2", "tau3")
 OPTIONAL_GROUPS = {"qd": ("qd1", "qd2", "qd3"), "qref": ("qref1", "qref2", "qref3"), "xyz": ("x", "y", "z")}
 MIN_SAMPLES = 10  # "fewer than a handful of samples" is refused
-SIDECAR_KEYS = {"format", "robot", "sample_rate_hz", "encoder_counts_per_rev", "controller", "payload_kg", "notes"}
+SIDECAR_KEYS = {"format", "robot", "sample_rate_hz", "encoder_counts_per_rev", "controller", "payload_kg", "notes",
+                "geometry"}  # geometry: deltabench's addition, what a virtual experiment logs
 
 
 class MeasurementError(ValueError):
@@ -129,6 +131,19 @@ def _fail(path, where, what) -> NoReturn:
     raise MeasurementError(f"{path}: {where}: {what}")
 
 
+def require_geometry(m: "Measurement", geometry: Geometry) -> None:
+    """Refuse a file whose sidecar says it was logged on a robot of another geometry."""
+    geo = m.meta.get("geometry")
+    if geo is None:
+        return
+    logged = Geometry.from_dict(geo, f"{m.path}: field geometry")
+    if logged != geometry:
+        a, b = logged.to_dict(), geometry.to_dict()
+        diff = "; ".join(f"{k} {a[k]} in the file, {b[k]} in the model" for k in a if a[k] != b[k])
+        raise MeasurementError(f"{Path(m.path).with_suffix('.json')}: field 'geometry': the file was logged on a "
+                               f"robot of another geometry than the model's ({diff})")
+
+
 MAX_GAIN = 1e7  # N m/rad or N m s/rad: a D3S-800 drive runs kp ~ 4e3; 1e7 would need a 1 us sample
 CONTROLLER_TYPES = ("pd",)  # what a replay (and the ZOH timing of IDIM) knows how to model
 FILTER_TYPES = ("lowpass1",)
@@ -178,6 +193,12 @@ def _read_sidecar(csv_path: Path, notes: list | None = None) -> dict:
         _number(side, "payload_kg", meta["payload_kg"], positive=False)
         if meta["payload_kg"] < 0:
             _fail(side, "field 'payload_kg'", f"must not be negative, got {meta['payload_kg']!r}")
+    if meta.get("geometry") is not None:
+        try:
+            Geometry.from_dict(meta["geometry"] if isinstance(meta["geometry"], dict) else {},
+                               f"{side}: field geometry")
+        except ValueError as exc:
+            raise MeasurementError(str(exc)) from None
     for key in ("robot", "notes"):
         if meta.get(key) is not None and not isinstance(meta[key], str):
             _fail(side, f"field '{key}'", f"must be text, got {meta[key]!r}")

@@ -236,8 +236,11 @@ def check(meas: Measurement, description, method: str = "idim", cutoff_hz: float
 def require(measurements, description, method: str = "idim", force: bool = False, cutoff_hz: float = 20.0) -> list:
     """Run the checks on every file; refuse (ImplausibleData) unless ``force``. Returns the
     warnings to record in the outputs (empty when every check passed)."""
+    from .measurement import require_geometry
+
     warnings = []
     for m in measurements:
+        require_geometry(m, description.geometry)  # not a plausibility question: --force does not pass it
         checks = check(m, description, method, cutoff_hz)
         failed = [c for c in checks if not c.ok]
         if failed and not force:

@@ -12,6 +12,7 @@ import numpy as np
 
 from deltabench import interrupt
 from deltabench.engines.model.description import PAPER_TABLE3, ParameterView, RobotDescription
+from deltabench.engines.model.geometry import D3S800
 from deltabench.engines.registry import (
     available,
     estimation_settings,
@@ -55,24 +56,34 @@ def plan_of(mode: str) -> Plan:
     return {**PLAN_DATA[mode], "runs": runs}  # type: ignore[typeddict-item]
 
 
-def experiment(duration: float, seed: int, motion=None):
-    truth = table3_truth(RobotDescription.paper())
-    motion = motion or random_motion(seed)
+def initial(nominal: RobotDescription | None = None) -> RobotDescription:
+    """Where Table 3's estimations start: the paper's Table 2 on the D3S-800, else the robot's own
+    description."""
+    return RobotDescription.paper() if nominal is None or nominal.geometry == D3S800 else nominal
+
+
+def experiment(duration: float, seed: int, motion=None, nominal: RobotDescription | None = None):
+    init = initial(nominal)
+    truth = table3_truth(init)
+    motion = motion or random_motion(seed, geometry=init.geometry)
     return VirtualExperiment(truth, motion=motion, duration=duration, seed=seed, name=f"table3_seed{seed}")
 
 
-def reproduce(mode: str = "full", seed: int = 0, engines=None, motion=None, progress=None, task=None) -> dict:
+def reproduce(mode: str = "full", seed: int = 0, engines=None, motion=None, progress=None, task=None,
+              nominal: RobotDescription | None = None) -> dict:
     """Runs the plan; ``task(label)`` (optional) is a context manager giving a progress
-    callback. One failing run is recorded and the others go on."""
+    callback. One failing run is recorded and the others go on. ``nominal``: the robot (default
+    the D3S-800, whose estimations start from Table 2)."""
     plan = plan_of(mode)
-    exp = experiment(plan["data_s"], seed, motion)
+    exp = experiment(plan["data_s"], seed, motion, nominal)
     meas, truth = exp.run()
     meas.path = f"{exp.name}.csv"
-    init = RobotDescription.paper()
+    init = initial(nominal)
     view = ParameterView(MASSES)
     out: dict[str, Any] = {"truth": dict(zip(MASSES, view.get(exp.truth).tolist())),
            "initial": dict(zip(MASSES, view.get(init).tolist())),
-           "paper": {k: list(v) for k, v in PAPER_TABLE3.items()}, "seed": seed, "data_s": plan["data_s"],
+           "paper": {k: list(v) for k, v in PAPER_TABLE3.items()} if init.geometry == D3S800 else None,
+           "robot": init.name, "seed": seed, "data_s": plan["data_s"],
            "experiment": {k: truth[k] for k in ("engine", "sensor", "motion", "seed")}, "runs": [], "measurement": meas}
     here = installed()
     missing = [n for n in available() if n not in here and (engines is None or n in engines)]
@@ -102,7 +113,7 @@ def reproduce(mode: str = "full", seed: int = 0, engines=None, motion=None, prog
         if progress is not None:
             progress(len(out["runs"]) / len(plan["runs"]))
     if plan["seeds"]:
-        out["calibration"] = calibration(plan["seeds"], plan["data_s"], seed)
+        out["calibration"] = calibration(plan["seeds"], plan["data_s"], seed, nominal)
     return out
 
 
@@ -114,15 +125,15 @@ def _fit(estimator, meas, task, label: str):
         return estimator.fit(meas, progress=cb)
 
 
-def calibration(n_seeds: int, duration: float, seed0: int = 0) -> dict:
+def calibration(n_seeds: int, duration: float, seed0: int = 0, nominal: RobotDescription | None = None) -> dict:
     """How often the 95 % intervals of IDIM (fast path) contain the truth, over seeds that
     draw both the excitation and the noise."""
-    init = RobotDescription.paper()
+    init = initial(nominal)
     hits = np.zeros(len(MASSES), int)
     zs = []
     for k in range(n_seeds):
         s = 1000 + seed0 + k
-        meas, _ = experiment(duration, s).run()
+        meas, _ = experiment(duration, s, nominal=nominal).run()
         meas.path = f"seed{s}"
         est = IDIM(MASSES, description=init).fit([meas])
         truth = ParameterView(MASSES).get(table3_truth(init))
@@ -134,7 +145,7 @@ def calibration(n_seeds: int, duration: float, seed0: int = 0) -> dict:
 
 
 def mismatched_prior(duration: float = 8.0, seed: int = 0, data_engine: str | None = None, engine_settings=None,
-                     methods=("idim", "output_error"), task=None) -> dict:
+                     methods=("idim", "output_error"), task=None, prior: RobotDescription | None = None) -> dict:
     """A robot whose CAD is off (estimation.virtual.mismatched_truth: Table 3 masses, centres
     of mass moved, inertias 30 % off), logged on ``data_engine``, estimated on the fast path
     from the CAD prior: the base parameters against the truth's, the derived masses with
@@ -145,9 +156,9 @@ def mismatched_prior(duration: float = 8.0, seed: int = 0, data_engine: str | No
     from .virtual import mismatched_truth
 
     data_engine = data_engine or virtual_data_engine()
-    prior = RobotDescription.default()
+    prior = prior or RobotDescription.default()
     truth = mismatched_truth(prior)
-    motion = random_motion(seed + 500)
+    motion = random_motion(seed + 500, geometry=prior.geometry)
     exp = VirtualExperiment(truth, motion=motion, duration=duration, engine=data_engine, seed=seed,
                             engine_settings=dict(engine_settings or {}), name=f"mismatch_seed{seed}")
     t0 = time.perf_counter()

@@ -17,14 +17,14 @@ import numpy as np
 from deltabench.engines.model import kernels
 from deltabench.engines.model.description import PAPER_TABLE3, ParameterView, RobotDescription
 from deltabench.engines.model.effects import SensorTransform
+from deltabench.engines.model.geometry import D3S800
 from deltabench.engines.model.scenario import (
-    DEFAULT_KD,
-    DEFAULT_KP,
     DEFAULT_VELOCITY_CUTOFF,
     PD,
     FourierMotion,
     Motion,
     Scenario,
+    drive_gains,
 )
 from deltabench.engines.registry import create, estimation_engine, virtual_data_engine
 from deltabench.files import atomic_write_json
@@ -62,17 +62,24 @@ class VirtualExperiment:
     the motion is the PD reference; ``seed`` draws the torque noise."""
 
     truth: RobotDescription
-    motion: Motion = field(default_factory=FourierMotion)
+    motion: Motion = None  # type: ignore[assignment]  # None: the default Fourier motion about the truth's home
     duration: float = 8.0
     engine: str = field(default_factory=estimation_engine)
     engine_settings: dict = field(default_factory=dict)
     sensor: SensorModel = field(default_factory=SensorModel)
     seed: int = 0
-    kp: float = DEFAULT_KP
-    kd: float = DEFAULT_KD
+    kp: float = None  # type: ignore[assignment]  # None: scenario.drive_gains of the truth's geometry
+    kd: float = None  # type: ignore[assignment]
     rate_hz: float = DEFAULT_RATE
     cutoff_hz: float | None = DEFAULT_VELOCITY_CUTOFF
     name: str = "virtual"
+
+    def __post_init__(self) -> None:
+        if self.motion is None:
+            object.__setattr__(self, "motion", FourierMotion(geometry=self.truth.geometry))
+        kp, kd = drive_gains(self.truth.geometry)
+        object.__setattr__(self, "kp", kp if self.kp is None else self.kp)
+        object.__setattr__(self, "kd", kd if self.kd is None else self.kd)
 
     def sensor_transform(self) -> SensorTransform:
         """The truth's sensor-hook effects (ids encoder_offset, torque_gain, time_delay)."""
@@ -115,7 +122,8 @@ class VirtualExperiment:
                  "tau is the commanded (held) torque plus white noise; truth kept separately"
                  + (f"; logged every {k}th drive sample" if k > 1 else ""))
         meta = {
-            "robot": "D3S-800", "sample_rate_hz": self.rate_hz / k,
+            "robot": robot_name(self.truth), "geometry": self.truth.geometry.to_dict(),
+            "sample_rate_hz": self.rate_hz / k,
             "encoder_counts_per_rev": counts or None,
             "controller": {"type": "pd", "kp": [self.kp] * 3, "kd": [self.kd] * 3,
                            "rate_hz": self.rate_hz,
@@ -149,10 +157,24 @@ class VirtualExperiment:
         return {"measurement": meas, "truth": truth, "files": {k: str(v) for k, v in files.items()}}
 
 
+def robot_name(desc: RobotDescription) -> str:
+    """What a log's sidecar calls the robot: the D3S-800, or the robot file's name."""
+    return "D3S-800" if desc.geometry == D3S800 else desc.name
+
+
 MASSES = list(DEFAULT_DERIVED)  # the four body masses, Table 3's parameters
 # Table 3's estimated arm, forearm and rod masses: the robot of the hidden-effect experiments
 # (its platform mass is left to the payload they hide)
 LINK_MASSES_TABLE3 = {k: PAPER_TABLE3[k][1] for k in ("m_arm", "m_forearm", "m_rod")}
+
+
+def table3_masses(desc: RobotDescription, names=tuple(PAPER_TABLE3)) -> dict:
+    """Table 3's estimated masses on the D3S-800; on another robot, its own masses moved by
+    Table 3's ratios to Table 2 (+6 %, -18 %, +50 %, +21 %): the same experiment, its size."""
+    if desc.geometry == D3S800:
+        return {k: PAPER_TABLE3[k][1] for k in names}
+    have = dict(zip(names, ParameterView(list(names)).get(desc)))
+    return {k: float(have[k] * PAPER_TABLE3[k][1] / PAPER_TABLE3[k][0]) for k in names}
 
 
 @dataclass(frozen=True)
@@ -174,7 +196,7 @@ def table3_truth(base: RobotDescription | None = None) -> RobotDescription:
     """The paper's estimated masses (Table 3) on the Table 2 description: the truth of the
     Table 3 reproduction (estimation then starts from Table 2)."""
     base = base or RobotDescription.paper()
-    return base.with_params({k: v[1] for k, v in PAPER_TABLE3.items()})
+    return base.with_params(table3_masses(base))
 
 
 # A robot whose mass distribution differs from its prior (the identifiability issue's
@@ -192,18 +214,18 @@ def mismatched_truth(prior: RobotDescription | None = None) -> RobotDescription:
     (a robot whose CAD is off the way real ones are)."""
     from dataclasses import replace
 
-    from deltabench.engines.model.description import PAPER_TABLE3
-
     prior = prior or RobotDescription.default()
     bodies = {}
+    masses = table3_masses(prior)
     for k, b in prior.bodies.items():
         c = b.com_vector.copy()
         c[MISMATCH_AXIS[k]] += MISMATCH_COM * prior.geometry.body_length(k)
         I = b.inertia_matrix * MISMATCH_INERTIA[k]
-        bodies[k] = replace(b, mass=PAPER_TABLE3[f"m_{k}"][1], com=tuple(c), inertia=tuple(map(tuple, I)),
-                            source=f"mismatched truth: Table 3 mass, centre of mass moved {MISMATCH_COM:.0%} of the "
+        mass = masses[f"m_{k}"]
+        bodies[k] = replace(b, mass=mass, com=tuple(c), inertia=tuple(map(tuple, I)),
+                            source=f"mismatched truth: Table 3's mass, centre of mass moved {MISMATCH_COM:.0%} of the "
                                    f"length, inertia x {MISMATCH_INERTIA[k]}")
-    return replace(prior, bodies=bodies, name="mismatched truth", source="estimation.virtual.mismatched_truth")
+    return replace(prior, bodies=bodies, source="estimation.virtual.mismatched_truth")
 
 
 # Hidden-effect cases for the discrepancy workflow (sizes a user would care about: each
@@ -229,8 +251,8 @@ def hidden_effect_experiment(effect_ids, engine=None, duration=1.5, seed=1, nomi
 
     nominal = nominal or RobotDescription.paper()
     effects = [Effect(i, HIDDEN_EFFECTS[i][0]) for i in effect_ids]
-    truth = nominal.with_params(LINK_MASSES_TABLE3) if masses_differ else nominal
+    truth = nominal.with_params(table3_masses(nominal, tuple(LINK_MASSES_TABLE3))) if masses_differ else nominal
     truth = truth.with_effects(*effects)
-    motion = kw.pop("motion", None) or random_motion(seed + 100)
+    motion = kw.pop("motion", None) or random_motion(seed + 100, geometry=nominal.geometry)
     return VirtualExperiment(truth, motion=motion, duration=duration, engine=engine or virtual_data_engine(), seed=seed,
                              name="hidden_" + ("_".join(effect_ids) or "none"), **kw)

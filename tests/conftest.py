@@ -1,4 +1,5 @@
 import os
+import tempfile
 
 import numpy as np
 import pytest
@@ -12,6 +13,9 @@ from deltabench.files import CHECK_FORMATS
 # validated against its format's schema before it is written (deltabench.files): the schemas
 # are checked against the real outputs of the verbs that the tests run.
 os.environ[CHECK_FORMATS] = "1"
+# The CAD that robot files without bodies get (deltabench.cad.build.bodies_for) is cached
+# outside the user's home: one folder for this machine's test runs, its xdist workers and verbs.
+os.environ.setdefault("DELTABENCH_CACHE", os.path.join(tempfile.gettempdir(), "deltabench-tests-cache"))
 
 
 def pytest_configure(config):

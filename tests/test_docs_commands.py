@@ -177,6 +177,13 @@ def test_page_commands_run(name, tmp_path, monkeypatch):
         rec = json.loads((folder / "diag-cad" / "diagnosis.json").read_text())
         assert "payload_mass" in rec["rigid_body_changes"][0]["could_also_be"]
         assert json.loads((folder / "diag" / "diagnosis.json").read_text())["rigid_body_changes"] == []
+        # the compact robot: its CAD's robot file, compared on every engine, estimated in its geometry
+        robot = json.loads((folder / "compact-cad" / "compact-delta.json").read_text())
+        assert {"arm", "forearm", "rod", "platform"} <= set(robot["bodies"])
+        cmp = json.loads((folder / "compare-compact" / "results.json").read_text())
+        assert cmp["robot"]["geometry"]["L_arm"] == 0.25 and not cmp["engine_failures"]
+        est = json.loads((folder / "compact-est" / "estimate.json").read_text())
+        assert est["model"]["geometry"]["L_arm"] == 0.25 and est["base_parameters"]["count"] == 13
 
 
 def test_install_and_test_commands_are_the_readmes():
@@ -201,16 +208,16 @@ def test_json_examples_follow_their_formats():
     assert seen >= 2
 
 
-def test_other_geometry_is_refused_as_the_page_says(tmp_path, monkeypatch):
-    """own-robot.md shows the refusal of a robot file with a longer arm and a smaller platform."""
+def test_an_unreachable_home_is_refused_as_the_page_says(tmp_path, monkeypatch):
+    """own-robot.md shows the refusal of its compact robot with home out of reach."""
     from deltabench.app.main import main
 
-    body = next(b for _, o, b in blocks(PAGES / "own-robot.md") if o.get("caption") == "d3s800-gripper.json")
+    body = next(b for _, o, b in blocks(PAGES / "own-robot.md") if o.get("caption") == "compact.json")
     robot = json.loads("\n".join(body))
-    robot["geometry"].update(L_arm=0.4, r=0.05)
+    robot["geometry"].update(home=[0, 0, -1.5])
     monkeypatch.chdir(tmp_path)
-    Path("other.json").write_text(json.dumps(robot))
+    Path("compact.json").write_text(json.dumps(robot))
     with pytest.raises(SystemExit) as exc:
-        main(["info", "--robot", "other.json"])
+        main(["info", "--robot", "compact.json"])
     page = (PAGES / "own-robot.md").read_text()
-    assert str(exc.value.code) == re.search(r"```text\n(deltabench: other\.json: .*)\n```", page).group(1)
+    assert str(exc.value.code) == re.search(r"```text\n(deltabench: compact\.json: .*)\n```", page).group(1)

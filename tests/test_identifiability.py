@@ -309,7 +309,9 @@ def test_against_a_baseline_hidden_effects_are_named_with_their_size(hidden, bas
     (lambda d: d["bodies"]["forearm"].__setitem__("inertia", [[-1, 0, 0], [0, 1, 0], [0, 0, 1]]),
      r"bodies.forearm: field 'inertia': .*not positive definite"),
     (lambda d: d["bodies"].pop("platform"), r"field 'bodies.platform' missing"),
-    (lambda d: d.__setitem__("geometry", {**CAD.geometry.to_dict(), "L_arm": 0.4}), r"field 'geometry'"),
+    # another geometry is another robot's prior (tests/test_robots.py); a broken one is refused
+    (lambda d: d.__setitem__("geometry", {**CAD.geometry.to_dict(), "L_arm": -0.4}), r"geometry.L_arm"),
+    (lambda d: d.__setitem__("geometry", {**CAD.geometry.to_dict(), "home": [0, 0, -2.0]}), r"geometry.home"),
 ])
 def test_bad_prior_files_refused_naming_file_body_and_field(edit, match, tmp_path):
     from deltabench.app.main import main

@@ -27,11 +27,18 @@ def description(args):
 
     try:
         if getattr(args, "robot", None):
-            return read_robot_file(args.robot)
+            return read_robot_file(args.robot, bodies_for=cad_bodies_for)
         return RobotDescription.from_file(args.mass_properties) if args.mass_properties \
             else RobotDescription.default()
     except ValueError as exc:
         raise SystemExit(f"deltabench: {exc}") from exc
+
+
+def cad_bodies_for(geometry, rods, progress=None):
+    """The mass properties of the parts `deltabench cad` builds for a geometry (cached)."""
+    from deltabench.cad.build import bodies_for
+
+    return bodies_for(geometry, rods, progress=progress)
 
 
 def engine_name(name, verb):

@@ -1,4 +1,4 @@
-"""`deltabench run`: the main job on the built-in D3S-800 defaults.
+"""`deltabench run`: the main job on the built-in D3S-800 defaults, or on a robot file's robot.
 
 Stages run in order (the CAD stage's job runs in a worker process from the start and is
 collected later, RUN_AFTER); each returns a report section and its results, a failing stage
@@ -72,11 +72,13 @@ def run_order(stages: list[Stage]) -> list[str]:
     return order
 
 
-def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINES) -> int:
+def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINES,
+                 description: RobotDescription | None = None) -> int:
+    """The main job on ``description`` (default the built-in D3S-800)."""
     out = Path(out)
     with render.in_background() as figures:
         t_start = time.perf_counter()
-        ctx = RunContext(out=out, progress=Progress(), description=RobotDescription.default(),
+        ctx = RunContext(out=out, progress=Progress(), description=description or RobotDescription.default(),
                          engines=list(engines), seed=seed, quick=quick)
         ctx.cad_job = cad.start(ctx)
         try:
@@ -84,6 +86,12 @@ def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINE
         finally:
             if ctx.cad_job is not None:
                 ctx.cad_job.close()
+
+
+def robot_label(desc: RobotDescription) -> str:
+    from deltabench.estimation.virtual import robot_name
+
+    return robot_name(desc)
 
 
 def warm_engines(ctx: RunContext) -> None:
@@ -154,7 +162,8 @@ class JobReport:
         results["interrupted_in_stage"] = self.interrupted
         if final:  # the page embeds every figure: wait for the ones still being drawn
             results["figure_failures"] = figures.wait()
-        return write_report(ctx.out, "deltabench: D3S-800 main job", secs, results,
+        results["robot"] = {"name": robot_label(ctx.description), "geometry": ctx.description.geometry.to_dict()}
+        return write_report(ctx.out, f"deltabench: {robot_label(ctx.description)} main job", secs, results,
                             pending=frozenset() if final else frozenset(figures.pending()), failed=figures.failed(),
                             fragments=self.frozen)
 

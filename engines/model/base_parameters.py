@@ -35,7 +35,7 @@ from .regressor import regressor
 RANK_TOL = 1e-8
 SAMPLES = 600  # workspace points; x 3 motors rows, well above the 40-odd columns
 # workspace box around home, and the singularity margin of the samples (x the engines' limits)
-BOX = (0.3, 0.3, 0.2)
+BOX = np.array([0.3, 0.3, 0.2])
 MARGIN = 3.0
 
 # Columns tried first as representatives, so that each base parameter reads as a physical
@@ -75,7 +75,8 @@ def workspace_samples(geometry: Geometry = D3S800, n: int = SAMPLES, seed: int =
     home = np.asarray(geometry.home)
     qs: list[np.ndarray] = []
     while sum(len(q) for q in qs) < n:
-        q, ok = kinematics.inverse_reachable(home + rng.uniform(-1, 1, (2 * n, 3)) * BOX, geometry)
+        box = BOX * geometry.reach_ratio  # the D3S-800's box, scaled to the robot
+        q, ok = kinematics.inverse_reachable(home + rng.uniform(-1, 1, (2 * n, 3)) * box, geometry)
         q = q[ok]
         tr, pl = kinematics.singularity_measures(q, geometry)
         clear = ((tr.min(axis=1) > MARGIN * kinematics.MIN_TRANSMISSION)

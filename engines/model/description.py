@@ -46,6 +46,23 @@ def default_mass_properties_file() -> Path:
     return cad_file if cad_file.exists() else PAPER_TABLE2_FILE
 
 
+def checked_geometry(data: dict, where: str) -> Geometry:
+    """A stated geometry, refused (naming ``where``) when its home cannot serve."""
+    from . import kinematics
+
+    g = Geometry.from_dict(data, where)
+    why = None if g == D3S800 else kinematics.home_problem(g)
+    if why:
+        raise ValueError(f"{where}.home: {why}")
+    return g
+
+
+def geometry_difference(a: Geometry, b: Geometry) -> str:
+    """The fields in which two geometries differ, with both values: what a refusal says."""
+    da, db = a.to_dict(), b.to_dict()
+    return "; ".join(f"{k} {da[k]} against {db[k]}" for k in da if da[k] != db[k]) or "the same"
+
+
 def body_from_record(rec: dict, where: str) -> BodyInertia:
     for key in ("mass", "com", "inertia"):
         if key not in rec:
@@ -95,7 +112,9 @@ class RobotDescription:
 
     # -- construction -------------------------------------------------------------------
     @classmethod
-    def from_file(cls, path=None, geometry: Geometry = D3S800) -> "RobotDescription":
+    def from_file(cls, path=None, geometry: Geometry | None = None) -> "RobotDescription":
+        """A mass-properties file (or an estimate's model.json). Its geometry, when it states
+        one, is the robot's; ``geometry`` given as well must be that one."""
         path = Path(path) if path is not None else default_mass_properties_file()
         try:
             data = json.loads(path.read_text())
@@ -103,11 +122,11 @@ class RobotDescription:
             raise ValueError(f"{path}: cannot read mass properties: {exc}") from None
         validate(data, "mass_properties", str(path))  # a FormatError is a ValueError
         geo = data.get("geometry")
-        if geo is not None and geo != geometry.to_dict():
-            diff = sorted(k for k in set(geo) | set(geometry.to_dict()) if geo.get(k) != geometry.to_dict().get(k)) \
-                if isinstance(geo, dict) else ["geometry"]
-            raise ValueError(f"{path}: field 'geometry' differs from the D3S-800's ({', '.join(diff)}); the "
-                             "mass properties of another robot cannot be used")
+        stated = checked_geometry(geo, f"{path}: field geometry") if geo is not None else None
+        if geometry is not None and stated is not None and stated != geometry:
+            raise ValueError(f"{path}: field 'geometry': {geometry_difference(stated, geometry)}; the mass "
+                             "properties of another robot cannot be used")
+        geometry = geometry or stated or D3S800
         recs = data["bodies"]  # the schema holds every kind, each with mass, com and inertia
         bodies = {k: body_from_record(recs[k], f"{path}: bodies.{k}") for k in KINDS}
         base = body_from_record(recs["base"], f"{path}: bodies.base") if "base" in recs else None
@@ -118,9 +137,7 @@ class RobotDescription:
     def from_dict(cls, data: dict, where: str = "description") -> "RobotDescription":
         """Inverse of :meth:`to_dict` (an estimated model saved in a results JSON)."""
         geo = data.get("geometry")
-        if geo is not None and geo != D3S800.to_dict():
-            raise ValueError(f"{where}: field 'geometry' differs from the D3S-800's; only the "
-                             "D3S-800 geometry is supported")
+        geometry = checked_geometry(geo, f"{where}: field geometry") if geo is not None else D3S800
         recs = data.get("bodies", {})
         missing = [k for k in KINDS if k not in recs]
         if missing:
@@ -134,8 +151,8 @@ class RobotDescription:
                 raise ValueError(f"{where}: effects[{k}]: {exc}") from None
         gx, gy, gz = (float(x) for x in data.get("gravity", GRAVITY))
         grav = (gx, gy, gz)
-        return cls(bodies=bodies, gravity=grav, effects=tuple(effects), name=data.get("name", "D3S-800"),
-                   source=data.get("source", where))
+        return cls(geometry=geometry, bodies=bodies, gravity=grav, effects=tuple(effects),
+                   name=data.get("name", "D3S-800"), source=data.get("source", where))
 
     @classmethod
     def paper(cls) -> "RobotDescription":
@@ -209,7 +226,7 @@ class RobotDescription:
                 "frames": "body frames of deltabench.engines.model.kernels (arm: origin at the motor joint, "
                           "x toward the elbow, y = motor axis; forearm: origin mid-way, y along it; rod: "
                           "origin mid-way, x along it; platform: origin at P, base axes)",
-                "bodies": bodies}
+                "geometry": self.geometry.to_dict(), "bodies": bodies}
 
     def gravity_vector(self) -> np.ndarray:
         return gravity_with(np.asarray(self.gravity, dtype=float), self.effects)

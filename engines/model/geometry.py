@@ -1,4 +1,5 @@
-"""D3S-800 geometry of docs/conventions.md: the one place where its dimensions are written."""
+"""Delta-robot geometry of docs/conventions.md: the D3S-800's dimensions, written once here,
+and any other Clavel delta's read from a robot file (robot_file.py)."""
 
 from __future__ import annotations
 
@@ -58,7 +59,7 @@ class Geometry:
                 raise ValueError(f"Geometry.{name} must be a positive finite length, got {v!r}")
         if not 2 * self.s < self.L_forearm:
             raise ValueError(
-                f"Geometry.s = {self.s} m: the two rods would cross on a {self.L_forearm} m forearm"
+                f"Geometry.s {self.s} m: the two rods would cross on a {self.L_forearm} m forearm"
             )
 
     @property
@@ -89,6 +90,32 @@ class Geometry:
     def kernel_array(self) -> np.ndarray:
         """Packed scalars for the compiled kernels: [R, L_arm, L_forearm, w, r, s]."""
         return np.array([self.R, self.L_arm, self.L_forearm, self.w, self.r, self.s])
+
+    @property
+    def reach_ratio(self) -> float:
+        """Arm plus forearm against the D3S-800's: what the paper scenario's speed and the
+        workspace samples scale by, so a robot half the size runs the same motion at half the
+        size (exactly 1 for the D3S-800)."""
+        return (self.L_arm + self.L_forearm) / (D3S800.L_arm + D3S800.L_forearm)
+
+    @classmethod
+    def from_dict(cls, data: dict, where: str = "geometry") -> "Geometry":
+        """The inverse of :meth:`to_dict`; a bad length is refused naming ``where`` and the field."""
+        try:
+            lengths = {k: float(data[k]) for k in ("R", "L_arm", "L_forearm", "w", "r", "s")}
+            home = tuple(float(x) for x in data["home"])
+            azimuth = tuple(float(x) for x in data.get("azimuth_deg", (0.0, 120.0, 240.0)))
+        except KeyError as exc:
+            raise ValueError(f"{where}: missing field {exc.args[0]!r}") from None
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: {exc}") from None
+        if len(home) != 3 or len(azimuth) != 3:
+            raise ValueError(f"{where}: fields 'home' and 'azimuth_deg' need 3 values each")
+        try:
+            return cls(**lengths, home=(home[0], home[1], home[2]), azimuth_deg=(azimuth[0], azimuth[1], azimuth[2]))
+        except ValueError as exc:  # "Geometry.<field> ...": said as the file's field
+            field_name, _, problem = str(exc).removeprefix("Geometry.").partition(" ")
+            raise ValueError(f"{where}.{field_name}: {problem}") from None
 
     def to_dict(self) -> dict:
         return {

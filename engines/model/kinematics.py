@@ -166,3 +166,50 @@ def check_workspace(theta, geometry: Geometry = D3S800, t=None):
             f"{pl[n]:.3g} (min {MIN_PLATFORM_MEASURE}), motor angles "
             f"{np.array2string(th[n], precision=6)} rad")
     return tr, pl
+
+
+# Room to move around home that an excitation needs: every motor angle home +- this, alone
+# and all together, must stay clear of the singularities by the excitation's margin
+# (estimation/excitation.py); the random excitation's first harmonic is 0.15 rad.
+HOME_ROOM_RAD = 0.15
+HOME_ROOM_MARGIN = 3.0  # x the engines' minimum transmission / platform measures
+HOME_TOLERANCE = 1e-9  # m: forward kinematics of the home angles against home
+
+
+def home_problem(g: Geometry) -> str | None:
+    """Why a geometry's home cannot serve (None when it can): above the base, out of reach,
+    on the upper assembly branch, near a singularity, or without room to move around it."""
+    home = np.asarray(g.home, float)
+    if home[2] >= 0:
+        return f"home {list(g.home)} is not below the base (z must be negative: the platform hangs under it)"
+    try:
+        th = inverse(home, g)
+    except KinematicsError:
+        return f"home {list(g.home)} is out of reach of arms of {g.L_arm} m and forearms of {g.L_forearm} m"
+    try:
+        back = forward(th, g)
+    except KinematicsError as exc:
+        return f"home {list(g.home)}: the elbow-out arms there are singular ({exc})"
+    if np.abs(back - home).max() > HOME_TOLERANCE:
+        return (f"home {list(g.home)} lies on the other assembly branch: the elbow-out arms there hold the "
+                f"platform at {np.round(back, 6).tolist()}")
+    tr, pl = singularity_measures(th, g)
+    pl = float(np.min(pl))
+    if tr.min() < HOME_ROOM_MARGIN * MIN_TRANSMISSION or \
+            pl < HOME_ROOM_MARGIN * MIN_PLATFORM_MEASURE:
+        return (f"home {list(g.home)} is near a singularity (transmission {tr.min():.3g}, platform measure "
+                f"{pl:.3g}; an excitation needs {HOME_ROOM_MARGIN:g} x {MIN_TRANSMISSION} and "
+                f"{HOME_ROOM_MARGIN:g} x {MIN_PLATFORM_MEASURE})")
+    corners = np.array([[a, b, c] for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], float)
+    q = th + HOME_ROOM_RAD * corners
+    try:
+        tr, pl = singularity_measures(q, g)
+    except KinematicsError:
+        return f"the workspace around home is too small: motor angles home +- {HOME_ROOM_RAD} rad leave it"
+    tight = (tr.min(axis=1) < HOME_ROOM_MARGIN * MIN_TRANSMISSION) | \
+        (pl < HOME_ROOM_MARGIN * MIN_PLATFORM_MEASURE)
+    if tight.any():
+        at = np.round(corners[np.argmax(tight)] * HOME_ROOM_RAD, 3).tolist()
+        return (f"the workspace around home is too small to excite: motor angles home +- {HOME_ROOM_RAD} rad "
+                f"come near a singularity (at offsets {at} rad)")
+    return None

@@ -1,8 +1,10 @@
 """A robot file (format deltabench.robot/1, docs/formats/robot.md) read into a description.
 
-This release builds one geometry, the D3S-800's, in every engine and kernel: a robot file is
-accepted when its geometry is that one (its own name and bodies, with or without `bodies`),
-and refused otherwise with the fields that differ, before any engine sees it.
+Any Clavel delta with connecting rods is built from its file: the geometry is checked here
+(home reachable on the elbow-out branch, in the lower assembly mode, with room to move around
+it) before any engine sees it. A file without ``bodies`` gets the parts `deltabench cad`
+builds for its geometry: the caller passes that CAD (``bodies_for``, deltabench.cad.build's,
+cached per geometry; the command line's inputs do), this layer does not import it.
 """
 
 from __future__ import annotations
@@ -12,11 +14,11 @@ from pathlib import Path
 
 from deltabench.formats import validate
 
+from . import kinematics
 from .description import RobotDescription, body_from_record
-from .geometry import D3S800, KINDS
+from .geometry import D3S800, KINDS, Geometry
 
 NON_FINITE = "non-finite"  # what NaN and Infinity read as, so the schema names their field
-
 
 def _load(path: Path) -> dict:
     try:
@@ -27,38 +29,52 @@ def _load(path: Path) -> dict:
         raise ValueError(f"{path}: cannot read the robot file: {exc}") from None
 
 
-def geometry_differences(geo: dict) -> list[str]:
-    """The fields of a robot file's geometry that are not the D3S-800's, with both values."""
-    ours = D3S800.to_dict()
-    out = []
-    for key, value in geo.items():
-        mine = ours[key]
-        same = (len(value) == len(mine) and all(abs(float(a) - b) <= 1e-12 for a, b in zip(value, mine))) \
-            if isinstance(mine, list) else abs(float(value) - mine) <= 1e-12
-        if not same:
-            out.append(f"geometry.{key} = {value} (the D3S-800's: {mine})")
-    return out
+def read_geometry(data: dict, path) -> Geometry:
+    """The checked geometry of a robot file's (schema-valid) data."""
+    g = Geometry.from_dict(data["geometry"], f"{path}: field geometry")
+    why = kinematics.home_problem(g)
+    if why:
+        raise ValueError(f"{path}: field 'geometry.home': {why}")
+    return g
 
 
-def read_robot_file(path) -> RobotDescription:
-    """The description of a robot file (docs/formats/robot.md): its bodies, or the built-in
-    CAD's when it has none. Refused, with the file and the field named: a file that breaks the
+def cad_bodies(g: Geometry, rods: bool, where: str, bodies_for=None, progress=None) -> tuple[dict, str]:
+    """(bodies, source) of the CAD built for a geometry: the committed D3S-800 parts, or
+    ``bodies_for(geometry, rods, progress)``'s mass properties for another geometry."""
+    if g == D3S800 and rods:
+        default = RobotDescription.default()
+        return dict(default.bodies) | ({"base": default.base} if default.base else {}), \
+            default.source or default.name
+    if bodies_for is None:
+        raise ValueError(f"{where}: field 'bodies' is absent: give the bodies, or build the parts of this "
+                         "geometry with `deltabench cad --robot FILE` and use the robot file it writes")
+    try:
+        data = bodies_for(g, rods, progress=progress)
+    except ImportError as exc:
+        raise ValueError(f"{where}: field 'bodies' is absent, and building the parts of this geometry needs "
+                         f"CadQuery ({exc}): pip install -e '.[cad]', or give the bodies") from None
+    recs = data["bodies"]
+    bodies = {k: body_from_record(recs[k], f"{where}: CAD of the geometry: bodies.{k}") for k in recs}
+    return bodies, f"{data.get('source', 'deltabench cad')} (for {where})"
+
+
+def read_robot_file(path, bodies_for=None, progress=None) -> RobotDescription:
+    """The description of a robot file (docs/formats/robot.md): its bodies, or, when it has
+    none, its CAD's (``bodies_for``: see cad_bodies). Refused, with the file and the field named: a file that breaks the
     schema (a missing or unknown field, a wrong type, a non-finite or non-positive length), a
-    geometry other than the D3S-800's, ``rods: false``, bodies that are not physical."""
+    home that cannot serve, ``rods: false``, bodies that are not physical."""
     path = Path(path)
     data = validate(_load(path), "robot", str(path))
-    diff = geometry_differences(data["geometry"])
-    if diff:
-        raise ValueError(f"{path}: field '{diff[0].split(' ')[0]}': this release builds the D3S-800 geometry "
-                         f"only, and the file differs in {'; '.join(diff)}")
     if not data.get("rods", True):  # the schema's default
-        raise ValueError(f"{path}: field 'rods': false: this release builds the D3S-800 with its connecting "
-                         "rods only")
+        raise ValueError(f"{path}: field 'rods': false: this release builds delta robots with connecting rods "
+                         "only (without them the forearms' spin and the redundancy count differ)")
+    g = read_geometry(data, path)
+    name = data.get("name", path.stem)
     recs = data.get("bodies")  # the schema holds every kind of a robot with rods
-    if recs is None:  # the parts `deltabench cad` builds for this geometry: the built-in CAD's
-        default = RobotDescription.default()
-        return RobotDescription(bodies=dict(default.bodies), base=default.base, name=data.get("name", path.stem),
-                                source=f"{path} (bodies: {default.source or default.name})")
+    if recs is None:
+        bodies, source = cad_bodies(g, True, str(path), bodies_for, progress)
+        base = bodies.pop("base", None)
+        return RobotDescription(geometry=g, bodies=bodies, base=base, name=name, source=source)
     bodies = {k: body_from_record(recs[k], f"{path}: bodies.{k}") for k in KINDS}
     base = body_from_record(recs["base"], f"{path}: bodies.base") if "base" in recs else None
-    return RobotDescription(bodies=bodies, base=base, name=data.get("name", path.stem), source=str(path))
+    return RobotDescription(geometry=g, bodies=bodies, base=base, name=name, source=str(path))

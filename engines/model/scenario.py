@@ -8,7 +8,7 @@ PD law of docs/formats/measurement.md, a torque table held between samples, or z
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -255,6 +255,15 @@ class ZeroTorque:
 Drive = Kinematic | PD | TorqueTable | ZeroTorque
 
 
+def _motion_geometry(drive) -> Geometry | None:
+    """The robot a drive's motion was made for (a platform path, a motion about home), or
+    None when the motion holds only angles (sampled, a torque table)."""
+    motion = getattr(drive, "motion", None)
+    while motion is not None and not hasattr(motion, "geometry"):
+        motion = getattr(motion, "motion", None)  # a wrapper such as an offset
+    return getattr(motion, "geometry", None)
+
+
 @dataclass(frozen=True)
 class Scenario:
     """A run: drive, duration, output rate and initial state (default: home at rest, or the
@@ -266,13 +275,31 @@ class Scenario:
     output_rate_hz: float = 1000.0
     initial_angles: tuple | None = None
     initial_velocities: tuple | None = None
-    geometry: Geometry = D3S800
+    geometry: Geometry | None = None  # None: the engine's (for_geometry)
 
     def __post_init__(self) -> None:
+        if self.geometry is None:
+            object.__setattr__(self, "geometry", _motion_geometry(self.drive))
         if not (np.isfinite(self.duration) and self.duration > 0):
             raise ValueError(f"scenario {self.name}: duration must be positive, got {self.duration!r}")
         if not (np.isfinite(self.output_rate_hz) and self.output_rate_hz > 0):
             raise ValueError(f"scenario {self.name}: output_rate_hz must be positive")
+
+    def for_geometry(self, geometry: Geometry, engine: str = "engine") -> "Scenario":
+        """This scenario on a robot of ``geometry``: refused when it was made for another
+        (its motion's inverse kinematics and home are that robot's)."""
+        if self.geometry == geometry:
+            return self
+        if self.geometry is not None:
+            raise ValueError(f"{engine}: scenario {self.name} was made for another robot ({self.geometry.to_dict()}) "
+                             f"than the engine's ({geometry.to_dict()})")
+        return replace(self, geometry=geometry)
+
+    @property
+    def robot(self) -> Geometry:
+        if self.geometry is None:
+            raise ValueError(f"scenario {self.name}: no robot geometry yet (an engine's run gives it its own)")
+        return self.geometry
 
     @property
     def sample_rate_hz(self) -> float:
@@ -300,8 +327,8 @@ class Scenario:
             q, qd, _ = self.drive.motion.evaluate(np.array([0.0]))
             q0, qd0 = q[0], qd[0]
         else:
-            q0, qd0 = kinematics.home_angles(self.geometry), np.zeros(3)
-        kinematics.check_workspace(q0, self.geometry, t=np.array([0.0]))
+            q0, qd0 = kinematics.home_angles(self.robot), np.zeros(3)
+        kinematics.check_workspace(q0, self.robot, t=np.array([0.0]))
         return q0, qd0
 
     def reference(self, t=None):
@@ -318,7 +345,7 @@ class Scenario:
         if isinstance(self.drive, (Kinematic, PD)):
             t = self.times()
             q = (self.reference(t) if reference is None else reference)[0]
-            kinematics.check_workspace(q, self.geometry, t=t)
+            kinematics.check_workspace(q, self.robot, t=t)
         if isinstance(self.drive, TorqueTable):
             tau = np.asarray(self.drive.tau, float)
             need = len(self.times())
@@ -334,20 +361,40 @@ class Scenario:
                 "initial_angles": None if self.initial_angles is None else list(self.initial_angles)}
 
 
-def paper_scenario(duration: float = PAPER_DURATION, rate_hz: float = 1000.0) -> Scenario:
-    return Scenario("paper", duration, Kinematic(PlatformLine()), output_rate_hz=rate_hz)
+def drive_gains(geometry: Geometry = D3S800) -> tuple[float, float]:
+    """(kp, kd) of the example drive for a robot: the D3S-800's scaled by its reach ratio to
+    the fifth power, as inertias scale in a geometrically similar robot, so the sampled loop
+    keeps its bandwidth and damping per sample (the D3S-800's kd at a tenth of its inertia
+    makes the 1 kHz loop ring; the D3S-800's own gains exactly)."""
+    k = geometry.reach_ratio ** 5
+    return DEFAULT_KP * k, DEFAULT_KD * k
 
 
-def paper_pd_scenario(duration: float = PAPER_DURATION, **pd) -> Scenario:
-    return Scenario("paper_pd", duration, PD(PlatformLine(), **pd))
+def paper_line(geometry: Geometry = D3S800) -> PlatformLine:
+    """The paper's path scaled to a robot: from its home, at the paper's speed times the
+    robot's reach against the D3S-800's (the D3S-800's path exactly)."""
+    return PlatformLine(start=geometry.home, speed=PAPER_SPEED * geometry.reach_ratio, geometry=geometry)
 
 
-def free_swing(duration: float = 0.3, rate_hz: float = 1000.0) -> Scenario:
-    return Scenario("free_swing", duration, ZeroTorque(), output_rate_hz=rate_hz)
+def paper_scenario(duration: float = PAPER_DURATION, rate_hz: float = 1000.0,
+                   geometry: Geometry = D3S800) -> Scenario:
+    return Scenario("paper", duration, Kinematic(paper_line(geometry)), output_rate_hz=rate_hz, geometry=geometry)
 
 
-def exciting_scenario(duration: float = 3.0, rate_hz: float = 1000.0, motion=None) -> Scenario:
-    return Scenario("exciting", duration, Kinematic(motion or FourierMotion()), output_rate_hz=rate_hz)
+def paper_pd_scenario(duration: float = PAPER_DURATION, geometry: Geometry = D3S800, **pd) -> Scenario:
+    kp, kd = drive_gains(geometry)
+    pd = {"kp": kp, "kd": kd, **pd}
+    return Scenario("paper_pd", duration, PD(paper_line(geometry), **pd), geometry=geometry)
+
+
+def free_swing(duration: float = 0.3, rate_hz: float = 1000.0, geometry: Geometry = D3S800) -> Scenario:
+    return Scenario("free_swing", duration, ZeroTorque(), output_rate_hz=rate_hz, geometry=geometry)
+
+
+def exciting_scenario(duration: float = 3.0, rate_hz: float = 1000.0, motion=None,
+                      geometry: Geometry = D3S800) -> Scenario:
+    return Scenario("exciting", duration, Kinematic(motion or FourierMotion(geometry=geometry)),
+                    output_rate_hz=rate_hz, geometry=geometry)
 
 
 SCENARIOS: dict[str, Callable[..., Scenario]] = {

@@ -157,6 +157,7 @@ class ReferenceDAE:
 
     # -- runs -------------------------------------------------------------------------------
     def run(self, scenario: Scenario, progress=None) -> Trajectory:
+        scenario = scenario.for_geometry(self.description.geometry, self.name)
         # The 221 x 221 solves are too small for threaded BLAS: one thread is ~3x faster
         # here than two, whose workers sleep and wake between calls.
         with threadpool_limits(1, user_api="blas"):

@@ -8,11 +8,22 @@ from deltabench.engines.registry import data_engine
 from deltabench.reports.report import Section
 
 
-def _hidden():
+def _hidden(nominal):
+    """Hidden from the workflow: viscous friction on all joints and a payload, the D3S-800's
+    sizes; on another robot the friction scaled by its holding torque at home and the
+    payload by its platform's mass (the same effects relative to that robot)."""
+    import numpy as np
+
+    from deltabench.engines.model.checks import virtual_work_torque
     from deltabench.engines.model.effects import Effect
 
-    # hidden from the workflow: viscous friction on all joints and a payload
-    return (Effect("viscous_friction", {"b1": 2.0, "b2": 2.2, "b3": 1.8}), Effect("payload_mass", {"m_payload": 0.3}))
+    b, payload = {"b1": 2.0, "b2": 2.2, "b3": 1.8}, 0.3
+    table2 = RobotDescription.paper()
+    if nominal.geometry != table2.geometry:
+        k = float(np.abs(virtual_work_torque(nominal)).mean() / np.abs(virtual_work_torque(table2)).mean())
+        b = {n: round(v * k, 3) for n, v in b.items()}
+        payload = round(payload * nominal.bodies["platform"].mass / table2.bodies["platform"].mass, 3)
+    return Effect("viscous_friction", b), Effect("payload_mass", {"m_payload": payload})
 
 
 def _diagnoses(ctx, hidden, nominal, engine, dur, out):
@@ -20,12 +31,12 @@ def _diagnoses(ctx, hidden, nominal, engine, dur, out):
     from deltabench.estimation.diagnosis import diagnose
     from deltabench.estimation.excitation import random_motion
     from deltabench.estimation.idim import IDIM
-    from deltabench.estimation.virtual import LINK_MASSES_TABLE3, VirtualExperiment
+    from deltabench.estimation.virtual import LINK_MASSES_TABLE3, VirtualExperiment, table3_masses
 
-    robot = nominal.with_params(LINK_MASSES_TABLE3)
+    robot = nominal.with_params(table3_masses(nominal, tuple(LINK_MASSES_TABLE3)))
 
     def experiment(truth, seed, name):
-        exp = VirtualExperiment(truth, motion=random_motion(seed + 11),
+        exp = VirtualExperiment(truth, motion=random_motion(seed + 11, geometry=nominal.geometry),
                                 duration=dur, engine=engine, seed=seed, name=name)
         with ctx.progress.task(f"virtual data '{name}' on {engine} ({dur:g} s)") as cb:
             return exp.write(out, progress=cb)["measurement"]
@@ -61,8 +72,9 @@ def _text(engine, dur, hidden, ok_cad, ok_base, found_cad, found_base, platform_
 def run(ctx):
     from deltabench.reports import diagnosis_plots
 
-    hidden = _hidden()
-    nominal = RobotDescription.paper()
+    table2 = RobotDescription.paper()  # the D3S-800's nominal model; another robot's is its own description
+    nominal = table2 if ctx.description.geometry == table2.geometry else ctx.description
+    hidden = _hidden(nominal)
     engine = data_engine(ctx.engines)
     dur = 1.0 if ctx.quick else 2.0
     out = ctx.out / "diagnosis"

@@ -25,9 +25,12 @@ def _rows_and_figures(res, out):
     from deltabench.reports import estimation_plots
 
     names = list(res["truth"])
-    rows = [["paper Table 2 (initial)", "", ""] + [res["initial"][n] for n in names] + ["", "", ""],
-            ["paper Table 3 (estimated)", "", ""] + [res["paper"][n][1] for n in names] + ["", "", ""],
-            ["truth of this virtual experiment", res["data_s"], ""] + [res["truth"][n] for n in names] + ["", "", ""]]
+    paper = res.get("paper")
+    rows = [["paper Table 2 (initial)" if paper else f"{res['robot']} (initial)", "", ""]
+            + [res["initial"][n] for n in names] + ["", "", ""]]
+    if paper:
+        rows.append(["paper Table 3 (estimated)", "", ""] + [paper[n][1] for n in names] + ["", "", ""])
+    rows += [["truth of this virtual experiment", res["data_s"], ""] + [res["truth"][n] for n in names] + ["", "", ""]]
     figs, failures = [], []
     for run in res["runs"]:
         est = run.get("estimate")
@@ -47,11 +50,14 @@ def _rows_and_figures(res, out):
 def _text(res) -> list[str]:
     from deltabench.estimation.virtual import DEFAULT_COUNTS, DEFAULT_TORQUE_NOISE
 
+    start = "Table 2" if res.get("paper") else f"{res['robot']}'s description"
     text = [
-        f"A virtual D3S-800 (fast path, sampled PD drive at 1 kHz, encoder {DEFAULT_COUNTS} counts/rev, torque "
-        f"noise {DEFAULT_TORQUE_NOISE:g} N m, seed {res['seed']}) whose true masses are the paper's Table 3 estimates; "
-        "every estimation starts from Table 2. Centres of mass and inertias about them are held at "
-        "Table 2 (the data cannot separate an arm's mass from its centre of mass: see assumptions).",
+        f"A virtual {'D3S-800' if res.get('paper') else res['robot']} (fast path, sampled PD drive at 1 kHz, encoder "
+        f"{DEFAULT_COUNTS} counts/rev, torque noise {DEFAULT_TORQUE_NOISE:g} N m, seed {res['seed']}) whose true "
+        + ("masses are the paper's Table 3 estimates" if res.get("paper") else
+           "masses are its own moved by the paper's Table 3 / Table 2 ratios (+6 %, -18 %, +50 %, +21 %)")
+        + f"; every estimation starts from {start}. Centres of mass and inertias about them are held at "
+        f"{start} (the data cannot separate an arm's mass from its centre of mass: see assumptions).",
         "Output error on Exudyn and pybullet replays the drive at 1 ms and 0.5 ms steps and "
         "extrapolates (Richardson): both engines are first order under a held torque, and the "
         "extrapolation cancels the leading error term (the replay errors it leaves: docs/estimation.md, "
@@ -75,7 +81,7 @@ def run(ctx):
     from deltabench.estimation import table3
 
     mode = "quick" if ctx.quick else "full"
-    res = table3.reproduce(mode, seed=ctx.seed, engines=ctx.engines, task=ctx.progress.task)
+    res = table3.reproduce(mode, seed=ctx.seed, engines=ctx.engines, task=ctx.progress.task, nominal=ctx.description)
     meas = res.pop("measurement")
     out = ctx.out / "estimation"
     out.mkdir(parents=True, exist_ok=True)
@@ -84,7 +90,9 @@ def run(ctx):
     head = ["estimated by", "data s", "wall s"] + [f"{n} kg" for n in names] + ["fit initial", "fit final", "status"]
     rows, figs, failures = _rows_and_figures(res, out)
     tables = [Table(head, rows, "masses +- one sigma; fit = the method's metric (see its JSON)")]
-    sec = Section("Parameter estimation: paper Table 3 reproduced", _text(res), tables, figs,
+    title = "Parameter estimation: paper Table 3 reproduced" if res.get("paper") else \
+        f"Parameter estimation: the paper's Table 3 experiment on {res['robot']}"
+    sec = Section(title, _text(res), tables, figs,
                   status="failed" if failures else "ok")
     for f in failures:
         ctx.fail_engine(f"estimation: {f}")

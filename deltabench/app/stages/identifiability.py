@@ -93,7 +93,7 @@ def run(ctx):
     engine = data_engine(ctx.engines)
     dur = table3.MISMATCH_PLAN[mode]["data_s"]
     with ctx.progress.task(f"mismatched-prior data on {engine} ({dur:g} s)") as cb:
-        res = table3.mismatched_prior(dur, ctx.seed, engine, task=ctx.progress.task)
+        res = table3.mismatched_prior(dur, ctx.seed, engine, task=ctx.progress.task, prior=ctx.description)
         cb(1.0)
     out = ctx.out / "identifiability"
     out.mkdir(parents=True, exist_ok=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from deltabench.engines.model import kinematics
-from deltabench.engines.model.geometry import KINDS
+from deltabench.engines.model.geometry import D3S800, KINDS
 from deltabench.reports.report import Section, Table
 
 
@@ -13,7 +13,8 @@ def run(ctx):
     desc = ctx.description
     th0 = kinematics.home_angles(desc.geometry)
     rng = np.random.default_rng(ctx.seed)
-    P = np.array(desc.geometry.home) + rng.uniform([-0.3, -0.3, -0.25], [0.3, 0.3, 0.25], (2000, 3))
+    box = np.array([0.3, 0.3, 0.25]) * desc.geometry.reach_ratio  # the D3S-800's, scaled to the robot
+    P = np.array(desc.geometry.home) + rng.uniform(-box, box, (2000, 3))
     th = kinematics.inverse(P, desc.geometry)
     err = float(np.abs(kinematics.forward(th, desc.geometry) - P).max())
     rows = []
@@ -25,7 +26,8 @@ def run(ctx):
            "roundtrip_samples": len(P), "seed": ctx.seed, "description": desc.to_dict()}
     sec = Section("Robot description and kinematics", [
         f"Inertial parameters: {desc.name} ({desc.source}).",
-        f"Home motor angle {res['home_angle_deg']:.6f} deg (check value -1.528476 deg, docs/conventions.md). "
+        f"Home motor angle {res['home_angle_deg']:.6f} deg"
+        + (" (check value -1.528476 deg, docs/conventions.md). " if desc.geometry == D3S800 else ". ") +
         f"IK -> FK round trip over {len(P)} random workspace points (seed {ctx.seed}): "
         f"max error {err:.2e} m."],
         [Table(["body", "mass kg", "cx m", "cy m", "cz m", "Ixx", "Iyy", "Izz (kg m^2, about COM)",

@@ -20,24 +20,31 @@ from ..summary import pct
 def paper(ctx):
     dur = 0.5 if ctx.quick else 3.0
     return scenario_stage(
-        f"Paper scenario, kinematically driven ({dur:g} s)", paper_scenario(dur), ctx,
-        ["Platform along (1,1,-1)/sqrt(3) at 100 mm/s after a 0.1 s quintic ramp "
+        f"Paper scenario, kinematically driven ({dur:g} s)", paper_scenario(dur, geometry=ctx.description.geometry),
+        ctx,
+        [f"Platform along (1,1,-1)/sqrt(3) at {100 * ctx.description.geometry.reach_ratio:.4g} mm/s after a 0.1 s "
+         "quintic ramp "
          "(the paper path of docs/conventions.md). "
          "The reference is the redundant-coordinate Lagrange DAE; the fast path is the "
          "exact 3-DOF reduction."])
 
 
 def paper_pd(ctx):
+    from deltabench.engines.model.scenario import drive_gains
+
     pd_dur = 0.3 if ctx.quick else 1.0
+    kp, kd = drive_gains(ctx.description.geometry)
     return scenario_stage(
-        f"Paper path under the sampled PD drive ({pd_dur:g} s)", paper_pd_scenario(pd_dur), ctx,
-        ["kp 4000 N m/rad, kd 60 N m s/rad, 1 kHz zero-order hold, 150 Hz velocity low-pass "
-         "(the example of docs/formats/measurement.md)."])
+        f"Paper path under the sampled PD drive ({pd_dur:g} s)",
+        paper_pd_scenario(pd_dur, geometry=ctx.description.geometry), ctx,
+        [f"kp {kp:.4g} N m/rad, kd {kd:.4g} N m s/rad, 1 kHz zero-order hold, 150 Hz velocity low-pass "
+         "(the example of docs/formats/measurement.md"
+         + (")." if ctx.description.geometry.reach_ratio == 1.0 else ", its gains scaled to the robot's inertia).")])
 
 
 def free_swing(ctx):
     return scenario_stage(
-        "Zero-torque free swing from home (0.3 s)", free_swing_scenario(0.3), ctx,
+        "Zero-torque free swing from home (0.3 s)", free_swing_scenario(0.3, geometry=ctx.description.geometry), ctx,
         ["No drive torque: total mechanical energy must stay constant."])
 
 

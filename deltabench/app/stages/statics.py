@@ -15,9 +15,10 @@ def run(ctx):
     from deltabench.engines.model.scenario import Hold, Kinematic, Scenario
 
     desc = ctx.description
-    hold = Scenario("hold", 0.002, Kinematic(Hold()), output_rate_hz=1000)
+    hold = Scenario("hold", 0.002, Kinematic(Hold(geometry=desc.geometry)), output_rate_hz=1000)
     rows, res = [], {}
-    for label, d in ((desc.name, desc), ("paper-table2", RobotDescription.paper())):
+    table2 = RobotDescription.paper()  # the paper's robot: beside the D3S-800 only
+    for label, d in ((desc.name, desc),) + ((("paper-table2", table2),) if desc.geometry == table2.geometry else ()):
         vw = checks.virtual_work_torque(d)
         res[label] = {"virtual_work_Nm": vw.tolist()}
         for name in ctx.engines:
@@ -28,10 +29,11 @@ def run(ctx):
             rows.append([label, name, *tau, float(np.abs(tau - vw).max())])
             eng.set_description(desc)
         rows.append([label, "virtual work dV/dtheta", *vw, 0.0])
+    paper = len(res) > 1
     return Section("Static holding torque at home", [
         "Torque each motor needs to hold the robot at home, against the virtual-work value "
-        "(6th-order difference of the potential energy), for the run's description and for "
-        "Table 2 (check value -19.851 N m, docs/conventions.md)."],
+        "(6th-order difference of the potential energy), for the run's description"
+        + (" and for Table 2 (check value -19.851 N m, docs/conventions.md)." if paper else f" ({desc.name}).")],
         [Table(["description", "source", "tau1 N m", "tau2 N m", "tau3 N m", "max diff to virtual work"],
                rows)]), res
 

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from ..inputs import out_dir
-from ..options import add_out
+from ..inputs import description, out_dir
+from ..options import add_description, add_out
 
 
 def add_parser(sub) -> None:
@@ -12,6 +12,7 @@ def add_parser(sub) -> None:
                                    "and diagnosis against trajectory length, number of parameters and of "
                                    "experiments, and a campaign against its workers; report with plots in --out.")
     b.add_argument("--quick", action="store_true", help="short scenarios")
+    add_description(b, "the robot of the engines' times, the base-parameter estimation and the work-precision")
     add_out(b, "bench")
     b.set_defaults(func=run)
 
@@ -19,4 +20,5 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from deltabench.benchmarks.bench import run_bench
 
-    return run_bench(out_dir(args.out), quick=args.quick)
+    desc = description(args) if (args.robot or args.mass_properties) else None
+    return run_bench(out_dir(args.out), quick=args.quick, desc=desc)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 import sys
 
-from ..inputs import out_dir
-from ..options import add_out, positive
+from ..inputs import description, out_dir
+from ..options import add_description, add_out, positive
 
 
 def add_parser(sub) -> None:
@@ -27,6 +27,7 @@ def add_parser(sub) -> None:
     g.add_argument("--workers", type=positive(int), default=None, help="workers of the local pool or cluster")
     g.add_argument("--scheduler-timeout", type=positive(), default=None,
                    help="seconds to reach a dask scheduler before giving up (default 10)")
+    add_description(g, "the robot of the virtual experiments (default the D3S-800, nominal Table 2)")
     add_out(g, "campaign")
     g.set_defaults(func=run)
 
@@ -85,12 +86,13 @@ def run(args) -> int:
     from deltabench.progress import Progress
 
     engines, methods, effects, seeds = _checked(args)
+    robot = description(args) if (args.robot or args.mass_properties) else None
     out = out_dir(args.out)
     try:
         ex = campaign.make_executor(args.executor, args.scheduler, args.workers, args.scheduler_timeout)
     except (ImportError, ConnectionError) as exc:
         raise SystemExit(f"deltabench campaign: {exc}") from exc
-    tasks = campaign.tasks_of(seeds, engines, methods, effects, args.duration)
+    tasks = campaign.tasks_of(seeds, engines, methods, effects, args.duration, robot=robot)
     prog = Progress()
     try:
         with prog.task(f"campaign: {len(tasks)} tasks on {ex.name}") as cb:

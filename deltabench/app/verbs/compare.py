@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..inputs import out_dir
-from ..options import add_out, positive
+from ..inputs import description, out_dir
+from ..options import add_description, add_out, positive
 
 
 def add_parser(sub) -> None:
@@ -19,6 +19,7 @@ def add_parser(sub) -> None:
                    help=f"comma-separated; the first is the reference (default {engines})")
     k.add_argument("--scenarios", default="paper,exciting,free_swing", help="comma-separated scenario names")
     k.add_argument("--duration", type=positive(), default=None, help="seconds (default: each scenario's)")
+    add_description(k, "the robot")
     add_out(k, "compare")
     k.set_defaults(func=run)
 
@@ -36,11 +37,12 @@ def run(args) -> int:
     bad = [s for s in scenarios if s not in SCENARIOS]
     if bad:
         raise SystemExit(f"deltabench compare: --scenarios: unknown scenario(s) {bad}; available: {list(SCENARIOS)}")
+    desc = description(args)
     out = out_dir(args.out)
-    return run_compare(out, engines, scenarios, args.duration)
+    return run_compare(out, engines, scenarios, args.duration, desc)
 
 
-def run_compare(out, engines, scenarios, duration=None) -> int:
+def run_compare(out, engines, scenarios, duration=None, desc=None) -> int:
     """The given scenarios on every engine, against the first engine."""
     from deltabench import interrupt
     from deltabench.engines.model.description import RobotDescription
@@ -53,13 +55,14 @@ def run_compare(out, engines, scenarios, duration=None) -> int:
     from ..stages.scenarios import scenario_stage
 
     out = Path(out)
-    desc = RobotDescription.default()
+    desc = desc or RobotDescription.default()
     prog = Progress()
     ctx = RunContext(out=out, progress=prog, description=desc, engines=list(engines),
                      engine={n: create(n, desc) for n in engines})
-    sections, results = [], {"engines": list(engines), "reference_engine": engines[0]}
+    sections, results = [], {"engines": list(engines), "reference_engine": engines[0],
+                             "robot": {"name": desc.name, "geometry": desc.geometry.to_dict()}}
     for name in scenarios:
-        sc = SCENARIOS[name](**({} if duration is None else {"duration": duration}))
+        sc = SCENARIOS[name](geometry=desc.geometry, **({} if duration is None else {"duration": duration}))
         try:
             sec, res = scenario_stage(f"{name} ({sc.duration:g} s)", sc, ctx, [
                 f"Errors against {engines[0]}; determinate quantities only (motor-revolute moments "

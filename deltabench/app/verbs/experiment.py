@@ -12,12 +12,15 @@ def add_parser(sub) -> None:
     from deltabench.estimation.virtual import DEFAULT_COUNTS, DEFAULT_TORQUE_NOISE
 
     x = sub.add_parser("experiment", help="write a virtual experiment (measurement files + truth)",
-                       description="Run an engine as a virtual D3S-800 under the sampled PD drive with "
+                       description="Run an engine as a virtual robot (the D3S-800, or --robot FILE) under the "
+                                   "sampled PD drive with "
                                    "encoder quantisation and torque noise; write NAME.csv/.json (the "
                                    "measurement contract) and NAME.truth.json to --out.")
     add_engine(x, "engine of the virtual robot")
-    x.add_argument("--truth", choices=["table3", "default"], default="table3",
-                   help="true masses: the paper's Table 3 estimates (default) or the description's")
+    x.add_argument("--truth", choices=["table3", "default", "mismatched"], default="table3",
+                   help="the true robot: the paper's Table 3 masses (default; on another robot its own moved by "
+                        "Table 3's ratios to Table 2), the description itself, or a CAD that is off (mismatched: "
+                        "those masses, every centre of mass moved 16 %% of its body's length, inertias 30 %% off)")
     x.add_argument("--set", nargs="*", metavar="NAME=VALUE", help="override true parameters, e.g. m_rod=0.31")
     x.add_argument("--duration", type=positive(), default=8.0, help="seconds (default 8)")
     x.add_argument("--counts", type=non_negative(int), default=DEFAULT_COUNTS,
@@ -34,9 +37,9 @@ def add_parser(sub) -> None:
 
 
 def _truth(args, base):
-    from deltabench.estimation.virtual import table3_truth
+    from deltabench.estimation.virtual import mismatched_truth, table3_truth
 
-    truth = table3_truth(base) if args.truth == "table3" else base
+    truth = {"table3": table3_truth, "mismatched": mismatched_truth}.get(args.truth, lambda d: d)(base)
     if args.set:
         try:
             truth = truth.with_params({k: float(v) for k, v in (kv.split("=") for kv in args.set)})
@@ -62,7 +65,7 @@ def run(args) -> int:
         motion = opt.motion
         prog.note(f"excitation: condition number {opt.initial_condition_number:.1f} -> {opt.condition_number:.1f}")
     else:
-        motion = excitation.random_motion(args.seed)
+        motion = excitation.random_motion(args.seed, geometry=base.geometry)
     exp = VirtualExperiment(truth, motion=motion, duration=args.duration, engine=engine,
                             sensor=SensorModel(args.counts, args.torque_noise), seed=args.seed, name=args.name)
     with prog.task(f"virtual experiment on {engine}") as cb:

@@ -49,7 +49,7 @@ def run(args) -> int:
     atomic_write_text(path, create(name, desc).model_text)
     engine = create(name, desc, model_file=str(path))  # the file as written, not the text in memory
     bounds = dict(trait(name, "known_error"))
-    sc = paper_scenario(CHECK_S)
+    sc = paper_scenario(CHECK_S, geometry=desc.geometry)
     try:
         c = compare(create(exact_engine(), desc).run(sc), engine.run(sc))
     except EngineError as exc:  # the file is written; it does not run

@@ -25,10 +25,10 @@ def add_parser(sub) -> None:
     s.set_defaults(func=run)
 
 
-def _scenario(args):
+def _scenario(args, geometry):
     from deltabench.engines.model.scenario import SCENARIOS, Scenario
 
-    kw = {}
+    kw = {"geometry": geometry}
     if args.duration is not None:
         kw["duration"] = args.duration
     sc = SCENARIOS[args.scenario](**kw)
@@ -36,7 +36,7 @@ def _scenario(args):
         if args.scenario == "paper_pd":
             raise SystemExit("deltabench simulate: --rate sets the output rate; the PD scenario "
                              "samples at its drive rate")
-        sc = Scenario(sc.name, sc.duration, sc.drive, output_rate_hz=args.rate)
+        sc = Scenario(sc.name, sc.duration, sc.drive, output_rate_hz=args.rate, geometry=geometry)
     return sc
 
 
@@ -50,7 +50,7 @@ def run(args) -> int:
 
     out = out_dir(args.out)
     desc = description(args)
-    sc = _scenario(args)
+    sc = _scenario(args, desc.geometry)
     prog = Progress()
     engine = create(args.engine, desc)
     try:

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from ..inputs import engine_name, measurements, out_dir
-from ..options import add_data_options, add_engine, add_out
+from ..inputs import description, engine_name, measurements, out_dir
+from ..options import add_data_options, add_description, add_engine, add_out
 
 
 def add_parser(sub) -> None:
@@ -14,18 +14,32 @@ def add_parser(sub) -> None:
     v.add_argument("files", nargs="+", help="held-out measurement CSV files")
     add_engine(v)
     add_data_options(v)
+    add_description(v, "the robot the estimate must belong to (checked: the same geometry)")
     add_out(v, "validate")
     v.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from deltabench.engines.model.description import RobotDescription
+    from deltabench.engines.model.description import RobotDescription, geometry_difference
+    from deltabench.estimation.estimate import model_from_json
     from deltabench.estimation.measurement import MeasurementError
-    from deltabench.estimation.workflow import validate
+    from deltabench.estimation.workflow import read_estimate, validate
     from deltabench.reports.estimation_report import write_validation
 
     engine = engine_name(args.engine, "validate")
-    meas, warnings = measurements(args, "validate", "validate", RobotDescription.default())
+    try:  # the model's geometry checks the data; a bad data file is still said first
+        model, model_error = model_from_json(read_estimate(args.model), args.model), None
+    except ValueError as exc:
+        model, model_error = RobotDescription.default(), exc
+    if (args.robot or args.mass_properties) and model_error is None:
+        robot = description(args)
+        if robot.geometry != model.geometry:
+            raise SystemExit(f"deltabench validate: {args.model}: field 'model.geometry': the estimate is of another "
+                             f"robot than {args.robot or args.mass_properties} "
+                             f"({geometry_difference(model.geometry, robot.geometry)})")
+    meas, warnings = measurements(args, "validate", "validate", model)
+    if model_error is not None:
+        raise SystemExit(f"deltabench validate: {model_error}") from model_error
     out = out_dir(args.out)
     try:
         rec = validate(args.model, meas, engine)
