@@ -33,6 +33,7 @@ FORMATS: dict[str, int] = {
     "convergence": 1,
     "excitation": 1,       # excitation.json of `deltabench excite`
     "export": 1,           # export.json of `deltabench export`: the model file and its check
+    "urdf_closures": 1,    # STEM.closures.json of an exported URDF: placements, loop closures, settings
 }
 ALIASES = {"model": "mass_properties", "sidecar": "measurement"}  # names a user may look for
 _ID = re.compile(r"^deltabench\.([a-z_]+)/(\d+)$")

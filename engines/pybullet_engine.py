@@ -46,8 +46,16 @@ from .pybullet_urdf import LINKS, ROD_AXIS_SPAN, Chain, chain_urdf, platform_urd
 __all__ = ["LINKS", "PybulletEngine", "principal"]
 
 
+CLOSURE_MAX_FORCE = 1e9  # N: the loop closures never give way
+
+
 class PybulletEngine:
     name = "pybullet"
+    model_format = "urdf"
+    # the errors this engine is held to on 0.5 s of the paper path (tests/test_pybullet.py: its
+    # drift, solver residual and first-order step; an exported model is checked against them).
+    # Measured 2.4e-6 m, 2.6e-3 N m, 0.043 N; a file with a wrong body or pivot is off by far more
+    known_error = {"platform_position_m": 1e-5, "motor_torque_Nm": 0.05, "motor_force_N": 0.5}
     # Order of the error in ``step`` under a sampled (held-torque) drive, measured against
     # the fast path (semi-implicit Euler): output error extrapolates
     # replays at step and step / 2 (Richardson) when this is 1.
@@ -90,8 +98,12 @@ class PybulletEngine:
 
     def __init__(self, description: RobotDescription | None = None, step: float = 1e-3,
                  iterations: int = 1, inner_iterations: int = 70, residual: float = 1e-12,
-                 erp: float | None = 0.3):
+                 erp: float | None = 0.3, model_file: str | None = None):
+        """``model_file``: the sidecar (STEM.closures.json) of files written by `deltabench export
+        --format urdf`, loaded instead of the generated model (its masses must be the
+        description's)."""
         self.description = description or RobotDescription.default()
+        self.model_file = model_file
         self.step, self.iterations, self.residual = step, int(iterations), residual
         self.inner_iterations = int(inner_iterations)
         self.erp = erp
@@ -106,25 +118,28 @@ class PybulletEngine:
             pass
 
     def _build(self):
-        """The pybullet world in named steps: settings, the chains' and the platform's URDFs,
-        joints freed of pybullet's defaults, the loop-closure constraints, sensors, then a
-        settled home state."""
+        """The pybullet world in named steps: settings, the chains' and the platform's URDFs
+        (generated, or the exported files of ``model_file``), joints freed of pybullet's
+        defaults, the loop-closure constraints, sensors, then a settled home state."""
         geo = self.description.geometry
         th0 = kinematics.home_angles(geo)
         bs = kinematics.body_states(th0, geometry=geo)
-        pos, R = bs.position[0], bs.rotation[0]
+        pos = bs.position[0]
         self._th0, self._pos0 = th0, pos
-        b_ = kernels.elbows(th0, geo.kernel_array(), geo.e)
-        P = pos[PLATFORM]
         self._reset_world()
         m, c, I = body_inertias(self.description)
         # pybullet caches URDFs by file name for the connection's life: a new name per build
         self._builds = getattr(self, "_builds", 0) + 1
         tag = f"{os.getpid()}_{id(self)}_{self._builds}"
-        self._load_chains(tag, pos, R, b_, P, m, c, I)
-        self._load_platform(tag, P, m, c, I)
+        plan = self.model_plan(tag) if self.model_file is None else self._read_model_file()
+        self.chains = plan["chains"]
+        self._load(plan)
+        self._c_plat = c[PLATFORM]
+        self._plat_axes = principal(I[PLATFORM])[1]
+        if self.model_file is not None:
+            self._check_inertias(m, c, I)
         self._free_joints()
-        self._close_loops(b_, P, c)
+        self._close_loops(plan["closures"])
         for uid in self.uids:
             pb.enableJointForceTorqueSensor(uid, 0, True, physicsClientId=self.client)
         self._origin_in_link = np.zeros((N_BODIES, 3))  # body origin in its link's URDF frame
@@ -148,32 +163,163 @@ class PybulletEngine:
                                                         | pb.JOINT_FEEDBACK_IN_JOINT_FRAME),
                                      physicsClientId=cl)
 
-    def _load_chains(self, tag, pos, R, b_, P, m, c, I):
-        cl, geo = self.client, self.description.geometry
-        self.chains, self.uids, self.link_index = [], [], []
-        for i in range(3):
-            ch = Chain(i, geo, pos, R, b_, P)
-            fn = os.path.join(self._dir.name, f"chain{i}_{tag}.urdf")
-            with open(fn, "w") as f:
-                f.write(chain_urdf(ch, tag, m, c, I, pos, R))
+    # -- the model: URDFs of the spanning tree, loop closures -------------------------------------
+    def model_plan(self, tag: str) -> dict:
+        """The model this engine builds, as data: the URDF text of each chain (a tree from its
+        motor: arm, two forearms on spherical joints, the two rods on forearm 0) and of the free
+        platform, where each is placed at home, and the loop closures: point-to-point
+        constraints of the lower balls to the platform and of each rod to forearm 1 at two
+        points of its axis (pivots in the links' centre-of-mass frames, as pybullet wants them)."""
+        geo = self.description.geometry
+        th0 = kinematics.home_angles(geo)
+        bs = kinematics.body_states(th0, geometry=geo)
+        pos, R = bs.position[0], bs.rotation[0]
+        b_ = kernels.elbows(th0, geo.kernel_array(), geo.e)
+        P = pos[PLATFORM]
+        m, c, I = body_inertias(self.description)
+        chains = [Chain(i, geo, pos, R, b_, P) for i in range(3)]
+        texts, bodies = {}, []
+        for ch in chains:
+            key = f"chain{ch.i + 1}"
+            texts[key] = chain_urdf(ch, tag, m, c, I, pos, R)  # sets the pivots' frames
             o, Rf = ch.frames["arm"]
-            uid = pb.loadURDF(fn, basePosition=o, baseOrientation=Rotation.from_matrix(Rf).as_quat(),
-                              useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cl)
+            bodies.append({"name": key, "position": o.tolist(),
+                           "orientation_xyzw": Rotation.from_matrix(Rf).as_quat().tolist(), "fixed_base": True})
+        texts["platform"] = platform_urdf(tag, m, c, I)
+        bodies.append({"name": "platform", "position": P.tolist(), "orientation_xyzw": [0.0, 0.0, 0.0, 1.0],
+                       "fixed_base": False})
+        plat_axes = principal(I[PLATFORM])[1]
+        closures = []
+        for ch in chains:
+            i, key = ch.i, f"chain{ch.i + 1}"
+            for j, sg in enumerate((-0.5, 0.5)):
+                x = P + geo.r * geo.e[i] + sg * geo.w * geo.u[i]
+                closures.append({"joint": f"{key} lower ball {j + 1}", "parent": [key, f"f{j}"],
+                                 "child": ["platform", None], "parent_pivot": ch.pivot(f"f{j}", x).tolist(),
+                                 "child_pivot": (plat_axes.T @ ((x - P) - c[PLATFORM])).tolist()})
+            for k in (0, 1):
+                d = geo.L_forearm - geo.s if k else geo.s
+                xb = b_[i] + 0.5 * geo.w * geo.u[i] + d * ch.v
+                for n, sgn in enumerate((-0.5, 0.5)):
+                    x = xb + sgn * ROD_AXIS_SPAN * ch.n
+                    closures.append({"joint": f"{key} {'lower' if k else 'upper'} rod on forearm 2, axis point {n + 1}",
+                                     "parent": [key, f"r{k}"], "child": [key, "f1"],
+                                     "parent_pivot": ch.pivot(f"r{k}", x).tolist(),
+                                     "child_pivot": ch.pivot("f1", x).tolist()})
+        return {"chains": chains, "urdf": texts, "bodies": bodies, "closures": closures, "tag": tag}
+
+    def model_files(self, stem: str) -> dict[str, str]:
+        """The files `deltabench export --format urdf` writes, by name: STEM_chain1..3.urdf and
+        STEM_platform.urdf (the spanning tree), and STEM.closures.json, the sidecar this engine
+        reads back (``model_file``): where each URDF is placed, the loop closures, the settings."""
+        from deltabench.files import json_text
+        from deltabench.formats import format_id
+
+        plan = self.model_plan(stem)
+        files = {f"{stem}_{key}.urdf": text for key, text in plan["urdf"].items()}
+        sidecar = {"format": format_id("urdf_closures"), "geometry": self.description.geometry.to_dict(),
+                   "gravity": list(map(float, self.description.gravity_vector())),
+                   "settings": self.model_settings(),
+                   "bodies": [{**b, "file": f"{stem}_{b['name']}.urdf"} for b in plan["bodies"]],
+                   "closures": [{**c, "type": "point2point", "max_force": CLOSURE_MAX_FORCE}
+                                for c in plan["closures"]],
+                   "notes": "pybullet: loadURDF each file at its position and orientation "
+                            "(URDF_USE_INERTIA_FROM_FILE), then createConstraint(JOINT_POINT2POINT) per closure, "
+                            "pivots in the links' centre-of-mass frames (a null link is the base), "
+                            "changeConstraint(maxForce)"}
+        files[f"{stem}.closures.json"] = json_text(sidecar)
+        return files
+
+    def model_settings(self) -> dict:
+        """The settings its model files hold (deltabench export records them)."""
+        return {"step_s": self.step, "solver_iterations": self.iterations, "inner_iterations": self.inner_iterations,
+                "residual": self.residual, "erp": self.erp}
+
+    def _read_model_file(self) -> dict:
+        """The plan of an exported sidecar and its URDFs, checked against this engine's
+        geometry, gravity and settings (its chains' frames are the geometry's)."""
+        import json
+
+        from deltabench.formats import FormatError, validate
+
+        path = str(self.model_file)
+        try:
+            with open(path, encoding="utf-8") as f:
+                data = validate(json.loads(f.read()), "urdf_closures", path)
+        except (OSError, ValueError, FormatError) as exc:
+            raise ValueError(f"{path}: cannot read the URDF sidecar: {exc}") from None
+        if data["geometry"] != self.description.geometry.to_dict():
+            raise ValueError(f"{path}: field 'geometry': the files are of another robot than the description's")
+        if data["settings"] != self.model_settings():
+            raise ValueError(f"{path}: field 'settings': {data['settings']}, the engine's are {self.model_settings()}")
+        folder = os.path.dirname(os.path.abspath(path))
+        texts = {}
+        for b in data["bodies"]:
+            fn = os.path.join(folder, b["file"])
+            try:
+                with open(fn, encoding="utf-8") as f:
+                    texts[b["name"]] = f.read()
+            except OSError as exc:
+                raise ValueError(f"{path}: field 'bodies': {b['file']}: {exc.strerror or exc}") from None
+        names = {b["name"] for b in data["bodies"]}
+        if names != {"chain1", "chain2", "chain3", "platform"}:
+            raise ValueError(f"{path}: field 'bodies': needs chain1, chain2, chain3 and platform, has {sorted(names)}")
+        geo = self.description.geometry
+        th0 = kinematics.home_angles(geo)
+        bs = kinematics.body_states(th0, geometry=geo)
+        pos, R = bs.position[0], bs.rotation[0]
+        b_ = kernels.elbows(th0, geo.kernel_array(), geo.e)
+        chains = [Chain(i, geo, pos, R, b_, pos[PLATFORM]) for i in range(3)]
+        _, c, I = body_inertias(self.description)
+        for ch in chains:
+            ch.set_inertias(pos, R, c, I)  # what the files must hold (_check_inertias)
+        return {"chains": chains, "urdf": texts, "bodies": data["bodies"], "closures": data["closures"],
+                "folder": folder}
+
+    def _load(self, plan):
+        """Each URDF of the plan loaded at its place (a generated text is written first)."""
+        cl = self.client
+        self.uids, self.link_index = [], []
+        by_name = {}
+        for b in plan["bodies"]:
+            if "folder" in plan:
+                fn = os.path.join(plan["folder"], b["file"])
+            else:
+                fn = os.path.join(self._dir.name, f"{b['name']}_{plan['tag']}.urdf")
+                with open(fn, "w") as f:
+                    f.write(plan["urdf"][b["name"]])
+            uid = pb.loadURDF(fn, basePosition=b["position"], baseOrientation=b["orientation_xyzw"],
+                              useFixedBase=bool(b["fixed_base"]), flags=pb.URDF_USE_INERTIA_FROM_FILE,
+                              physicsClientId=cl)
+            by_name[b["name"]] = uid
+        for i in range(3):
+            uid = by_name[f"chain{i + 1}"]
             # pybullet numbers links depth-first, not in URDF joint order: look them up by name
             idx = {pb.getJointInfo(uid, j, physicsClientId=cl)[12].decode(): j
                    for j in range(pb.getNumJoints(uid, physicsClientId=cl))}
-            self.chains.append(ch)
+            missing = [n for n in LINKS if n not in idx]
+            if missing:
+                raise ValueError(f"pybullet: chain{i + 1}'s URDF lacks the links {missing}")
             self.uids.append(uid)
             self.link_index.append(idx)
+        self.platform = by_name["platform"]
+        self._by_name = by_name
 
-    def _load_platform(self, tag, P, m, c, I):
-        fn = os.path.join(self._dir.name, f"platform_{tag}.urdf")
-        with open(fn, "w") as f:
-            f.write(platform_urdf(tag, m, c, I))
-        self._c_plat = c[PLATFORM]
-        self._plat_axes = principal(I[PLATFORM])[1]
-        self.platform = pb.loadURDF(fn, basePosition=P, baseOrientation=[0, 0, 0, 1],
-                                    flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=self.client)
+    def _check_inertias(self, m, c, I):
+        """A model read from files: its links' masses and inertias must be the description's,
+        which the reactions and energies are computed with."""
+        cl = self.client
+        for i, (uid, idx) in enumerate(zip(self.uids, self.link_index)):
+            for name in LINKS:
+                b = self.chains[i].body[name]
+                info = pb.getDynamicsInfo(uid, idx[name], physicsClientId=cl)
+                want = np.sort(np.linalg.eigvalsh(I[b]))
+                com = np.asarray(info[3]) - self.chains[i].com_link[name]
+                if abs(info[0] - m[b]) > 1e-9 * m[b] or np.abs(np.sort(info[2]) - want).max() > 1e-9 * want.max() \
+                        or np.abs(com).max() > 1e-9:
+                    raise ValueError(f"{self.model_file}: chain{i + 1} link {name}: mass {info[0]:.9g} kg, principal "
+                                     f"inertia {np.sort(info[2]).tolist()}, the description's {m[b]:.9g} kg, "
+                                     f"{want.tolist()}: export the files again from the description")
 
     def _free_joints(self):
         """No link damping, no speed cap, and the default velocity motors of every revolute
@@ -192,30 +338,24 @@ class PybulletEngine:
                 elif kind == pb.JOINT_REVOLUTE:
                     pb.setJointMotorControl2(uid, j, pb.VELOCITY_CONTROL, force=0, physicsClientId=cl)
 
-    def _close_loops(self, b_, P, c):
-        """Point constraints: the lower balls to the platform, each rod to forearm 1 at two
-        points of its axis."""
-        cl, geo = self.client, self.description.geometry
+    def _close_loops(self, closures):
+        """The plan's point constraints (the lower balls to the platform, each rod to forearm 1
+        at two points of its axis), in its order."""
+        cl = self.client
         self.constraints = []
-        for ch, uid, idx in zip(self.chains, self.uids, self.link_index):
-            i = ch.i
-            for j, sg in enumerate((-0.5, 0.5)):
-                x = P + geo.r * geo.e[i] + sg * geo.w * geo.u[i]
-                name = f"f{j}"
-                # pivots are relative to the link's centre-of-mass frame
-                self.constraints.append(pb.createConstraint(
-                    uid, idx[name], self.platform, -1, pb.JOINT_POINT2POINT, [0, 0, 0],
-                    ch.pivot(name, x), self._plat_axes.T @ ((x - P) - c[PLATFORM]), physicsClientId=cl))
-            for k in (0, 1):
-                d = geo.L_forearm - geo.s if k else geo.s
-                xb = b_[i] + 0.5 * geo.w * geo.u[i] + d * ch.v
-                for sgn in (-0.5, 0.5):
-                    x = xb + sgn * ROD_AXIS_SPAN * ch.n
-                    self.constraints.append(pb.createConstraint(
-                        uid, idx[f"r{k}"], uid, idx["f1"], pb.JOINT_POINT2POINT, [0, 0, 0],
-                        ch.pivot(f"r{k}", x), ch.pivot("f1", x), physicsClientId=cl))
+
+        def body_link(ref):
+            uid = self._by_name[ref[0]]
+            if ref[1] is None:
+                return uid, -1
+            return uid, self.link_index[self.uids.index(uid)][ref[1]]
+
+        for c in closures:
+            (pu, pl), (cu, cl_) = body_link(c["parent"]), body_link(c["child"])
+            self.constraints.append(pb.createConstraint(pu, pl, cu, cl_, pb.JOINT_POINT2POINT, [0, 0, 0],
+                                                        c["parent_pivot"], c["child_pivot"], physicsClientId=cl))
         for cid in self.constraints:
-            pb.changeConstraint(cid, maxForce=1e9, physicsClientId=cl)
+            pb.changeConstraint(cid, maxForce=CLOSURE_MAX_FORCE, physicsClientId=cl)
 
     def _settle(self):
         # The iterative solver warm-starts each step from the last one's impulses; from a cold
@@ -238,6 +378,9 @@ class PybulletEngine:
         old inertia (docs/engines.md): the model is rebuilt on this engine's own connection
         (URDF writing and loading are cheap beside a run: docs/performance.md)."""
         require_same_geometry(self.name, self.description, description)
+        if self.model_file is not None:
+            raise ValueError(f"pybullet: an engine built from {self.model_file} has that file's masses; "
+                             "build one from the description to change them")
         self.description = description
         self._build()
 

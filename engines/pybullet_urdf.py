@@ -57,6 +57,12 @@ class Chain:
         self.com_link: dict[str, np.ndarray] = {}
         self.com_axes: dict[str, np.ndarray] = {}
 
+    def set_inertias(self, pos, R, c, I) -> None:
+        """Each link's centre of mass in its frame and principal axes, from the bodies' (c, I)."""
+        self.com_link = {name: self.local(name, pos[self.body[name]] + R[self.body[name]] @ c[self.body[name]])
+                         for name in LINKS}
+        self.com_axes = {name: principal(I[self.body[name]])[1] for name in LINKS}
+
     def local(self, name, x):
         o, Rf = self.frames[name]
         return Rf.T @ (np.asarray(x) - o)
@@ -74,8 +80,7 @@ def chain_urdf(ch: Chain, tag: str, m, c, I, pos, R) -> str:
     continuous joint, two forearms on spherical joints, the two rods on continuous joints of
     forearm 0; inertias of the bodies (m, c, I: mechanics.body_inertias) in principal axes.
     Sets ch.com_link and ch.com_axes, which the constraint pivots refer to."""
-    ch.com_link = {name: ch.local(name, pos[ch.body[name]] + R[ch.body[name]] @ c[ch.body[name]]) for name in LINKS}
-    ch.com_axes = {name: principal(I[ch.body[name]])[1] for name in LINKS}
+    ch.set_inertias(pos, R, c, I)
     xml = [f'<robot name="chain{ch.i}_{tag}">',
            f'<link name="mount">{_inertial(1.0, np.zeros(3), 1e-3 * np.eye(3))}</link>']  # fixed
     for name in LINKS:

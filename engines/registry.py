@@ -17,7 +17,7 @@ ENGINES = {
 }
 # model file format -> the engine built from it (that engine's model_format trait; a test checks
 # both agree): known without importing the engine, which the command line's parser must not do
-MODEL_FORMATS = {"mjcf": "mujoco"}
+MODEL_FORMATS = {"mjcf": "mujoco", "urdf": "pybullet"}
 # the distributions an engine needs beyond the project's own dependencies (the reports' provenance
 # names their versions without importing the engines)
 LIBRARIES = {"exudyn": ("exudyn",), "pybullet": ("pybullet",), "mujoco": ("mujoco",), "pinocchio": ("pin",)}
