@@ -50,6 +50,9 @@ def joint_effect_columns(desc: RobotDescription) -> list[str]:
     return out
 
 
+RESOLVE = 1e-3  # how closely a trial point's realisation holds its base parameters (x the prior's std)
+
+
 class BaseParameterModel:
     def __init__(self, prior: RobotDescription, uncertainty: PriorUncertainty | None = None,
                  derive=DEFAULT_DERIVED):
@@ -70,6 +73,7 @@ class BaseParameterModel:
         self.names = list(self.basis.names)
         # (beta, realisation) of the last consistent realisation
         self._last: tuple[tuple, consistent.Realisation] | None = None
+        self.trial_std: np.ndarray | None = None  # the start's std of each base parameter (trial_covariance)
 
     @property
     def count(self) -> int:
@@ -96,10 +100,27 @@ class BaseParameterModel:
         key = (beta.tobytes(), None if cov_beta is None else np.asarray(cov_beta, float).tobytes())
         if self._last is not None and self._last[0] == key:
             return self._last[1]
-        cov = np.diag((1e-6 * np.maximum(np.abs(beta), 1e-9)) ** 2) if cov_beta is None else cov_beta
+        cov = self.trial_covariance() if cov_beta is None else cov_beta
         r = consistent.realise(self.basis, beta, cov, self.prior, self.pi0, self.cov0)
         self._last = (key, r)
         return r
+
+    def trial_covariance(self) -> np.ndarray:
+        """The metric a trial point without a covariance of its own (a replay's) is realised in
+        when no physical robot has it exactly: the start's std where it has one (an output-error
+        fit started from IDIM: the nearest physical robot within the start's own uncertainty),
+        else RESOLVE of the prior's. A diagonal of 1e-6 |beta| weighed the base parameters 1e12
+        over the prior and the convex solver called the problem infeasible (every output-error
+        fit in base parameters on an engine without reduced dynamics ended there); RESOLVE of
+        the prior alone made IDIM's start realisable only by bodies at the edge of the physical
+        set (a platform of 1 g, which pybullet's replay did not survive)."""
+        K = self.basis.K
+        var = (RESOLVE ** 2) * np.einsum("ki,ij,kj->k", K, self.cov0, K)
+        if self.trial_std is not None:
+            s = np.asarray(self.trial_std, float)
+            known = np.isfinite(s) & (s > 0)
+            var = np.where(known, np.where(known, s, 0.0) ** 2, var)
+        return np.diag(var)
 
     def design_from_regressor(self, Y_columns) -> np.ndarray:
         """(S, 3, r) from a regressor over the columns (S, 3, n)."""

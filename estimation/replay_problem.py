@@ -92,6 +92,11 @@ class BaseParameters:
     def apply(self, engine, x) -> None:
         self.bm.apply(engine, x)
 
+    def warm_start(self, start_std) -> None:
+        """Trial points are realised within the start's uncertainty (BaseParameterModel)."""
+        self.bm.trial_std = np.asarray(start_std, float)
+        self.bm._last = None
+
     def parameter_set(self, x):
         return self.bm.dynamic_parameters(x)
 
@@ -154,6 +159,8 @@ class ReplayProblem:
         it by doublings, one Jacobian each) and a difference step of FD_STEP_SIGMA of it; one
         the start did not identify keeps the prior's."""
         known = np.isfinite(start_std) & (start_std > 0)
+        if hasattr(self.par, "warm_start"):
+            self.par.warm_start(start_std)
         self.ls_scale[known] = start_std[known] / self.scale[known]
         self.fd_steps = np.where(known, FD_STEP_SIGMA * np.where(known, start_std, 0.0), self.fd_steps)
 

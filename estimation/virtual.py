@@ -225,7 +225,9 @@ def mismatched_truth(prior: RobotDescription | None = None) -> RobotDescription:
         bodies[k] = replace(b, mass=mass, com=tuple(c), inertia=tuple(map(tuple, I)),
                             source=f"mismatched truth: Table 3's mass, centre of mass moved {MISMATCH_COM:.0%} of the "
                                    f"length, inertia x {MISMATCH_INERTIA[k]}")
-    return replace(prior, bodies=bodies, source="estimation.virtual.mismatched_truth")
+    # the D3S-800's named as before; another robot keeps its name (its logs' sidecars say it)
+    name = "mismatched truth" if prior.geometry == D3S800 else prior.name
+    return replace(prior, bodies=bodies, name=name, source="estimation.virtual.mismatched_truth")
 
 
 # Hidden-effect cases for the discrepancy workflow (sizes a user would care about: each
@@ -242,15 +244,37 @@ HIDDEN_EFFECTS = {
 }
 
 
+# what a hidden effect's size follows on another robot than the D3S-800: its torques (the
+# holding torque at home), its platform's mass; the others (angles, a gain, a delay) are its own
+SCALED_BY = {"viscous_friction": "torque", "coulomb_friction": "torque", "rotor_inertia": "torque",
+             "payload_mass": "platform"}
+
+
+def scaled_effect(nominal: RobotDescription, effect_id: str, parameters: dict):
+    """The effect of the D3S-800's ``parameters`` at the size of ``nominal``'s robot (the
+    D3S-800's exactly its own): the same effect relative to that robot."""
+    from deltabench.engines.model.effects import Effect
+
+    table2 = RobotDescription.paper()
+    by = SCALED_BY.get(effect_id)
+    if nominal.geometry == table2.geometry or by is None:
+        return Effect(effect_id, dict(parameters))
+    if by == "torque":
+        from deltabench.engines.model.checks import virtual_work_torque
+
+        k = float(np.abs(virtual_work_torque(nominal)).mean() / np.abs(virtual_work_torque(table2)).mean())
+    else:
+        k = nominal.bodies["platform"].mass / table2.bodies["platform"].mass
+    return Effect(effect_id, {n: round(v * k, 4) for n, v in parameters.items()})
+
+
 def hidden_effect_experiment(effect_ids, engine=None, duration=1.5, seed=1, nominal=None,
                              masses_differ: bool = True, **kw):
     """Virtual data with effects switched on that the workflow is not told about, produced by
     ``engine``: the truth is the nominal description with the named effects (HIDDEN_EFFECTS
     sizes) and, when ``masses_differ``, the paper's estimated arm, forearm and rod masses."""
-    from deltabench.engines.model.effects import Effect
-
     nominal = nominal or RobotDescription.paper()
-    effects = [Effect(i, HIDDEN_EFFECTS[i][0]) for i in effect_ids]
+    effects = [scaled_effect(nominal, i, HIDDEN_EFFECTS[i][0]) for i in effect_ids]
     truth = nominal.with_params(table3_masses(nominal, tuple(LINK_MASSES_TABLE3))) if masses_differ else nominal
     truth = truth.with_effects(*effects)
     motion = kw.pop("motion", None) or random_motion(seed + 100, geometry=nominal.geometry)

@@ -12,6 +12,7 @@ import pytest
 
 from deltabench.engines.harness import compare
 from deltabench.engines.model import base_parameters as bp
+from deltabench.engines.model import checks
 from deltabench.engines.model import scenario as S
 from deltabench.engines.model.description import ParameterView
 from deltabench.engines.model.effects import Effect
@@ -77,8 +78,19 @@ def test_the_compact_robot_is_built_from_its_own_cad(compact):
 def test_every_engine_holds_its_bounds_on_the_scaled_paper_path(name, compact, compact_fastpath):
     if name not in installed([name]):
         pytest.skip(f"{name}: its library ({', '.join(LIBRARIES.get(name, ()))}) is not installed")
+    from test_all_engines import BOUNDS as STATICS  # the D3S-800's bounds of each engine
+
+    eng = create(name, compact)
+    # independent of the fast path: the holding torque against the potential's virtual work,
+    # the energy balance of the path, its joints closed
+    tau_tol, energy_tol, closure_tol = STATICS[name]
+    hold = eng.run(S.Scenario("hold", 0.01, S.Kinematic(S.Hold(geometry=compact.geometry))))
+    assert np.abs(hold.tau[-1] - checks.virtual_work_torque(compact)).max() < tau_tol
     sc = S.paper_scenario(0.5, geometry=compact.geometry)
-    ref, tr = compact_fastpath.run(sc), create(name, compact).run(sc)
+    ref, tr = compact_fastpath.run(sc), eng.run(sc)
+    eb = checks.energy_balance(tr, compact)
+    assert abs(eb["error_J"]) < energy_tol and abs(eb["energy_change_J"]) > 0.1, eb
+    assert checks.closure_residual(tr, compact.geometry).max() < closure_tol
     c = compare(ref, tr)
     # the first-order engines' torque bounds are on the rms (their tests' and the issue's)
     stat = {k: "rms" if name in ("exudyn", "pybullet") and k == "motor_torque_Nm" else "max" for k in BOUNDS[name]}
@@ -89,9 +101,11 @@ def test_every_engine_holds_its_bounds_on_the_scaled_paper_path(name, compact, c
     assert travel == pytest.approx(compact.geometry.reach_ratio * 0.1 * (0.5 - 0.05), rel=1e-9)
 
 
-def test_an_engine_refuses_a_scenario_made_for_another_robot(compact_fastpath):
+def test_an_engine_refuses_a_scenario_made_for_another_robot(compact, compact_fastpath):
     with pytest.raises(ValueError, match="made for another robot"):
         compact_fastpath.run(S.paper_scenario(0.01))  # the D3S-800's path
+    with pytest.raises(ValueError, match="its motion was made for another robot"):
+        S.Scenario("x", 0.01, S.Kinematic(S.PlatformLine()), geometry=compact.geometry)
 
 
 def test_the_compact_robots_base_parameters(compact):
@@ -177,6 +191,7 @@ REFUSED = [
     (lambda d: d["geometry"].update(home=[0, 0, -0.847]), "near a singularity"),  # chains almost stretched
     (lambda d: d["geometry"].update(L_forearm=0.2, home=[0, 0, -0.05]), "other assembly branch"),
     (lambda d: d["geometry"].update(home=[0, 0, -0.35]), "too small"),  # up against the upper boundary
+    (lambda d: d["geometry"].update(home=[0, 0, -0.75]), "paper's path scaled"),  # its 3 s leave the workspace
     (lambda d: d["geometry"].update(s=0.31), "geometry.s"),
     (lambda d: d.update(wheels=3), "wheels"),
     (lambda d: d.update(rods=False), "'rods'"),
@@ -199,7 +214,20 @@ def test_a_bad_robot_file_ends_a_verb_in_one_line(tmp_path):
 
 
 def test_the_d3s800_is_unchanged_by_the_robot_file_path():
-    """The D3S-800's scaled path, gains and box are its own to the bit."""
-    assert D3S800.reach_ratio == 1.0
+    """The D3S-800's scenarios, gains and virtual experiments are the constructions they were."""
+    from deltabench.engines.model.description import RobotDescription
+
     assert S.drive_gains(D3S800) == (S.DEFAULT_KP, S.DEFAULT_KD)
-    assert S.paper_line(D3S800) == S.PlatformLine()
+    assert S.paper_scenario() == S.Scenario("paper", 3.0, S.Kinematic(S.PlatformLine()), output_rate_hz=1000.0)
+    assert S.paper_pd_scenario() == S.Scenario("paper_pd", 3.0, S.PD(S.PlatformLine()))
+    assert S.free_swing() == S.Scenario("free_swing", 0.3, S.ZeroTorque(), geometry=D3S800)
+    exp = VirtualExperiment(RobotDescription.paper())
+    assert (exp.kp, exp.kd, exp.motion) == (S.DEFAULT_KP, S.DEFAULT_KD, S.FourierMotion())
+    assert exp.scenario() == S.Scenario("virtual", 8.0, S.PD(S.FourierMotion(), rate_hz=1000.0, counts_per_rev=2**17))
+
+
+def test_cad_refuses_the_files_every_verb_refuses(tmp_path):
+    path = _bad(tmp_path, lambda d: d["geometry"].update(home=[0, 0, -0.35]))  # too small to excite
+    r = run_cli("cad", "--robot", str(path), "--no-pictures", "--out", str(tmp_path / "cad"))
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 1 and len(lines) == 1 and "geometry.home" in lines[0] and "too small" in lines[0], r.stderr

@@ -48,10 +48,10 @@ def default_mass_properties_file() -> Path:
 
 def checked_geometry(data: dict, where: str) -> Geometry:
     """A stated geometry, refused (naming ``where``) when its home cannot serve."""
-    from . import kinematics
+    from .scenario import geometry_problem
 
     g = Geometry.from_dict(data, where)
-    why = None if g == D3S800 else kinematics.home_problem(g)
+    why = None if g == D3S800 else geometry_problem(g)
     if why:
         raise ValueError(f"{where}.home: {why}")
     return g

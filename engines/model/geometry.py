@@ -57,6 +57,10 @@ class Geometry:
             v = getattr(self, name)
             if not np.isfinite(v) or v <= 0:
                 raise ValueError(f"Geometry.{name} must be a positive finite length, got {v!r}")
+        for name in ("home", "azimuth_deg"):
+            v = getattr(self, name)
+            if len(v) != 3 or not np.isfinite(np.asarray(v, float)).all():
+                raise ValueError(f"Geometry.{name} must be 3 finite numbers, got {v!r}")
         if not 2 * self.s < self.L_forearm:
             raise ValueError(
                 f"Geometry.s {self.s} m: the two rods would cross on a {self.L_forearm} m forearm"
@@ -101,16 +105,29 @@ class Geometry:
     @classmethod
     def from_dict(cls, data: dict, where: str = "geometry") -> "Geometry":
         """The inverse of :meth:`to_dict`; a bad length is refused naming ``where`` and the field."""
-        try:
-            lengths = {k: float(data[k]) for k in ("R", "L_arm", "L_forearm", "w", "r", "s")}
-            home = tuple(float(x) for x in data["home"])
-            azimuth = tuple(float(x) for x in data.get("azimuth_deg", (0.0, 120.0, 240.0)))
-        except KeyError as exc:
-            raise ValueError(f"{where}: missing field {exc.args[0]!r}") from None
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{where}: {exc}") from None
-        if len(home) != 3 or len(azimuth) != 3:
-            raise ValueError(f"{where}: fields 'home' and 'azimuth_deg' need 3 values each")
+        if not isinstance(data, dict):
+            raise ValueError(f"{where}: must be an object of the fields of a robot file's geometry, got {data!r}")
+        unknown = sorted(set(data) - {"R", "L_arm", "L_forearm", "w", "r", "s", "home", "azimuth_deg"})
+        if unknown:
+            raise ValueError(f"{where}: unknown fields {unknown}")
+
+        def number(key, v):
+            try:
+                return float(v)
+            except (TypeError, ValueError):
+                raise ValueError(f"{where}.{key}: must be a number, got {v!r}") from None
+
+        def triple(key, v):
+            if not isinstance(v, (list, tuple)) or len(v) != 3:
+                raise ValueError(f"{where}.{key}: must be 3 numbers, got {v!r}")
+            return tuple(number(key, x) for x in v)
+
+        missing = [k for k in ("R", "L_arm", "L_forearm", "w", "r", "s", "home") if k not in data]
+        if missing:
+            raise ValueError(f"{where}: missing field {missing[0]!r}")
+        lengths = {k: number(k, data[k]) for k in ("R", "L_arm", "L_forearm", "w", "r", "s")}
+        home = triple("home", data["home"])
+        azimuth = triple("azimuth_deg", data.get("azimuth_deg", (0.0, 120.0, 240.0)))
         try:
             return cls(**lengths, home=(home[0], home[1], home[2]), azimuth_deg=(azimuth[0], azimuth[1], azimuth[2]))
         except ValueError as exc:  # "Geometry.<field> ...": said as the file's field

@@ -14,9 +14,9 @@ from pathlib import Path
 
 from deltabench.formats import validate
 
-from . import kinematics
 from .description import RobotDescription, body_from_record
 from .geometry import D3S800, KINDS, Geometry
+from .scenario import geometry_problem
 
 NON_FINITE = "non-finite"  # what NaN and Infinity read as, so the schema names their field
 
@@ -32,7 +32,7 @@ def _load(path: Path) -> dict:
 def read_geometry(data: dict, path) -> Geometry:
     """The checked geometry of a robot file's (schema-valid) data."""
     g = Geometry.from_dict(data["geometry"], f"{path}: field geometry")
-    why = kinematics.home_problem(g)
+    why = geometry_problem(g)
     if why:
         raise ValueError(f"{path}: field 'geometry.home': {why}")
     return g
@@ -53,6 +53,9 @@ def cad_bodies(g: Geometry, rods: bool, where: str, bodies_for=None, progress=No
     except ImportError as exc:
         raise ValueError(f"{where}: field 'bodies' is absent, and building the parts of this geometry needs "
                          f"CadQuery ({exc}): pip install -e '.[cad]', or give the bodies") from None
+    except Exception as exc:  # noqa: BLE001 - a part that cannot be built, a cache that cannot be written
+        raise ValueError(f"{where}: field 'bodies' is absent, and the CAD of its geometry cannot be built: "
+                         f"{type(exc).__name__}: {exc}") from None
     recs = data["bodies"]
     bodies = {k: body_from_record(recs[k], f"{where}: CAD of the geometry: bodies.{k}") for k in recs}
     return bodies, f"{data.get('source', 'deltabench cad')} (for {where})"

@@ -278,8 +278,12 @@ class Scenario:
     geometry: Geometry | None = None  # None: the engine's (for_geometry)
 
     def __post_init__(self) -> None:
+        made_for = _motion_geometry(self.drive)
         if self.geometry is None:
-            object.__setattr__(self, "geometry", _motion_geometry(self.drive))
+            object.__setattr__(self, "geometry", made_for)
+        elif made_for is not None and made_for != self.geometry:
+            raise ValueError(f"scenario {self.name}: its motion was made for another robot ({made_for.to_dict()}) "
+                             f"than the scenario's ({self.geometry.to_dict()})")
         if not (np.isfinite(self.duration) and self.duration > 0):
             raise ValueError(f"scenario {self.name}: duration must be positive, got {self.duration!r}")
         if not (np.isfinite(self.output_rate_hz) and self.output_rate_hz > 0):
@@ -395,6 +399,21 @@ def exciting_scenario(duration: float = 3.0, rate_hz: float = 1000.0, motion=Non
                       geometry: Geometry = D3S800) -> Scenario:
     return Scenario("exciting", duration, Kinematic(motion or FourierMotion(geometry=geometry)),
                     output_rate_hz=rate_hz, geometry=geometry)
+
+
+def geometry_problem(geometry: Geometry) -> str | None:
+    """Why a robot's geometry cannot serve (None when it can): its home (kinematics.home_problem),
+    or the paper's path scaled to it leaving the workspace (the main job and compare run it)."""
+    why = kinematics.home_problem(geometry)
+    if why:
+        return why
+    try:
+        paper_scenario(PAPER_DURATION, geometry=geometry).validate()
+    except kinematics.KinematicsError as exc:
+        return (f"home {list(geometry.home)}: the paper's path scaled to the robot "
+                f"({1000 * PAPER_SPEED * geometry.reach_ratio:.4g} mm/s along (1, 1, -1) for {PAPER_DURATION:g} s "
+                f"from home) leaves the workspace: {exc}")
+    return None
 
 
 SCENARIOS: dict[str, Callable[..., Scenario]] = {

@@ -10,20 +10,11 @@ from deltabench.reports.report import Section
 
 def _hidden(nominal):
     """Hidden from the workflow: viscous friction on all joints and a payload, the D3S-800's
-    sizes; on another robot the friction scaled by its holding torque at home and the
-    payload by its platform's mass (the same effects relative to that robot)."""
-    import numpy as np
+    sizes, another robot's scaled to it (estimation.virtual.scaled_effect)."""
+    from deltabench.estimation.virtual import scaled_effect
 
-    from deltabench.engines.model.checks import virtual_work_torque
-    from deltabench.engines.model.effects import Effect
-
-    b, payload = {"b1": 2.0, "b2": 2.2, "b3": 1.8}, 0.3
-    table2 = RobotDescription.paper()
-    if nominal.geometry != table2.geometry:
-        k = float(np.abs(virtual_work_torque(nominal)).mean() / np.abs(virtual_work_torque(table2)).mean())
-        b = {n: round(v * k, 3) for n, v in b.items()}
-        payload = round(payload * nominal.bodies["platform"].mass / table2.bodies["platform"].mass, 3)
-    return Effect("viscous_friction", b), Effect("payload_mass", {"m_payload": payload})
+    return (scaled_effect(nominal, "viscous_friction", {"b1": 2.0, "b2": 2.2, "b3": 1.8}),
+            scaled_effect(nominal, "payload_mass", {"m_payload": 0.3}))
 
 
 def _diagnoses(ctx, hidden, nominal, engine, dur, out):

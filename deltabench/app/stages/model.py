@@ -15,7 +15,8 @@ def run(ctx):
     rng = np.random.default_rng(ctx.seed)
     box = np.array([0.3, 0.3, 0.25]) * desc.geometry.reach_ratio  # the D3S-800's, scaled to the robot
     P = np.array(desc.geometry.home) + rng.uniform(-box, box, (2000, 3))
-    th = kinematics.inverse(P, desc.geometry)
+    th, ok = kinematics.inverse_reachable(P, desc.geometry)  # another robot's box may reach past its arms
+    P, th = P[ok], th[ok]
     err = float(np.abs(kinematics.forward(th, desc.geometry) - P).max())
     rows = []
     for k in KINDS:

@@ -4,6 +4,7 @@ fast path (deltabench.benchmarks.bench)."""
 
 from __future__ import annotations
 
+from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.registry import exact_engine
 from deltabench.reports.report import Section
 
@@ -25,7 +26,9 @@ def run(ctx):
             "benchmarks/bench_estimation.py run them on the other engines."]
     tables = bench.scaling_tables(sc) + [bench.baselines_table(base)]
     figs = [bench.scaling_figure(sc, wk, out), bench.baselines_figure(base, out)]
-    return Section("Performance: estimation cost and baselines", text, tables, figs), \
+    d3s = ctx.description.geometry == RobotDescription.default().geometry
+    title = "Performance: estimation cost and baselines" + ("" if d3s else " (measured on the D3S-800)")
+    return Section(title, text, tables, figs), \
         {"scaling": sc, "workers": wk, "baselines": base}
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import re
 import sys
 from pathlib import Path
 
@@ -33,8 +32,7 @@ def add_parser(sub) -> None:
 def read_robot(path):
     """The robot file's document and the CAD's Robot for it; a bad file is refused in one line."""
     from deltabench.cad.build import Robot
-    from deltabench.engines.model import kinematics
-    from deltabench.engines.model.geometry import Geometry
+    from deltabench.engines.model.robot_file import read_geometry
     from deltabench.formats import FormatError, validate
 
     try:
@@ -47,18 +45,10 @@ def read_robot(path):
         validate(doc, "robot", str(path))
     except FormatError as exc:
         raise SystemExit(f"deltabench cad: {exc}") from None
-    geo = {**doc["geometry"], "home": tuple(doc["geometry"]["home"]),
-           "azimuth_deg": tuple(doc["geometry"]["azimuth_deg"])}
-    try:
-        geometry = Geometry(**geo)
-    except ValueError as exc:  # "Geometry.<field> ...": the field it names
-        m = re.match(r"Geometry\.(\w+)", str(exc))
-        raise SystemExit(f"deltabench cad: {path}: field 'geometry.{m.group(1) if m else 'geometry'}': "
-                         f"{exc}") from None
-    try:
-        kinematics.home_angles(geometry)
+    try:  # the checks every verb makes of a robot file's geometry (robot_file.read_geometry)
+        geometry = read_geometry(doc, path)
     except ValueError as exc:
-        raise SystemExit(f"deltabench cad: {path}: field 'geometry.home': not reachable: {exc}") from None
+        raise SystemExit(f"deltabench cad: {exc}") from None
     return doc, Robot(geometry, doc.get("rods", True), doc.get("name", Path(path).stem))
 
 

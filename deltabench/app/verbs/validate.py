@@ -37,7 +37,10 @@ def run(args) -> int:
             raise SystemExit(f"deltabench validate: {args.model}: field 'model.geometry': the estimate is of another "
                              f"robot than {args.robot or args.mass_properties} "
                              f"({geometry_difference(model.geometry, robot.geometry)})")
-    meas, warnings = measurements(args, "validate", "validate", model)
+    # the checks against the built-in description, as before, for a D3S-800 estimate; another
+    # robot's against its own model (its geometry's workspace, its gravity load)
+    checked = RobotDescription.default() if model.geometry == RobotDescription.default().geometry else model
+    meas, warnings = measurements(args, "validate", "validate", checked)
     if model_error is not None:
         raise SystemExit(f"deltabench validate: {model_error}") from model_error
     out = out_dir(args.out)
