@@ -33,7 +33,8 @@ import numpy as np
 import pybullet as pb
 from scipy.spatial.transform import Rotation
 
-from .model import kernels, kinematics, mechanics
+from . import pybullet_model
+from .model import kinematics, mechanics
 from .model.description import RobotDescription
 from .model.effects import friction_at, has_friction, joint_array
 from .model.engine import AccuracySweep, EngineError, check_drift, require_same_geometry
@@ -41,12 +42,10 @@ from .model.geometry import N_BODIES, PLATFORM
 from .model.mechanics import body_inertias
 from .model.scenario import DriveSampler, Kinematic, Scenario
 from .model.trajectory import Trajectory
-from .pybullet_urdf import LINKS, ROD_AXIS_SPAN, Chain, chain_urdf, platform_urdf, principal
+from .pybullet_model import CLOSURE_MAX_FORCE
+from .pybullet_urdf import LINKS, principal
 
 __all__ = ["LINKS", "PybulletEngine", "principal"]
-
-
-CLOSURE_MAX_FORCE = 1e9  # N: the loop closures never give way
 
 
 class PybulletEngine:
@@ -131,7 +130,8 @@ class PybulletEngine:
         # pybullet caches URDFs by file name for the connection's life: a new name per build
         self._builds = getattr(self, "_builds", 0) + 1
         tag = f"{os.getpid()}_{id(self)}_{self._builds}"
-        plan = self.model_plan(tag) if self.model_file is None else self._read_model_file()
+        plan = self.model_plan(tag) if self.model_file is None else \
+            pybullet_model.read_model_file(self.model_file, self.description, self.model_settings())
         self.chains = plan["chains"]
         self._load(plan)
         self._c_plat = c[PLATFORM]
@@ -163,118 +163,18 @@ class PybulletEngine:
                                                         | pb.JOINT_FEEDBACK_IN_JOINT_FRAME),
                                      physicsClientId=cl)
 
-    # -- the model: URDFs of the spanning tree, loop closures -------------------------------------
+    # -- the model: URDFs of the spanning tree, loop closures (pybullet_model) ------------------
     def model_plan(self, tag: str) -> dict:
-        """The model this engine builds, as data: the URDF text of each chain (a tree from its
-        motor: arm, two forearms on spherical joints, the two rods on forearm 0) and of the free
-        platform, where each is placed at home, and the loop closures: point-to-point
-        constraints of the lower balls to the platform and of each rod to forearm 1 at two
-        points of its axis (pivots in the links' centre-of-mass frames, as pybullet wants them)."""
-        geo = self.description.geometry
-        th0 = kinematics.home_angles(geo)
-        bs = kinematics.body_states(th0, geometry=geo)
-        pos, R = bs.position[0], bs.rotation[0]
-        b_ = kernels.elbows(th0, geo.kernel_array(), geo.e)
-        P = pos[PLATFORM]
-        m, c, I = body_inertias(self.description)
-        chains = [Chain(i, geo, pos, R, b_, P) for i in range(3)]
-        texts, bodies = {}, []
-        for ch in chains:
-            key = f"chain{ch.i + 1}"
-            texts[key] = chain_urdf(ch, tag, m, c, I, pos, R)  # sets the pivots' frames
-            o, Rf = ch.frames["arm"]
-            bodies.append({"name": key, "position": o.tolist(),
-                           "orientation_xyzw": Rotation.from_matrix(Rf).as_quat().tolist(), "fixed_base": True})
-        texts["platform"] = platform_urdf(tag, m, c, I)
-        bodies.append({"name": "platform", "position": P.tolist(), "orientation_xyzw": [0.0, 0.0, 0.0, 1.0],
-                       "fixed_base": False})
-        plat_axes = principal(I[PLATFORM])[1]
-        closures = []
-        for ch in chains:
-            i, key = ch.i, f"chain{ch.i + 1}"
-            for j, sg in enumerate((-0.5, 0.5)):
-                x = P + geo.r * geo.e[i] + sg * geo.w * geo.u[i]
-                closures.append({"joint": f"{key} lower ball {j + 1}", "parent": [key, f"f{j}"],
-                                 "child": ["platform", None], "parent_pivot": ch.pivot(f"f{j}", x).tolist(),
-                                 "child_pivot": (plat_axes.T @ ((x - P) - c[PLATFORM])).tolist()})
-            for k in (0, 1):
-                d = geo.L_forearm - geo.s if k else geo.s
-                xb = b_[i] + 0.5 * geo.w * geo.u[i] + d * ch.v
-                for n, sgn in enumerate((-0.5, 0.5)):
-                    x = xb + sgn * ROD_AXIS_SPAN * ch.n
-                    closures.append({"joint": f"{key} {'lower' if k else 'upper'} rod on forearm 2, axis point {n + 1}",
-                                     "parent": [key, f"r{k}"], "child": [key, "f1"],
-                                     "parent_pivot": ch.pivot(f"r{k}", x).tolist(),
-                                     "child_pivot": ch.pivot("f1", x).tolist()})
-        return {"chains": chains, "urdf": texts, "bodies": bodies, "closures": closures, "tag": tag}
+        return pybullet_model.model_plan(self.description, tag)
 
     def model_files(self, stem: str) -> dict[str, str]:
-        """The files `deltabench export --format urdf` writes, by name: STEM_chain1..3.urdf and
-        STEM_platform.urdf (the spanning tree), and STEM.closures.json, the sidecar this engine
-        reads back (``model_file``): where each URDF is placed, the loop closures, the settings."""
-        from deltabench.files import json_text
-        from deltabench.formats import format_id
-
-        plan = self.model_plan(stem)
-        files = {f"{stem}_{key}.urdf": text for key, text in plan["urdf"].items()}
-        sidecar = {"format": format_id("urdf_closures"), "geometry": self.description.geometry.to_dict(),
-                   "gravity": list(map(float, self.description.gravity_vector())),
-                   "settings": self.model_settings(),
-                   "bodies": [{**b, "file": f"{stem}_{b['name']}.urdf"} for b in plan["bodies"]],
-                   "closures": [{**c, "type": "point2point", "max_force": CLOSURE_MAX_FORCE}
-                                for c in plan["closures"]],
-                   "notes": "pybullet: loadURDF each file at its position and orientation "
-                            "(URDF_USE_INERTIA_FROM_FILE), then createConstraint(JOINT_POINT2POINT) per closure, "
-                            "pivots in the links' centre-of-mass frames (a null link is the base), "
-                            "changeConstraint(maxForce)"}
-        files[f"{stem}.closures.json"] = json_text(sidecar)
-        return files
+        """The files `deltabench export --format urdf` writes (pybullet_model.model_files)."""
+        return pybullet_model.model_files(self.description, self.model_settings(), stem)
 
     def model_settings(self) -> dict:
         """The settings its model files hold (deltabench export records them)."""
         return {"step_s": self.step, "solver_iterations": self.iterations, "inner_iterations": self.inner_iterations,
                 "residual": self.residual, "erp": self.erp}
-
-    def _read_model_file(self) -> dict:
-        """The plan of an exported sidecar and its URDFs, checked against this engine's
-        geometry, gravity and settings (its chains' frames are the geometry's)."""
-        import json
-
-        from deltabench.formats import FormatError, validate
-
-        path = str(self.model_file)
-        try:
-            with open(path, encoding="utf-8") as f:
-                data = validate(json.loads(f.read()), "urdf_closures", path)
-        except (OSError, ValueError, FormatError) as exc:
-            raise ValueError(f"{path}: cannot read the URDF sidecar: {exc}") from None
-        if data["geometry"] != self.description.geometry.to_dict():
-            raise ValueError(f"{path}: field 'geometry': the files are of another robot than the description's")
-        if data["settings"] != self.model_settings():
-            raise ValueError(f"{path}: field 'settings': {data['settings']}, the engine's are {self.model_settings()}")
-        folder = os.path.dirname(os.path.abspath(path))
-        texts = {}
-        for b in data["bodies"]:
-            fn = os.path.join(folder, b["file"])
-            try:
-                with open(fn, encoding="utf-8") as f:
-                    texts[b["name"]] = f.read()
-            except OSError as exc:
-                raise ValueError(f"{path}: field 'bodies': {b['file']}: {exc.strerror or exc}") from None
-        names = {b["name"] for b in data["bodies"]}
-        if names != {"chain1", "chain2", "chain3", "platform"}:
-            raise ValueError(f"{path}: field 'bodies': needs chain1, chain2, chain3 and platform, has {sorted(names)}")
-        geo = self.description.geometry
-        th0 = kinematics.home_angles(geo)
-        bs = kinematics.body_states(th0, geometry=geo)
-        pos, R = bs.position[0], bs.rotation[0]
-        b_ = kernels.elbows(th0, geo.kernel_array(), geo.e)
-        chains = [Chain(i, geo, pos, R, b_, pos[PLATFORM]) for i in range(3)]
-        _, c, I = body_inertias(self.description)
-        for ch in chains:
-            ch.set_inertias(pos, R, c, I)  # what the files must hold (_check_inertias)
-        return {"chains": chains, "urdf": texts, "bodies": data["bodies"], "closures": data["closures"],
-                "folder": folder}
 
     def _load(self, plan):
         """Each URDF of the plan loaded at its place (a generated text is written first)."""
@@ -308,18 +208,12 @@ class PybulletEngine:
     def _check_inertias(self, m, c, I):
         """A model read from files: its links' masses and inertias must be the description's,
         which the reactions and energies are computed with."""
-        cl = self.client
         for i, (uid, idx) in enumerate(zip(self.uids, self.link_index)):
             for name in LINKS:
-                b = self.chains[i].body[name]
-                info = pb.getDynamicsInfo(uid, idx[name], physicsClientId=cl)
-                want = np.sort(np.linalg.eigvalsh(I[b]))
-                com = np.asarray(info[3]) - self.chains[i].com_link[name]
-                if abs(info[0] - m[b]) > 1e-9 * m[b] or np.abs(np.sort(info[2]) - want).max() > 1e-9 * want.max() \
-                        or np.abs(com).max() > 1e-9:
-                    raise ValueError(f"{self.model_file}: chain{i + 1} link {name}: mass {info[0]:.9g} kg, principal "
-                                     f"inertia {np.sort(info[2]).tolist()}, the description's {m[b]:.9g} kg, "
-                                     f"{want.tolist()}: export the files again from the description")
+                info = pb.getDynamicsInfo(uid, idx[name], physicsClientId=self.client)
+                why = pybullet_model.inertia_problem(self.chains[i], name, info, m, I)
+                if why:
+                    raise ValueError(f"{self.model_file}: {why}: export the files again from the description")
 
     def _free_joints(self):
         """No link damping, no speed cap, and the default velocity motors of every revolute

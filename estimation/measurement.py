@@ -9,7 +9,6 @@ engine's run into a measurement (the basis of virtual experiments).
 from __future__ import annotations
 
 import csv
-import io
 import json
 import math
 from dataclasses import dataclass, field, replace
@@ -20,7 +19,7 @@ from typing import NoReturn
 import numpy as np
 
 from deltabench.engines.model.geometry import Geometry
-from deltabench.files import atomic_write_json, atomic_write_text
+from deltabench.files import atomic_stream, atomic_write_json
 from deltabench.formats import FormatError, check_format, kind
 
 from . import log_timing
@@ -116,12 +115,15 @@ class Measurement:
         """Write ``stem.csv`` and ``stem.json`` (atomically)."""
         path = Path(path).with_suffix(".csv")
         cols = self.columns()
-        buf = io.StringIO()
-        buf.write(",".join(cols) + "\n")
-        data = np.column_stack(list(cols.values()))
-        for row in data:
-            buf.write(",".join(f"{x:.17g}" for x in row) + "\n")
-        out = {"csv": atomic_write_text(path, buf.getvalue())}
+        values = list(cols.values())
+        # streamed in blocks of rows: an hour at 1 kHz is 3.6 million rows, whose text held
+        # whole took longer than the data
+        with atomic_stream(path) as f:
+            f.write(",".join(cols) + "\n")
+            for a in range(0, len(values[0]), SAVE_BLOCK):
+                block = np.column_stack([v[a:a + SAVE_BLOCK] for v in values])
+                f.write("".join(",".join(f"{x:.17g}" for x in row) + "\n" for row in block))
+        out = {"csv": path}
         if self.meta:
             out["json"] = atomic_write_json(path.with_suffix(".json"), self.meta, "measurement")
         return out
@@ -143,6 +145,8 @@ def require_geometry(m: "Measurement", geometry: Geometry) -> None:
         raise MeasurementError(f"{Path(m.path).with_suffix('.json')}: field 'geometry': the file was logged on a "
                                f"robot of another geometry than the model's ({diff})")
 
+
+SAVE_BLOCK = 10_000  # rows per block of a saved CSV
 
 MAX_GAIN = 1e7  # N m/rad or N m s/rad: a D3S-800 drive runs kp ~ 4e3; 1e7 would need a 1 us sample
 CONTROLLER_TYPES = ("pd",)  # what a replay (and the ZOH timing of IDIM) knows how to model

@@ -17,6 +17,7 @@ import numpy as np
 from deltabench.engines.model import kernels
 from deltabench.engines.model.description import PAPER_TABLE3, ParameterView, RobotDescription
 from deltabench.engines.model.effects import SensorTransform
+from deltabench.engines.model.engine import DriveSimulator
 from deltabench.engines.model.geometry import D3S800
 from deltabench.engines.model.scenario import (
     DEFAULT_VELOCITY_CUTOFF,
@@ -105,7 +106,13 @@ class VirtualExperiment:
         else:
             engine.set_description(self.truth)
         sc = self.scenario()
-        traj = engine.run(sc, progress=progress)
+        if isinstance(engine, DriveSimulator):  # the logged channels only: no body poses held
+            t, q, _, tau = engine.simulate_drive(sc)
+            traj = _Drive(t, q, tau)
+            if progress is not None:
+                progress(1.0)
+        else:
+            traj = engine.run(sc, progress=progress)
         rng = np.random.default_rng(self.seed)
         k = self.sensor.log_every
         sel = slice(None, None, k)
@@ -160,6 +167,15 @@ class VirtualExperiment:
 def robot_name(desc: RobotDescription) -> str:
     """What a log's sidecar calls the robot: the D3S-800, or the robot file's name."""
     return "D3S-800" if desc.geometry == D3S800 else desc.name
+
+
+@dataclass(frozen=True)
+class _Drive:
+    """What a virtual experiment logs of a run: its times, angles and drive torques."""
+
+    t: np.ndarray
+    q: np.ndarray
+    tau: np.ndarray
 
 
 MASSES = list(DEFAULT_DERIVED)  # the four body masses, Table 3's parameters
