@@ -261,9 +261,13 @@ HIDDEN_EFFECTS = {
 
 
 # what a hidden effect's size follows on another robot than the D3S-800: its torques (the
-# holding torque at home), its platform's mass; the others (angles, a gain, a delay) are its own
+# holding torque at home); a payload, the torque a kilogram on its platform takes to hold (so
+# the payload moves the torques as much as on the D3S-800, against the same sensors: scaled by
+# the platform's mass instead, the compact delta's 0.08 kg was within the noise of its 1 s of
+# data once Table 3's lighter forearms had offset it); the others (angles, a gain, a delay) are
+# its own
 SCALED_BY = {"viscous_friction": "torque", "coulomb_friction": "torque", "rotor_inertia": "torque",
-             "payload_mass": "platform"}
+             "payload_mass": "platform_torque"}
 
 
 def scaled_effect(nominal: RobotDescription, effect_id: str, parameters: dict):
@@ -275,12 +279,15 @@ def scaled_effect(nominal: RobotDescription, effect_id: str, parameters: dict):
     by = SCALED_BY.get(effect_id)
     if nominal.geometry == table2.geometry or by is None:
         return Effect(effect_id, dict(parameters))
-    if by == "torque":
-        from deltabench.engines.model.checks import virtual_work_torque
+    from deltabench.engines.model.checks import virtual_work_torque
 
-        k = float(np.abs(virtual_work_torque(nominal)).mean() / np.abs(virtual_work_torque(table2)).mean())
-    else:
-        k = nominal.bodies["platform"].mass / table2.bodies["platform"].mass
+    def hold(d):
+        return np.abs(virtual_work_torque(d)).mean()
+
+    def per_kg(d):  # holding torque of a kilogram more on the platform
+        return abs(hold(d.with_masses({"platform": d.bodies["platform"].mass + 1.0})) - hold(d))
+
+    k = hold(nominal) / hold(table2) if by == "torque" else per_kg(table2) / per_kg(nominal)
     return Effect(effect_id, {n: round(v * k, 4) for n, v in parameters.items()})
 
 

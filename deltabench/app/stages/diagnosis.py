@@ -24,7 +24,11 @@ def _diagnoses(ctx, hidden, nominal, engine, dur, out):
     from deltabench.estimation.idim import IDIM
     from deltabench.estimation.virtual import LINK_MASSES_TABLE3, VirtualExperiment, table3_masses
 
-    robot = nominal.with_params(table3_masses(nominal, tuple(LINK_MASSES_TABLE3)))
+    # the D3S-800 with the paper's estimated link masses; another robot as its description says
+    # (Table 3's ratios, a lighter forearm, offset its payload's platform-end mass to within the
+    # noise of the quick job's 1 s on the compact delta)
+    d3s800 = nominal.geometry == RobotDescription.paper().geometry
+    robot = nominal.with_params(table3_masses(nominal, tuple(LINK_MASSES_TABLE3))) if d3s800 else nominal
 
     def experiment(truth, seed, name):
         exp = VirtualExperiment(truth, motion=random_motion(seed + 11, geometry=nominal.geometry),
@@ -44,12 +48,16 @@ def _diagnoses(ctx, hidden, nominal, engine, dur, out):
     return cad, base
 
 
-def _text(engine, dur, hidden, ok_cad, ok_base, found_cad, found_base, platform_change) -> list[str]:
+def _text(engine, dur, hidden, ok_cad, ok_base, found_cad, found_base, platform_change, nominal) -> list[str]:
     b_hidden = ", ".join(f"{v:g}" for v in hidden[0].parameters.values())
+    d3s800 = nominal.geometry == RobotDescription.paper().geometry
     return [f"Virtual data from the {engine} engine ({dur:g} s, PD drive, quantised encoder, torque noise) of a robot "
-            f"with the paper's estimated masses, hidden viscous friction ({b_hidden} N m s/rad) and a "
-            f"{hidden[1].parameters['m_payload']:g} kg payload.",
-            "Against the nominal description (Table 2) the rigid-body base parameters are re-identified first: the "
+            + ("with the paper's estimated masses" if d3s800 else f"as {nominal.name}'s description says")
+            + f", hidden viscous friction ({b_hidden} N m s/rad) and a "
+            f"{hidden[1].parameters['m_payload']:g} kg payload"
+            + ("." if d3s800 else " (each sized to move this robot's torques as the D3S-800's move its own)."),
+            "Against the nominal description " + ("(Table 2)" if d3s800 else f"({nominal.name}'s)")
+            + " the rigid-body base parameters are re-identified first: the "
             "friction is named as an effect; the payload cannot be told from the platform-end mass, so it shows as "
             "that rigid-body change with payload_mass in 'could also be' "
             + ("(as found)." if ok_cad else f"(FOUND: effects {sorted(found_cad)}, payload-like change "
@@ -67,7 +75,9 @@ def run(ctx):
     nominal = table2 if ctx.description.geometry == table2.geometry else ctx.description
     hidden = _hidden(nominal)
     engine = data_engine(ctx.engines)
-    dur = 1.0 if ctx.quick else 2.0
+    # the quick job's 1 s names the D3S-800's hidden effects; a smaller robot's torques, against
+    # the same sensors, need the full job's 2 s
+    dur = 1.0 if ctx.quick and nominal is table2 else 2.0
     out = ctx.out / "diagnosis"
     cad, base = _diagnoses(ctx, hidden, nominal, engine, dur, out)
     secs = []
@@ -80,7 +90,7 @@ def run(ctx):
     platform_change = [c for c in cad["rigid_body_changes"] if "payload_mass" in c["could_also_be"]]
     ok_cad = found_cad == {"viscous_friction"} and bool(platform_change)
     ok_base = found_base == {e.id for e in hidden}
-    text = _text(engine, dur, hidden, ok_cad, ok_base, found_cad, found_base, platform_change)
+    text = _text(engine, dur, hidden, ok_cad, ok_base, found_cad, found_base, platform_change, nominal)
     sec = Section("Diagnosis: hidden effects, against the nominal model and against a baseline", text,
                   [t for s_ in secs for t in s_.tables], [f for s_ in secs for f in s_.figures],
                   status="ok" if ok_cad and ok_base else "failed")
