@@ -231,3 +231,14 @@ def test_cad_refuses_the_files_every_verb_refuses(tmp_path):
     r = run_cli("cad", "--robot", str(path), "--no-pictures", "--out", str(tmp_path / "cad"))
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 1 and len(lines) == 1 and "geometry.home" in lines[0] and "too small" in lines[0], r.stderr
+
+
+def test_the_free_swing_is_scaled_to_stay_clear_of_singularities(compact, compact_fastpath):
+    """The D3S-800's 0.3 s of free fall took the compact delta to a platform singularity at
+    0.263 s; its free swing lasts 0.3 s x sqrt(reach ratio) = 0.24 s, energy conserved."""
+    sc = S.free_swing(geometry=compact.geometry)
+    assert sc.duration == pytest.approx(0.3 * np.sqrt(compact.geometry.reach_ratio))
+    tr = compact_fastpath.run(sc)
+    assert tr.t[-1] == pytest.approx(sc.duration, abs=1e-3)
+    assert abs(checks.energy_balance(tr, compact)["error_J"]) < 1e-6
+    assert S.free_swing().duration == 0.3

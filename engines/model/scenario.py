@@ -391,7 +391,15 @@ def paper_pd_scenario(duration: float = PAPER_DURATION, geometry: Geometry = D3S
     return Scenario("paper_pd", duration, PD(paper_line(geometry), **pd), geometry=geometry)
 
 
-def free_swing(duration: float = 0.3, rate_hz: float = 1000.0, geometry: Geometry = D3S800) -> Scenario:
+FREE_SWING_S = 0.3  # the D3S-800's free swing from home, before it nears a singularity
+
+
+def free_swing(duration: float | None = None, rate_hz: float = 1000.0, geometry: Geometry = D3S800) -> Scenario:
+    """The robot falling from home with no torque; by default for 0.3 s times the square root of
+    its reach ratio (a pendulum's time scale: the compact delta's fall reaches a platform
+    singularity at 0.263 s, where the D3S-800's 0.3 s stop it)."""
+    if duration is None:
+        duration = FREE_SWING_S * float(np.sqrt(geometry.reach_ratio))
     return Scenario("free_swing", duration, ZeroTorque(), output_rate_hz=rate_hz, geometry=geometry)
 
 

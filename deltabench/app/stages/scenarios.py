@@ -43,8 +43,9 @@ def paper_pd(ctx):
 
 
 def free_swing(ctx):
+    sc = free_swing_scenario(geometry=ctx.description.geometry)  # 0.3 s on the D3S-800, scaled to another robot
     return scenario_stage(
-        "Zero-torque free swing from home (0.3 s)", free_swing_scenario(0.3, geometry=ctx.description.geometry), ctx,
+        f"Zero-torque free swing from home ({sc.duration:.3g} s)", sc, ctx,
         ["No drive torque: total mechanical energy must stay constant."])
 
 
