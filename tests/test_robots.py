@@ -235,7 +235,7 @@ def test_cad_refuses_the_files_every_verb_refuses(tmp_path):
 
 def test_the_free_swing_is_scaled_to_stay_clear_of_singularities(compact, compact_fastpath):
     """The D3S-800's 0.3 s of free fall took the compact delta to a platform singularity at
-    0.263 s; its free swing lasts 0.3 s x sqrt(reach ratio) = 0.24 s, energy conserved."""
+    0.263 s; its free swing is 0.3 s x sqrt(reach ratio) = 0.24 s of simulated time, energy conserved."""
     sc = S.free_swing(geometry=compact.geometry)
     assert sc.duration == pytest.approx(0.3 * np.sqrt(compact.geometry.reach_ratio))
     tr = compact_fastpath.run(sc)
