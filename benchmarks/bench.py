@@ -10,7 +10,6 @@ from pathlib import Path
 from typing import Any
 
 from deltabench.engines.model.description import RobotDescription
-from deltabench.engines.model.geometry import D3S800
 from deltabench.engines.model.scenario import paper_pd_scenario, paper_scenario
 from deltabench.engines.registry import (
     available,
@@ -379,7 +378,7 @@ def run_bench(out, quick: bool = False, desc: RobotDescription | None = None) ->
     with prog.task("baselines (fast path, 1 s window)") as cb:
         base_lines = baselines(exact_engine(), 1.0, 150 if quick else 300)
         cb(1.0)
-    bud = budgets(eres, base, full=not quick and (desc is None or desc.geometry == D3S800))
+    bud = budgets(eres, base, full=not quick and (desc is None or desc.is_d3s800))
     ratio_rows = [[o, r["paper"], r["paper_pd"], r["target"], "met" if r["paper"] >= r["target"] else "MISSED"]
                   for o, r in eres.get("ratios", {}).items()]
     oe_rows = []

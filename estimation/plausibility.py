@@ -38,7 +38,6 @@ from scipy import signal
 
 from deltabench.engines.model import base_parameters as bp
 from deltabench.engines.model import kinematics, regressor
-from deltabench.engines.model.geometry import D3S800
 
 from . import sensor_faults
 from .measurement import Measurement, MeasurementError
@@ -207,8 +206,8 @@ def check(meas: Measurement, description, method: str = "idim", cutoff_hz: float
             cause = (f"angles look like degrees (as radians they span {np.ptp(meas.q):.3g}; in degrees "
                      f"{np.ptp(deg):.3g} rad): load with --angle-unit deg")
         else:
-            robot = "D3S-800" if description.geometry == D3S800 else description.name
-            cause = f"angles outside the {robot}'s workspace: another robot, another zero or encoder counts?"
+            cause = (f"angles outside the {description.robot_name}'s workspace: another robot, another zero or "
+                     "encoder counts?")
     out.append(Check("workspace", f"largest |q - home| {far:.3g} rad, singularity margin {worst:.3g} x the limit"
                      + ("" if in_reach else ", some samples out of reach"),
                      f"within {ANGLE_RANGE} rad of home, margin >= 1", ok, cause))

@@ -12,7 +12,6 @@ import numpy as np
 
 from deltabench import interrupt
 from deltabench.engines.model.description import PAPER_TABLE3, ParameterView, RobotDescription
-from deltabench.engines.model.geometry import D3S800
 from deltabench.engines.registry import (
     available,
     estimation_settings,
@@ -59,7 +58,7 @@ def plan_of(mode: str) -> Plan:
 def initial(nominal: RobotDescription | None = None) -> RobotDescription:
     """Where Table 3's estimations start: the paper's Table 2 on the D3S-800, else the robot's own
     description."""
-    return RobotDescription.paper() if nominal is None or nominal.geometry == D3S800 else nominal
+    return RobotDescription.paper() if nominal is None or nominal.is_d3s800 else nominal
 
 
 def experiment(duration: float, seed: int, motion=None, nominal: RobotDescription | None = None):
@@ -82,7 +81,7 @@ def reproduce(mode: str = "full", seed: int = 0, engines=None, motion=None, prog
     view = ParameterView(MASSES)
     out: dict[str, Any] = {"truth": dict(zip(MASSES, view.get(exp.truth).tolist())),
            "initial": dict(zip(MASSES, view.get(init).tolist())),
-           "paper": {k: list(v) for k, v in PAPER_TABLE3.items()} if init.geometry == D3S800 else None,
+           "paper": {k: list(v) for k, v in PAPER_TABLE3.items()} if init.is_d3s800 else None,
            "robot": init.name, "seed": seed, "data_s": plan["data_s"],
            "experiment": {k: truth[k] for k in ("engine", "sensor", "motion", "seed")}, "runs": [], "measurement": meas}
     here = installed()

@@ -18,7 +18,6 @@ from deltabench.engines.model import kernels
 from deltabench.engines.model.description import PAPER_TABLE3, ParameterView, RobotDescription
 from deltabench.engines.model.effects import SensorTransform
 from deltabench.engines.model.engine import DriveSimulator
-from deltabench.engines.model.geometry import D3S800
 from deltabench.engines.model.scenario import (
     DEFAULT_VELOCITY_CUTOFF,
     PD,
@@ -129,7 +128,7 @@ class VirtualExperiment:
                  "tau is the commanded (held) torque plus white noise; truth kept separately"
                  + (f"; logged every {k}th drive sample" if k > 1 else ""))
         meta = {
-            "robot": robot_name(self.truth), "geometry": self.truth.geometry.to_dict(),
+            "robot": self.truth.robot_name, "geometry": self.truth.geometry.to_dict(),
             "sample_rate_hz": self.rate_hz / k,
             "encoder_counts_per_rev": counts or None,
             "controller": {"type": "pd", "kp": [self.kp] * 3, "kd": [self.kd] * 3,
@@ -164,11 +163,6 @@ class VirtualExperiment:
         return {"measurement": meas, "truth": truth, "files": {k: str(v) for k, v in files.items()}}
 
 
-def robot_name(desc: RobotDescription) -> str:
-    """What a log's sidecar calls the robot: the D3S-800, or the robot file's name."""
-    return "D3S-800" if desc.geometry == D3S800 else desc.name
-
-
 @dataclass(frozen=True)
 class _Drive:
     """What a virtual experiment logs of a run: its times, angles and drive torques."""
@@ -187,7 +181,7 @@ LINK_MASSES_TABLE3 = {k: PAPER_TABLE3[k][1] for k in ("m_arm", "m_forearm", "m_r
 def table3_masses(desc: RobotDescription, names=tuple(PAPER_TABLE3)) -> dict:
     """Table 3's estimated masses on the D3S-800; on another robot, its own masses moved by
     Table 3's ratios to Table 2 (+6 %, -18 %, +50 %, +21 %): the same experiment, its size."""
-    if desc.geometry == D3S800:
+    if desc.is_d3s800:
         return {k: PAPER_TABLE3[k][1] for k in names}
     have = dict(zip(names, ParameterView(list(names)).get(desc)))
     return {k: float(have[k] * PAPER_TABLE3[k][1] / PAPER_TABLE3[k][0]) for k in names}
@@ -242,7 +236,7 @@ def mismatched_truth(prior: RobotDescription | None = None) -> RobotDescription:
                             source=f"mismatched truth: Table 3's mass, centre of mass moved {MISMATCH_COM:.0%} of the "
                                    f"length, inertia x {MISMATCH_INERTIA[k]}")
     # the D3S-800's named as before; another robot keeps its name (its logs' sidecars say it)
-    name = "mismatched truth" if prior.geometry == D3S800 else prior.name
+    name = "mismatched truth" if prior.is_d3s800 else prior.name
     return replace(prior, bodies=bodies, name=name, source="estimation.virtual.mismatched_truth")
 
 
@@ -275,10 +269,10 @@ def scaled_effect(nominal: RobotDescription, effect_id: str, parameters: dict):
     D3S-800's exactly its own): the same effect relative to that robot."""
     from deltabench.engines.model.effects import Effect
 
-    table2 = RobotDescription.paper()
     by = SCALED_BY.get(effect_id)
-    if nominal.geometry == table2.geometry or by is None:
+    if nominal.is_d3s800 or by is None:
         return Effect(effect_id, dict(parameters))
+    table2 = RobotDescription.paper()
     from deltabench.engines.model.checks import virtual_work_torque
 
     def hold(d):

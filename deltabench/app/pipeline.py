@@ -88,12 +88,6 @@ def run_pipeline(out, quick: bool = False, seed: int = 0, engines=DEFAULT_ENGINE
                 ctx.cad_job.close()
 
 
-def robot_label(desc: RobotDescription) -> str:
-    from deltabench.estimation.virtual import robot_name
-
-    return robot_name(desc)
-
-
 def warm_engines(ctx: RunContext) -> None:
     """Build every engine of the run and time its first runs (compilation, caches) apart from
     the stages' runs; an engine whose library is missing or whose first run fails is left out,
@@ -162,8 +156,8 @@ class JobReport:
         results["interrupted_in_stage"] = self.interrupted
         if final:  # the page embeds every figure: wait for the ones still being drawn
             results["figure_failures"] = figures.wait()
-        results["robot"] = {"name": robot_label(ctx.description), "geometry": ctx.description.geometry.to_dict()}
-        return write_report(ctx.out, f"deltabench: {robot_label(ctx.description)} main job", secs, results,
+        results["robot"] = {"name": ctx.description.robot_name, "geometry": ctx.description.geometry.to_dict()}
+        return write_report(ctx.out, f"deltabench: {ctx.description.robot_name} main job", secs, results,
                             pending=frozenset() if final else frozenset(figures.pending()), failed=figures.failed(),
                             fragments=self.frozen)
 

@@ -162,6 +162,16 @@ class RobotDescription:
     def default(cls) -> "RobotDescription":
         return cls.from_file(None)
 
+    @property
+    def is_d3s800(self) -> bool:
+        """The built-in robot's geometry (its paper's Table 2 and 3, its committed CAD apply)."""
+        return self.geometry == D3S800
+
+    @property
+    def robot_name(self) -> str:
+        """What a log's sidecar and a report call the robot: the D3S-800, or the robot file's name."""
+        return "D3S-800" if self.is_d3s800 else self.name
+
     # -- variants ------------------------------------------------------------------------
     def with_params(self, values: dict | None = None, **kw) -> "RobotDescription":
         values = {**(values or {}), **kw}

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 from deltabench.cad import job as cad_job
-from deltabench.engines.model.geometry import D3S800
 from deltabench.reports import render
 from deltabench.reports.report import Section
 
@@ -18,7 +17,7 @@ def start(ctx):
     # a worker process from the start: CadQuery/OCP alone is a long job, independent of the
     # engines' stages
     desc = ctx.description
-    if desc.geometry == D3S800:
+    if desc.is_d3s800:
         return render.Job(cad_job.regenerate_and_check, ctx.out / "cad", not ctx.quick)
     used = {k: b.to_dict() for k, b in desc.bodies.items()} if from_cad(desc) else None
     return render.Job(cad_job.regenerate_and_check, ctx.out / "cad", not ctx.quick, desc.geometry, desc.name, used)
@@ -29,7 +28,7 @@ def run(ctx):
     with ctx.progress.task("CAD regeneration (in a worker process)") as cb:
         res, problems, tables, rows = ctx.cad_job.result()
         cb(1.0)
-    d3s800 = desc.geometry == D3S800
+    d3s800 = desc.is_d3s800
     against = ("the committed mass-properties file and STEP files" if d3s800 else
                "the bodies the engines use (the CAD of the robot file's geometry)" if from_cad(desc) else None)
     verdict = (f"{against[0].upper()}{against[1:]} match this regeneration." if against and not problems else

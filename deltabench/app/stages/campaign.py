@@ -5,14 +5,13 @@ few tasks are then rerun from scratch and must match the resumed results bit for
 from __future__ import annotations
 
 from deltabench.benchmarks import campaign
-from deltabench.engines.model.geometry import D3S800
 from deltabench.files import canonical_json
 from deltabench.reports.report import Section, Table
 
 
 def _tasks(ctx):
     quick = ctx.quick
-    robot = None if ctx.description.geometry == D3S800 else ctx.description
+    robot = None if ctx.description.is_d3s800 else ctx.description
     seeds = range(ctx.seed, ctx.seed + (3 if quick else 6))
     tasks = campaign.tasks_of(seeds, methods=("idim",) if quick else ("idim", "output_error"), duration=2.0,
                               robot=robot)

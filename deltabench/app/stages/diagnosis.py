@@ -27,7 +27,7 @@ def _diagnoses(ctx, hidden, nominal, engine, dur, out):
     # the D3S-800 with the paper's estimated link masses; another robot as its description says
     # (Table 3's ratios, a lighter forearm, offset its payload's platform-end mass to within the
     # noise of the quick job's 1 s on the compact delta)
-    d3s800 = nominal.geometry == RobotDescription.paper().geometry
+    d3s800 = nominal.is_d3s800
     robot = nominal.with_params(table3_masses(nominal, tuple(LINK_MASSES_TABLE3))) if d3s800 else nominal
 
     def experiment(truth, seed, name):
@@ -50,7 +50,7 @@ def _diagnoses(ctx, hidden, nominal, engine, dur, out):
 
 def _text(engine, dur, hidden, ok_cad, ok_base, found_cad, found_base, platform_change, nominal) -> list[str]:
     b_hidden = ", ".join(f"{v:g}" for v in hidden[0].parameters.values())
-    d3s800 = nominal.geometry == RobotDescription.paper().geometry
+    d3s800 = nominal.is_d3s800
     return [f"Virtual data from the {engine} engine ({dur:g} s, PD drive, quantised encoder, torque noise) of a robot "
             + ("with the paper's estimated masses" if d3s800 else f"as {nominal.name}'s description says")
             + f", hidden viscous friction ({b_hidden} N m s/rad) and a "
@@ -71,13 +71,13 @@ def _text(engine, dur, hidden, ok_cad, ok_base, found_cad, found_base, platform_
 def run(ctx):
     from deltabench.reports import diagnosis_plots
 
-    table2 = RobotDescription.paper()  # the D3S-800's nominal model; another robot's is its own description
-    nominal = table2 if ctx.description.geometry == table2.geometry else ctx.description
+    # the D3S-800's nominal model is Table 2; another robot's is its own description
+    nominal = RobotDescription.paper() if ctx.description.is_d3s800 else ctx.description
     hidden = _hidden(nominal)
     engine = data_engine(ctx.engines)
     # the quick job's 1 s names the D3S-800's hidden effects; a smaller robot's torques, against
     # the same sensors, need the full job's 2 s
-    dur = 1.0 if ctx.quick and nominal is table2 else 2.0
+    dur = 1.0 if ctx.quick and nominal.is_d3s800 else 2.0
     out = ctx.out / "diagnosis"
     cad, base = _diagnoses(ctx, hidden, nominal, engine, dur, out)
     secs = []

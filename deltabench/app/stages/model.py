@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from deltabench.engines.model import kinematics
-from deltabench.engines.model.geometry import D3S800, KINDS
+from deltabench.engines.model.geometry import KINDS
 from deltabench.reports.report import Section, Table
 
 
@@ -28,7 +28,7 @@ def run(ctx):
     sec = Section("Robot description and kinematics", [
         f"Inertial parameters: {desc.name} ({desc.source}).",
         f"Home motor angle {res['home_angle_deg']:.6f} deg"
-        + (" (check value -1.528476 deg, docs/conventions.md). " if desc.geometry == D3S800 else ". ") +
+        + (" (check value -1.528476 deg, docs/conventions.md). " if desc.is_d3s800 else ". ") +
         f"IK -> FK round trip over {len(P)} random workspace points (seed {ctx.seed}): "
         f"max error {err:.2e} m."],
         [Table(["body", "mass kg", "cx m", "cy m", "cz m", "Ixx", "Iyy", "Izz (kg m^2, about COM)",

@@ -4,7 +4,6 @@ fast path (deltabench.benchmarks.bench)."""
 
 from __future__ import annotations
 
-from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.registry import exact_engine
 from deltabench.reports.report import Section
 
@@ -26,8 +25,8 @@ def run(ctx):
             "benchmarks/bench_estimation.py run them on the other engines."]
     tables = bench.scaling_tables(sc) + [bench.baselines_table(base)]
     figs = [bench.scaling_figure(sc, wk, out), bench.baselines_figure(base, out)]
-    d3s = ctx.description.geometry == RobotDescription.default().geometry
-    title = "Performance: estimation cost and baselines" + ("" if d3s else " (measured on the D3S-800)")
+    title = "Performance: estimation cost and baselines" + ("" if ctx.description.is_d3s800 else
+                                                             " (measured on the D3S-800)")
     return Section(title, text, tables, figs), \
         {"scaling": sc, "workers": wk, "baselines": base}
 

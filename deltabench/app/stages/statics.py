@@ -17,8 +17,8 @@ def run(ctx):
     desc = ctx.description
     hold = Scenario("hold", 0.002, Kinematic(Hold(geometry=desc.geometry)), output_rate_hz=1000)
     rows, res = [], {}
-    table2 = RobotDescription.paper()  # the paper's robot: beside the D3S-800 only
-    for label, d in ((desc.name, desc),) + ((("paper-table2", table2),) if desc.geometry == table2.geometry else ()):
+    # the paper's Table 2 beside the D3S-800 only
+    for label, d in ((desc.name, desc),) + ((("paper-table2", RobotDescription.paper()),) if desc.is_d3s800 else ()):
         vw = checks.virtual_work_torque(d)
         res[label] = {"virtual_work_Nm": vw.tolist()}
         for name in ctx.engines:

@@ -39,7 +39,7 @@ def run(args) -> int:
                              f"({geometry_difference(model.geometry, robot.geometry)})")
     # the checks against the built-in description, as before, for a D3S-800 estimate; another
     # robot's against its own model (its geometry's workspace, its gravity load)
-    checked = RobotDescription.default() if model.geometry == RobotDescription.default().geometry else model
+    checked = RobotDescription.default() if model.is_d3s800 else model
     meas, warnings = measurements(args, "validate", "validate", checked)
     if model_error is not None:
         raise SystemExit(f"deltabench validate: {model_error}") from model_error
