@@ -120,24 +120,20 @@ class PybulletEngine:
         """The pybullet world in named steps: settings, the chains' and the platform's URDFs
         (generated, or the exported files of ``model_file``), joints freed of pybullet's
         defaults, the loop-closure constraints, sensors, then a settled home state."""
-        geo = self.description.geometry
-        th0 = kinematics.home_angles(geo)
-        bs = kinematics.body_states(th0, geometry=geo)
-        pos = bs.position[0]
-        self._th0, self._pos0 = th0, pos
         self._reset_world()
-        m, c, I = body_inertias(self.description)
         # pybullet caches URDFs by file name for the connection's life: a new name per build
         self._builds = getattr(self, "_builds", 0) + 1
         tag = f"{os.getpid()}_{id(self)}_{self._builds}"
         plan = self.model_plan(tag) if self.model_file is None else \
             pybullet_model.read_model_file(self.model_file, self.description, self.model_settings())
+        self._th0, pos = plan["home"]
+        m, _, I = plan["inertias"]
         self.chains = plan["chains"]
         self._load(plan)
-        self._c_plat = c[PLATFORM]
+        self._c_plat = plan["inertias"][1][PLATFORM]
         self._plat_axes = principal(I[PLATFORM])[1]
         if self.model_file is not None:
-            self._check_inertias(m, c, I)
+            self._check_inertias(m, I)
         self._free_joints()
         self._close_loops(plan["closures"])
         for uid in self.uids:
@@ -205,7 +201,7 @@ class PybulletEngine:
         self.platform = by_name["platform"]
         self._by_name = by_name
 
-    def _check_inertias(self, m, c, I):
+    def _check_inertias(self, m, I):
         """A model read from files: its links' masses and inertias must be the description's,
         which the reactions and energies are computed with."""
         for i, (uid, idx) in enumerate(zip(self.uids, self.link_index)):

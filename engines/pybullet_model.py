@@ -22,11 +22,11 @@ BODIES = ("chain1", "chain2", "chain3", "platform")
 
 
 def _home(desc: RobotDescription):
+    """(motor angles, body positions, rotations, elbows) at home."""
     geo = desc.geometry
     th0 = kinematics.home_angles(geo)
     bs = kinematics.body_states(th0, geometry=geo)
-    pos, R = bs.position[0], bs.rotation[0]
-    return pos, R, kernels.elbows(th0, geo.kernel_array(), geo.e)
+    return th0, bs.position[0], bs.rotation[0], kernels.elbows(th0, geo.kernel_array(), geo.e)
 
 
 def model_plan(desc: RobotDescription, tag: str) -> dict:
@@ -36,7 +36,7 @@ def model_plan(desc: RobotDescription, tag: str) -> dict:
     platform and of each rod to forearm 1 at two points of its axis (pivots in the links'
     centre-of-mass frames, as pybullet wants them)."""
     geo = desc.geometry
-    pos, R, b_ = _home(desc)
+    th0, pos, R, b_ = _home(desc)
     P = pos[PLATFORM]
     m, c, I = body_inertias(desc)
     chains = [Chain(i, geo, pos, R, b_, P) for i in range(3)]
@@ -68,7 +68,8 @@ def model_plan(desc: RobotDescription, tag: str) -> dict:
                                  "parent": [key, f"r{k}"], "child": [key, "f1"],
                                  "parent_pivot": ch.pivot(f"r{k}", x).tolist(),
                                  "child_pivot": ch.pivot("f1", x).tolist()})
-    return {"chains": chains, "urdf": texts, "bodies": bodies, "closures": closures, "tag": tag}
+    return {"chains": chains, "urdf": texts, "bodies": bodies, "closures": closures, "tag": tag,
+            "home": (th0, pos), "inertias": (m, c, I)}
 
 
 def model_files(desc: RobotDescription, settings: dict, stem: str) -> dict[str, str]:
@@ -113,12 +114,13 @@ def read_model_file(path, desc: RobotDescription, settings: dict) -> dict:
     for b in data["bodies"]:
         if not os.path.isfile(os.path.join(folder, b["file"])):
             raise ValueError(f"{path}: field 'bodies': {b['file']}: no such file beside it")
-    pos, R, b_ = _home(desc)
+    th0, pos, R, b_ = _home(desc)
     chains = [Chain(i, desc.geometry, pos, R, b_, pos[PLATFORM]) for i in range(3)]
-    _, c, I = body_inertias(desc)
+    m, c, I = body_inertias(desc)
     for ch in chains:
-        ch.set_inertias(pos, R, c, I)  # what the files must hold (inertia_problems)
-    return {"chains": chains, "bodies": data["bodies"], "closures": data["closures"], "folder": folder}
+        ch.set_inertias(pos, R, c, I)  # what the files must hold (inertia_problem)
+    return {"chains": chains, "bodies": data["bodies"], "closures": data["closures"], "folder": folder,
+            "home": (th0, pos), "inertias": (m, c, I)}
 
 
 def inertia_problem(chain: Chain, name: str, info, m, I) -> str | None:

@@ -29,7 +29,7 @@ if TYPE_CHECKING:
 # The random excitation of our virtual experiments and estimation studies: four harmonics of
 # 0.8 Hz, 0.15 rad for the first (the paths stay inside the workspace with margin), falling
 # as 1/k; the optimiser starts from the same family.
-AMPLITUDE = 0.15
+AMPLITUDE = kinematics.EXCITATION_AMPLITUDE_RAD
 HARMONICS = 4
 
 
@@ -40,7 +40,7 @@ def random_motion(seed: int, **kw) -> FourierMotion:
     return FourierMotion.random(seed, **kw)
 
 TORQUE_LIMIT = 150.0  # N m, peak motor torque allowed for an excitation (drive rating)
-WORKSPACE_MARGIN = 3.0  # x the engines' minimum transmission / platform measures
+WORKSPACE_MARGIN = kinematics.EXCITATION_MARGIN  # x the engines' minimum transmission / platform measures
 GRID_HZ = 50.0
 
 

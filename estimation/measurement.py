@@ -140,8 +140,7 @@ def require_geometry(m: "Measurement", geometry: Geometry) -> None:
         return
     logged = Geometry.from_dict(geo, f"{m.path}: field geometry")
     if logged != geometry:
-        a, b = logged.to_dict(), geometry.to_dict()
-        diff = "; ".join(f"{k} {a[k]} in the file, {b[k]} in the model" for k in a if a[k] != b[k])
+        diff = logged.differences(geometry, "{key} {mine} in the file, {theirs} in the model")
         raise MeasurementError(f"{Path(m.path).with_suffix('.json')}: field 'geometry': the file was logged on a "
                                f"robot of another geometry than the model's ({diff})")
 

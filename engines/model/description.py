@@ -57,12 +57,6 @@ def checked_geometry(data: dict, where: str) -> Geometry:
     return g
 
 
-def geometry_difference(a: Geometry, b: Geometry) -> str:
-    """The fields in which two geometries differ, with both values: what a refusal says."""
-    da, db = a.to_dict(), b.to_dict()
-    return "; ".join(f"{k} {da[k]} against {db[k]}" for k in da if da[k] != db[k]) or "the same"
-
-
 def body_from_record(rec: dict, where: str) -> BodyInertia:
     for key in ("mass", "com", "inertia"):
         if key not in rec:
@@ -124,7 +118,7 @@ class RobotDescription:
         geo = data.get("geometry")
         stated = checked_geometry(geo, f"{path}: field geometry") if geo is not None else None
         if geometry is not None and stated is not None and stated != geometry:
-            raise ValueError(f"{path}: field 'geometry': {geometry_difference(stated, geometry)}; the mass "
+            raise ValueError(f"{path}: field 'geometry': {stated.differences(geometry)}; the mass "
                              "properties of another robot cannot be used")
         geometry = geometry or stated or D3S800
         recs = data["bodies"]  # the schema holds every kind, each with mass, com and inertia

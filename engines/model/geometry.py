@@ -15,6 +15,7 @@ N_CHAINS = 3
 # Body indexing shared by every engine (layout.py): 3 arms, 6 forearms (chain i, side j),
 # 6 rods (chain i, upper/lower), 1 platform.
 KINDS = ("arm", "forearm", "rod", "platform")
+LENGTHS = ("R", "L_arm", "L_forearm", "w", "r", "s")  # a geometry's lengths, in kernel_array's order
 
 
 def arm_index(i: int) -> int:
@@ -53,7 +54,7 @@ class Geometry:
     azimuth_deg: tuple[float, float, float] = field(default=(0.0, 120.0, 240.0))
 
     def __post_init__(self) -> None:
-        for name in ("R", "L_arm", "L_forearm", "w", "r", "s"):
+        for name in LENGTHS:
             v = getattr(self, name)
             if not np.isfinite(v) or v <= 0:
                 raise ValueError(f"Geometry.{name} must be a positive finite length, got {v!r}")
@@ -93,7 +94,7 @@ class Geometry:
 
     def kernel_array(self) -> np.ndarray:
         """Packed scalars for the compiled kernels: [R, L_arm, L_forearm, w, r, s]."""
-        return np.array([self.R, self.L_arm, self.L_forearm, self.w, self.r, self.s])
+        return np.array([getattr(self, k) for k in LENGTHS])
 
     @property
     def reach_ratio(self) -> float:
@@ -107,7 +108,7 @@ class Geometry:
         """The inverse of :meth:`to_dict`; a bad length is refused naming ``where`` and the field."""
         if not isinstance(data, dict):
             raise ValueError(f"{where}: must be an object of the fields of a robot file's geometry, got {data!r}")
-        unknown = sorted(set(data) - {"R", "L_arm", "L_forearm", "w", "r", "s", "home", "azimuth_deg"})
+        unknown = sorted(set(data) - {*LENGTHS, "home", "azimuth_deg"})
         if unknown:
             raise ValueError(f"{where}: unknown fields {unknown}")
 
@@ -122,10 +123,10 @@ class Geometry:
                 raise ValueError(f"{where}.{key}: must be 3 numbers, got {v!r}")
             return tuple(number(key, x) for x in v)
 
-        missing = [k for k in ("R", "L_arm", "L_forearm", "w", "r", "s", "home") if k not in data]
+        missing = [k for k in (*LENGTHS, "home") if k not in data]
         if missing:
             raise ValueError(f"{where}: missing field {missing[0]!r}")
-        lengths = {k: number(k, data[k]) for k in ("R", "L_arm", "L_forearm", "w", "r", "s")}
+        lengths = {k: number(k, data[k]) for k in LENGTHS}
         home = triple("home", data["home"])
         azimuth = triple("azimuth_deg", data.get("azimuth_deg", (0.0, 120.0, 240.0)))
         try:
@@ -133,6 +134,11 @@ class Geometry:
         except ValueError as exc:  # "Geometry.<field> ...": said as the file's field
             field_name, _, problem = str(exc).removeprefix("Geometry.").partition(" ")
             raise ValueError(f"{where}.{field_name}: {problem}") from None
+
+    def differences(self, other: "Geometry", template: str = "{key} {mine} against {theirs}") -> str:
+        """The fields in which two geometries differ, each with both values: what a refusal says."""
+        a, b = self.to_dict(), other.to_dict()
+        return "; ".join(template.format(key=k, mine=a[k], theirs=b[k]) for k in a if a[k] != b[k]) or "the same"
 
     def to_dict(self) -> dict:
         return {

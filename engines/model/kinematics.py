@@ -168,11 +168,12 @@ def check_workspace(theta, geometry: Geometry = D3S800, t=None):
     return tr, pl
 
 
-# Room to move around home that an excitation needs: every motor angle home +- this, alone
-# and all together, must stay clear of the singularities by the excitation's margin
-# (estimation/excitation.py); the random excitation's first harmonic is 0.15 rad.
-HOME_ROOM_RAD = 0.15
-HOME_ROOM_MARGIN = 3.0  # x the engines' minimum transmission / platform measures
+# The excitations of estimation/excitation.py: their first harmonic's amplitude and the margin
+# they keep from the singularities (x the engines' minimum transmission / platform measures).
+# A robot's home must leave that room: every motor angle home +- the amplitude, alone and all
+# together, clear by the margin.
+EXCITATION_AMPLITUDE_RAD = 0.15
+EXCITATION_MARGIN = 3.0
 HOME_TOLERANCE = 1e-9  # m: forward kinematics of the home angles against home
 
 
@@ -193,23 +194,25 @@ def home_problem(g: Geometry) -> str | None:
     if np.abs(back - home).max() > HOME_TOLERANCE:
         return (f"home {list(g.home)} lies on the other assembly branch: the elbow-out arms there hold the "
                 f"platform at {np.round(back, 6).tolist()}")
+
+    def tight(tr, pl):  # nearer a singularity than an excitation may come
+        return (tr.min(axis=-1) < EXCITATION_MARGIN * MIN_TRANSMISSION) | \
+            (pl < EXCITATION_MARGIN * MIN_PLATFORM_MEASURE)
+
     tr, pl = singularity_measures(th, g)
-    pl = float(np.min(pl))
-    if tr.min() < HOME_ROOM_MARGIN * MIN_TRANSMISSION or \
-            pl < HOME_ROOM_MARGIN * MIN_PLATFORM_MEASURE:
+    if tight(tr, pl).any():
         return (f"home {list(g.home)} is near a singularity (transmission {tr.min():.3g}, platform measure "
-                f"{pl:.3g}; an excitation needs {HOME_ROOM_MARGIN:g} x {MIN_TRANSMISSION} and "
-                f"{HOME_ROOM_MARGIN:g} x {MIN_PLATFORM_MEASURE})")
+                f"{float(np.min(pl)):.3g}; an excitation needs {EXCITATION_MARGIN:g} x {MIN_TRANSMISSION} and "
+                f"{EXCITATION_MARGIN:g} x {MIN_PLATFORM_MEASURE})")
     corners = np.array([[a, b, c] for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], float)
-    q = th + HOME_ROOM_RAD * corners
+    q = th + EXCITATION_AMPLITUDE_RAD * corners
     try:
         tr, pl = singularity_measures(q, g)
     except KinematicsError:
-        return f"the workspace around home is too small: motor angles home +- {HOME_ROOM_RAD} rad leave it"
-    tight = (tr.min(axis=1) < HOME_ROOM_MARGIN * MIN_TRANSMISSION) | \
-        (pl < HOME_ROOM_MARGIN * MIN_PLATFORM_MEASURE)
-    if tight.any():
-        at = np.round(corners[np.argmax(tight)] * HOME_ROOM_RAD, 3).tolist()
-        return (f"the workspace around home is too small to excite: motor angles home +- {HOME_ROOM_RAD} rad "
-                f"come near a singularity (at offsets {at} rad)")
+        return f"the workspace around home is too small: motor angles home +- {EXCITATION_AMPLITUDE_RAD} rad leave it"
+    near = tight(tr, pl)
+    if near.any():
+        at = np.round(corners[np.argmax(near)] * EXCITATION_AMPLITUDE_RAD, 3).tolist()
+        return (f"the workspace around home is too small to excite: motor angles home +- {EXCITATION_AMPLITUDE_RAD} "
+                f"rad come near a singularity (at offsets {at} rad)")
     return None

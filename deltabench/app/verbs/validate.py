@@ -20,7 +20,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from deltabench.engines.model.description import RobotDescription, geometry_difference
+    from deltabench.engines.model.description import RobotDescription
     from deltabench.estimation.estimate import model_from_json
     from deltabench.estimation.measurement import MeasurementError
     from deltabench.estimation.workflow import read_estimate, validate
@@ -36,7 +36,7 @@ def run(args) -> int:
         if robot.geometry != model.geometry:
             raise SystemExit(f"deltabench validate: {args.model}: field 'model.geometry': the estimate is of another "
                              f"robot than {args.robot or args.mass_properties} "
-                             f"({geometry_difference(model.geometry, robot.geometry)})")
+                             f"({model.geometry.differences(robot.geometry)})")
     # the checks against the built-in description, as before, for a D3S-800 estimate; another
     # robot's against its own model (its geometry's workspace, its gravity load)
     checked = RobotDescription.default() if model.is_d3s800 else model
