@@ -44,3 +44,23 @@ def test_engine_statics_energy_and_closure(name, paper_desc):
     assert abs(eb["error_J"]) < energy_tol, eb
     assert abs(eb["energy_change_J"]) > 1.0  # not vacuous: the platform descends
     assert checks.closure_residual(tr, paper_desc.geometry).max() < closure_tol
+
+
+# engine: (a parameter change against a rebuild, N m; the changed robot's holding torque against
+# its virtual work, N m): MuJoCo and Pinocchio rebuild their model (bitwise), pybullet rebuilds its
+# URDFs (its solver's warm start differs in the last digits; residual 1.7e-5 N m, above)
+REBUILD = {"pybullet": (1e-9, 5e-5), "mujoco": (1e-12, 1e-8), "pinocchio": (1e-12, 1e-9)}
+
+
+@pytest.mark.parametrize("name", sorted(REBUILD))
+def test_parameter_change_equals_rebuild(name, paper_desc):
+    if name not in installed([name]):
+        pytest.skip(f"{name}: its library ({', '.join(LIBRARIES.get(name, ()))}) is not installed")
+    same, vw = REBUILD[name]
+    hold = S.Scenario("hold", 0.01, S.Kinematic(S.Hold()))
+    new = paper_desc.with_params(m_arm=3.19, m_platform=1.09)
+    eng = create(name, paper_desc)
+    eng.set_description(new)
+    a, b = eng.run(hold), create(name, new).run(hold)
+    assert np.abs(a.tau - b.tau).max() < same
+    assert np.abs(a.tau[-1] - checks.virtual_work_torque(new)).max() < vw

@@ -87,17 +87,6 @@ def test_any_start_with_velocity(paper_desc, fastpath):
     assert c["motor_velocity_rad_s"]["max"] <= 1e-4, c["motor_velocity_rad_s"]
 
 
-def test_parameter_change_equals_rebuild(paper_desc):
-    from deltabench.engines.mujoco_engine import MujocoEngine
-
-    new = paper_desc.with_params(m_arm=3.19, m_platform=1.09)
-    eng = MujocoEngine(paper_desc)
-    eng.set_description(new)
-    a, b = eng.run(HOLD), MujocoEngine(new).run(HOLD)
-    assert np.abs(a.tau - b.tau).max() < 1e-12
-    assert np.abs(a.tau[-1] - checks.virtual_work_torque(new)).max() < 1e-8
-
-
 def test_the_model_is_the_mechanism(mujoco_engine):
     """The MJCF holds the tree (3 hinges, 6 balls, 6 rod hinges, a free platform) and the
     loop closures as connect equalities (6 lower balls, 12 rod points)."""

@@ -103,14 +103,3 @@ def test_tree_regressor_confirms_the_fast_paths_and_its_base_parameters():
     mine, theirs = bp.from_design(registry.standard_names(), Y, n, 0), bp.compute(samples=n)
     assert mine.count == theirs.count == 13 and mine.independent == theirs.independent
     assert np.abs(mine.K - theirs.K).max() <= 1e-9
-
-
-def test_parameter_change_equals_rebuild(paper_desc):
-    from deltabench.engines.pinocchio_engine import PinocchioEngine
-
-    new = paper_desc.with_params(m_arm=3.19, m_platform=1.09)
-    eng = PinocchioEngine(paper_desc)
-    eng.set_description(new)
-    a, b = eng.run(HOLD), PinocchioEngine(new).run(HOLD)
-    assert np.abs(a.tau - b.tau).max() < 1e-12
-    assert np.abs(a.tau[-1] - checks.virtual_work_torque(new)).max() < 1e-9

@@ -94,17 +94,6 @@ def test_free_swing_first_order(paper_desc):
     assert 1.5 < e[0] / e[1] < 2.6, e  # semi-implicit Euler: first order
 
 
-def test_parameter_change_equals_rebuild(paper_desc):
-    from deltabench.engines.pybullet_engine import PybulletEngine
-
-    new = paper_desc.with_params(m_arm=3.19, m_platform=1.09)
-    eng = PybulletEngine(paper_desc)
-    eng.set_description(new)
-    a, b = eng.run(HOLD), PybulletEngine(new).run(HOLD)
-    assert np.abs(a.tau - b.tau).max() < 1e-9
-    assert np.abs(a.tau[-1] - checks.virtual_work_torque(new)).max() < 5e-5  # solver residual (above)
-
-
 def test_cad_inertias_with_near_equal_moments():
     """CAD inertias carry ~1e-13 off-diagonal terms and the forearm's Ixx ~ Izz: pybullet's
     own diagonalisation then turned the centre-of-mass frame that constraint pivots refer to,
