@@ -76,7 +76,8 @@ def run_task(task: dict) -> dict:
         out["parameters"] = {e["id"]: e["parameters"] for e in r.effects}
         out["gap"] = r.gap
     else:
-        names = [n for n in MASSES if n != "m_platform"] if effects else list(MASSES)
+        masses = nominal.own(MASSES)  # no m_rod for a robot without rods
+        names = [n for n in masses if n != "m_platform"] if effects else list(masses)
         est = make_estimator(task["method"], names, task["engine"], nominal)
         try:
             e = est.fit([meas])

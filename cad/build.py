@@ -20,7 +20,7 @@ import json
 import os
 import re
 import tempfile
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from importlib import metadata
 from importlib.util import find_spec
 from pathlib import Path
@@ -30,8 +30,7 @@ import numpy as np
 from deltabench.engines.model import kinematics
 from deltabench.engines.model.description import MASS_PROPERTIES_FORMAT, RobotDescription
 from deltabench.engines.model.geometry import D3S800, Geometry
-from deltabench.files import CHECK_FORMATS, atomic_write_bytes, atomic_write_json, atomic_write_text, json_text
-from deltabench.formats import FormatError, problems, stamped
+from deltabench.files import atomic_write_bytes, atomic_write_json, atomic_write_text
 
 from . import massprops
 from .parameters import MATERIALS, for_geometry
@@ -71,11 +70,14 @@ TABLE2_ABOUT = {"arm": "origin"}
 
 @dataclass(frozen=True)
 class Robot:
-    """What the parts are built for: a geometry, with or without connecting rods, and a name."""
+    """What the parts are built for: a geometry (with or without connecting rods) and a name."""
 
     geometry: Geometry = D3S800
-    rods: bool = True
     name: str = "D3S-800"
+
+    @property
+    def rods(self) -> bool:
+        return self.geometry.rods
 
     @property
     def is_d3s800(self) -> bool:
@@ -251,7 +253,7 @@ def compute(out, progress=None, robot: Robot = Robot()) -> dict:
                         "parameters": asdict(p)}
     # the D3S-800's file is the one committed: another robot's names its geometry, which
     # RobotDescription.from_file compares with the geometry it is loaded for
-    named = {} if robot.is_d3s800 else {"geometry": robot.geometry.to_dict(), "rods": robot.rods}
+    named = {} if robot.is_d3s800 else {"geometry": robot.geometry.to_dict()}  # rods: false in it, if so
     data = {"format": MASS_PROPERTIES_FORMAT, "name": "cad-d3s800" if robot.is_d3s800 else f"cad-{robot.name}",
             "source": "deltabench cad: CadQuery parts, mass properties from the exported STEP files", **named,
             "units": {"mass": "kg", "length": "m", "inertia": "kg m^2"},
@@ -337,16 +339,9 @@ def write_tables(data, out) -> dict:
 
 
 def write_mass_properties(path, data: dict) -> Path:
-    """mass_properties.json. Without rods it has no rod record, which deltabench.mass_properties/1
-    requires (the robot file, which says rods false, holds the same bodies validly): such a file is
-    held to the schema in everything else."""
-    if "rod" in data["bodies"]:
-        return atomic_write_json(path, data, "mass_properties")
-    text = json_text(stamped(data, "mass_properties")) + "\n"
-    found = [p for p in problems(json.loads(text), "mass_properties") if p != "field 'bodies.rod' missing"]
-    if found and os.environ.get(CHECK_FORMATS):
-        raise FormatError(f"{path} (as written): {found[0]}")
-    return atomic_write_text(path, text)
+    """mass_properties.json, held to its format (without rods: no rod record, its geometry
+    says rods false)."""
+    return atomic_write_json(path, data, "mass_properties")
 
 
 def robot_file_name(name: str) -> str:
@@ -430,7 +425,10 @@ def body_differences(fresh: dict, used: dict, rtol: float = CHECK_RTOL) -> list[
             continue
         for key in ("mass", "com", "inertia"):
             a, b = np.asarray(rec[key], float), np.asarray(new[key], float)
-            if not np.allclose(a, b, rtol=rtol, atol=rtol * max(1e-12, float(np.abs(b).max()))):
+            # a centre of mass at zero is zero to the round-off of the part's metre-sized
+            # coordinates (a forearm without rods is used on its axis: description.symmetric_about_axis)
+            scale = max(float(np.abs(b).max()), 1.0 if key == "com" else 1e-12)
+            if not np.allclose(a, b, rtol=rtol, atol=rtol * scale):
                 out.append(f"bodies.{kind}.{key}: {a.tolist()} used, {b.tolist()} regenerated")
     return out
 
@@ -475,7 +473,8 @@ def cad_version() -> str:
 
 def cache_folder(geometry: Geometry, rods: bool) -> Path:
     root = Path(os.environ[CACHE_ENV]) if os.environ.get(CACHE_ENV) else Path.home() / ".cache" / "deltabench"
-    key = json.dumps({"geometry": geometry.to_dict(), "rods": rods, "cad": cad_version()}, sort_keys=True)
+    key = json.dumps({"geometry": replace(geometry, rods=rods).to_dict(), "rods": rods, "cad": cad_version()},
+                     sort_keys=True)
     return root / "cad" / hashlib.sha256(key.encode()).hexdigest()[:20]
 
 
@@ -483,7 +482,7 @@ def bodies_for(geometry: Geometry, rods: bool = True, progress=None) -> dict:
     """The mass properties (a mass_properties.json document, ``bodies`` per kind) of the CAD
     parts of a robot: the committed file for the D3S-800 with rods, else built once and kept
     in cache_folder. Raises ValueError for a geometry whose parts cannot be built."""
-    robot = Robot(geometry, rods, name="robot")
+    robot = Robot(replace(geometry, rods=rods), name="robot")
     if robot.is_d3s800:
         return json.loads((PACKAGE_DIR / "mass_properties.json").read_text())
     path = cache_folder(geometry, rods) / "mass_properties.json"

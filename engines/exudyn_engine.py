@@ -3,10 +3,10 @@
 16 rigid bodies (Euler-parameter nodes at the body origins of the kernels, inertia about
 the centre of mass), 12 spherical joints, and for each connecting rod a revolute joint to one
 forearm plus a generic joint to the other that constrains only what the loop still needs
-(rod frame x = u_i, z = n_i: upper rod translations y, z and rotation y, lower rod
-translation y). This is kinematically identical to the paper's Table 1 but has no redundant
+(exudyn_joints). This is kinematically identical to the paper's Table 1 but has no redundant
 constraints, so Exudyn's default solvers apply (docs/engines.md; checked at build with
-exudyn.solver.ComputeSystemDegreeOfFreedom).
+exudyn.solver.ComputeSystemDegreeOfFreedom). A robot without connecting rods has 10 bodies
+and the spherical joints alone (both joint sets are then that one mechanism).
 
 Motors: a generic joint ground-arm in the frame [e_i, u_i, z]. Kinematic drive: all six axes
 constrained, the rotation about u_i offset to the prescribed angle (a cubic Hermite
@@ -33,21 +33,18 @@ import exudyn.utilities as eu
 import numpy as np
 from exudyn.advancedUtilities import CreateSymbolicUserFunction
 
-from .model import kernels, kinematics, mechanics
+from .exudyn_joints import MOTOR_EQUATIONS, add_chain_joints, model_counts
+from .model import kinematics, mechanics
 from .model.description import RobotDescription
 from .model.effects import friction_at, has_friction, joint_array, joint_torque
 from .model.engine import AccuracySweep, EngineError, check_drift, require_same_geometry
-from .model.geometry import N_BODIES, PLATFORM, forearm_index, rod_index
+from .model.geometry import N_BODIES, PLATFORM
 from .model.mechanics import body_inertias
 from .model.scenario import DriveSampler, Kinematic, Scenario
 from .model.trajectory import Trajectory
 
 OVT = exu.OutputVariableType
 TORQUE_LOCAL_SIGNS = np.array([-1.0, 1.0, 1.0])  # joint-frame moment on the arm = signs * TorqueLocal
-
-
-SPHERICAL_EQUATIONS, REVOLUTE_EQUATIONS = 3, 5
-LOCKED_MOBILITY = 0  # degrees of freedom left with the three motors locked
 
 
 class ExudynEngine:
@@ -81,7 +78,8 @@ class ExudynEngine:
         """joint_set "paper": the paper's Table 1 (two full revolutes per rod, 18 redundant
         constraints), which Exudyn only solves with the dense full-pivot LU and
         ignoreSingularJacobian (docs/engines.md); "non_redundant": the identical mechanism
-        without redundancy, solved by the default sparse solver."""
+        without redundancy, solved by the default sparse solver. Without connecting rods both
+        are the same joints."""
         if joint_set not in self.JOINT_SETS:
             raise ValueError(f"exudyn: joint_set must be one of {self.JOINT_SETS}, got {joint_set!r}")
         self.description = description or RobotDescription.default()
@@ -104,22 +102,30 @@ class ExudynEngine:
         self._add_bodies(pos, R)
         self._add_drive_functions()
         # Gruebler's count, kept as the joints are added: the redundancy Exudyn's SVD must find
-        # (a misplaced or misaligned joint changes the rank, not the count)
         equations = self._add_motors(ground)
-        equations += self._add_chain_joints(th0, pos[PLATFORM])
+        equations += add_chain_joints(mbs, self.bodies, g, th0, pos[PLATFORM], self.joint_set)
         self._add_sensors()
-        self._check_model(equations)
+        mbs.Assemble()
+        counts = model_counts(mbs, equations, len(self._present), g)
+        self.redundant_constraints, self.gruebler_redundant = counts.redundant, counts.gruebler_redundant
+        self.dof_driven = counts.dof  # with the motors locked, as the model was built
+        self.dof = counts.dof + 3  # each motor, freed, adds its angle
+        why = counts.problem()
+        if why:
+            raise EngineError(self.name, 0.0, f"model check ({self.joint_set} joint set): {why}")
 
     def _add_bodies(self, pos, R):
-        """The 16 rigid bodies at the home pose ``pos``, ``R``."""
+        """The robot's rigid bodies at the home pose ``pos``, ``R``; self.bodies by layout slot,
+        None in the slots of bodies the robot lacks (the rods of a robot without them)."""
         desc, mbs = self.description, self.mbs
         m, c, I = body_inertias(desc)
-        self.bodies = []
-        for b in range(N_BODIES):
+        self._present = [int(b) for b in np.flatnonzero(desc.geometry.present)]
+        self.bodies: list = [None] * N_BODIES
+        for b in self._present:
             inertia = eu.RigidBodyInertia(mass=m[b], inertiaTensor=I[b], com=c[b], inertiaTensorAtCOM=True)
-            self.bodies.append(mbs.CreateRigidBody(referencePosition=pos[b], referenceRotationMatrix=R[b],
-                                                   inertia=inertia, gravity=desc.gravity_vector(), show=False))
-        self._nodes = [mbs.GetObject(b)["nodeNumber"] for b in self.bodies]
+            self.bodies[b] = mbs.CreateRigidBody(referencePosition=pos[b], referenceRotationMatrix=R[b],
+                                                 inertia=inertia, gravity=desc.gravity_vector(), show=False)
+        self._nodes = {b: mbs.GetObject(self.bodies[b])["nodeNumber"] for b in self._present}
 
     def _add_drive_functions(self):
         """Motor frames, joint effects and the drive's symbolic user functions."""
@@ -148,51 +154,13 @@ class ExudynEngine:
         self.motors, self._loads = [], []
         equations = 0
         for i in range(3):
-            equations += 6  # the motor joint, all axes constrained while its angle is prescribed
+            equations += MOTOR_EQUATIONS
             self.motors.append(mbs.CreateGenericJoint(
                 itemNumbers=[ground, self.bodies[i]], position=g.R * g.e[i],
                 rotationMatrixAxes=self._motor_frames[i], constrainedAxes=[1] * 6,
                 offsetUserFunction=self._sym_offset[i], useGlobalFrame=True, show=False))
             self._loads.append(mbs.CreateTorque(itemNumber=self.bodies[i], loadVector=[0.0, 0.0, 0.0],
                                                 loadVectorUserFunction=self._sym_torque[i], show=False))
-        return equations
-
-    def _add_chain_joints(self, th0, P) -> int:
-        """Each chain's spherical joints and rod revolutes (the joint set's); returns their
-        constraint equations."""
-        g, mbs = self.description.geometry, self.mbs
-        equations = 0
-        b_ = kernels.elbows(th0, g.kernel_array(), g.e)
-        for i in range(3):
-            for j, sg in enumerate((-0.5, 0.5)):
-                f = forearm_index(i, j)
-                equations += 2 * SPHERICAL_EQUATIONS
-                mbs.CreateSphericalJoint(itemNumbers=[self.bodies[i], self.bodies[f]],
-                                         position=b_[i] + sg * g.w * g.u[i], show=False)
-                mbs.CreateSphericalJoint(itemNumbers=[self.bodies[f], self.bodies[PLATFORM]],
-                                         position=P + g.r * g.e[i] + sg * g.w * g.u[i], show=False)
-            v = (P + g.r * g.e[i] - b_[i]) / g.L_forearm
-            n = np.cross(v, g.u[i])
-            n /= np.linalg.norm(n)
-            rod_axes = np.column_stack([g.u[i], np.cross(n, g.u[i]), n])
-            for lower in (0, 1):
-                rod = rod_index(i, lower)
-                d = g.L_forearm - g.s if lower else g.s
-                equations += REVOLUTE_EQUATIONS
-                mbs.CreateRevoluteJoint(itemNumbers=[self.bodies[rod], self.bodies[forearm_index(i, 0)]],
-                                        position=b_[i] - 0.5 * g.w * g.u[i] + d * v, axis=n,
-                                        useGlobalFrame=True, show=False)
-                xb = b_[i] + 0.5 * g.w * g.u[i] + d * v
-                if self.joint_set == "paper":
-                    equations += REVOLUTE_EQUATIONS
-                    mbs.CreateRevoluteJoint(itemNumbers=[self.bodies[rod], self.bodies[forearm_index(i, 1)]],
-                                            position=xb, axis=n, useGlobalFrame=True, show=False)
-                else:
-                    axes = [0, 1, 0, 0, 0, 0] if lower else [0, 1, 1, 0, 1, 0]
-                    equations += sum(axes)
-                    mbs.CreateGenericJoint(itemNumbers=[self.bodies[rod], self.bodies[forearm_index(i, 1)]],
-                                           position=xb, rotationMatrixAxes=rod_axes, constrainedAxes=axes,
-                                           useGlobalFrame=True, show=False)
         return equations
 
     def _add_sensors(self):
@@ -203,33 +171,15 @@ class ExudynEngine:
                           for j in self.motors]
         self._s_force = [mbs.AddSensor(S(objectNumber=j, storeInternal=True, outputVariableType=OVT.ForceLocal))
                          for j in self.motors]
-        B = eu.SensorBody
-        self._s_pos = [mbs.AddSensor(B(bodyNumber=b, storeInternal=True, outputVariableType=OVT.Position))
-                       for b in self.bodies]
-        self._s_rot = [mbs.AddSensor(B(bodyNumber=b, storeInternal=True, outputVariableType=OVT.RotationMatrix))
-                       for b in self.bodies]
-        self._s_vel = [mbs.AddSensor(B(bodyNumber=b, storeInternal=True, outputVariableType=OVT.Velocity))
-                       for b in self.bodies]
-        self._s_omg = [mbs.AddSensor(B(bodyNumber=b, storeInternal=True, outputVariableType=OVT.AngularVelocity))
-                       for b in self.bodies]
-        self._s_acc = [mbs.AddSensor(B(bodyNumber=b, storeInternal=True, outputVariableType=OVT.Acceleration))
-                       for b in self.bodies]
-        self._s_alp = [mbs.AddSensor(B(bodyNumber=b, storeInternal=True,
-                                       outputVariableType=OVT.AngularAcceleration)) for b in self.bodies]
+        present = [self.bodies[b] for b in self._present]
 
-    def _check_model(self, equations: int):
-        """Exudyn's rank of the constraints against Gruebler's count of ``equations``."""
-        mbs = self.mbs
-        mbs.Assemble()
-        dof = exu.solver.ComputeSystemDegreeOfFreedom(mbs, useSVD=True)
-        self.redundant_constraints = int(dof["redundantConstraints"])
-        self.dof_driven = int(dof["degreeOfFreedom"])
-        # the motors locked, the robot is a structure: 6 coordinates per body, all fixed
-        self.gruebler_redundant = expected = equations - (6 * len(self.bodies) - LOCKED_MOBILITY)
-        if self.redundant_constraints != expected or self.dof_driven != 0:
-            raise EngineError(self.name, 0.0, f"model check ({self.joint_set} joint set): "
-                              f"{self.redundant_constraints} redundant constraints and {self.dof_driven} "
-                              f"DOF with the motors locked (expected {expected}, 0)")
+        def per_body(ovt):
+            return [mbs.AddSensor(eu.SensorBody(bodyNumber=b, storeInternal=True, outputVariableType=ovt))
+                    for b in present]
+
+        self._s_pos, self._s_rot = per_body(OVT.Position), per_body(OVT.RotationMatrix)
+        self._s_vel, self._s_omg = per_body(OVT.Velocity), per_body(OVT.AngularVelocity)
+        self._s_acc, self._s_alp = per_body(OVT.Acceleration), per_body(OVT.AngularAcceleration)
 
     def _offset_uf(self, i):
         c, t0 = self._seg_c[i], self._seg_t0
@@ -279,7 +229,8 @@ class ExudynEngine:
         if not np.allclose(description.gravity_vector(), self.description.gravity_vector()):
             raise ValueError("exudyn: a new gravity vector needs a new engine")
         m, c, I = body_inertias(description)
-        for b, obj in enumerate(self.bodies):
+        for b in self._present:
+            obj = self.bodies[b]
             inertia = eu.RigidBodyInertia(mass=m[b], inertiaTensor=I[b], com=c[b], inertiaTensorAtCOM=True)
             self.mbs.SetObjectParameter(obj, "mass", float(m[b]))
             self.mbs.SetObjectParameter(obj, "inertia", inertia.GetInertia6D())
@@ -332,6 +283,7 @@ class ExudynEngine:
         traj = self._trajectory(scenario, t, kinematic, {"integrator": "generalized-alpha (index 3)",
                                                          "step_s": h, "newton_rtol": self.newton_tolerance,
                                                          "redundant_constraints": self.redundant_constraints,
+                                                         "dof": self.dof,
                                                          "wall_time_s": wall})
         if not ok:
             raise EngineError(self.name, float(traj.t[-1]) if traj is not None and traj.n else 0.0,
@@ -440,16 +392,24 @@ class ExudynEngine:
     def _stored(self, sensors, n):
         return np.stack([np.asarray(self.mbs.GetSensorStoredData(s))[:n, 1:] for s in sensors], axis=1)
 
+    def _stored_bodies(self, sensors, n):
+        """A per-body sensor's samples by layout slot; zero in the slots of absent bodies (which
+        carry no mass, for energy and momentum, and which for_robot NaNs)."""
+        data = self._stored(sensors, n)
+        out = np.zeros((n, N_BODIES, data.shape[-1]))
+        out[:, self._present] = data
+        return out
+
     def _trajectory(self, scenario, t, kinematic, diag):
         g = self.description.geometry
         n = min(len(t), len(np.asarray(self.mbs.GetSensorStoredData(self._s_pos[0]))))
         if n == 0:
             return None
         t = t[:n]
-        pos = self._stored(self._s_pos, n)
-        R = self._stored(self._s_rot, n).reshape(n, N_BODIES, 3, 3)
-        vel, omg = self._stored(self._s_vel, n), self._stored(self._s_omg, n)
-        acc, alp = self._stored(self._s_acc, n), self._stored(self._s_alp, n)
+        pos = self._stored_bodies(self._s_pos, n)
+        R = self._stored_bodies(self._s_rot, n).reshape(n, N_BODIES, 3, 3)
+        vel, omg = self._stored_bodies(self._s_vel, n), self._stored_bodies(self._s_omg, n)
+        acc, alp = self._stored_bodies(self._s_acc, n), self._stored_bodies(self._s_alp, n)
         TL, FL = self._stored(self._s_torque, n), self._stored(self._s_force, n)
         A = np.array(self._motor_frames)
         F = -np.einsum("ijk,tik->tij", A, FL)  # base -> arm, world
@@ -488,4 +448,5 @@ class ExudynEngine:
         return Trajectory(engine=self.name, scenario=scenario.describe(), t=t, q=q, qd=qd, qdd=qdd, tau=tau,
                           platform=pos[:, PLATFORM], platform_velocity=vel[:, PLATFORM], body_position=pos,
                           body_rotation=R, body_velocity=vel, body_angular_velocity=omg, motor_force=F,
-                          base_wrench=base, motor_moment_normal=normal, energy=kin + pot, diagnostics=diag)
+                          base_wrench=base, motor_moment_normal=normal, energy=kin + pot,
+                          diagnostics=diag).for_robot(g)

@@ -13,7 +13,7 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from .model import kernels, kinematics, mechanics
+from .model import kernels, kinematics, mechanics, regressor
 from .model.description import DynamicParameters, RobotDescription
 from .model.effects import joint_array_torque, rotor_inertia
 from .model.engine import AccuracySweep, EngineError, require_same_geometry
@@ -69,6 +69,9 @@ class FastPath:
         pi = np.ascontiguousarray(dp.pi, dtype=float)
         if pi.shape != (N_STANDARD,) or not np.isfinite(pi).all():
             raise ValueError(f"fastpath: standard parameters must be {N_STANDARD} finite values, got shape {pi.shape}")
+        S = regressor.parameter_map(self.description.geometry)
+        if S is not None:  # no rods: what of pi the robot's motion sees (the regressor's map)
+            pi = np.ascontiguousarray(S @ pi)
         self._joint = np.asarray(dp.joint, float)
         self._dyn = kernels.parameter_set(np.asarray(dp.gravity, float), pi, self._joint)
 
@@ -105,7 +108,7 @@ class FastPath:
         nv = kernels.N_VIRTUAL if reactions else 3
         Y, st = kernels.regressor_traj(q, qd, qdd, self._linkage, self._dyn.g, nv)
         self._check(st, q, t, "regressor")
-        return Y
+        return regressor.mapped(Y, self.description.geometry)
 
     def mass_matrix(self, q) -> np.ndarray:
         M, _, st = kernels.mass_bias(kernels.c_array(q), np.zeros(3), self._linkage, self._dyn.g, self._dyn.pi)
@@ -279,7 +282,7 @@ class FastPath:
             body_position=pos, body_rotation=R, body_velocity=vel, body_angular_velocity=omg,
             motor_force=gf[:, 3:].reshape(-1, 3, 3),
             base_wrench=None if self._bare else wrench,
-            energy=None if self._bare else kin + pot, diagnostics=diag)
+            energy=None if self._bare else kin + pot, diagnostics=diag).for_robot(self.description.geometry)
 
 
 def _warm_runs(fp: FastPath, q, z) -> None:

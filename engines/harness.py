@@ -37,9 +37,10 @@ def compare(ref, other) -> dict:
         a, b = get(ref), get(other)
         if a is None or b is None:
             continue
+        # NaN: a body slot the robot does not have (the rods of a robot without rods)
         d = np.abs(np.asarray(b[:n]) - np.asarray(a[:n])).reshape(n, -1)
-        per = d.max(axis=1)
+        per = np.nanmax(d, axis=1)
         out[name] = {"max": float(per.max()), "rms": float(np.sqrt(np.mean(per**2))),
-                     "scale": float(np.abs(np.asarray(a[:n])).max())}  # relative errors are max / scale
+                     "scale": float(np.nanmax(np.abs(np.asarray(a[:n]))))}  # relative errors are max / scale
     out["samples"] = int(n)
     return out

@@ -19,6 +19,13 @@ torque that produces the reference's acceleration at mid-step plus a stiff PD co
 produces the reference's acceleration at t_n in the state reached, without the correction
 (which would add its 2.9e-7 rad/s velocity error times the bandwidth: 1.2e-3 N m, measured).
 
+Loop closures: 54 rows of rank 30 with rods (the paper's 18 redundant equations, and one per
+rod of its two points), 3 freedoms; a robot without connecting rods has no rod bodies and no
+rod equalities, and the six lower balls close its loops in 18 rows of full rank, 9 freedoms
+(the platform's translations, each forearm's spin), the settings the same. The engine's
+constraint_rows, redundant_constraints and dof count them at home; the rod slots of the
+recorded states stay zero (the trajectory holds NaN there).
+
 Reactions: the interaction wrench of each arm with the world (mj_rnePostConstraint's
 cfrc_int, about the root subtree's centre of mass, moved to the motor joint), which holds the
 motor torque and the arm subtree's share of the loop-closure forces.
@@ -89,12 +96,38 @@ class MujocoEngine:
         self.model = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.model)
         m = self.model
-        self._bodies = np.array([m.body(n).id for n in BODY_NAMES])
+        # the layout's slots of the bodies this robot has (no rods: their slots are absent)
+        present = self.description.geometry.present
+        self._slots = np.flatnonzero(present)
+        named = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) >= 0 for n in BODY_NAMES])
+        if (named != present).any():  # a file exported for a robot with rods used without, or back
+            odd = np.flatnonzero(named != present)
+            raise ValueError(f"{self.model_file or 'MJCF'}: {'has' if named[odd[0]] else 'lacks'} bodies "
+                             f"{[BODY_NAMES[b] for b in odd]}, the robot is "
+                             f"{'with' if self.description.geometry.rods else 'without'} connecting rods")
+        self._bodies = np.array([m.body(BODY_NAMES[b]).id for b in self._slots])
         self._root = m.body_rootid[self._bodies]
-        self._joints = {b: m.joint(int(m.body_jntadr[i])) for b, i in enumerate(self._bodies)}  # each has one
+        # each body has one joint
+        self._joints = {int(b): m.joint(int(m.body_jntadr[i])) for b, i in zip(self._slots, self._bodies)}
         self._motor_q = np.array([self._joints[arm_index(i)].qposadr[0] for i in range(3)])
         self._motor_v = np.array([self._joints[arm_index(i)].dofadr[0] for i in range(3)])
         self._th0 = self.layout.home
+        self._count_constraints()
+
+    def _count_constraints(self):
+        """The loop closures' rows, their rank at home and the mobility they leave (the counts a
+        robot without rods changes): constraint_rows, redundant_constraints, dof."""
+        m, d = self.model, self.data
+        self._set_state(self._th0, np.zeros(3))
+        J = np.zeros((d.nefc, m.nv))
+        if mujoco.mj_isSparse(m):
+            mujoco.mju_sparse2dense(J, d.efc_J, d.efc_J_rownnz, d.efc_J_rowadr, d.efc_J_colind)
+        else:
+            J[:] = d.efc_J.reshape(d.nefc, m.nv)
+        sv = np.linalg.svd(J, compute_uv=False)
+        rank = int(np.sum(sv > 1e-9 * sv.max())) if len(sv) else 0
+        self.constraint_rows, self.redundant_constraints, self.dof = int(d.nefc), int(d.nefc) - rank, m.nv - rank
+        mujoco.mj_resetData(m, d)
 
     def model_settings(self) -> dict:
         """The settings its model file holds (deltabench export records them)."""
@@ -242,18 +275,18 @@ class MujocoEngine:
         return wn * wn * e + 2.0 * wn * ed
 
     def _record(self, rec, n, tau):
-        d, b = self.data, self._bodies
+        d, b, slots = self.data, self._bodies, self._slots
         rec["q"][n], rec["qd"][n], rec["tau"][n] = self._read_q(), d.qvel[self._motor_v], tau
         pos = d.xpos[b]
         R = d.xmat[b].reshape(-1, 3, 3)  # the MJCF's body frames are the kernels'
 
         c = d.subtree_com[self._root]
         w, v = d.cvel[b, :3], d.cvel[b, 3:]
-        rec["pos"][n], rec["R"][n], rec["omg"][n] = pos, R, w
-        rec["vel"][n] = v + np.cross(w, pos - c)
+        rec["pos"][n, slots], rec["R"][n, slots], rec["omg"][n, slots] = pos, R, w
+        rec["vel"][n, slots] = v + np.cross(w, pos - c)
         geo = self.description.geometry
         for i in range(3):
-            a = b[i]
+            a = b[i]  # the arms are the layout's first slots, present in every robot
             wr = d.cfrc_int[a]
             F = wr[3:]
             A = geo.R * geo.e[i]

@@ -5,7 +5,8 @@ The tree is model.spanning_tree's (hinges, ball joints, a free platform). The lo
 forearm b at two points of its hinge axis (ROD_AXIS_SPAN apart), so that the rods hold
 forearm b's spin about its own axis as the other engines do (one point would leave that spin
 free; the second point's moment about the rod is the redundant part, which MuJoCo's
-regularised solver spreads like any other indeterminate component).
+regularised solver spreads like any other indeterminate component). A robot without connecting
+rods has neither rod bodies nor their equalities: the six lower balls are its only closures.
 
 Body frames are the kernels', so positions, rotations and velocities read straight into a
 Trajectory. The MJCF has one tree per arm and a free platform: a tool that wants one root

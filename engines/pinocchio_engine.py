@@ -6,9 +6,13 @@ four): revolute joints (unaligned axes) for the motors and rods, spherical joint
 forearms, a free flyer for the platform; each joint frame at its joint point with the body's
 axes at home, the body's inertia moved there. Constraints: 18 `RigidConstraintModel`s of type
 CONTACT_3D (the 6 lower balls; each rod's far revolute as two points on its axis), 54 rows of
-which 18 are redundant; `constraintDynamics` handles the redundancy by its proximal
-iterations (ProximalSettings: accuracy PROX_ACCURACY, mu PROX_MU), and Baumgarte correction
-(time constant BAUMGARTE_TIME_S) holds the drift of the integration.
+rank 30 (the paper's 18 redundant equations, and one per rod of its two points: 24 redundant
+rows; the engine's constraint_rows, redundant_constraints, dof count them at home);
+`constraintDynamics` handles the redundancy by its proximal iterations (ProximalSettings:
+accuracy PROX_ACCURACY, mu PROX_MU), and Baumgarte correction (time constant
+BAUMGARTE_TIME_S) holds the drift of the integration. A robot without connecting rods has no
+rod joints and only the 6 lower balls' constraints: 18 rows of full rank, 9 degrees of freedom
+(the platform's translations and each forearm's spin about its axis), the settings the same.
 
 Integration: RK4 in the tangent space of the configuration at each step's start (Runge-Kutta-
 Munthe-Kaas with the exact dexp of `dIntegrate`), at ``step`` (default 1 ms). Drives: torque
@@ -23,8 +27,8 @@ motion's. Tree regressor: the tree's `computeJointTorqueRegressor` along the con
 tree motion, projected onto the motors through the loop closures (G, the tree velocities per
 motor velocity, from the constraint Jacobian's null space: the constraint forces do no work
 along it), and mapped to the 40 standard parameters (inertias moved from the joint points to
-the body origins, identical bodies summed): a second regressor, independent of the fast
-path's kernels.
+the body origins, identical bodies summed; without rods, through regressor.parameter_map as the
+fast path's): a second regressor, independent of the fast path's kernels.
 """
 
 from __future__ import annotations
@@ -39,9 +43,10 @@ from .model import kinematics, mechanics
 from .model.description import RobotDescription
 from .model.effects import friction, friction_at, has_friction, joint_array
 from .model.engine import AccuracySweep, EngineError, check_drift, require_same_geometry
-from .model.geometry import BODY_KIND, BODY_NAMES, N_BODIES
+from .model.geometry import BODY_KIND, BODY_NAMES, FIRST_FOREARM, FIRST_ROD, N_BODIES
 from .model.layout import PARAMS_PER_BODY
 from .model.mechanics import body_inertias
+from .model.regressor import parameter_map
 from .model.scenario import DriveSampler, Kinematic, Scenario
 from .model.spanning_tree import Layout
 from .model.trajectory import Trajectory
@@ -98,7 +103,9 @@ class PinocchioEngine:
             model.appendBodyToJoint(jid, pin.Inertia(float(m[body]), c[body] + d, I[body]), pin.SE3.Identity())
             self._joint[body], self._point[body] = jid, point
         self.model, self.data = model, model.createData()
-        self._jids = [self._joint[b] for b in range(N_BODIES)]
+        # the layout's slots of the bodies this robot has (no rods: their slots are absent)
+        self._slots = np.flatnonzero(desc.geometry.present)
+        self._jids = [self._joint[int(b)] for b in self._slots]
         self.constraints = pin.StdVec_RigidConstraintModel()
         for b1, b2, x in lay.closures():
             p1 = pin.SE3(lay.R[b1].T, lay.R[b1].T @ (x - self._point[b1]))
@@ -118,6 +125,26 @@ class PinocchioEngine:
         self._motor_v = np.array([model.joints[self._joint[i]].idx_v for i in range(3)])
         self._motor_q = np.array([model.joints[self._joint[i]].idx_q for i in range(3)])
         self._th0 = lay.home
+        self._count_constraints()
+
+    def _count_constraints(self):
+        """The loop closures' rows, their rank at home and the mobility they leave (the counts a
+        robot without rods changes): constraint_rows, redundant_constraints, dof."""
+        model = self.model
+        # data of their own, so that the runs' solver state is the same as without this count
+        data, cdatas = model.createData(), pin.StdVec_RigidConstraintData()
+        for cm in self.constraints:
+            cdatas.append(cm.createData())
+        pin.initConstraintDynamics(model, data, self.constraints, cdatas)
+        q, _ = self.state_of(self._th0, np.zeros(3))
+        # constraintDynamics places the constraint frames that the Jacobian reads
+        pin.constraintDynamics(model, data, q, np.zeros(model.nv), np.zeros(model.nv), self.constraints, cdatas,
+                               self.prox)
+        pin.computeJointJacobians(model, data, q)
+        J = pin.getConstraintsJacobian(model, data, self.constraints, cdatas)
+        sv = np.linalg.svd(J, compute_uv=False)
+        rank = int(np.sum(sv > 1e-9 * sv.max())) if len(sv) else 0
+        self.constraint_rows, self.redundant_constraints, self.dof = J.shape[0], J.shape[0] - rank, model.nv - rank
 
     def set_description(self, description: RobotDescription) -> None:
         require_same_geometry(self.name, self.description, description)
@@ -258,10 +285,12 @@ class PinocchioEngine:
         p = np.array([data.oMi[j].translation for j in self._jids])
         w = np.array([data.v[j].angular for j in self._jids])  # in each joint's frame
         lin = np.array([data.v[j].linear for j in self._jids])
-        rec["R"][n] = R
-        rec["pos"][n] = p + np.einsum("bij,bj->bi", R, self._offsets)
-        rec["omg"][n] = np.einsum("bij,bj->bi", R, w)
-        rec["vel"][n] = np.einsum("bij,bj->bi", R, lin + np.cross(w, self._offsets))
+        slots = self._slots
+        off = self._offsets[slots]
+        rec["R"][n, slots] = R
+        rec["pos"][n, slots] = p + np.einsum("bij,bj->bi", R, off)
+        rec["omg"][n, slots] = np.einsum("bij,bj->bi", R, w)
+        rec["vel"][n, slots] = np.einsum("bij,bj->bi", R, lin + np.cross(w, off))
         F, M, passive = self._reactions(q, v, a, tau)
         rec["F"][n], rec["M"][n], rec["passive"][n] = F, M, passive
 
@@ -331,11 +360,34 @@ class PinocchioEngine:
         for it; this one is for confirming them)."""
         q, qd, qdd = (np.atleast_2d(np.asarray(x, float)) for x in (q, qd, qdd))
         T = self._standard_map()
+        S = parameter_map(self.description.geometry)
+        if S is not None:  # no rods: the fast path's map of the standard parameters (its docstring)
+            T = T @ S
         out = np.zeros((len(q), 3, T.shape[1]))
         for s, (qq, vv, aa, _) in enumerate(self._tree_motion(q, qd, qdd)):
+            if S is not None:
+                aa = self._without_spin(qq, vv, aa)
             Y = pin.computeJointTorqueRegressor(self.model, self.data, qq, vv, aa)
             out[s] = self._projection(qq).T @ Y @ T
         return out
+
+    def _without_spin(self, q, v, a) -> np.ndarray:
+        """The tree accelerations a with no forearm's spin accelerating about its own axis (y),
+        for a robot without rods. The regressor is the symmetrised forearm's (parameter_map),
+        which turns without spin; the tree motion takes its spin accelerations from
+        constraintDynamics, where any asymmetry left in a forearm spins it (a CAD tube's
+        round-off, before descriptions were symmetrised, gave 1.5e-8 rad/s^2 and an Io_forearm_yy
+        column of 1.4e-8 where the fast path's is zero). The spin moves no other body (the lower
+        ball is on the axis), so the motion stays on the constraint manifold."""
+        model, data = self.model, self.data
+        pin.forwardKinematics(model, data, q, v, a)
+        a = a.copy()
+        for b in range(FIRST_FOREARM, FIRST_ROD):
+            jid = self._joint[b]
+            # a spherical joint's accelerations are the child's angular ones in its own frame,
+            # which keeps the body's axes: index 1 moves the spin alone
+            a[model.joints[jid].idx_v + 1] -= data.a[jid].angular[1]
+        return a
 
     def _projection(self, q) -> np.ndarray:
         """G (nv, 3): tree velocities per motor velocity on the constraint manifold."""
@@ -355,7 +407,7 @@ class PinocchioEngine:
         (about each body's origin, per body kind)."""
         n_std = 4 * PARAMS_PER_BODY
         T = np.zeros((10 * (self.model.njoints - 1), n_std))
-        for b in range(N_BODIES):
+        for b in map(int, self._slots):
             col = PARAMS_PER_BODY * int(BODY_KIND[b])
             row = 10 * (self._joint[b] - 1)
             T[row:row + 10, col:col + PARAMS_PER_BODY] = _moved(self._offsets[b])[_PIN_ORDER]

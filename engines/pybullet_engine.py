@@ -2,7 +2,8 @@
 spherical joints, the two rods on continuous joints of forearm a), a free platform body, and
 point-to-point constraints closing the loops: the two lower balls of each chain, and each
 rod's revolute joint to forearm b as two point constraints on its axis (10 mm apart), so that
-forearm b's spin is held by the rods as in the other engines.
+forearm b's spin is held by the rods as in the other engines. A robot without connecting rods
+has chains of the arm and the two forearms, and the lower balls as its only closures.
 
 URDF link frames sit at the joint points with the body axes of the kernels; inertias are read
 from the file (URDF_USE_INERTIA_FROM_FILE). Every hidden default that departs from an ideal
@@ -140,9 +141,10 @@ class PybulletEngine:
             pb.enableJointForceTorqueSensor(uid, 0, True, physicsClientId=self.client)
         self._origin_in_link = np.zeros((N_BODIES, 3))  # body origin in its link's URDF frame
         for ch in self.chains:
-            for name in LINKS:
+            for name in ch.links:
                 self._origin_in_link[ch.body[name]] = ch.origin_in_link(name, pos)
-        self._link_ids = [[idx[name] for name in LINKS] for idx in self.link_index]
+        self._link_ids = [[idx[name] for name in ch.links] for ch, idx in zip(self.chains, self.link_index)]
+        self._links_width = 16 * sum(len(ch.links) for ch in self.chains)  # of a _read_bodies row
         self._settle()
 
     def _reset_world(self):
@@ -193,7 +195,7 @@ class PybulletEngine:
             # pybullet numbers links depth-first, not in URDF joint order: look them up by name
             idx = {pb.getJointInfo(uid, j, physicsClientId=cl)[12].decode(): j
                    for j in range(pb.getNumJoints(uid, physicsClientId=cl))}
-            missing = [n for n in LINKS if n not in idx]
+            missing = [n for n in self.chains[i].links if n not in idx]
             if missing:
                 raise ValueError(f"pybullet: chain{i + 1}'s URDF lacks the links {missing}")
             self.uids.append(uid)
@@ -205,7 +207,7 @@ class PybulletEngine:
         """A model read from files: its links' masses and inertias must be the description's,
         which the reactions and energies are computed with."""
         for i, (uid, idx) in enumerate(zip(self.uids, self.link_index)):
-            for name in LINKS:
+            for name in self.chains[i].links:
                 info = pb.getDynamicsInfo(uid, idx[name], physicsClientId=self.client)
                 why = pybullet_model.inertia_problem(self.chains[i], name, info, m, I)
                 if why:
@@ -230,7 +232,7 @@ class PybulletEngine:
 
     def _close_loops(self, closures):
         """The plan's point constraints (the lower balls to the platform, each rod to forearm 1
-        at two points of its axis), in its order."""
+        at two points of its axis, if the robot has rods), in its order."""
         cl = self.client
         self.constraints = []
 
@@ -304,16 +306,17 @@ class PybulletEngine:
     def _fields(self, raw):
         """Per body (N, 16, .): centre of mass, link frame origin (the joint point of each
         chain link), frame quaternion, centre-of-mass velocity, angular velocity."""
-        N = len(raw)
-        links = raw[:, :15 * 16].reshape(N, 3, 5, 16)
+        N, width = len(raw), self._links_width
+        links = raw[:, :width].reshape(N, 3, -1, 16)
+        # absent bodies (no rods): zeros and a unit quaternion (Rotation refuses a zero one); for_robot NaNs them
         com, frame, v_com, omg = (np.zeros((N, N_BODIES, 3)) for _ in range(4))
-        quat = np.zeros((N, N_BODIES, 4))
+        quat = np.tile([0.0, 0.0, 0.0, 1.0], (N, N_BODIES, 1))
         for i, ch in enumerate(self.chains):
-            for j, name in enumerate(LINKS):
+            for j, name in enumerate(ch.links):
                 b = ch.body[name]
                 com[:, b], frame[:, b], quat[:, b] = links[:, i, j, 0:3], links[:, i, j, 3:6], links[:, i, j, 6:10]
                 v_com[:, b], omg[:, b] = links[:, i, j, 10:13], links[:, i, j, 13:16]
-        base = raw[:, 15 * 16:]
+        base = raw[:, width:]
         com[:, PLATFORM], quat[:, PLATFORM] = base[:, 0:3], base[:, 3:7]
         v_com[:, PLATFORM], omg[:, PLATFORM] = base[:, 7:10], base[:, 10:13]
         return com, frame, quat, v_com, omg
@@ -346,7 +349,7 @@ class PybulletEngine:
         N = len(t)
         out = {k: np.zeros((N, 3)) for k in ("q", "qd", "tau")}
         out["reaction"] = np.zeros((N, 3, 6))
-        out["raw"] = np.zeros((N, 15 * 16 + 13))
+        out["raw"] = np.zeros((N, self._links_width + 13))
         newton_euler = not kinematic or self.kinematic_reactions == "newton_euler"
         if newton_euler:  # the states after the first substep and its constraint forces
             out["raw1"] = np.zeros_like(out["raw"])
@@ -372,7 +375,7 @@ class PybulletEngine:
                 tau_hold = sampler(n, q)
             out["tau"][n] = tau_hold
             self._read_bodies(out["raw"][n])
-            if not np.isfinite(q).all() or np.abs(out["raw"][n, 15 * 16:15 * 16 + 3]).max() > 10:
+            if not np.isfinite(q).all() or np.abs(out["raw"][n, self._links_width:self._links_width + 3]).max() > 10:
                 return self._fail(scenario, t, n, out, wall0, h, "state diverged")
             for k in range(nsub if n < N - 1 else 1):
                 for i, uid in enumerate(self.uids):
@@ -416,7 +419,7 @@ class PybulletEngine:
 
         getConstraintState is the force on the constraint's child (calibrated against the joint
         sensors of a kinematic run, tests/test_pybullet.py). Per chain, with cp the platform
-        constraints' forces and cr the rods' (rod -> forearm b):
+        constraints' forces and cr the rods' (rod -> forearm b; none without rods):
             forearm b:          m (a - g) = F_elbow,b - cp_b + cr
             forearm a and rods: sum m (a - g) = F_elbow,a - cp_a - cr
             arm:                F = m (a - g) + F_elbow,a + F_elbow,b
@@ -430,14 +433,15 @@ class PybulletEngine:
         acc, alpha = (vc1 - vc0) / h, (w1 - w0) / h
         fm = m[None, :, None] * (acc - g)  # m (a - g) per body
         Iw = np.einsum("tbij,bjk,tblk->tbil", R0, I, R0)
-        cf = out["cforce"].reshape(len(acc), 3, 6, 3)  # chain, [plat a, plat b, rod0 x2, rod1 x2]
+        # chain, [plat a, plat b, rod0 x2, rod1 x2] (the plan's order; no rod columns without rods)
+        cf = out["cforce"].reshape(len(acc), 3, -1, 3)
         geo = self.description.geometry
         F, Mj = np.zeros((len(acc), 3, 3)), np.zeros((len(acc), 3, 3))
         for i, ch in enumerate(self.chains):
             b = ch.body
             cr = cf[:, i, 2:].sum(axis=1)
             fe_b = fm[:, b["f1"]] + cf[:, i, 1] - cr
-            fe_a = fm[:, b["f0"]] + fm[:, b["r0"]] + fm[:, b["r1"]] + cf[:, i, 0] + cr
+            fe_a = sum(fm[:, b[name]] for name in ch.links if name not in ("arm", "f1")) + cf[:, i, 0] + cr
             F[:, i] = fm[:, b["arm"]] + fe_a + fe_b
             A = geo.R * geo.e[i]
             k = b["arm"]
@@ -451,7 +455,8 @@ class PybulletEngine:
         fields = self._fields(out["raw"])
         pos, R, vel, omg = self._bodies(fields)
         diag.update({"integrator": "semi-implicit Euler (pybullet)", "inner_iterations": self.inner_iterations,
-                     "solver_iterations": self.iterations, "solver_residual": self.residual})
+                     "solver_iterations": self.iterations, "solver_residual": self.residual,
+                     "point_constraints": len(self.constraints)})
         if "cforce" in out:
             F, Mj = self._newton_euler(out, diag["step_s"], fields, R)
             diag["reactions"] = "Newton-Euler on the bodies with the constraint forces"

@@ -34,7 +34,8 @@ def model_plan(desc: RobotDescription, tag: str) -> dict:
     spherical joints, the two rods on forearm 0) and of the free platform, where each is placed
     at home, and the loop closures: point-to-point constraints of the lower balls to the
     platform and of each rod to forearm 1 at two points of its axis (pivots in the links'
-    centre-of-mass frames, as pybullet wants them)."""
+    centre-of-mass frames, as pybullet wants them). Without connecting rods the chains end at
+    the forearms and the lower balls are the only closures."""
     geo = desc.geometry
     th0, pos, R, b_ = _home(desc)
     P = pos[PLATFORM]
@@ -59,7 +60,7 @@ def model_plan(desc: RobotDescription, tag: str) -> dict:
             closures.append({"joint": f"{key} lower ball {j + 1}", "parent": [key, f"f{j}"],
                              "child": ["platform", None], "parent_pivot": ch.pivot(f"f{j}", x).tolist(),
                              "child_pivot": (plat_axes.T @ ((x - P) - c[PLATFORM])).tolist()})
-        for k in (0, 1):
+        for k in (0, 1) if geo.rods else ():
             d = geo.L_forearm - geo.s if k else geo.s
             xb = b_[i] + 0.5 * geo.w * geo.u[i] + d * ch.v
             for n, sgn in enumerate((-0.5, 0.5)):

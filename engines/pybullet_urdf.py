@@ -12,6 +12,11 @@ ROD_AXIS_SPAN = 0.01  # m between the two point constraints of a rod-forearm rev
 LINKS = ("arm", "f0", "f1", "r0", "r1")
 
 
+def chain_links(geo) -> tuple[str, ...]:
+    """A chain's links: LINKS, less the rods for a robot without connecting rods."""
+    return LINKS if geo.rods else LINKS[:3]
+
+
 def _fmt(v):
     return " ".join(f"{x:.17g}" for x in v)
 
@@ -45,12 +50,13 @@ class Chain:
         n = np.cross(v, geo.u[i])
         self.n = n / np.linalg.norm(n)
         self.v = v
-        self.body = {"arm": arm_index(i), "f0": forearm_index(i, 0), "f1": forearm_index(i, 1),
-                     "r0": rod_index(i, 0), "r1": rod_index(i, 1)}
+        self.links = chain_links(geo)
+        self.body = {"arm": arm_index(i), "f0": forearm_index(i, 0), "f1": forearm_index(i, 1)}
         self.frames = {"arm": (pos[i], R[i])}
         for j, sg in enumerate((-0.5, 0.5)):
             self.frames[f"f{j}"] = (b_[i] + sg * geo.w * geo.u[i], R[forearm_index(i, j)])
-        for k in (0, 1):
+        for k in (0, 1) if geo.rods else ():
+            self.body[f"r{k}"] = rod_index(i, k)
             d = geo.L_forearm - geo.s if k else geo.s
             self.frames[f"r{k}"] = (b_[i] - 0.5 * geo.w * geo.u[i] + d * v, R[rod_index(i, k)])
         # per link: centre of mass in the link frame and principal axes (set once the inertias are known)
@@ -60,8 +66,8 @@ class Chain:
     def set_inertias(self, pos, R, c, I) -> None:
         """Each link's centre of mass in its frame and principal axes, from the bodies' (c, I)."""
         self.com_link = {name: self.local(name, pos[self.body[name]] + R[self.body[name]] @ c[self.body[name]])
-                         for name in LINKS}
-        self.com_axes = {name: principal(I[self.body[name]])[1] for name in LINKS}
+                         for name in self.links}
+        self.com_axes = {name: principal(I[self.body[name]])[1] for name in self.links}
 
     def local(self, name, x):
         o, Rf = self.frames[name]
@@ -77,13 +83,13 @@ class Chain:
 
 def chain_urdf(ch: Chain, tag: str, m, c, I, pos, R) -> str:
     """Chain ``ch``'s URDF (robot name tagged ``tag``): a fixed mount, the arm on the motor's
-    continuous joint, two forearms on spherical joints, the two rods on continuous joints of
-    forearm 0; inertias of the bodies (m, c, I: mechanics.body_inertias) in principal axes.
+    continuous joint, two forearms on spherical joints, the two rods (if the robot has them) on
+    continuous joints of forearm 0; inertias of the bodies (m, c, I: mechanics.body_inertias) in principal axes.
     Sets ch.com_link and ch.com_axes, which the constraint pivots refer to."""
     ch.set_inertias(pos, R, c, I)
     xml = [f'<robot name="chain{ch.i}_{tag}">',
            f'<link name="mount">{_inertial(1.0, np.zeros(3), 1e-3 * np.eye(3))}</link>']  # fixed
-    for name in LINKS:
+    for name in ch.links:
         b = ch.body[name]
         xml.append(f'<link name="{name}">{_inertial(m[b], ch.com_link[name], I[b])}</link>')
 
@@ -99,9 +105,9 @@ def chain_urdf(ch: Chain, tag: str, m, c, I, pos, R) -> str:
 
     xml += [joint("motor", "continuous", "mount", "arm", [0, 1, 0]),
             joint("ball0", "spherical", "arm", "f0", [0, 0, 1]),
-            joint("ball1", "spherical", "arm", "f1", [0, 0, 1]),
-            joint("rod0", "continuous", "f0", "r0", [0, 0, 1]),
-            joint("rod1", "continuous", "f0", "r1", [0, 0, 1]), "</robot>"]
+            joint("ball1", "spherical", "arm", "f1", [0, 0, 1])]
+    xml += [joint(f"rod{k}", "continuous", "f0", f"r{k}", [0, 0, 1]) for k in (0, 1) if f"r{k}" in ch.body]
+    xml.append("</robot>")
     return "\n".join(xml)
 
 

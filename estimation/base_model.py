@@ -58,6 +58,10 @@ class BaseParameterModel:
                  derive=DEFAULT_DERIVED):
         self.prior = prior
         self.uncertainty = uncertainty or PriorUncertainty()
+        derive = prior.own(derive) if tuple(derive) == DEFAULT_DERIVED else tuple(derive)  # no rod: no m_rod
+        absent = [n for n in derive if n not in prior.own(derive)]
+        if absent:
+            raise ValueError(f"derived parameters {absent}: the robot {prior.robot_name} has no connecting rods")
         self.derive = registry.check_names(derive, "derived parameters")
         self.effect_columns = joint_effect_columns(prior)
         self.basis = bp.for_description(prior, self.effect_columns)
@@ -160,7 +164,7 @@ class BaseParameterModel:
         while a body would not be physical."""
         name = self.columns[j]
         if j < N_STANDARD:
-            raw = np.concatenate([at.bodies[k].standard() for k in KINDS])  # no inertial effects
+            raw = np.concatenate([at.kind_standard(k) for k in KINDS])  # no inertial effects
             body = at.bodies[registry.parameter(name).kind]
             size_i = float(np.trace(body.inertia_matrix)) / 2.0
             size = {"kg": body.mass, "kg m": np.sqrt(body.mass * size_i), "kg m^2": size_i}[registry.unit(name)]

@@ -57,6 +57,8 @@ def _psd_blocks(x, pi0, columns, cp):
     std = registry.standard_names()
     for i, k in enumerate(KINDS):
         idx = [cols.index(n) for n in std[PARAMS_PER_BODY * i:PARAMS_PER_BODY * (i + 1)]]
+        if not np.any(pseudo_inertia(np.asarray(pi0)[idx])):
+            continue  # a kind the robot does not have (the rods of a robot without rods)
         p = [x[j] for j in idx]
         Io = cp.bmat([[p[4], p[5], p[6]], [p[5], p[7], p[8]], [p[6], p[8], p[9]]])
         tr = p[4] + p[7] + p[9]
@@ -145,6 +147,8 @@ def lmi_margins(pi, prior_pi, columns) -> dict:
     out = {}
     for i, k in enumerate(KINDS):
         idx = [cols.index(n) for n in std[PARAMS_PER_BODY * i:PARAMS_PER_BODY * (i + 1)]]
+        if not np.any(pseudo_inertia(np.asarray(prior_pi)[idx])):
+            continue  # a kind the robot does not have
         Linv = np.linalg.inv(np.linalg.cholesky(pseudo_inertia(np.asarray(prior_pi)[idx])))
         out[k] = float(np.linalg.eigvalsh(Linv @ pseudo_inertia(np.asarray(pi)[idx]) @ Linv.T)[0])
     return out

@@ -73,7 +73,7 @@ class PriorUncertainty:
         n = len(cols)
         S = np.zeros((n, n))
         bodies = desc.effective_bodies()
-        for kind in KINDS:
+        for kind in desc.kinds:  # a robot without rods: its rod parameters are zero, not uncertain
             b = bodies[kind]
             phys = np.concatenate([[b.mass], b.com_vector, entries(b.inertia_matrix)])
             G = _standard_jacobian(phys)  # (10, 10)

@@ -78,9 +78,10 @@ def reproduce(mode: str = "full", seed: int = 0, engines=None, motion=None, prog
     meas, truth = exp.run()
     meas.path = f"{exp.name}.csv"
     init = initial(nominal)
-    view = ParameterView(MASSES)
-    out: dict[str, Any] = {"truth": dict(zip(MASSES, view.get(exp.truth).tolist())),
-           "initial": dict(zip(MASSES, view.get(init).tolist())),
+    masses = init.own(MASSES)  # no m_rod for a robot without rods
+    view = ParameterView(masses)
+    out: dict[str, Any] = {"truth": dict(zip(masses, view.get(exp.truth).tolist())),
+           "initial": dict(zip(masses, view.get(init).tolist())),
            "paper": {k: list(v) for k, v in PAPER_TABLE3.items()} if init.is_d3s800 else None,
            "robot": init.name, "seed": seed, "data_s": plan["data_s"],
            "experiment": {k: truth[k] for k in ("engine", "sensor", "motion", "seed")}, "runs": [], "measurement": meas}
@@ -97,7 +98,7 @@ def reproduce(mode: str = "full", seed: int = 0, engines=None, motion=None, prog
         rec = {"engine": engine, "method": method, "data_s": window, "engine_settings": settings}
         t0 = time.perf_counter()
         try:
-            est = _fit(METHODS[method](MASSES, engine=engine, description=init, engine_settings=settings), [m],
+            est = _fit(METHODS[method](masses, engine=engine, description=init, engine_settings=settings), [m],
                        task, label)
             rec["estimate"] = est.to_json()
         except EstimationError as exc:
@@ -128,19 +129,20 @@ def calibration(n_seeds: int, duration: float, seed0: int = 0, nominal: RobotDes
     """How often the 95 % intervals of IDIM (fast path) contain the truth, over seeds that
     draw both the excitation and the noise."""
     init = initial(nominal)
-    hits = np.zeros(len(MASSES), int)
+    masses = init.own(MASSES)
+    hits = np.zeros(len(masses), int)
     zs = []
     for k in range(n_seeds):
         s = 1000 + seed0 + k
         meas, _ = experiment(duration, s, nominal=nominal).run()
         meas.path = f"seed{s}"
-        est = IDIM(MASSES, description=init).fit([meas])
-        truth = ParameterView(MASSES).get(table3_truth(init))
+        est = IDIM(list(masses), description=init).fit([meas])
+        truth = ParameterView(masses).get(table3_truth(init))
         z = (est.values - truth) / np.array(est.std, float)
         zs.append(z.tolist())
         hits += np.abs(z) <= 1.96
     return {"seeds": n_seeds, "first_seed": 1000 + seed0, "duration_s": duration,
-            "inside_95": dict(zip(MASSES, hits.tolist())), "z": zs, "method": "idim", "engine": exact_engine()}
+            "inside_95": dict(zip(masses, hits.tolist())), "z": zs, "method": "idim", "engine": exact_engine()}
 
 
 def mismatched_prior(duration: float = 8.0, seed: int = 0, data_engine: str | None = None, engine_settings=None,
@@ -164,7 +166,8 @@ def mismatched_prior(duration: float = 8.0, seed: int = 0, data_engine: str | No
     meas, _ = exp.run()
     meas.path = f"{exp.name}.csv"
     beta_true = bp.for_description(prior).values(truth.standard_parameters())
-    masses_true = dict(zip(MASSES, ParameterView(MASSES).get(truth).tolist()))
+    masses = prior.own(MASSES)
+    masses_true = dict(zip(masses, ParameterView(masses).get(truth).tolist()))
     out: dict[str, Any] = {
         "data_engine": data_engine, "data_s": duration, "seed": seed, "data_wall_s": time.perf_counter() - t0,
         "truth": {"masses": masses_true, "base_parameters": beta_true.tolist(), "description": truth.to_dict()},
@@ -181,7 +184,7 @@ def mismatched_prior(duration: float = 8.0, seed: int = 0, data_engine: str | No
         out["runs"].append(rec)
     t1 = time.perf_counter()
     try:  # the paper's question asked of this robot: four masses, the CAD's distribution held
-        e = IDIM(MASSES, description=prior).fit([meas])
+        e = IDIM(list(masses), description=prior).fit([meas])
         out["runs"].append({"method": "idim", "mode": "four masses, CAD centres of mass and inertias held",
                             "estimate": e.to_json(), "wall_time_s": time.perf_counter() - t1})
     except EstimationError as exc:

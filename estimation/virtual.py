@@ -140,11 +140,12 @@ class VirtualExperiment:
         }
         meas = Measurement(path="", t=traj.t[sel].copy(), q=q_read[sel], tau=tau_log[sel], qref=qref[sel],
                            meta=meta)
+        masses = self.truth.own(MASSES)
         truth = {
             "engine": engine.name, "seed": self.seed,
             "sensor": self.sensor.to_dict(), "duration_s": self.duration,
             "motion": self.motion.describe(), "description": self.truth.to_dict(),
-            "masses": {n: float(v) for n, v in zip(MASSES, ParameterView(MASSES).get(self.truth))},
+            "masses": dict(zip(masses, ParameterView(masses).get(self.truth).tolist())),
             "effects": [e.to_dict() for e in self.truth.effects],
             "true_q_rms_quantisation_rad": float(np.sqrt(np.mean((q_read - traj.q) ** 2))),
             "wall_time_s": time.perf_counter() - t0,
@@ -183,6 +184,7 @@ def table3_masses(desc: RobotDescription, names=tuple(PAPER_TABLE3)) -> dict:
     Table 3's ratios to Table 2 (+6 %, -18 %, +50 %, +21 %): the same experiment, its size."""
     if desc.is_d3s800:
         return {k: PAPER_TABLE3[k][1] for k in names}
+    names = desc.own(names)
     have = dict(zip(names, ParameterView(list(names)).get(desc)))
     return {k: float(have[k] * PAPER_TABLE3[k][1] / PAPER_TABLE3[k][0]) for k in names}
 

@@ -4,7 +4,7 @@ import json
 import shutil
 import subprocess
 import sys
-from dataclasses import fields
+from dataclasses import fields, replace
 
 import numpy as np
 import pytest
@@ -162,10 +162,15 @@ def test_compact_robot_parts_bodies_and_robot_file(compact):
 def test_flat_robot_without_rods(tmp_path):
     assert np.all(np.isfinite(kinematics.home_angles(FLAT)))  # home reachable
     doc = {"format": "deltabench.robot/1", "name": "flat", "geometry": FLAT.to_dict(), "rods": False}
-    res = build.regenerate(tmp_path, pictures=False, robot=build.Robot(FLAT, False, "flat"), robot_doc=doc)
-    assert "rod" not in res["data"]["bodies"] and res["data"]["rods"] is False
+    rodless = replace(FLAT, rods=False)
+    res = build.regenerate(tmp_path, pictures=False, robot=build.Robot(rodless, "flat"), robot_doc=doc)
+    assert "rod" not in res["data"]["bodies"] and res["data"]["geometry"]["rods"] is False
     assert not (tmp_path / "step" / "rod.step").exists() and not (tmp_path / "stl" / "rod.stl").exists()
     assert "rod" not in json.loads((tmp_path / "mass_properties.json").read_text())["bodies"]
+    # a valid mass-properties file of a robot without rods, refused for the robot with them
+    assert RobotDescription.from_file(tmp_path / "mass_properties.json").kinds == ("arm", "forearm", "platform")
+    with pytest.raises(ValueError, match="rods False against True"):
+        RobotDescription.from_file(tmp_path / "mass_properties.json", geometry=FLAT)
     out = validate(json.loads((tmp_path / "flat.json").read_text()), "robot", "flat.json")
     assert sorted(out["bodies"]) == ["arm", "base", "forearm", "platform"]
     # no rod bosses on its forearms

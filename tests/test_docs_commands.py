@@ -184,6 +184,10 @@ def test_page_commands_run(name, tmp_path, monkeypatch):
         assert cmp["robot"]["geometry"]["L_arm"] == 0.25 and not cmp["engine_failures"]
         est = json.loads((folder / "compact-est" / "estimate.json").read_text())
         assert est["model"]["geometry"]["L_arm"] == 0.25 and est["base_parameters"]["count"] == 13
+        # the robot without rods: 5 base parameters, no rod mass
+        est = json.loads((folder / "flat-est" / "estimate.json").read_text())
+        assert est["model"]["geometry"]["rods"] is False and est["base_parameters"]["count"] == 5
+        assert "m_rod" not in est["parameters"]
 
 
 def test_install_and_test_commands_are_the_readmes():

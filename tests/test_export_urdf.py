@@ -97,3 +97,26 @@ def test_an_edited_urdf_is_refused_naming_the_link(exported, tmp_path):
     (tmp_path / "delta.closures.json").write_text(json.dumps(side))
     with pytest.raises(ValueError, match="field 'settings'"):
         PybulletEngine(RobotDescription.default(), model_file=str(tmp_path / "delta.closures.json"))
+
+
+def test_a_robot_without_rods_exports_its_lower_balls_only(tmp_path):
+    """Without connecting rods the chains' URDFs end at the forearms and the six lower balls
+    are the closures; the sidecar says rods false, the files run within pybullet's known error
+    and are refused for the robot with rods of the same lengths."""
+    paper = RobotDescription.paper()
+    robot = tmp_path / "rodless.json"
+    robot.write_text(json.dumps({"format": "deltabench.robot/1", "name": "rodless",
+                                 "geometry": paper.geometry.to_dict(), "rods": False,
+                                 "bodies": {k: paper.bodies[k].to_dict() for k in ("arm", "forearm", "platform")}},
+                                default=float))
+    out = tmp_path / "urdf"
+    assert main(["export", "--format", "urdf", "--robot", str(robot), "--out", str(out)]) == 0
+    assert json.loads((out / "export.json").read_text())["check"]["ok"]
+    side = json.loads((out / "delta.closures.json").read_text())
+    assert side["geometry"]["rods"] is False
+    assert [c["parent"][1] for c in side["closures"]] == ["f0", "f1"] * 3
+    for k in (1, 2, 3):
+        text = (out / f"delta_chain{k}.urdf").read_text()
+        assert '<link name="f1">' in text and '<link name="r0">' not in text and 'name="rod0"' not in text
+    with pytest.raises(ValueError, match="field 'geometry'"):
+        PybulletEngine(paper, model_file=str(out / "delta.closures.json"))

@@ -8,6 +8,7 @@ for smooth loads (free swing 3.2e-6 m at 1 ms) and O(h) at the jumps of a held d
 (4.4e-5 m, 0.17 N m RMS).
 """
 
+import dataclasses
 
 import numpy as np
 import pytest
@@ -140,3 +141,32 @@ def test_base_moment_as_the_arms_turn(paper_desc, sc, bound):
 
     c = compare(FastPath(paper_desc).run(sc), ExudynEngine(paper_desc).run(sc))
     assert c["base_moment_Nm"]["max"] <= bound
+
+
+def test_without_rods_the_forearm_spins_are_free_and_counted(paper_desc):
+    """The D3S-800 without its connecting rods (its forearms are symmetric about their axes):
+    10 bodies and the 12 balls, the same in both joint sets. With the motors locked Gruebler
+    leaves the six forearm spins, which Exudyn's SVD finds as its degrees of freedom (9 with
+    the motors free), none redundant; on the paper path the spins stay at rest (measured
+    8e-9 rad/s, 1e-3 with rods, which turn the forearms) and the errors are those with rods
+    (5.7e-3 N m, 0.017 N; with rods 6.3e-3, 0.019)."""
+    from deltabench.engines.exudyn_engine import ExudynEngine
+    from deltabench.engines.model.geometry import FIRST_FOREARM, FIRST_ROD
+
+    desc = dataclasses.replace(paper_desc, geometry=dataclasses.replace(paper_desc.geometry, rods=False),
+                               bodies={k: b for k, b in paper_desc.bodies.items() if k != "rod"})
+    sc = S.paper_scenario(0.3, geometry=desc.geometry)
+    ref = FastPath(desc).run(sc)
+    for joint_set in ExudynEngine.JOINT_SETS:
+        eng = ExudynEngine(desc, joint_set=joint_set)
+        assert sum(b is not None for b in eng.bodies) == 10
+        assert (eng.redundant_constraints, eng.gruebler_redundant, eng.dof_driven, eng.dof) == (0, 0, 6, 9)
+        tr = eng.run(sc)
+        assert (tr.diagnostics["redundant_constraints"], tr.diagnostics["dof"]) == (0, 9)
+        c = compare(ref, tr)
+        assert c["platform_position_m"]["max"] <= 1e-8 and c["motor_force_N"]["max"] <= 0.1
+        assert c["motor_torque_Nm"]["rms"] <= 0.05
+        fa = slice(FIRST_FOREARM, FIRST_ROD)
+        spin = np.einsum("tbi,tbi->tb", tr.body_angular_velocity[:, fa], tr.body_rotation[:, fa, :, 1])
+        assert np.abs(spin).max() < 1e-7
+        assert np.isnan(tr.body_position[:, FIRST_ROD:FIRST_ROD + 6]).all()

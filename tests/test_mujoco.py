@@ -6,6 +6,8 @@ allows, Newton to 1e-12) the loops give by ~3e-9 m under the load, the platform 
 ~5e-8 rad over the 3 s paper path, and the state error is second order in the step with the time constant tied to it.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -96,3 +98,28 @@ def test_the_model_is_the_mechanism(mujoco_engine):
     kinds = np.bincount(m.jnt_type, minlength=4)  # free, ball, slide, hinge
     assert kinds.tolist() == [1, 6, 0, 9]
     assert m.neq == 18 and set(m.eq_type.tolist()) == {int(mujoco.mjtEq.mjEQ_CONNECT)}
+    # 54 rows of rank 30: the paper's 18 redundant equations and one per rod of its two points
+    assert (mujoco_engine.constraint_rows, mujoco_engine.redundant_constraints, mujoco_engine.dof) == (54, 24, 3)
+
+
+def test_without_rods(paper_desc, fastpath):
+    """The D3S-800 without its connecting rods (its paper forearm is symmetric about its axis):
+    no rod bodies nor equalities, the six lower balls in 18 rows of full rank, 9 freedoms (the
+    forearms' spins among them), within the errors of the robot with rods (measured 3.1e-9 m,
+    2.4e-5 N m, 6.4e-5 N)."""
+    import mujoco
+
+    from deltabench.engines.mujoco_engine import MujocoEngine
+
+    desc = dataclasses.replace(paper_desc, geometry=dataclasses.replace(paper_desc.geometry, rods=False),
+                               bodies={k: b for k, b in paper_desc.bodies.items() if k != "rod"})
+    eng = MujocoEngine(desc)
+    assert np.bincount(eng.model.jnt_type, minlength=4).tolist() == [1, 6, 0, 3] and eng.model.neq == 6
+    assert (eng.constraint_rows, eng.redundant_constraints, eng.dof) == (18, 0, 9)
+    assert mujoco.mj_name2id(eng.model, mujoco.mjtObj.mjOBJ_BODY, "rod1_upper") < 0
+    sc = S.paper_scenario(0.5, geometry=desc.geometry)
+    tr = eng.run(sc)
+    c = compare(FastPath(desc).run(sc), tr)
+    assert all(c[k]["max"] <= v for k, v in eng.known_error.items()), c
+    assert c["body_angular_velocity_rad_s"]["max"] <= 1e-5  # no spin starts; measured 8.7e-7
+    assert np.isnan(tr.body_position[:, 9:15]).all() and np.isfinite(tr.body_position[:, :9]).all()

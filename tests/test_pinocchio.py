@@ -7,6 +7,8 @@ tangent space at 1 ms with a 0.1 s Baumgarte correction: the loops stay closed t
 kinematic drive tracks the reference to ~3e-9 rad.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -102,4 +104,34 @@ def test_tree_regressor_confirms_the_fast_paths_and_its_base_parameters():
     assert np.abs(Y - fp.regressor(q, qd, qdd)).max() <= 1e-9 * np.abs(Y).max()
     mine, theirs = bp.from_design(registry.standard_names(), Y, n, 0), bp.compute(samples=n)
     assert mine.count == theirs.count == 13 and mine.independent == theirs.independent
+    assert np.abs(mine.K - theirs.K).max() <= 1e-9
+
+
+def test_without_rods(paper_desc):
+    """The D3S-800 without its connecting rods (its paper forearm is symmetric about its axis):
+    no rod joints, 6 lower-ball constraints in 18 rows of full rank, 9 freedoms; the paper path
+    within the errors of the robot with rods (measured 6.0e-10 m, 1.1e-7 N m, 4.1e-7 N), and the
+    tree regressor, mapped as the fast path's (regressor.parameter_map), its 5 base parameters."""
+    from deltabench.engines.pinocchio_engine import PinocchioEngine
+
+    desc = dataclasses.replace(paper_desc, geometry=dataclasses.replace(paper_desc.geometry, rods=False),
+                               bodies={k: b for k, b in paper_desc.bodies.items() if k != "rod"})
+    eng, fp = PinocchioEngine(desc), FastPath(desc)
+    assert (eng.model.nv, len(eng.constraints)) == (27, 6)
+    assert (eng.constraint_rows, eng.redundant_constraints, eng.dof) == (18, 0, 9)
+    sc = S.paper_scenario(0.5, geometry=desc.geometry)
+    tr = eng.run(sc)
+    c = compare(fp.run(sc), tr)
+    assert c["platform_position_m"]["max"] <= 1e-8
+    assert c["motor_torque_Nm"]["max"] <= 1e-5
+    assert c["motor_force_N"]["max"] <= 1e-5
+    assert c["body_angular_velocity_rad_s"]["max"] <= 1e-5  # no spin starts; measured 8.7e-7
+    assert tr.diagnostics["passive_torque_max_Nm"] <= 1e-10
+    assert np.isnan(tr.body_position[:, 9:15]).all()
+    n = 150
+    q, qd, qdd = bp.workspace_samples(desc.geometry, n, 0)
+    Y = eng.tree_regressor(q, qd, qdd)
+    assert np.abs(Y - fp.regressor(q, qd, qdd)).max() <= 1e-9 * np.abs(Y).max()  # measured 7.6e-12 of 89
+    mine, theirs = bp.from_design(registry.standard_names(), Y, n, 0), bp.compute(geometry=desc.geometry, samples=n)
+    assert mine.count == theirs.count == 5 and mine.independent == theirs.independent
     assert np.abs(mine.K - theirs.K).max() <= 1e-9

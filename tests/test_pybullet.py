@@ -6,6 +6,8 @@ Known error (docs/engines.md): semi-implicit Euler with an iterative constraint 
 torque-driven motion.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -120,3 +122,35 @@ def test_constraint_drift_past_the_bound_fails_naming_it(paper_desc):
     e = err.value
     assert e.engine == PybulletEngine.name and "drift" in str(e) and e.residual > PybulletEngine.DRIFT_LIMIT
     assert 0 < e.t < 0.5 and e.partial is not None and e.partial.t[-1] < e.t
+
+
+def test_without_rods_the_lower_balls_close_the_loops(paper_desc):
+    """The D3S-800 without its connecting rods (its forearms are symmetric about their axes):
+    chains of the arm and two forearms, the six lower balls the only closures. The paper path
+    within the bounds of the robot with rods (at 1 ms: 2.3e-6 m, 0.031 N; with rods 2.5e-6,
+    0.045), the forearm spins at rest (1.1e-5 rad/s; the rods turn them by 1e-3), and the
+    Newton-Euler reactions of torque runs, with no rod constraint forces in their bookkeeping,
+    as right as the joint sensors (at 0.25 ms: 2.4e-3 N against 0.019 N)."""
+    from deltabench.engines.model.geometry import FIRST_FOREARM, FIRST_ROD
+    from deltabench.engines.pybullet_engine import PybulletEngine
+
+    desc = dataclasses.replace(paper_desc, geometry=dataclasses.replace(paper_desc.geometry, rods=False),
+                               bodies={k: b for k, b in paper_desc.bodies.items() if k != "rod"})
+    sc = S.paper_scenario(0.3, geometry=desc.geometry)
+    ref = FastPath(desc).run(sc)
+    eng = PybulletEngine(desc)
+    assert len(eng.constraints) == 6 and all(ch.links == ("arm", "f0", "f1") for ch in eng.chains)
+    tr = eng.run(sc)
+    assert tr.diagnostics["point_constraints"] == 6
+    c = compare(ref, tr)
+    assert c["platform_position_m"]["max"] <= 1e-5 and c["motor_force_N"]["max"] <= 0.5
+    assert c["motor_torque_Nm"]["rms"] <= 0.05
+    fa = slice(FIRST_FOREARM, FIRST_ROD)
+    spin = np.einsum("tbi,tbi->tb", tr.body_angular_velocity[:, fa], tr.body_rotation[:, fa, :, 1])
+    assert np.abs(spin).max() < 1e-4
+    assert np.isnan(tr.body_position[:, FIRST_ROD:FIRST_ROD + 6]).all()
+    fine = PybulletEngine(desc, step=2.5e-4)
+    fine.kinematic_reactions = "newton_euler"
+    ne = compare(ref, fine.run(sc))
+    for k in ("motor_force_N", "base_force_N", "base_moment_Nm"):
+        assert ne[k]["max"] <= 0.05, (k, ne[k])  # measured 2.4e-3 / 2.5e-3 / 1.4e-3

@@ -74,27 +74,34 @@ def test_the_compact_robot_is_built_from_its_own_cad(compact):
     assert all(compact.bodies[k].mass < 0.5 * d3s.bodies[k].mass for k in ("arm", "forearm", "rod", "platform"))
 
 
-@pytest.mark.parametrize("name", [n for n in available() if n != "fastpath"])
-def test_every_engine_holds_its_bounds_on_the_scaled_paper_path(name, compact, compact_fastpath):
+def holds_its_bounds(name, robot, fastpath):
+    """The checks of engine ``name`` on ``robot`` (skipped when its library is not installed):
+    independent of the fast path, the holding torque against the potential's virtual work, the
+    energy balance of the scaled paper path and its joints closed; then that path against the
+    fast path within BOUNDS. Returns (the fast path's run, the engine's)."""
     if name not in installed([name]):
         pytest.skip(f"{name}: its library ({', '.join(LIBRARIES.get(name, ()))}) is not installed")
     from test_all_engines import BOUNDS as STATICS  # the D3S-800's bounds of each engine
 
-    eng = create(name, compact)
-    # independent of the fast path: the holding torque against the potential's virtual work,
-    # the energy balance of the path, its joints closed
+    eng = create(name, robot)
     tau_tol, energy_tol, closure_tol = STATICS[name]
-    hold = eng.run(S.Scenario("hold", 0.01, S.Kinematic(S.Hold(geometry=compact.geometry))))
-    assert np.abs(hold.tau[-1] - checks.virtual_work_torque(compact)).max() < tau_tol
-    sc = S.paper_scenario(0.5, geometry=compact.geometry)
-    ref, tr = compact_fastpath.run(sc), eng.run(sc)
-    eb = checks.energy_balance(tr, compact)
+    hold = eng.run(S.Scenario("hold", 0.01, S.Kinematic(S.Hold(geometry=robot.geometry))))
+    assert np.abs(hold.tau[-1] - checks.virtual_work_torque(robot)).max() < tau_tol
+    sc = S.paper_scenario(0.5, geometry=robot.geometry)
+    ref, tr = fastpath.run(sc), eng.run(sc)
+    eb = checks.energy_balance(tr, robot)
     assert abs(eb["error_J"]) < energy_tol and abs(eb["energy_change_J"]) > 0.1, eb
-    assert checks.closure_residual(tr, compact.geometry).max() < closure_tol
+    assert checks.closure_residual(tr, robot.geometry).max() < closure_tol
     c = compare(ref, tr)
     # the first-order engines' torque bounds are on the rms (their tests' and the issue's)
     stat = {k: "rms" if name in ("exudyn", "pybullet") and k == "motor_torque_Nm" else "max" for k in BOUNDS[name]}
     assert all(c[k][stat[k]] <= v for k, v in BOUNDS[name].items()), c
+    return ref, tr
+
+
+@pytest.mark.parametrize("name", [n for n in available() if n != "fastpath"])
+def test_every_engine_holds_its_bounds_on_the_scaled_paper_path(name, compact, compact_fastpath):
+    ref, _ = holds_its_bounds(name, compact, compact_fastpath)
     # the path is the paper's scaled by the reach ratio: 0.64 x 100 mm/s along (1, 1, -1), so
     # 0.64 x 45 mm in 0.5 s after the ramp's 0.05 s of lag
     travel = np.linalg.norm(ref.platform[-1] - ref.platform[0])
@@ -194,7 +201,6 @@ REFUSED = [
     (lambda d: d["geometry"].update(home=[0, 0, -0.75]), "paper's path scaled"),  # its 3 s leave the workspace
     (lambda d: d["geometry"].update(s=0.31), "geometry.s"),
     (lambda d: d.update(wheels=3), "wheels"),
-    (lambda d: d.update(rods=False), "'rods'"),
 ]
 
 

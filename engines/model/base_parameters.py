@@ -21,7 +21,7 @@ diagonal of R falls from 3.4e-2 (the last identifiable direction) to 3e-16 (roun
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
@@ -170,7 +170,21 @@ def compute(columns=None, geometry: Geometry = D3S800, gravity=GRAVITY, samples:
 @lru_cache(maxsize=32)
 def _compute(cols, geometry, gravity, samples, seed) -> BaseParameters:
     q, qd, qdd = workspace_samples(geometry, samples, seed)
-    return from_design(cols, regressor(cols, q, qd, qdd, geometry, np.array(gravity)), samples, seed)
+    b = from_design(cols, regressor(cols, q, qd, qdd, geometry, np.array(gravity)), samples, seed)
+    if not geometry.rods:  # the forearm's one inertia is xx and zz together (regressor.parameter_map)
+        b = replace(b, names=tuple(RODLESS_WORDS.get(b.columns[j], n) for j, n in zip(b.independent, b.names)))
+    return b
+
+
+RODLESS_WORDS = {"Io_forearm_xx": "forearm inertia normal to its axis (xx + zz, about its middle)"}
+# Why a robot without rods has fewer base parameters: said by `deltabench info` and the docs.
+RODLESS_COUNT = (
+    "without connecting rods a forearm hangs on two ball joints and spins freely about its own axis; its mass "
+    "must then be symmetric about that axis (a robot file with another forearm is refused), so its first "
+    "moments across the axis and its products of inertia are zero and its inertia about the axis never turns: "
+    "of a forearm only its mass, its first moment along the axis and one inertia normal to it reach the "
+    "torques, and there are no rod parameters. With rods the parallelogram's frame turns each forearm about "
+    "its axis as well, which makes 8 more combinations count")
 
 
 def from_design(cols, Y, samples: int, seed: int) -> BaseParameters:

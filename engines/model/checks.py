@@ -113,7 +113,7 @@ def closure_residual(traj, geometry=None) -> np.ndarray | None:
             elbow = pos[:, arm] + g.L_arm * R[:, arm, :, 0] + sg * 0.5 * g.w * R[:, arm, :, 1]
             lower = pos[:, PLATFORM] + np.einsum("tij,j->ti", R[:, PLATFORM], g.r * g.e[i] + sg * 0.5 * g.w * g.u[i])
             gaps += [np.linalg.norm(top - elbow, axis=1), np.linalg.norm(bottom - lower, axis=1)]
-            for rod, d in ((ru, g.s), (rl, g.L_forearm - g.s)):
+            for rod, d in ((ru, g.s), (rl, g.L_forearm - g.s)) if g.rods else ():
                 end = pos[:, rod] + sg * 0.5 * g.w * R[:, rod, :, 0]
                 gaps.append(np.linalg.norm(end - (top + d * R[:, f, :, 1]), axis=1))
         worst = np.maximum(worst, np.max(gaps, axis=0))

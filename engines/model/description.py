@@ -57,6 +57,58 @@ def checked_geometry(data: dict, where: str) -> Geometry:
     return g
 
 
+# How far a forearm of a robot without rods may be from symmetric about its axis (relative to
+# its inertia normal to the axis, and to its length for the centre of mass): its spin inertia
+# is some 2000 times smaller than that, so an asymmetry turns it; a CAD tube is symmetric to
+# round-off.
+FREE_SPIN_TOLERANCE = 1e-6
+
+
+def free_spin_problem(forearm: BodyInertia, length: float = 1.0) -> str | None:
+    """Why a forearm cannot turn freely about its ball-to-ball axis (y) without spinning:
+    the engines and the fast path start it without spin, which stays so only when no force
+    turns it (centre of mass on the axis, inertia the same about every axis normal to it)."""
+    c, I = forearm.com_vector, forearm.inertia_matrix
+    scale = max(I[0, 0], I[2, 2])
+    off = {"com x": c[0], "com z": c[2]}
+    asym = {"Ixx - Izz": I[0, 0] - I[2, 2], "Ixy": I[0, 1], "Ixz": I[0, 2], "Iyz": I[1, 2]}
+    bad = [f"{k} {v:.3g} m" for k, v in off.items() if abs(v) > FREE_SPIN_TOLERANCE * length]
+    bad += [f"{k} {v:.3g} kg m^2" for k, v in asym.items() if abs(v) > FREE_SPIN_TOLERANCE * scale]
+    if not bad:
+        return None
+    return ("without connecting rods a forearm spins freely about its ball-to-ball axis (y), which deltabench "
+            "models only for a forearm whose mass is symmetric about that axis (centre of mass on it, the "
+            f"same inertia about every axis normal to it, to {FREE_SPIN_TOLERANCE:g} relative); got "
+            + ", ".join(bad))
+
+
+def symmetric_about_axis(forearm: BodyInertia) -> BodyInertia:
+    """The forearm's mass made symmetric about its axis (y): centre of mass on it, one inertia
+    normal to it (the mean of Ixx and Izz), no products. A robot without rods holds only this
+    part (regressor.parameter_map): an estimate's realisation that moves Ixx alone keeps its
+    base parameters, and no engine sees a spin the fast path cannot have."""
+    I = forearm.inertia_matrix
+    a = 0.5 * (I[0, 0] + I[2, 2])
+    if forearm.com[0] == forearm.com[2] == 0.0 and I[0, 0] == I[2, 2] and not (I[0, 1] or I[0, 2] or I[1, 2]):
+        return forearm
+    return replace(forearm, com=(0.0, float(forearm.com[1]), 0.0),
+                   inertia=((a, 0.0, 0.0), (0.0, float(I[1, 1]), 0.0), (0.0, 0.0, a)))
+
+
+def bodies_from_records(recs: dict, geometry: Geometry, where: str) -> dict:
+    """The bodies of a robot of this geometry from a file's records (every kind it has)."""
+    missing = [k for k in geometry.kinds if k not in recs]
+    if missing:
+        raise ValueError(f"{where} lacks {missing}")
+    if not geometry.rods and "rod" in recs:
+        raise ValueError(f"{where}.rod: a robot without connecting rods (rods: false) has no rod body")
+    bodies = {k: body_from_record(recs[k], f"{where}.{k}") for k in geometry.kinds}
+    why = None if geometry.rods else free_spin_problem(bodies["forearm"], geometry.L_forearm)
+    if why:
+        raise ValueError(f"{where}.forearm: {why}")
+    return bodies
+
+
 def body_from_record(rec: dict, where: str) -> BodyInertia:
     for key in ("mass", "com", "inertia"):
         if key not in rec:
@@ -100,9 +152,28 @@ class RobotDescription:
     source: str = ""
 
     def __post_init__(self) -> None:
-        missing = [k for k in KINDS if k not in self.bodies]
+        missing = [k for k in self.kinds if k not in self.bodies]
         if missing:
             raise ValueError(f"RobotDescription: no inertial parameters for {missing}")
+        extra = sorted(set(self.bodies) - set(self.kinds))
+        if extra:
+            raise ValueError(f"RobotDescription: bodies {extra}: a robot without connecting rods has none")
+        if not self.geometry.rods:  # what of a forearm the model holds (a file's was refused beyond round-off)
+            object.__setattr__(self, "bodies", {**self.bodies, "forearm": symmetric_about_axis(self.bodies["forearm"])})
+
+    @property
+    def kinds(self) -> tuple[str, ...]:
+        """The body kinds of this robot (no rod without connecting rods)."""
+        return self.geometry.kinds
+
+    def own(self, names) -> tuple[str, ...]:
+        """The parameter names of ``names`` that this robot has (no rod parameters without rods)."""
+        return tuple(n for n in names if registry.parameter(n).kind in (None, *self.kinds))
+
+    def kind_standard(self, kind: str, bodies: dict | None = None) -> np.ndarray:
+        """The standard parameters (10,) of one kind; zero for a kind the robot does not have."""
+        bodies = self.bodies if bodies is None else bodies
+        return bodies[kind].standard() if kind in bodies else np.zeros(PARAMS_PER_BODY)
 
     # -- construction -------------------------------------------------------------------
     @classmethod
@@ -122,7 +193,7 @@ class RobotDescription:
                              "properties of another robot cannot be used")
         geometry = geometry or stated or D3S800
         recs = data["bodies"]  # the schema holds every kind, each with mass, com and inertia
-        bodies = {k: body_from_record(recs[k], f"{path}: bodies.{k}") for k in KINDS}
+        bodies = bodies_from_records(recs, geometry, f"{path}: bodies")
         base = body_from_record(recs["base"], f"{path}: bodies.base") if "base" in recs else None
         return cls(geometry=geometry, bodies=bodies, base=base,
                    name=data.get("name", path.stem), source=str(path))
@@ -132,11 +203,7 @@ class RobotDescription:
         """Inverse of :meth:`to_dict` (an estimated model saved in a results JSON)."""
         geo = data.get("geometry")
         geometry = checked_geometry(geo, f"{where}: field geometry") if geo is not None else D3S800
-        recs = data.get("bodies", {})
-        missing = [k for k in KINDS if k not in recs]
-        if missing:
-            raise ValueError(f"{where}: field 'bodies' lacks {missing}")
-        bodies = {k: body_from_record(recs[k], f"{where}: bodies.{k}") for k in KINDS}
+        bodies = bodies_from_records(data.get("bodies", {}), geometry, f"{where}: field bodies")
         effects = []
         for k, e in enumerate(data.get("effects", [])):
             try:
@@ -204,7 +271,7 @@ class RobotDescription:
     def standard_parameters(self) -> np.ndarray:
         """pi (40,): [m, m c, I_origin] per kind in the kernel order, effects applied."""
         eff = self.effective_bodies()
-        return np.concatenate([eff[k].standard() for k in KINDS])
+        return np.concatenate([self.kind_standard(k, eff) for k in KINDS])
 
     def with_standard_parameters(self, pi, source: str = "") -> "RobotDescription":
         """The bodies of standard parameters pi (40,) (effects kept; inertial effects are
@@ -212,6 +279,8 @@ class RobotDescription:
         pi = np.asarray(pi, float)
         bodies = {}
         for i, k in enumerate(KINDS):
+            if k not in self.kinds:
+                continue
             try:
                 bodies[k] = BodyInertia.from_standard(pi[PARAMS_PER_BODY * i:PARAMS_PER_BODY * (i + 1)],
                                                       source or self.bodies[k].source)
@@ -252,7 +321,8 @@ class RobotDescription:
 
     def moving_mass(self) -> float:
         eff = self.effective_bodies()
-        return 3 * eff["arm"].mass + 6 * eff["forearm"].mass + 6 * eff["rod"].mass + eff["platform"].mass
+        rods = 6 * eff["rod"].mass if "rod" in eff else 0.0
+        return 3 * eff["arm"].mass + 6 * eff["forearm"].mass + rods + eff["platform"].mass
 
     def to_dict(self) -> dict:
         return {"name": self.name, "source": self.source, "geometry": self.geometry.to_dict(),
@@ -274,7 +344,14 @@ class ParameterView:
         self.params = [registry.parameter(n) for n in self.names]
         self.standard_kinds = {p.kind for p in self.params if p.family in ("mc", "Io")}
 
+    def _require_kinds(self, desc: RobotDescription) -> None:
+        absent = [p.name for p in self.params if p.kind is not None and p.kind not in desc.kinds]
+        if absent:
+            raise ValueError(f"parameters {absent}: the robot {desc.robot_name} has no {absent[0].split('_')[1]} "
+                             "body (a robot without connecting rods)")
+
     def get(self, desc: RobotDescription) -> np.ndarray:
+        self._require_kinds(desc)
         out = []
         for p in self.params:
             if p.family == "effect":
@@ -302,6 +379,7 @@ class ParameterView:
         if values.shape != (len(self.names),):
             raise ValueError(f"ParameterView: expected {len(self.names)} values, got {values.shape}")
         phys = {k: [b.mass, b.com_vector.copy(), b.inertia_matrix.copy()] for k, b in desc.bodies.items()}
+        self._require_kinds(desc)
         std = {k: desc.bodies[k].standard() for k in self.standard_kinds}
         eff = {}
         for p, v in zip(self.params, values):
@@ -320,6 +398,8 @@ class ParameterView:
         for k in KINDS:
             if k in std:
                 per_body.append(std[k])
+            elif k not in phys:
+                per_body.append(np.zeros(PARAMS_PER_BODY))
             else:
                 m, c, Ic = phys[k]
                 per_body.append(np.concatenate([[m], m * c, entries(Ic + steiner(m, c))]))
@@ -335,6 +415,7 @@ class ParameterView:
         values = np.asarray(values, dtype=float).ravel()
         if values.shape != (len(self.names),):
             raise ValueError(f"ParameterView: expected {len(self.names)} values, got {values.shape}")
+        self._require_kinds(desc)
         bodies = dict(desc.bodies)
         effects = list(desc.effects)
         std = {k: bodies[k].standard() for k in self.standard_kinds}

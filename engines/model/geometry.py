@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .layout import FIRST_ARM, FIRST_FOREARM, FIRST_ROD, N_BODIES, PLATFORM  # noqa: F401 - re-exported
+from .layout import FIRST_ARM, FIRST_FOREARM, FIRST_ROD, N_BODIES, PLATFORM, RODS_SLOT  # noqa: F401 - re-exported
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 N_CHAINS = 3
@@ -16,6 +16,7 @@ N_CHAINS = 3
 # 6 rods (chain i, upper/lower), 1 platform.
 KINDS = ("arm", "forearm", "rod", "platform")
 LENGTHS = ("R", "L_arm", "L_forearm", "w", "r", "s")  # a geometry's lengths, in kernel_array's order
+assert RODS_SLOT == len(LENGTHS)  # kernel_array: the lengths, then the rods flag
 
 
 def arm_index(i: int) -> int:
@@ -52,6 +53,11 @@ class Geometry:
     s: float = 0.050  # rod joint distance from the ball centres along the forearm (assumed)
     home: tuple[float, float, float] = (0.0, 0.0, -0.847)  # platform centre at home (paper)
     azimuth_deg: tuple[float, float, float] = field(default=(0.0, 120.0, 240.0))
+    # False: no connecting rods (forearm pairs held by springs or nothing). Each forearm then
+    # spins freely about its ball-to-ball axis, which no force turns when its mass is
+    # symmetric about that axis (description.py refuses a forearm that is not); w is still
+    # the spacing of a chain's two forearms and s is unused.
+    rods: bool = True
 
     def __post_init__(self) -> None:
         for name in LENGTHS:
@@ -62,7 +68,9 @@ class Geometry:
             v = getattr(self, name)
             if len(v) != 3 or not np.isfinite(np.asarray(v, float)).all():
                 raise ValueError(f"Geometry.{name} must be 3 finite numbers, got {v!r}")
-        if not 2 * self.s < self.L_forearm:
+        if not isinstance(self.rods, bool):
+            raise ValueError(f"Geometry.rods must be true or false, got {self.rods!r}")
+        if self.rods and not 2 * self.s < self.L_forearm:
             raise ValueError(
                 f"Geometry.s {self.s} m: the two rods would cross on a {self.L_forearm} m forearm"
             )
@@ -87,14 +95,25 @@ class Geometry:
     def motor_joints(self) -> np.ndarray:
         return self.R * self.e
 
+    @property
+    def kinds(self) -> tuple[str, ...]:
+        """The body kinds this robot has (KINDS without the rod for a robot without rods)."""
+        return KINDS if self.rods else tuple(k for k in KINDS if k != "rod")
+
+    @property
+    def present(self) -> np.ndarray:
+        """(N_BODIES,) bool: which of the layout's bodies this robot has (the rod slots of a
+        robot without rods hold NaN in every engine's trajectory)."""
+        return np.array([KINDS[k] in self.kinds for k in BODY_KIND])
+
     def body_length(self, kind: str) -> float:
         """The characteristic length of a body kind (m): what a centre-of-mass uncertainty is
         stated against (the platform: its diameter through the lower joints)."""
         return {"arm": self.L_arm, "forearm": self.L_forearm, "rod": self.w, "platform": 2 * self.r}[kind]
 
     def kernel_array(self) -> np.ndarray:
-        """Packed scalars for the compiled kernels: [R, L_arm, L_forearm, w, r, s]."""
-        return np.array([getattr(self, k) for k in LENGTHS])
+        """Packed scalars for the compiled kernels: [R, L_arm, L_forearm, w, r, s, rods]."""
+        return np.array([*(getattr(self, k) for k in LENGTHS), float(self.rods)])
 
     @property
     def reach_ratio(self) -> float:
@@ -108,7 +127,7 @@ class Geometry:
         """The inverse of :meth:`to_dict`; a bad length is refused naming ``where`` and the field."""
         if not isinstance(data, dict):
             raise ValueError(f"{where}: must be an object of the fields of a robot file's geometry, got {data!r}")
-        unknown = sorted(set(data) - {*LENGTHS, "home", "azimuth_deg"})
+        unknown = sorted(set(data) - {*LENGTHS, "home", "azimuth_deg", "rods"})
         if unknown:
             raise ValueError(f"{where}: unknown fields {unknown}")
 
@@ -129,8 +148,12 @@ class Geometry:
         lengths = {k: number(k, data[k]) for k in LENGTHS}
         home = triple("home", data["home"])
         azimuth = triple("azimuth_deg", data.get("azimuth_deg", (0.0, 120.0, 240.0)))
+        rods = data.get("rods", True)
+        if not isinstance(rods, bool):
+            raise ValueError(f"{where}.rods: must be true or false, got {rods!r}")
         try:
-            return cls(**lengths, home=(home[0], home[1], home[2]), azimuth_deg=(azimuth[0], azimuth[1], azimuth[2]))
+            return cls(**lengths, home=(home[0], home[1], home[2]), azimuth_deg=(azimuth[0], azimuth[1], azimuth[2]),
+                       rods=rods)
         except ValueError as exc:  # "Geometry.<field> ...": said as the file's field
             field_name, _, problem = str(exc).removeprefix("Geometry.").partition(" ")
             raise ValueError(f"{where}.{field_name}: {problem}") from None
@@ -138,6 +161,8 @@ class Geometry:
     def differences(self, other: "Geometry", template: str = "{key} {mine} against {theirs}") -> str:
         """The fields in which two geometries differ, each with both values: what a refusal says."""
         a, b = self.to_dict(), other.to_dict()
+        a.setdefault("rods", True)
+        b.setdefault("rods", True)
         return "; ".join(template.format(key=k, mine=a[k], theirs=b[k]) for k in a if a[k] != b[k]) or "the same"
 
     def to_dict(self) -> dict:
@@ -145,6 +170,7 @@ class Geometry:
             "R": self.R, "L_arm": self.L_arm, "L_forearm": self.L_forearm, "w": self.w,
             "r": self.r, "s": self.s, "home": list(self.home),
             "azimuth_deg": list(self.azimuth_deg),
+            **({} if self.rods else {"rods": False}),  # stated only without rods: older files stay valid
         }
 
 

@@ -10,6 +10,10 @@ from enum import IntEnum
 # the platform.
 FIRST_ARM, FIRST_FOREARM, FIRST_ROD, PLATFORM, N_BODIES = 0, 3, 9, 15, 16
 
+# Geometry.kernel_array: R, L_arm, L_forearm, w, r, s, then 1.0 with connecting rods, 0.0
+# without (each forearm then turns without spin: omega = v x v', its mass symmetric about v).
+RODS_SLOT = 6
+
 # Standard parameters per body kind: [m, mc_x, mc_y, mc_z, Io_xx, Io_xy, Io_xz, Io_yy, Io_yz, Io_zz]
 # (first moment m c, inertia about the body-frame origin).
 PARAMS_PER_BODY = 10

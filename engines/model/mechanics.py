@@ -24,9 +24,10 @@ def body_inertias(desc: RobotDescription):
     Exudyn with a warning; the disk's x, z parts only change the indeterminate moments normal
     to the axis (the arm turns about y alone)."""
     eff = desc.effective_bodies()
-    m = np.array([eff[KINDS[k]].mass for k in BODY_KIND])
-    c = np.array([eff[KINDS[k]].com_vector for k in BODY_KIND])
-    I = np.array([eff[KINDS[k]].inertia_matrix for k in BODY_KIND])
+    m, c, I = np.zeros(len(BODY_KIND)), np.zeros((len(BODY_KIND), 3)), np.zeros((len(BODY_KIND), 3, 3))
+    for b, k in enumerate(BODY_KIND):
+        if KINDS[k] in eff:  # a robot without rods: no mass in their slots
+            m[b], c[b], I[b] = eff[KINDS[k]].mass, eff[KINDS[k]].com_vector, eff[KINDS[k]].inertia_matrix
     J = rotor_inertia(desc.joint_effects())
     for i in range(3):
         I[i] += J[i] * np.diag([0.5, 1.0, 0.5])
@@ -36,9 +37,11 @@ def body_inertias(desc: RobotDescription):
 def _mechanics(bs: BodyStates, desc: RobotDescription):
     from . import kernels
 
-    states = kernels.BodyStates(*(kernels.c_array(x) for x in (bs.position, bs.rotation, bs.velocity,
-                                                                bs.angular_velocity, bs.acceleration,
-                                                                bs.angular_acceleration)))
+    arrays = [bs.position, bs.rotation, bs.velocity, bs.angular_velocity, bs.acceleration, bs.angular_acceleration]
+    absent = ~desc.geometry.present
+    if absent.any():  # the NaN of a body the robot does not have (Trajectory.for_robot): no mass there
+        arrays = [np.where(absent.reshape((1, -1) + (1,) * (a.ndim - 2)), 0.0, a) for a in arrays]
+    states = kernels.BodyStates(*(kernels.c_array(x) for x in arrays))
     return kernels.body_mechanics_traj(states, kernels.c_array(desc.gravity_vector()),
                                        kernels.body_inertias(*body_inertias(desc)))
 
@@ -82,4 +85,4 @@ def recorded_trajectory(engine: str, scenario, t, rec: dict, desc: RobotDescript
                       platform=rec["pos"][:, PLATFORM], platform_velocity=rec["vel"][:, PLATFORM],
                       body_position=rec["pos"], body_rotation=rec["R"], body_velocity=rec["vel"],
                       body_angular_velocity=rec["omg"], motor_force=F, base_wrench=base,
-                      motor_moment_normal=normal, energy=kin + pot, diagnostics=diagnostics)
+                      motor_moment_normal=normal, energy=kin + pot, diagnostics=diagnostics).for_robot(geo)

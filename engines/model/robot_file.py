@@ -1,6 +1,6 @@
 """A robot file (format deltabench.robot/1, docs/formats/robot.md) read into a description.
 
-Any Clavel delta with connecting rods is built from its file: the geometry is checked here
+Any Clavel delta, with connecting rods or without, is built from its file: the geometry is checked here
 (home reachable on the elbow-out branch, in the lower assembly mode, with room to move around
 it) before any engine sees it. A file without ``bodies`` gets the parts `deltabench cad`
 builds for its geometry: the caller passes that CAD (``bodies_for``, deltabench.cad.build's,
@@ -14,8 +14,8 @@ from pathlib import Path
 
 from deltabench.formats import validate
 
-from .description import RobotDescription, body_from_record
-from .geometry import D3S800, KINDS, Geometry
+from .description import RobotDescription, bodies_from_records, body_from_record
+from .geometry import D3S800, Geometry
 from .scenario import geometry_problem
 
 NON_FINITE = "non-finite"  # what NaN and Infinity read as, so the schema names their field
@@ -31,17 +31,17 @@ def _load(path: Path) -> dict:
 
 def read_geometry(data: dict, path) -> Geometry:
     """The checked geometry of a robot file's (schema-valid) data."""
-    g = Geometry.from_dict(data["geometry"], f"{path}: field geometry")
+    g = Geometry.from_dict({**data["geometry"], "rods": data.get("rods", True)}, f"{path}: field geometry")
     why = geometry_problem(g)
     if why:
         raise ValueError(f"{path}: field 'geometry.home': {why}")
     return g
 
 
-def cad_bodies(g: Geometry, rods: bool, where: str, bodies_for=None, progress=None) -> tuple[dict, str]:
+def cad_bodies(g: Geometry, where: str, bodies_for=None, progress=None) -> tuple[dict, str]:
     """(bodies, source) of the CAD built for a geometry: the committed D3S-800 parts, or
     ``bodies_for(geometry, rods, progress)``'s mass properties for another geometry."""
-    if g == D3S800 and rods:
+    if g == D3S800:
         default = RobotDescription.default()
         return dict(default.bodies) | ({"base": default.base} if default.base else {}), \
             default.source or default.name
@@ -49,7 +49,7 @@ def cad_bodies(g: Geometry, rods: bool, where: str, bodies_for=None, progress=No
         raise ValueError(f"{where}: field 'bodies' is absent: give the bodies, or build the parts of this "
                          "geometry with `deltabench cad --robot FILE` and use the robot file it writes")
     try:
-        data = bodies_for(g, rods, progress=progress)
+        data = bodies_for(g, g.rods, progress=progress)
     except ImportError as exc:
         raise ValueError(f"{where}: field 'bodies' is absent, and building the parts of this geometry needs "
                          f"CadQuery ({exc}): pip install -e '.[cad]', or give the bodies") from None
@@ -57,7 +57,10 @@ def cad_bodies(g: Geometry, rods: bool, where: str, bodies_for=None, progress=No
         raise ValueError(f"{where}: field 'bodies' is absent, and the CAD of its geometry cannot be built: "
                          f"{type(exc).__name__}: {exc}") from None
     recs = data["bodies"]
-    bodies = {k: body_from_record(recs[k], f"{where}: CAD of the geometry: bodies.{k}") for k in recs}
+    where_cad = f"{where}: CAD of the geometry: bodies"
+    bodies = bodies_from_records({k: v for k, v in recs.items() if k != "base"}, g, where_cad)
+    if "base" in recs:
+        bodies["base"] = body_from_record(recs["base"], f"{where}: CAD of the geometry: bodies.base")
     return bodies, f"{data.get('source', 'deltabench cad')} (for {where})"
 
 
@@ -65,19 +68,17 @@ def read_robot_file(path, bodies_for=None, progress=None) -> RobotDescription:
     """The description of a robot file (docs/formats/robot.md): its bodies, or, when it has
     none, its CAD's (``bodies_for``: see cad_bodies). Refused, with the file and the field named: a file that breaks the
     schema (a missing or unknown field, a wrong type, a non-finite or non-positive length), a
-    home that cannot serve, ``rods: false``, bodies that are not physical."""
+    home that cannot serve, bodies that are not physical (or, without rods, a rod body or a
+    forearm not symmetric about its axis)."""
     path = Path(path)
     data = validate(_load(path), "robot", str(path))
-    if not data.get("rods", True):  # the schema's default
-        raise ValueError(f"{path}: field 'rods': false: this release builds delta robots with connecting rods "
-                         "only (without them the forearms' spin and the redundancy count differ)")
     g = read_geometry(data, path)
     name = data.get("name", path.stem)
-    recs = data.get("bodies")  # the schema holds every kind of a robot with rods
+    recs = data.get("bodies")
     if recs is None:
-        bodies, source = cad_bodies(g, True, str(path), bodies_for, progress)
+        bodies, source = cad_bodies(g, str(path), bodies_for, progress)
         base = bodies.pop("base", None)
         return RobotDescription(geometry=g, bodies=bodies, base=base, name=name, source=source)
-    bodies = {k: body_from_record(recs[k], f"{path}: bodies.{k}") for k in KINDS}
+    bodies = bodies_from_records({k: v for k, v in recs.items() if k != "base"}, g, f"{path}: field bodies")
     base = body_from_record(recs["base"], f"{path}: bodies.base") if "base" in recs else None
     return RobotDescription(geometry=g, bodies=bodies, base=base, name=name, source=str(path))

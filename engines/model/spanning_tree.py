@@ -5,6 +5,10 @@ revolute joints about the parallelogram's normal n_i at forearm a's axis; the pl
 The loops it leaves open: each forearm's lower ball to the platform, and each rod's far end
 to forearm b (a revolute about n_i: two points ROD_AXIS_SPAN apart on its axis).
 
+A robot without connecting rods (geometry.rods False) has no rod bodies and no rod closures:
+its rod slots of the body layout are left out of the tree (geometry.present), and the only
+loops are the six lower balls.
+
 Body frames are the kernels' (geometry.BODY_NAMES order, origins and axes at home).
 """
 
@@ -77,7 +81,7 @@ class Layout:
             # depth first, every subtree contiguous (Pinocchio's algorithms assume it: with forearm
             # b between forearm a and its rods, its mass matrix was wrong)
             out.append((forearm_index(i, 0), a, "ball", self.upper_ball(i, 0), None))
-            for k in range(2):
+            for k in range(2 if self.geometry.rods else 0):
                 out.append((rod_index(i, k), forearm_index(i, 0), "revolute", self.rod_end(i, k, 0), self.normal[i]))
             out.append((forearm_index(i, 1), a, "ball", self.upper_ball(i, 1), None))
         out.append((PLATFORM, None, "free", self.P, None))
@@ -85,14 +89,14 @@ class Layout:
 
     def closures(self) -> list[tuple[int, int, np.ndarray]]:
         """(body 1, body 2, world point at home) of every loop-closing point: the lower balls,
-        then each rod's far revolute as two points on its axis."""
+        then each rod's far revolute as two points on its axis (none without rods)."""
         from .geometry import forearm_index, rod_index
 
         out = []
         for i in range(3):
             for j in range(2):
                 out.append((forearm_index(i, j), PLATFORM, self.lower_ball(i, j)))
-            for k in range(2):
+            for k in range(2 if self.geometry.rods else 0):
                 for sg in (-0.5, 0.5):
                     out.append((rod_index(i, k), forearm_index(i, 1),
                                 self.rod_end(i, k, 1) + sg * ROD_AXIS_SPAN * self.normal[i]))

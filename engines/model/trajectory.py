@@ -60,6 +60,19 @@ class Trajectory:
                 raise FloatingPointError(
                     f"engine {self.engine}: non-finite {name} at t = {self.t[n]:.6g} s")
 
+    def for_robot(self, geometry) -> "Trajectory":
+        """NaN in the body slots the robot does not have (the rods of a robot without rods:
+        the layout keeps 16 slots so that every engine's arrays line up); returns self."""
+        absent = ~geometry.present
+        if absent.any():
+            for name in ("body_position", "body_rotation", "body_velocity", "body_angular_velocity"):
+                a = getattr(self, name)
+                if a is not None:
+                    a = a.astype(float, copy=True)
+                    a[:, absent] = np.nan
+                    setattr(self, name, a)
+        return self
+
     @property
     def n(self) -> int:
         return len(self.t)

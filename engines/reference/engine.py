@@ -86,6 +86,9 @@ class ReferenceDAE:
         require_same_geometry(self.name, self.description, description)
         self.description = description
         m, c, inertia = body_inertias(description)
+        # the placeholders of joints.py: unit inertia (the weld holds their weight)
+        absent = ~description.geometry.present
+        m[absent], inertia[absent] = 1.0, np.eye(3)
         self.bodies = Bodies(m, np.ascontiguousarray(inertia), c, description.gravity_vector())
         self.motors = Motors(*self._axes, joint_array(description.effects))
         self.joint_tables = self.layout.com_tables(c)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..model import kernels, kinematics
-from ..model.geometry import N_BODIES, PLATFORM, arm_index, forearm_index, rod_index
+from ..model.geometry import FIRST_ROD, N_BODIES, PLATFORM, arm_index, forearm_index, rod_index
 from .workspaces import GROUND, NQ, JointTables
 
 ZHAT = np.array([0.0, 0.0, 1.0])
@@ -39,7 +39,10 @@ class JointSet:
         elbows = kernels.elbows(th0, geometry.kernel_array(), geometry.e)
         self._motors(geometry)
         self._balls(geometry, elbows)
-        self._rods(geometry, elbows)
+        if geometry.rods:
+            self._rods(geometry, elbows)
+        else:
+            self._placeholders()
 
     def _local(self, b, x):
         return self.home_R[b].T @ (x - self.home_pos[b])
@@ -92,6 +95,20 @@ class JointSet:
                     hr = self._ldir(rod, n)
                     self.dots.append((j, rod, hr, f, self._ldir(f, perp1)))
                     self.dots.append((j, rod, hr, f, self._ldir(f, perp2)))
+
+
+    def _placeholders(self):
+        """A robot without rods keeps the layout's rod slots (the compiled DAE is sized for
+        16 bodies) as massless placeholders welded to the ground: a point and three
+        perpendicularity rows each, touching no other body, so they take no part in the
+        motion (reference.engine gives them unit inertia and no weight; trajectories show NaN)."""
+        for b in range(FIRST_ROD, PLATFORM):
+            j = self._joint(f"placeholder{b - FIRST_ROD + 1} (no rod)", "fixed")
+            x = self.home_pos[b]
+            self.points.append((j, b, np.zeros(3), GROUND, x.copy()))
+            axes = self.home_R[b].T  # the world axes in body axes
+            for k in range(3):
+                self.dots.append((j, b, axes[:, k].copy(), GROUND, np.eye(3)[(k + 1) % 3].copy()))
 
 
 class RowLayout:

@@ -114,4 +114,4 @@ def trajectory(name, description, com, scenario, t, samples, diagnostics) -> Tra
         engine=name, scenario=scenario.describe(), t=t, q=o["q"], qd=o["qd"], qdd=o["qdd"],
         tau=o["tau"], platform=o["P"], platform_velocity=o["Pd"], body_position=origin,
         body_rotation=R, body_velocity=vel, body_angular_velocity=w, motor_force=F,
-        base_wrench=base, motor_moment_normal=normal, energy=kin + pot, diagnostics=diagnostics)
+        base_wrench=base, motor_moment_normal=normal, energy=kin + pot, diagnostics=diagnostics).for_robot(geo)

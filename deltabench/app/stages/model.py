@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 
 from deltabench.engines.model import kinematics
-from deltabench.engines.model.geometry import KINDS
 from deltabench.reports.report import Section, Table
 
 
@@ -19,7 +18,7 @@ def run(ctx):
     P, th = P[ok], th[ok]
     err = float(np.abs(kinematics.forward(th, desc.geometry) - P).max())
     rows = []
-    for k in KINDS:
+    for k in desc.kinds:
         b = desc.bodies[k]
         I = b.inertia_matrix
         rows.append([k, b.mass, *b.com, I[0, 0], I[1, 1], I[2, 2], b.source[:60]])

@@ -49,7 +49,7 @@ def read_robot(path):
         geometry = read_geometry(doc, path)
     except ValueError as exc:
         raise SystemExit(f"deltabench cad: {exc}") from None
-    return doc, Robot(geometry, doc.get("rods", True), doc.get("name", Path(path).stem))
+    return doc, Robot(geometry, doc.get("name", Path(path).stem))  # geometry.rods: the file's rods
 
 
 def _report(problems, t0, prog) -> int:

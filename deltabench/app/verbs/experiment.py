@@ -61,7 +61,7 @@ def run(args) -> int:
     prog = Progress()
     if args.optimise:
         with prog.task("optimising the excitation") as cb:
-            opt = excitation.optimise(MASSES, base, seed=args.seed, starts=2, maxiter=150, progress=cb)
+            opt = excitation.optimise(base.own(MASSES), base, seed=args.seed, starts=2, maxiter=150, progress=cb)
         motion = opt.motion
         prog.note(f"excitation: condition number {opt.initial_condition_number:.1f} -> {opt.condition_number:.1f}")
     else:
@@ -70,8 +70,9 @@ def run(args) -> int:
                             sensor=SensorModel(args.counts, args.torque_noise), seed=args.seed, name=args.name)
     with prog.task(f"virtual experiment on {engine}") as cb:
         res = exp.write(out, progress=cb)
-    vals = ParameterView(MASSES).get(truth)
-    prog.note("truth: " + ", ".join(f"{n} {v:.4g}" for n, v in zip(MASSES, vals)) + f"; seed {args.seed}")
+    masses = truth.own(MASSES)
+    vals = ParameterView(masses).get(truth)
+    prog.note("truth: " + ", ".join(f"{n} {v:.4g}" for n, v in zip(masses, vals)) + f"; seed {args.seed}")
     for p in res["files"].values():
         print(p)
     return 0

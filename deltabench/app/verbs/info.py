@@ -28,7 +28,9 @@ def _print_base_parameters(desc) -> None:
                  for n, c in b.combination(k).items()]
         comb = " ".join(f"{s} {t}" for s, t in terms).removeprefix("+ ")
         print(f"  {k + 1:2d}. {b.names[k]} [{b.units()[k]}] = {comb}")
-    print(f"not in the torques at all: {', '.join(b.unidentifiable)}")
+    print(f"not in the torques at all: {', '.join(n for n in b.unidentifiable if n in desc.own([n]))}")
+    if not desc.geometry.rods:
+        print(f"{b.count}, not 13: {bp.RODLESS_COUNT}")
 
 
 def run(args) -> int:

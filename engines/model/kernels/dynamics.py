@@ -7,7 +7,7 @@ import numpy as np
 from numba import njit
 
 from ..geometry import BODY_KIND, KINDS
-from ..layout import FIRST_FOREARM, FIRST_ROD, N_BODIES, PARAMS_PER_BODY, PLATFORM
+from ..layout import FIRST_FOREARM, FIRST_ROD, N_BODIES, PARAMS_PER_BODY, PLATFORM, RODS_SLOT
 from .jets import (
     W_BD,
     W_D,
@@ -149,6 +149,7 @@ def generalised_forces(linkage, work, F, Nw, out):
     velocities."""
     geo, U = linkage.geo, linkage.U
     Lf, s = geo[2], geo[5]
+    rods = geo[RODS_SLOT] > 0.5
     inv = 1.0 / Lf
     D, T1, Dinv = work[W_D], work[W_T1], work[W_DINV]
     gbd = work[W_BD]  # reused: the adjoint of each elbow velocity
@@ -165,10 +166,14 @@ def generalised_forces(linkage, work, F, Nw, out):
         Nr = add3(tuple3(Nw[r0]), tuple3(Nw[r1]))
         # forearm origins at b + Lf/2 vd, rods at b + s vd and b + (Lf - s) vd
         gvd = add3(scale3(0.5 * Lf, Ff), add3(scale3(s, tuple3(F[r0])), scale3(Lf - s, tuple3(F[r1]))))
-        # forearm w = (x x xd + v x vd + n x nd) / 2 with xd = vd x n + v x nd
-        gxd = scale3(0.5, tcross3(Nf, x))
-        gvd = add3(add3(gvd, scale3(0.5, tcross3(Nf, v))), tcross3(n, gxd))
-        gnd = add3(scale3(0.5, tcross3(Nf, n)), tcross3(gxd, v))
+        if rods:
+            # forearm w = (x x xd + v x vd + n x nd) / 2 with xd = vd x n + v x nd
+            gxd = scale3(0.5, tcross3(Nf, x))
+            gvd = add3(add3(gvd, scale3(0.5, tcross3(Nf, v))), tcross3(n, gxd))
+            gnd = add3(scale3(0.5, tcross3(Nf, n)), tcross3(gxd, v))
+        else:  # forearm w = v x vd, no spin
+            gvd = add3(gvd, tcross3(Nf, v))
+            gnd = (0.0, 0.0, 0.0)
         # rod w = (ny x (nd x u) + n x nd) / 2
         gnd = add3(gnd, scale3(0.5, add3(tcross3(u, tcross3(Nr, ny)), tcross3(Nr, n))))
         # nd = (md - (n . md) n) / |m|, md = vd x u

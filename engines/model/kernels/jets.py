@@ -6,7 +6,17 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..layout import FIRST_FOREARM, FIRST_ROD, FOREARM_PARALLEL, N_BODIES, OK, OUT_OF_REACH, PLATFORM, SINGULAR
+from ..layout import (
+    FIRST_FOREARM,
+    FIRST_ROD,
+    FOREARM_PARALLEL,
+    N_BODIES,
+    OK,
+    OUT_OF_REACH,
+    PLATFORM,
+    RODS_SLOT,
+    SINGULAR,
+)
 from .vec3 import add3, axpy3, dot3, inv3_into, put3, put_frame, scale3, sub3, tcross3, tuple3
 from .workspaces import BodyStates, MotionWorkspace, Pose, RateInputs, Rates
 
@@ -220,6 +230,7 @@ def _forearm_rates(kd, second, Pdv, Pddv, linkage, rates, work):
     direction v = (P + r e - b) / Lf and the rod normal n = unit(v x u) differentiated."""
     geo, _, U = linkage
     Lf, s = geo[2], geo[5]
+    rods = geo[RODS_SLOT] > 0.5
     inv = 1.0 / Lf
     vel, omg, acc, alp = rates.vel[kd], rates.omg[kd], rates.acc[kd], rates.alp[kd]
     z3 = (0.0, 0.0, 0.0)
@@ -247,6 +258,9 @@ def _forearm_rates(kd, second, Pdv, Pddv, linkage, rates, work):
             wf = scale3(0.5, add3(add3(tcross3(x, xd), tcross3(v, vd)), tcross3(n, nd)))
             wr = scale3(0.5, add3(tcross3(ny, tcross3(nd, u)), tcross3(n, nd)))
             af = ar = z3
+        if not rods:  # no spin: omega = v x v', alpha = v x v'' (v . v' = 0 keeps it normal to v)
+            wf = tcross3(v, vd)
+            af = tcross3(v, vdd) if second else z3
         for j in range(2):
             f = FIRST_FOREARM + 2 * i + j
             put3(vel, f, axpy3(0.5 * Lf, vd, bdi))
