@@ -425,9 +425,9 @@ def body_differences(fresh: dict, used: dict, rtol: float = CHECK_RTOL) -> list[
             continue
         for key in ("mass", "com", "inertia"):
             a, b = np.asarray(rec[key], float), np.asarray(new[key], float)
-            # a centre of mass at zero is zero to the round-off of the part's metre-sized
+            # a centre of mass at zero is zero to the round-off of the part's millimetre
             # coordinates (a forearm without rods is used on its axis: description.symmetric_about_axis)
-            scale = max(float(np.abs(b).max()), 1.0 if key == "com" else 1e-12)
+            scale = max(float(np.abs(b).max()), 1e-3 if key == "com" else 1e-12)
             if not np.allclose(a, b, rtol=rtol, atol=rtol * scale):
                 out.append(f"bodies.{kind}.{key}: {a.tolist()} used, {b.tolist()} regenerated")
     return out

@@ -148,6 +148,10 @@ def _describe(err) -> str:
         missing = named.group(1) if named else next((k for k in err.validator_value if k not in err.instance), None)
         field = f"{path}.{missing}" if path else str(missing)
         return f"field '{field}' missing"
+    if err.validator == "not" and isinstance(err.validator_value, dict) and "required" in err.validator_value:
+        # "must not have": the schema says why in the description beside it
+        why = err.schema.get("description", "")
+        return f"field '{path}.{err.validator_value['required'][0]}' must not be given" + (f" ({why})" if why else "")
     if err.validator == "additionalProperties":
         extra = sorted(set(err.instance) - set(err.schema.get("properties", {})))
         field = f"{path}.{extra[0]}" if path and extra else (extra[0] if extra else path)

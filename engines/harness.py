@@ -1,8 +1,9 @@
 """Quantity-by-quantity comparison of trajectories from different engines.
 
 Only determinate quantities are compared (docs/conventions.md): positions and velocities of all
-bodies, motor torques, motor-revolute forces and the total base wrench. Indeterminate
-components (motor-revolute moments normal to the axis) are never compared.
+bodies, motor torques, motor-revolute forces and the total base wrench. The motor-revolute
+moments normal to the axis are indeterminate under the redundant joints of a robot with rods
+and are then never compared; without rods they are determinate and compared.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ COMPARED = {
     "motor_force_N": lambda tr: tr.motor_force,
     "base_force_N": lambda tr: None if tr.base_wrench is None else tr.base_wrench[:, :3],
     "base_moment_Nm": lambda tr: None if tr.base_wrench is None else tr.base_wrench[:, 3:],
+    # determinate only without rods (no redundant constraint: Trajectory.for_robot marks it)
+    "motor_moment_normal_Nm": lambda tr: tr.motor_moment_normal if tr.diagnostics.get("absent_bodies") else None,
 }
 
 
@@ -37,10 +40,13 @@ def compare(ref, other) -> dict:
         a, b = get(ref), get(other)
         if a is None or b is None:
             continue
-        # NaN: a body slot the robot does not have (the rods of a robot without rods)
-        d = np.abs(np.asarray(b[:n]) - np.asarray(a[:n])).reshape(n, -1)
-        per = np.nanmax(d, axis=1)
+        a, b = np.asarray(a[:n]), np.asarray(b[:n])
+        # NaN on both sides: a body slot the robot does not have (the rods of a robot without
+        # rods); a NaN on one side alone stays NaN, so an engine that diverged shows
+        absent = np.isnan(a) & np.isnan(b)
+        d = np.where(absent, 0.0, np.abs(b - a)).reshape(n, -1)
+        per = d.max(axis=1)
         out[name] = {"max": float(per.max()), "rms": float(np.sqrt(np.mean(per**2))),
-                     "scale": float(np.nanmax(np.abs(np.asarray(a[:n]))))}  # relative errors are max / scale
+                     "scale": float(np.where(absent, 0.0, np.abs(a)).max())}  # relative errors are max / scale
     out["samples"] = int(n)
     return out

@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 from test_robots import holds_its_bounds, run_cli
 
+from deltabench.engines.harness import compare
 from deltabench.engines.model import base_parameters as bp
+from deltabench.engines.model import scenario as S
 from deltabench.engines.model.description import ParameterView
 from deltabench.engines.model.effects import Effect
 from deltabench.engines.model.robot_file import read_robot_file
@@ -173,3 +175,27 @@ def test_a_rodless_file_with_a_rod_or_an_asymmetric_forearm_is_refused(flat, tmp
     skew["forearm"]["com"][0] = 0.001  # its centre of mass 1 mm off the axis
     msg = _refused(tmp_path, {**FLAT, "bodies": skew})
     assert "bodies.forearm" in msg and "symmetric about that axis" in msg and "com x 0.001 m" in msg
+
+
+def test_a_forearm_parameter_off_its_axis_is_refused_without_rods(flat):
+    with pytest.raises(ValueError, match="symmetric about its axis"):
+        flat.with_params({"mc_forearm_x": 0.01})
+    with pytest.raises(ValueError, match="no named parameter holds"):
+        ParameterView(["Io_forearm_xx"]).dynamic(flat, [0.2])
+    assert flat.with_params({"m_forearm": 0.7}).bodies["forearm"].mass == 0.7  # along the axis: its own
+    # an estimate's realisation moves the representative Ixx alone: the robot holds half of it in each
+    pi = flat.standard_parameters()
+    pi[14] += 0.002  # Io_forearm_xx
+    f = flat.with_standard_parameters(pi).bodies["forearm"]
+    assert f.inertia[0][0] == f.inertia[2][2] == pytest.approx(flat.bodies["forearm"].inertia[0][0] + 0.001)
+
+
+def test_the_comparison_skips_absent_bodies_and_shows_a_diverged_one(flat, flat_fastpath):
+    sc = S.paper_scenario(0.05, geometry=flat.geometry)
+    a, b = flat_fastpath.run(sc), flat_fastpath.run(sc)
+    assert compare(a, b)["body_position_m"]["max"] == 0.0  # the rods' NaN on both sides
+    b.body_position[10, 3, 0] = np.nan  # a forearm, not a rod: an engine that diverged
+    assert np.isnan(compare(a, b)["body_position_m"]["max"])
+    # without rods the motor moments normal to the axes are determinate, and compared
+    ref = create("reference", flat).run(sc)
+    assert compare(ref, ref)["motor_moment_normal_Nm"]["scale"] > 0

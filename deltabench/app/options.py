@@ -54,8 +54,8 @@ def add_description(p, role: str = "description") -> None:
                    help=f"{role}: a mass-properties JSON (default the built-in CAD's); a model.json of an "
                         "earlier estimate is one")
     g.add_argument("--robot", default=None, metavar="FILE",
-                   help=f"{role}: a robot file (format deltabench.robot/1): any delta robot with connecting "
-                        "rods; without bodies, the parts deltabench cad builds for its geometry")
+                   help=f"{role}: a robot file (format deltabench.robot/1): any delta robot, with connecting "
+                        "rods or without; without bodies, the parts deltabench cad builds for its geometry")
 
 
 def add_engine(p, what: str = "engine") -> None:

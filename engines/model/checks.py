@@ -77,9 +77,10 @@ def momentum_balance(traj, desc: RobotDescription) -> dict:
     d/dt(total linear momentum) - m g, momentum from the body velocities, differentiated
     with 4th-order central differences at interior samples."""
     m, c, _ = mechanics.body_inertias(desc)
-    R = traj.body_rotation
+    present = desc.geometry.present  # the NaN slots of a robot without rods hold no mass
+    R = np.where(present[None, :, None, None], traj.body_rotation, 0.0)
     rc = np.einsum("tbij,bj->tbi", R, c)
-    vc = traj.body_velocity + np.cross(traj.body_angular_velocity, rc)
+    vc = np.where(present[None, :, None], traj.body_velocity + np.cross(traj.body_angular_velocity, rc), 0.0)
     p = np.einsum("b,tbi->ti", m, vc)
     dt = np.diff(traj.t)
     if not np.allclose(dt, dt[0], rtol=1e-9):

@@ -64,6 +64,12 @@ def checked_geometry(data: dict, where: str) -> Geometry:
 FREE_SPIN_TOLERANCE = 1e-6
 
 
+# The forearm parameters a robot without rods does not have (free_spin_problem): off its
+# axis, and its inertia across the axis named by one axis alone.
+ASYMMETRIC_FOREARM = frozenset(f"{fam}_forearm_{a}" for fam in ("c", "mc") for a in "xz") | frozenset(
+    f"{fam}_forearm_{e}" for fam in ("I", "Io") for e in ("xx", "xy", "xz", "yz", "zz"))
+
+
 def free_spin_problem(forearm: BodyInertia, length: float = 1.0) -> str | None:
     """Why a forearm cannot turn freely about its ball-to-ball axis (y) without spinning:
     the engines and the fast path start it without spin, which stays so only when no force
@@ -158,7 +164,10 @@ class RobotDescription:
         extra = sorted(set(self.bodies) - set(self.kinds))
         if extra:
             raise ValueError(f"RobotDescription: bodies {extra}: a robot without connecting rods has none")
-        if not self.geometry.rods:  # what of a forearm the model holds (a file's was refused beyond round-off)
+        if not self.geometry.rods:  # a forearm symmetric about its axis; round-off made exact
+            why = free_spin_problem(self.bodies["forearm"], self.geometry.L_forearm)
+            if why:
+                raise ValueError(f"RobotDescription: forearm: {why}")
             object.__setattr__(self, "bodies", {**self.bodies, "forearm": symmetric_about_axis(self.bodies["forearm"])})
 
     @property
@@ -275,8 +284,15 @@ class RobotDescription:
 
     def with_standard_parameters(self, pi, source: str = "") -> "RobotDescription":
         """The bodies of standard parameters pi (40,) (effects kept; inertial effects are
-        not subtracted, so pass a pi without them). Refuses a body with no positive mass."""
+        not subtracted, so pass a pi without them). Refuses a body with no positive mass.
+        Without rods pi is taken through regressor.parameter_map (what the robot's motion sees):
+        a realisation that moves the forearm's Ixx alone moves its Ixx and Izz by half each."""
+        from .regressor import parameter_map
+
         pi = np.asarray(pi, float)
+        S = parameter_map(self.geometry)
+        if S is not None:
+            pi = S @ pi
         bodies = {}
         for i, k in enumerate(KINDS):
             if k not in self.kinds:
@@ -349,6 +365,12 @@ class ParameterView:
         if absent:
             raise ValueError(f"parameters {absent}: the robot {desc.robot_name} has no {absent[0].split('_')[1]} "
                              "body (a robot without connecting rods)")
+        asym = [] if desc.geometry.rods else [p.name for p in self.params if p.name in ASYMMETRIC_FOREARM]
+        if asym:
+            raise ValueError(f"parameters {asym}: without connecting rods the forearm's mass is symmetric about its "
+                             "axis (it spins freely about it): no centre of mass off the axis, no products of "
+                             "inertia, and one inertia across the axis (xx = zz) that no named parameter holds "
+                             "alone; the base parameters (the default estimate) hold it")
 
     def get(self, desc: RobotDescription) -> np.ndarray:
         self._require_kinds(desc)

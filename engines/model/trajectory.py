@@ -65,6 +65,9 @@ class Trajectory:
         the layout keeps 16 slots so that every engine's arrays line up); returns self."""
         absent = ~geometry.present
         if absent.any():
+            # without rods no constraint is redundant: the motor moments normal to the axes are
+            # determinate too (harness.compare compares them then)
+            self.diagnostics["absent_bodies"] = [n for n, a in zip(BODY_NAMES, absent) if a]
             for name in ("body_position", "body_rotation", "body_velocity", "body_angular_velocity"):
                 a = getattr(self, name)
                 if a is not None:
@@ -118,12 +121,13 @@ class Trajectory:
             "csv": atomic_write_text(out / f"{stem}.csv", "\n".join(lines) + "\n"),
             "npz": atomic_savez(out / f"{stem}.npz", **self.arrays()),
         }
+        rodless = bool(self.diagnostics.get("absent_bodies"))
         meta = {"engine": self.engine, "scenario": self.scenario, "samples": self.n,
                 "bodies": list(BODY_NAMES), "diagnostics": self.diagnostics,
-                "determinate": list(DETERMINATE),
-                "indeterminate": {"motor_moment_normal":
-                                  "moments of the motor revolutes about e_i and z: statically "
-                                  "indeterminate under the paper's redundant joint set"}}
+                "determinate": list(DETERMINATE) + (["motor_moment_normal"] if rodless else []),
+                "indeterminate": {} if rodless else
+                {"motor_moment_normal": "moments of the motor revolutes about e_i and z: statically "
+                                        "indeterminate under the paper's redundant joint set"}}
         paths["json"] = atomic_write_json(out / f"{stem}.json", meta, "trajectory")
         return paths
 

@@ -55,7 +55,8 @@ def _text(res) -> list[str]:
         f"A virtual {'D3S-800' if res.get('paper') else res['robot']} (fast path, sampled PD drive at 1 kHz, encoder "
         f"{DEFAULT_COUNTS} counts/rev, torque noise {DEFAULT_TORQUE_NOISE:g} N m, seed {res['seed']}) whose true "
         + ("masses are the paper's Table 3 estimates" if res.get("paper") else
-           "masses are its own moved by the paper's Table 3 / Table 2 ratios (+6 %, -18 %, +50 %, +21 %)")
+           "masses are its own moved by the paper's Table 3 / Table 2 ratios (+6 %, -18 %, "
+           + ("+50 %, " if "m_rod" in res["truth"] else "") + "+21 %)")
         + f"; every estimation starts from {start}. Centres of mass and inertias about them are held at "
         f"{start} (the data cannot separate an arm's mass from its centre of mass: see assumptions).",
         "Output error on Exudyn and pybullet replays the drive at 1 ms and 0.5 ms steps and "

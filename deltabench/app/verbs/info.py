@@ -29,8 +29,11 @@ def _print_base_parameters(desc) -> None:
         comb = " ".join(f"{s} {t}" for s, t in terms).removeprefix("+ ")
         print(f"  {k + 1:2d}. {b.names[k]} [{b.units()[k]}] = {comb}")
     print(f"not in the torques at all: {', '.join(n for n in b.unidentifiable if n in desc.own([n]))}")
-    if not desc.geometry.rods:
-        print(f"{b.count}, not 13: {bp.RODLESS_COUNT}")
+    if not desc.geometry.rods:  # against the same robot with rods
+        from dataclasses import replace
+
+        with_rods = bp.compute(geometry=replace(desc.geometry, rods=True), gravity=desc.gravity_vector()).count
+        print(f"{b.count}, not {with_rods}: {bp.RODLESS_COUNT}")
 
 
 def run(args) -> int:

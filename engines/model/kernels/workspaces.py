@@ -21,7 +21,7 @@ def c_array(a) -> np.ndarray:
 
 class Linkage(NamedTuple):
     """The robot's geometry as the kernels read it: ``geo`` the packed scalars
-    (Geometry.kernel_array: R, L_arm, L_forearm, w, r, s), ``E`` the radial unit vectors
+    (Geometry.kernel_array: R, L_arm, L_forearm, w, r, s, rods), ``E`` the radial unit vectors
     e_i and ``U`` the motor axes u_i (3, 3), one row per chain."""
     geo: np.ndarray
     E: np.ndarray
