@@ -130,9 +130,13 @@ class BaseParameterModel:
         """(S, 3, r) from a regressor over the columns (S, 3, n)."""
         return self.basis.design(Y_columns)
 
-    def design_from_runs(self, torques) -> np.ndarray:
-        """(S, 3, r) column by column from an engine: ``torques(description)`` gives the drive
-        torques (S, 3) of a physical description. Base parameter k's column is the torque's
+    def design_from_runs(self, torques, many=None) -> tuple[np.ndarray, np.ndarray]:
+        """(the prior's torques (S, 3), the design (S, 3, r)) from an engine, column by column:
+        ``torques(description)`` gives the drive torques (S, 3) of a physical description, and
+        ``many(descriptions)`` (optional) those of several at once (parallel_runs). The prior
+        has a run of its own: moved along the design from the widened point instead, Exudyn's
+        estimate on 1 s of data went from 2.9 to 3.2 sigma off the fast path's (its error is
+        not the same at both points). Base parameter k's column is the torque's
         derivative along its representative alone (``design`` takes the representatives'
         columns); the torque is linear in the standard parameters, so that derivative is the
         same at every point, and is taken as the difference of two runs at a point of ample
@@ -142,12 +146,11 @@ class BaseParameterModel:
         keep the triangle inequality, and the column drowned in the engine's own error). No
         base-parameter vector has to be realised as bodies."""
         wide = self._widened()
-        at = torques(wide)
-        cols = []
-        for j in self.basis.independent:
-            stepped, h = self._stepped(wide, j)
-            cols.append((torques(stepped) - at) / h)
-        return np.stack(cols, axis=-1)
+        steps = [self._stepped(wide, j) for j in self.basis.independent]
+        descs = [self.prior, wide] + [d for d, _ in steps]
+        runs = many(descs) if many is not None else [torques(d) for d in descs]
+        at = runs[1]
+        return runs[0], np.stack([(run - at) / h for run, (_, h) in zip(runs[2:], steps)], axis=-1)
 
     def _widened(self) -> RobotDescription:
         """The prior, each body's inertia about its centre of mass plus WIDEN x its half trace

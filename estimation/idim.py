@@ -36,7 +36,7 @@ from scipy import optimize
 
 from deltabench.engines.model import parameters as registry
 from deltabench.engines.model.description import ParameterView, RobotDescription
-from deltabench.engines.model.engine import Regressor
+from deltabench.engines.model.engine import InverseDynamics, Regressor
 from deltabench.engines.registry import create, estimation_engine
 
 from .base_model import DEFAULT_DERIVED, BaseParameterModel
@@ -45,6 +45,7 @@ from .design import analytic_design, consistency_margins, held_prior_std, prior_
 from .estimate import Estimate, EstimationError, assumptions_for, base_assumptions, residual_failure
 from .estimator import settings_of
 from .measurement import lowpassed_noise_floor
+from .parallel_runs import engine_runs, local_workers
 from .prepared import DEFAULT_CUTOFF_HZ, FILTER_ORDER, Prepared, engine_torques, torque_timing
 from .prior import PriorUncertainty
 from .results import Analysis, IdimFitSummary, Note, NoteCode, notes_with
@@ -95,6 +96,7 @@ class IDIM:
     engine_settings: dict = None  # type: ignore[assignment]  # None: no settings
     prior: PriorUncertainty = None  # type: ignore[assignment]  # None: PriorUncertainty()
     derive: tuple = DEFAULT_DERIVED
+    workers: int | None = 1  # a regressor-free engine's design runs on this many local processes (None: all cores)
 
     method = "idim"
 
@@ -183,13 +185,26 @@ class IDIM:
             A = np.concatenate([bm.design_from_regressor(pr.columns(bm.columns, geo, g)) for pr in preps])
             return A @ bm.beta0, A
         parts = []
+        workers = self._design_workers(eng, bm)
         for pr in preps:
             def torques(d, pr=pr):
                 eng.set_description(d)
                 return engine_torques(eng, pr)
-            parts.append((torques(self.description), bm.design_from_runs(torques)))
+
+            def many(descs, pr=pr):
+                return engine_runs(str(self.engine), self.engine_settings, self.description, pr, descs, workers)
+            parts.append(bm.design_from_runs(torques, many if workers > 1 else None))
         eng.set_description(self.description)
         return np.concatenate([b for b, _ in parts]), np.concatenate([a for _, a in parts])
+
+    def _design_workers(self, eng, bm) -> int:
+        """Local processes for the design's runs: ``workers`` (None: the cores this process may
+        use); one when the engine is given built (no name to build it again from) or has
+        inverse dynamics (Pinocchio's 14 evaluations take less than starting a worker)."""
+        if not isinstance(self.engine, str) or isinstance(eng, InverseDynamics):
+            return 1
+        n = local_workers() if self.workers is None else int(self.workers)
+        return max(1, min(n, bm.count + 1))
 
     def _solve_base(self, eng, preps, progress) -> BaseSolve:
         bm = BaseParameterModel(self.description, self.prior, self.derive)

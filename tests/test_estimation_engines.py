@@ -159,3 +159,15 @@ def test_base_parameter_idim_without_a_regressor(engine, measured, fastpath_base
         assert dev.max() < 3.0
     else:
         assert all(abs(a["value"] - b["value"]) <= 0.01 * abs(b["value"]) + 3 * b["std"] for a, b in zip(mine, fp))
+
+
+def test_the_design_runs_on_local_workers_give_the_serial_numbers(measured):
+    """The regressor-free design's runs on 2 spawned processes (estimation/parallel_runs.py):
+    each worker builds the engine once with the same settings, so every number is the serial
+    path's, bit for bit."""
+    from deltabench.estimation.idim import IDIM
+
+    serial = IDIM(description=PAPER, engine="pybullet", workers=1).fit([measured]).to_json()
+    parallel = IDIM(description=PAPER, engine="pybullet", workers=2).fit([measured]).to_json()
+    for a, b in zip(serial["base_parameters"]["items"], parallel["base_parameters"]["items"]):
+        assert a["value"] == b["value"] and a["std"] == b["std"]

@@ -25,6 +25,10 @@ def add_parser(sub) -> None:
     add_prior_options(e)
     e.add_argument("--start", choices=["idim", "prior"], default="idim",
                    help="output error: start from the IDIM estimate (default) or from the prior")
+    e.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="IDIM on an engine without a regressor: its design's runs on N local processes "
+                        "(default every core this process may use; 1: one after the other; the numbers "
+                        "are the same)")
     add_description(e, "prior description")
     add_data_options(e)
     add_out(e, "estimate")
@@ -78,6 +82,10 @@ def run(args) -> int:
     options = {"prior": prior(args, "estimate"), "derive": derive}
     if args.method == "output_error":
         options["start"] = args.start
+    elif args.workers is not None and args.workers < 1:
+        raise SystemExit(f"deltabench estimate: --workers must be at least 1, got {args.workers}")
+    else:
+        options["workers"] = args.workers
     from deltabench.engines.model.engine import EngineError
     from deltabench.engines.model.kinematics import KinematicsError
     from deltabench.estimation.consistent import ConsistencyError
