@@ -68,6 +68,9 @@ class BaseSolve:
     analytic: bool
 
 
+SERIES_SAMPLES = 20_000  # at most this many samples of a fit's torques in its JSON (IDIM._series)
+
+
 def _rms(r) -> float:
     return float(np.sqrt(np.mean(r ** 2)))
 
@@ -163,9 +166,12 @@ class IDIM:
 
     @staticmethod
     def _series(first: Prepared, tau_final, tau_initial) -> dict:
+        """The first file's torques for the report: every fit sample up to SERIES_SAMPLES, every
+        k-th beyond (an hour's 144 000 would make the JSON 100 MB, its plots no clearer)."""
         n = len(first.idx)
-        return {"t": first.t_fit.tolist(), "tau_measured_filtered": first.tau.tolist(),
-                "tau_model_final": tau_final[:n].tolist(), "tau_model_initial": tau_initial[:n].tolist()}
+        k = max(1, -(-n // SERIES_SAMPLES))
+        return {"t": first.t_fit[::k].tolist(), "tau_measured_filtered": first.tau[::k].tolist(),
+                "tau_model_final": tau_final[:n:k].tolist(), "tau_model_initial": tau_initial[:n:k].tolist()}
 
     # -- base parameters ----------------------------------------------------------------------
     def start(self, measurements) -> tuple[np.ndarray, np.ndarray]:

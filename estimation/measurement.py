@@ -246,52 +246,104 @@ ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
 TORQUE_UNITS = {"Nm": 1.0, "mNm": 1e-3, "kNm": 1e3}
 
 
-def _read_rows(path: Path, rename: dict):
-    """The header (columns renamed), its line number, the (line number, values) of every data
-    row of a CSV file, each value checked to be a finite number, and the time column's text."""
+READ_BLOCK = 100_000  # data lines parsed at once: numpy's parser on a block, Python's where it fails
+
+
+def _parse_line(path: Path, lineno: int, fields: list, header: list) -> list:
+    """One data line's values, each a finite number, or the refusal naming the line and column."""
+    if len(fields) != len(header):
+        _fail(path, f"line {lineno}", f"{len(fields)} values for {len(header)} columns")
+    vals = []
+    for name, raw in zip(header, fields):
+        try:
+            v = float(raw)
+        except ValueError:
+            _fail(path, f"line {lineno}, column '{name}'", f"{raw.strip()!r} is not a number")
+        if not math.isfinite(v):
+            _fail(path, f"line {lineno}, column '{name}'", f"non-finite value {raw.strip()!r}")
+        vals.append(v)
+    return vals
+
+
+def _parse_block(path: Path, block: list, header: list) -> np.ndarray:
+    """(len(block), columns) values of the data lines ``block`` [(line number, text)]: numpy's
+    parser, and where it refuses a line or reads a non-finite value, the csv module line by line,
+    which names the first bad line as the reader always has."""
     try:
-        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is not part of the header
+        data = np.loadtxt([text for _, text in block], delimiter=",", dtype=float, ndmin=2)
+        if data.shape[1] == len(header) and np.isfinite(data).all():
+            return data
+    except ValueError:
+        pass
+    return np.array([_parse_line(path, n, next(csv.reader([text])), header) for n, text in block], dtype=float)
+
+
+def _read_rows(path: Path, rename: dict):
+    """The header (columns renamed), its line number, the values (rows, columns) of every data
+    row of a CSV file, each checked to be a finite number, the line number of each row, and the
+    time column's text when the first stamp is not zero (epoch stamps, taken in decimal). Read
+    line by line and parsed in blocks, so an hour of 1 kHz data never sits in memory as text."""
+    blocks, lines, stamps = [], [], []
+    header, header_line, t_col, block = None, None, 0, []
+    epoch = None
+    try:
+        with path.open(encoding="utf-8-sig", newline="") as fh:  # a byte-order mark is not part of the header
+            for lineno, line in enumerate(fh, start=1):
+                line = line.rstrip("\r\n")
+                if not line.strip() or line.lstrip().startswith("#"):
+                    continue
+                if header is None:
+                    fields = next(csv.reader([line]))
+                    header = [rename.get(h.strip(), h.strip()) for h in fields]
+                    header_line = lineno
+                    dup = {h for h in header if header.count(h) > 1}
+                    if dup:
+                        _fail(path, f"line {lineno} (header)", f"duplicate column(s) {sorted(dup)}")
+                    missing = [c for c in REQUIRED if c not in header]
+                    if missing:
+                        _fail(path, f"line {lineno} (header)", f"missing required column(s) {missing}")
+                    t_col = header.index("t")
+                    continue
+                if epoch is None:  # the first stamp decides whether the stamps' text is kept
+                    first = next(csv.reader([line]))
+                    _parse_line(path, lineno, first, header)
+                    epoch = float(first[t_col]) != 0.0
+                if epoch:
+                    stamps.append(next(csv.reader([line]))[t_col])
+                block.append((lineno, line))
+                lines.append(lineno)
+                if len(block) == READ_BLOCK:
+                    blocks.append(_parse_block(path, block, header))
+                    block = []
     except (OSError, UnicodeDecodeError) as exc:
         raise MeasurementError(f"{path}: cannot read: {getattr(exc, 'strerror', None) or exc}") from None
-    rows, stamps = [], []
-    header, header_line = None, None
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        if not line.strip() or line.lstrip().startswith("#"):
-            continue
-        fields = next(csv.reader([line]))
-        if header is None:
-            header = [rename.get(h.strip(), h.strip()) for h in fields]
-            header_line = lineno
-            dup = {h for h in header if header.count(h) > 1}
-            if dup:
-                _fail(path, f"line {lineno} (header)", f"duplicate column(s) {sorted(dup)}")
-            missing = [c for c in REQUIRED if c not in header]
-            if missing:
-                _fail(path, f"line {lineno} (header)", f"missing required column(s) {missing}")
-            t_col = header.index("t")
-            continue
-        if len(fields) != len(header):
-            _fail(path, f"line {lineno}", f"{len(fields)} values for {len(header)} columns")
-        vals = []
-        stamps.append(fields[t_col])
-        for name, raw in zip(header, fields):
-            try:
-                v = float(raw)
-            except ValueError:
-                _fail(path, f"line {lineno}, column '{name}'", f"{raw.strip()!r} is not a number")
-            if not math.isfinite(v):
-                _fail(path, f"line {lineno}, column '{name}'", f"non-finite value {raw.strip()!r}")
-            vals.append(v)
-        rows.append((lineno, vals))
-    return header, header_line, rows, stamps
+    if block and header is not None:  # data lines come after the header
+        blocks.append(_parse_block(path, block, header))
+    data = np.concatenate(blocks) if blocks else np.zeros((0, len(header or ())))
+    return header, header_line, data, np.array(lines, dtype=np.int64), stamps
+
+
+def _stamps_of(path: Path, t_col: int, wanted) -> list[str]:
+    """The time column's text on the lines ``wanted`` (what a refusal quotes when the stamps'
+    text was not kept)."""
+    wanted = [int(n) for n in wanted]
+    out: dict[int, str] = {}
+    with path.open(encoding="utf-8-sig", newline="") as fh:
+        for lineno, line in enumerate(fh, start=1):
+            if lineno in wanted:
+                out[lineno] = next(csv.reader([line.rstrip("\r\n")]))[t_col]
+            if lineno >= max(wanted):
+                break
+    return [out[n] for n in wanted]
 
 
 def _relative_time(stamps: list[str], parsed: np.ndarray) -> tuple[np.ndarray, str]:
     """Time since the first stamp, each difference taken in decimal on the logged text, so
-    epoch stamps lose nothing (a log stamped from 0 is returned as parsed); and that stamp."""
-    first = stamps[0].strip()
-    if float(first) == 0.0:
+    epoch stamps lose nothing (a log stamped from 0 is returned as parsed, and its text was
+    not kept); and that stamp."""
+    if not stamps:
         return parsed, "0"
+    first = stamps[0].strip()
     origin = Decimal(first)
     return np.array([float(Decimal(s.strip()) - origin) for s in stamps]), first
 
@@ -309,31 +361,32 @@ def load(path, angle_unit: str = "rad", torque_unit: str = "Nm", columns: dict |
     if torque_unit not in TORQUE_UNITS:
         raise MeasurementError(f"torque unit {torque_unit!r}: use one of {', '.join(TORQUE_UNITS)}")
     rename = {v: k for k, v in (columns or {}).items()}
-    header, header_line, rows, stamps = _read_rows(path, rename)
+    header, header_line, data, lines, stamps = _read_rows(path, rename)
     if header is None:
         _fail(path, "line 1", "no header line")
-    if len(rows) < MIN_SAMPLES:
-        _fail(path, f"after line {header_line}", f"{len(rows)} samples; at least {MIN_SAMPLES} are needed")
-    data = np.array([r[1] for r in rows])
+    if len(lines) < MIN_SAMPLES:
+        _fail(path, f"after line {header_line}", f"{len(lines)} samples; at least {MIN_SAMPLES} are needed")
     col = {h: data[:, k] for k, h in enumerate(header)}
     t, t0 = _relative_time(stamps, col["t"])
     dt = np.diff(t)
     bad = np.flatnonzero(dt <= 0)
     if bad.size:
         k = int(bad[0]) + 1
-        _fail(path, f"line {rows[k][0]}, column 't'",
-              f"time not strictly increasing ({stamps[k - 1].strip()} then {stamps[k].strip()})")
+        before, after = (stamps[k - 1], stamps[k]) if stamps else _stamps_of(path, header.index("t"),
+                                                                             lines[k - 1:k + 1])
+        _fail(path, f"line {lines[k]}, column 't'", f"time not strictly increasing ({before.strip()} then "
+              f"{after.strip()})")
     notes: list[str] = []
     if t0 != "0":
-        notes.append(f"time taken relative to the first stamp, t = {t0} s (line {rows[0][0]})")
-    t, notes = _timing(t, rows, notes)
+        notes.append(f"time taken relative to the first stamp, t = {t0} s (line {lines[0]})")
+    t, notes = _timing(t, lines, notes)
     meta = _read_sidecar(path, notes)
     rate = meta.get("sample_rate_hz")
     if rate is not None:
         k, off = log_timing.worst_step(t, rate)
         if off > log_timing.RATE_TOLERANCE:
             _fail(path.with_suffix(".json"), "field 'sample_rate_hz'",
-                  f"{rate} Hz does not match the time column (step {t[k + 1] - t[k]:.6g} s at line {rows[k + 1][0]})")
+                  f"{rate} Hz does not match the time column (step {t[k + 1] - t[k]:.6g} s at line {lines[k + 1]})")
     groups: dict[str, np.ndarray | None] = {}
     for key, names in OPTIONAL_GROUPS.items():
         present = [n for n in names if n in col]
@@ -346,7 +399,7 @@ def load(path, angle_unit: str = "rad", torque_unit: str = "Nm", columns: dict |
         notes.append(f"columns renamed: {', '.join(f'{v} -> {k}' for k, v in (columns or {}).items())}")
     ka, kt = ANGLE_UNITS[angle_unit], TORQUE_UNITS[torque_unit]
     q = np.column_stack([col[f"q{i}"] for i in (1, 2, 3)]) * ka
-    notes += _unwrapped(q, rows)
+    notes += _unwrapped(q, lines)
     if ka != 1.0:
         for key in ("qd", "qref"):
             g = groups[key]
@@ -360,7 +413,7 @@ def load(path, angle_unit: str = "rad", torque_unit: str = "Nm", columns: dict |
                        notes=notes, t0=t0, **groups)
 
 
-def _timing(t: np.ndarray, rows, notes: list) -> tuple[np.ndarray, list]:
+def _timing(t: np.ndarray, lines, notes: list) -> tuple[np.ndarray, list]:
     """Jittered stamps put on their uniform grid and gaps found (estimation/log_timing.py),
     each said in the notes with its lines."""
     t, worst = log_timing.restamped(t)
@@ -368,12 +421,12 @@ def _timing(t: np.ndarray, rows, notes: list) -> tuple[np.ndarray, list]:
         notes = [*notes, f"time stamps jitter by up to {1e3 * worst:.3g} ms: put on the uniform grid through "
                          f"them (within {log_timing.JITTER_STEPS:g} of a step; the samples are as logged)"]
     for k in log_timing.gaps(t):
-        notes = [*notes, f"a gap of {t[k + 1] - t[k]:.6g} s between lines {rows[k][0]} and {rows[k + 1][0]}: "
+        notes = [*notes, f"a gap of {t[k + 1] - t[k]:.6g} s between lines {lines[k]} and {lines[k + 1]}: "
                          "the file is split there into segments, each fitted as an experiment of its own"]
     return t, notes
 
 
-def _unwrapped(q: np.ndarray, rows) -> list[str]:
+def _unwrapped(q: np.ndarray, lines) -> list[str]:
     """Unwrap, in place, an encoder that wraps (a step of more than pi between two samples: a
     delta's arm moves a few milliradians per sample), and say where."""
     notes = []
@@ -381,7 +434,7 @@ def _unwrapped(q: np.ndarray, rows) -> list[str]:
         jumps = np.flatnonzero(np.abs(np.diff(q[:, i])) > math.pi)
         if jumps.size:
             q[:, i] = np.unwrap(q[:, i])
-            where = ", ".join(f"line {rows[k + 1][0]}" for k in jumps[:3]) + (" ..." if jumps.size > 3 else "")
+            where = ", ".join(f"line {lines[k + 1]}" for k in jumps[:3]) + (" ..." if jumps.size > 3 else "")
             notes.append(f"q{i + 1} wraps {jumps.size} time(s) ({where}): unwrapped by whole turns")
     return notes
 

@@ -48,6 +48,7 @@ GRAVITY_SCALE = (0.3, 3.0)  # logged static torque / the description's gravity l
 MAX_CONDITION = 1e10  # of the scaled base-parameter design (random excitations: 1e5-1e7)
 UNIFORM_SAMPLING = 1e-3  # largest relative deviation of a time step from the median
 LOWPASS_HZ = 2.0  # the "static part" of a torque: what is below this
+STATIC_SAMPLES = 200_000  # samples of the static-torque check (_static_torque_scale)
 
 
 class ImplausibleData(MeasurementError):
@@ -94,6 +95,11 @@ def _static_torque_scale(meas: Measurement, description) -> tuple[float, float, 
     sos = signal.butter(2, min(LOWPASS_HZ, 0.2 * rate), fs=rate, output="sos")
     q = signal.sosfiltfilt(sos, meas.q, axis=0) if meas.n > 15 else meas.q
     tau = signal.sosfiltfilt(sos, meas.tau, axis=0) if meas.n > 15 else meas.tau
+    # every stride-th sample of a long log: the signals are low-passed at LOWPASS_HZ, which
+    # STATIC_SAMPLES over an hour still sample at 55 Hz, and an hour's regressor at every
+    # sample would be 3.5 GB (a log up to 200 s keeps all its samples)
+    stride = max(1, meas.n // STATIC_SAMPLES)
+    q, tau = q[::stride], tau[::stride]
     z = np.zeros_like(q)
     Y = regressor.standard_regressor(q, z, z, description.geometry, description.gravity_vector())
     g = Y @ description.standard_parameters()
