@@ -1,43 +1,32 @@
 """Campaigns: Monte Carlo and sweep studies (seeds x engines x methods x hidden effects)
-mapped over a pluggable executor, every task's result cached so an interrupted campaign
-resumes where it stopped.
-
-Executors (``map(fn, tasks)`` yields (task, result) as tasks finish):
-    serial    in this process
-    process   a local process pool (concurrent.futures), the default
-    dask      dask.distributed: a scheduler address, or an in-process LocalCluster
-The cache is one JSON file per task under ``out/cache``, named by the hash of the task's
-canonical JSON and written atomically; a task found there is not run again.
+mapped over a pluggable executor (benchmarks/executors.py, a process pool by default), every
+task's result cached so an interrupted campaign resumes where it stopped. The cache is one
+JSON file per task under ``out/cache``, named by the hash of the task's canonical JSON and
+written atomically; a task found there is not run again.
 """
 
 from __future__ import annotations
 
-import hashlib
 import itertools
 import json
-import multiprocessing
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from deltabench import interrupt
-from deltabench.engines.compile import one_thread_per_worker
 from deltabench.engines.registry import estimation_engine
 from deltabench.files import atomic_write_json
 from deltabench.formats import check_format, format_id
 
+from .executors import SCHEDULER_TIMEOUT_S, DaskExecutor, ProcessExecutor, SerialExecutor, make_executor, task_key
+
+__all__ = ["SCHEDULER_TIMEOUT_S", "DaskExecutor", "ProcessExecutor", "SerialExecutor", "make_executor", "task_key",
+           "run_task", "run_campaign", "tasks_of", "summarise", "plot", "Interrupted"]
+
 TASK_FORMAT = format_id("campaign_task")  # in every task, so in its cache key
-
-
-SCHEDULER_TIMEOUT_S = 10.0  # an unreachable dask scheduler is reported after this long
-
-
-def task_key(task: dict) -> str:
-    return hashlib.sha256(json.dumps(task, sort_keys=True).encode()).hexdigest()[:20]
 
 
 BASELINE_SEED_OFFSET = 10_000  # seed of a diagnosis task's clean baseline run
@@ -102,96 +91,6 @@ def run_task_safe(task: dict) -> dict:
     except Exception as exc:  # noqa: BLE001 - one task's failure is that task's result
         interrupt.reraise_if_requested(exc)
         return {"task": task, "key": task_key(task), "error": f"{type(exc).__name__}: {exc}"}
-
-
-class SerialExecutor:
-    name = "serial"
-
-    def map(self, fn, tasks):
-        for t in tasks:
-            yield t, fn(t)
-
-    def close(self):
-        pass
-
-
-class ProcessExecutor:
-    name = "process"
-
-    def __init__(self, workers: int | None = None):
-        self.workers = workers or max(1, (os.cpu_count() or 2))
-        # spawn, not fork: a parent that has run numba's parallel kernels holds a GNU OpenMP
-        # runtime, and forking it kills the children ("fork() called from a process already
-        # using GNU OpenMP")
-        self.pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=one_thread_per_worker)
-
-    def map(self, fn, tasks):
-        futs = {self.pool.submit(fn, t): t for t in tasks}
-        try:
-            for f in as_completed(futs):
-                yield futs[f], f.result()
-        finally:  # an interrupted campaign leaves no queued work behind to wait for
-            for f in futs:
-                f.cancel()
-
-    def close(self):
-        self.pool.shutdown(cancel_futures=True)
-
-
-class DaskExecutor:
-    """dask.distributed: ``address`` of a running scheduler, or None for an in-process
-    LocalCluster (``workers`` threads)."""
-
-    name = "dask"
-
-    def __init__(self, address: str | None = None, workers: int = 2, processes: bool = False,
-                 timeout_s: float = SCHEDULER_TIMEOUT_S):
-        try:
-            from dask.distributed import Client, LocalCluster
-        except ImportError as exc:  # an optional dependency
-            raise ImportError(f"the dask executor needs dask[distributed] (pip install -e '.[scale]'): {exc}") from exc
-        self._cluster = None
-        if address:
-            try:
-                self.client = Client(address, timeout=timeout_s)
-            except (OSError, TimeoutError) as exc:
-                raise ConnectionError(f"dask scheduler {address} not reachable within {timeout_s:g} s "
-                                      f"(--scheduler-timeout): {exc}") from None
-        else:
-            self._cluster = LocalCluster(n_workers=1 if not processes else workers,
-                                         threads_per_worker=workers if not processes else 1,
-                                         processes=processes, dashboard_address=None)
-            self.client = Client(self._cluster)
-
-    def map(self, fn, tasks):
-        from dask.distributed import as_completed as dask_completed
-
-        futs = {}
-        for t in tasks:
-            f = self.client.submit(fn, t, key=f"deltabench-{task_key(t)}", pure=False)
-            futs[f.key] = (f, t)
-        try:
-            for f in dask_completed([v[0] for v in futs.values()]):
-                yield futs[f.key][1], f.result()
-        finally:
-            self.client.cancel([v[0] for v in futs.values()])
-
-    def close(self):
-        self.client.close()
-        if self._cluster is not None:
-            self._cluster.close()
-
-
-def make_executor(kind: str = "process", address: str | None = None, workers: int | None = None,
-                  timeout_s: float | None = None):
-    if address or kind == "dask":
-        return DaskExecutor(address, workers or 2, timeout_s=SCHEDULER_TIMEOUT_S if timeout_s is None else timeout_s)
-    if kind == "serial":
-        return SerialExecutor()
-    if kind == "process":
-        return ProcessExecutor(workers)
-    raise ValueError(f"unknown executor {kind!r}; use serial, process or dask")
 
 
 def tasks_of(seeds, engines=None, methods=("idim",), effects=("none",), duration=4.0,

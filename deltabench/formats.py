@@ -34,6 +34,9 @@ FORMATS: dict[str, int] = {
     "excitation": 1,       # excitation.json of `deltabench excite`
     "export": 1,           # export.json of `deltabench export`: the model file and its check
     "urdf_closures": 1,    # STEM.closures.json of an exported URDF: placements, loop closures, settings
+    "fleet": 1,            # fleet.json of `deltabench monitor`: per robot, its changes over time
+    "fleet_log": 1,        # one cached log of a monitored fleet (its cache/ folder)
+    "fleet_truth": 1,      # fleet_truth.json of `deltabench virtual-fleet`: what each robot hides
 }
 ALIASES = {"model": "mass_properties", "sidecar": "measurement"}  # names a user may look for
 _ID = re.compile(r"^deltabench\.([a-z_]+)/(\d+)$")

@@ -103,6 +103,7 @@ class Search:
     current: EffectFit  # the model so far (first the nominal)
     terms: list = field(default_factory=list)  # the effect terms in it
     steps: list = field(default_factory=list)  # the steps' records
+    library: EffectFit | None = None  # the whole library free at once (the noise floor's fit)
 
     @property
     def nr(self) -> int:
@@ -218,6 +219,7 @@ class Diagnosis:
         """The data's own floor: the rms residual with the whole library free (dof-corrected)."""
         full_model = search.model(list(search.first.values()))
         full = fit_effects(full_model, search.y, full_model.initial(nominal.values[:search.nr] if search.nr else None))
+        search.library = full
         search.tick()
         dof = max(full.residual.size - len(full.values), 1)
         return float(np.sqrt(np.sum(full.residual**2) / dof))
@@ -360,6 +362,7 @@ class Diagnosis:
                                            for c in self.candidates
                                            if len(search.allowed[c]) == 0 or c in search.alike},
             final_residual=current.residual[: len(search.preps[0].idx)].tolist(),
+            library=library_sizes(search),
             settings={"alpha": self.alpha, "min_dbic": self.min_dbic, "rigid": self.rigid,
                       "joints": "separable subset with the lowest BIC", "candidates": list(self.candidates),
                       "cutoff_hz": self.cutoff_hz, "separability": f"rank test at RCOND {RCOND:g}",
@@ -385,6 +388,16 @@ class Diagnosis:
                                 "std": sd, "unit": unit, "z": float((v - bm.beta0[k]) / sd),
                                 "could_also_be": sorted(c for c, like in alike.items() if bm.names[k] in like)})
         return {"base_parameters": {"count": bm.count, "items": items, "held": not nr}, "changes": changes}
+
+
+def library_sizes(search: Search) -> dict:
+    """Every candidate's parameters in the fit with the whole library free: the same model on
+    every log, so a fleet's logs are compared quantity by quantity whether or not a step named
+    the effect."""
+    if search.library is None:
+        return {}
+    return {t.id: {n: {**v, "unit": EFFECTS[t.id].units[n]} for n, v in term_parameters(search.library, t).items()}
+            for t in search.first.values()}
 
 
 def residual_analysis(nominal: EffectFit, floor: float) -> dict:

@@ -25,6 +25,7 @@ class DiagnosisResult:
     not_separable_from_rigid_body: dict  # per candidate: the base parameters it moves with
     final_residual: list
     settings: dict
+    library: dict | None = None  # per candidate, its parameters with the whole library free
     wall_time_s: float | None = None
     verification: dict | None = None  # the final model's gap on another engine, when asked
     warnings: list | None = None  # plausibility checks a forced run failed (the verb sets them)
@@ -32,7 +33,7 @@ class DiagnosisResult:
     engine: str = "regressor"
 
     HEAD = ("format", "data", "engine")  # written first
-    OPTIONAL = ("verification", "warnings")  # written only when set
+    OPTIONAL = ("verification", "warnings", "library")  # written only when set
 
     @property
     def explained(self) -> bool:

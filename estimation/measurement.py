@@ -28,7 +28,7 @@ REQUIRED = ("t", "q1", "q2", "q3", "tau1", "tau2", "tau3")
 OPTIONAL_GROUPS = {"qd": ("qd1", "qd2", "qd3"), "qref": ("qref1", "qref2", "qref3"), "xyz": ("x", "y", "z")}
 MIN_SAMPLES = 10  # "fewer than a handful of samples" is refused
 SIDECAR_KEYS = {"format", "robot", "sample_rate_hz", "encoder_counts_per_rev", "controller", "payload_kg", "notes",
-                "geometry"}  # geometry: deltabench's addition, what a virtual experiment logs
+                "geometry", "robot_id", "start_time"}  # deltabench's additions: geometry, and a fleet's id and date
 
 
 class MeasurementError(ValueError):
@@ -162,7 +162,7 @@ def _number(side, key, v, positive=True, integer=False):
     return v
 
 
-def _read_sidecar(csv_path: Path, notes: list | None = None) -> dict:
+def read_sidecar(csv_path: Path, notes: list | None = None) -> dict:
     """The JSON sidecar, validated field by field against docs/formats/measurement.md; an unknown
     field is reported once in ``notes``, not refused."""
     side = csv_path.with_suffix(".json")
@@ -202,7 +202,7 @@ def _read_sidecar(csv_path: Path, notes: list | None = None) -> dict:
                                f"{side}: field geometry")
         except ValueError as exc:
             raise MeasurementError(str(exc)) from None
-    for key in ("robot", "notes"):
+    for key in ("robot", "notes", "robot_id", "start_time"):
         if meta.get(key) is not None and not isinstance(meta[key], str):
             _fail(side, f"field '{key}'", f"must be text, got {meta[key]!r}")
     ctrl = meta.get("controller")
@@ -380,7 +380,7 @@ def load(path, angle_unit: str = "rad", torque_unit: str = "Nm", columns: dict |
     if t0 != "0":
         notes.append(f"time taken relative to the first stamp, t = {t0} s (line {lines[0]})")
     t, notes = _timing(t, lines, notes)
-    meta = _read_sidecar(path, notes)
+    meta = read_sidecar(path, notes)
     rate = meta.get("sample_rate_hz")
     if rate is not None:
         k, off = log_timing.worst_step(t, rate)

@@ -111,6 +111,10 @@ def shortened(argv: list[str]) -> list[str]:
         argv = _set(_set(_set(argv, "--duration", "3"), "--starts", "1"), "--maxiter", "30")
     elif verb == "campaign":
         argv = _set(_set(argv, "--duration", "2"), "--seeds", "0")
+    elif verb == "virtual-fleet":  # two robots, two days, one change on day 2
+        argv = _set(_set(_set(_set(argv, "--duration", "3"), "--robots", "2"), "--days", "2"),
+                    "--changes", "robot-2=payload_mass@2")
+    if verb in ("campaign", "virtual-fleet", "monitor"):
         if "--scheduler" in argv:  # no cluster here: the same dask path, in-process
             k = argv.index("--scheduler")
             argv = argv[:k] + ["--executor", "dask", "--workers", "1"] + argv[k + 2:]

@@ -63,6 +63,17 @@ def names(text: str, verb: str, option: str) -> list[str]:
         raise SystemExit(f"deltabench {verb}: {option}: {exc.args[0]}") from None
 
 
+def reading(args, verb: str) -> dict:
+    """How to read the files (measurement.load's options): units and renamed columns."""
+    columns = {}
+    for item in (c.strip() for c in (args.columns or "").split(",") if c.strip()):
+        name, _, col = item.partition("=")
+        if not (name and col):
+            raise SystemExit(f"deltabench {verb}: --columns: {item!r} is not NAME=COLUMN")
+        columns[name.strip()] = col.strip()
+    return {"angle_unit": args.angle_unit, "torque_unit": args.torque_unit, "columns": columns}
+
+
 def measurements(args, verb: str, method: str, desc):
     """Load the files with the user's units and column names, then the plausibility checks
     (estimation/plausibility.py): refused with what was measured and the likely cause,
@@ -71,14 +82,8 @@ def measurements(args, verb: str, method: str, desc):
     from deltabench.estimation.measurement import MeasurementError, load_many
     from deltabench.reports.estimation_report import data_warnings
 
-    columns = {}
-    for item in (c.strip() for c in (args.columns or "").split(",") if c.strip()):
-        name, _, col = item.partition("=")
-        if not (name and col):
-            raise SystemExit(f"deltabench {verb}: --columns: {item!r} is not NAME=COLUMN")
-        columns[name.strip()] = col.strip()
     try:
-        meas = load_many(args.files, angle_unit=args.angle_unit, torque_unit=args.torque_unit, columns=columns)
+        meas = load_many(args.files, **reading(args, verb))
         warnings = plausibility.require(meas, desc, method, force=args.force)
     except MeasurementError as exc:
         raise SystemExit(f"deltabench {verb}: {exc}") from exc

@@ -87,3 +87,15 @@ def add_prior_options(p) -> None:
                         f"(default {d.com:g})")
     p.add_argument("--prior-inertia", type=positive(), default=d.inertia,
                    help=f"one-sigma uncertainty of the prior's inertias, relative (default {d.inertia:g})")
+
+
+def add_executor_options(p, default: str = "process") -> None:
+    """Where many tasks run: --executor, --scheduler ADDRESS (a running dask.distributed
+    scheduler), --workers, --scheduler-timeout."""
+    p.add_argument("--executor", default=default, choices=["serial", "process", "dask"],
+                   help=f"serial (this process), process (a local pool) or dask (in-process) (default {default})")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="dask.distributed scheduler address, e.g. tcp://127.0.0.1:8786 (implies dask)")
+    p.add_argument("--workers", type=positive(int), default=None, help="workers of the local pool or cluster")
+    p.add_argument("--scheduler-timeout", type=positive(), default=None,
+                   help="seconds to reach a dask scheduler before giving up (default 10)")

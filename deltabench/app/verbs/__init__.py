@@ -16,11 +16,13 @@ from . import (
     export,
     import_bag,
     info,
+    monitor,
     run,
     schema,
     simulate,
     validate,
+    virtual_fleet,
 )
 
 VERBS = (run, simulate, compare, export, cad, excite, experiment, import_bag, estimate, validate, diagnose, campaign,
-         bench, info, schema)
+         virtual_fleet, monitor, bench, info, schema)

@@ -6,7 +6,7 @@ import json
 import sys
 
 from ..inputs import description, out_dir
-from ..options import add_description, add_out, positive
+from ..options import add_description, add_executor_options, add_out, positive
 
 
 def add_parser(sub) -> None:
@@ -22,11 +22,7 @@ def add_parser(sub) -> None:
     g.add_argument("--methods", default="idim", help="comma-separated: idim, output_error, diagnose")
     g.add_argument("--effects", default="none", help="comma-separated hidden effects ('none' for clean data)")
     g.add_argument("--duration", type=positive(), default=4.0, help="seconds per virtual experiment")
-    g.add_argument("--executor", default="process", choices=["serial", "process", "dask"])
-    g.add_argument("--scheduler", default=None, help="dask.distributed scheduler address (implies dask)")
-    g.add_argument("--workers", type=positive(int), default=None, help="workers of the local pool or cluster")
-    g.add_argument("--scheduler-timeout", type=positive(), default=None,
-                   help="seconds to reach a dask scheduler before giving up (default 10)")
+    add_executor_options(g)
     add_description(g, "the robot of the virtual experiments (default the D3S-800, nominal Table 2)")
     add_out(g, "campaign")
     g.set_defaults(func=run)

@@ -65,6 +65,7 @@ def _print_estimate(rec, prog) -> None:
 
 
 def run(args) -> int:
+    from deltabench.estimation.fleet import robot_id_of
     from deltabench.estimation.workflow import METHODS, estimate
     from deltabench.progress import Progress
     from deltabench.reports.estimation_report import write_estimate
@@ -77,6 +78,10 @@ def run(args) -> int:
     desc = description(args)
     _check_in_description(params, desc)
     meas, warnings = measurements(args, "estimate", args.method, desc)
+    try:
+        robot = robot_id_of(meas)
+    except ValueError as exc:
+        raise SystemExit(f"deltabench estimate: {exc}") from None
     out = out_dir(args.out)
     prog = Progress()
     options = {"prior": prior(args, "estimate"), "derive": derive}
@@ -98,6 +103,8 @@ def run(args) -> int:
         raise SystemExit(f"deltabench estimate: {exc}") from exc
     est.warnings = warnings
     rec = est.to_json()
+    if robot is not None:
+        rec["robot_id"] = robot
     write_estimate(rec, est.model(), out)
     if failure is not None:
         print(f"deltabench estimate: {failure}; what it reached is in {out / 'estimate.json'}", file=sys.stderr)

@@ -1,0 +1,145 @@
+"""Executors: where many independent tasks run. ``map(fn, tasks)`` yields (task, result) as
+the tasks finish; ``key(task)`` names a task (dask's key, so a task is never run twice at once).
+
+    serial    in this process
+    process   a local process pool (concurrent.futures)
+    dask      dask.distributed: a scheduler address, or an in-process LocalCluster
+
+On a dask scheduler a task whose worker dies is run again on another worker (the scheduler's
+``allowed-failures``), so a lost worker loses no result; the caller stores each result as it
+arrives (the campaign's and the fleet's caches), so a lost client loses only what was running.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+
+from deltabench.engines.compile import one_thread_per_worker
+
+SCHEDULER_TIMEOUT_S = 10.0  # an unreachable dask scheduler is reported after this long
+
+
+def task_key(task: dict) -> str:
+    """The hash of a task's canonical JSON: its cache file's name and its dask key."""
+    return hashlib.sha256(json.dumps(task, sort_keys=True).encode()).hexdigest()[:20]
+
+
+def _result(future, task, on_error):
+    """A finished task's result; with ``on_error``, a task that raised (or whose worker or
+    pool died) has on_error(task, exception) as its result, so the others go on."""
+    try:
+        return future.result()
+    except Exception as exc:
+        if on_error is None:
+            raise
+        return on_error(task, exc)
+
+
+def one_thread_then(fn, task):
+    """``fn(task)`` in a worker process limited to one thread (a dask worker a user started
+    has numba's and BLAS's thread per core, which its neighbours on the machine also have)."""
+    one_thread_per_worker()
+    return fn(task)
+
+
+class SerialExecutor:
+    name = "serial"
+
+    def map(self, fn, tasks, key=task_key, on_error=None):
+        for t in tasks:
+            try:
+                r = fn(t)
+            except Exception as exc:
+                if on_error is None:
+                    raise
+                r = on_error(t, exc)
+            yield t, r
+
+    def close(self):
+        pass
+
+
+class ProcessExecutor:
+    name = "process"
+
+    def __init__(self, workers: int | None = None):
+        self.workers = workers or max(1, (os.cpu_count() or 2))
+        # spawn, not fork: a parent that has run numba's parallel kernels holds a GNU OpenMP
+        # runtime, and forking it kills the children ("fork() called from a process already
+        # using GNU OpenMP")
+        self.pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                        initializer=one_thread_per_worker)
+
+    def map(self, fn, tasks, key=task_key, on_error=None):
+        futs = {self.pool.submit(fn, t): t for t in tasks}
+        try:
+            for f in as_completed(futs):
+                yield futs[f], _result(f, futs[f], on_error)
+        finally:  # an interrupted campaign leaves no queued work behind to wait for
+            for f in futs:
+                f.cancel()
+
+    def close(self):
+        self.pool.shutdown(cancel_futures=True)
+
+
+class DaskExecutor:
+    """dask.distributed: ``address`` of a running scheduler, or None for an in-process
+    LocalCluster (``workers`` threads)."""
+
+    name = "dask"
+
+    def __init__(self, address: str | None = None, workers: int = 2, processes: bool = False,
+                 timeout_s: float = SCHEDULER_TIMEOUT_S):
+        try:
+            from dask.distributed import Client, LocalCluster
+        except ImportError as exc:  # an optional dependency
+            raise ImportError(f"the dask executor needs dask[distributed] (pip install -e '.[scale]'): {exc}") from exc
+        self._cluster = None
+        if address:
+            try:
+                self.client = Client(address, timeout=timeout_s)
+            except (OSError, TimeoutError) as exc:
+                raise ConnectionError(f"dask scheduler {address} not reachable within {timeout_s:g} s "
+                                      f"(--scheduler-timeout): {exc}") from None
+        else:
+            self._cluster = LocalCluster(n_workers=1 if not processes else workers,
+                                         threads_per_worker=workers if not processes else 1,
+                                         processes=processes, dashboard_address=None)
+            self.client = Client(self._cluster)
+
+    def map(self, fn, tasks, key=task_key, on_error=None):
+        from dask.distributed import as_completed as dask_completed
+
+        futs = {}
+        for t in tasks:
+            if self._cluster is None:  # the user's workers: processes of their own
+                f = self.client.submit(one_thread_then, fn, t, key=f"deltabench-{key(t)}", pure=False)
+            else:
+                f = self.client.submit(fn, t, key=f"deltabench-{key(t)}", pure=False)
+            futs[f.key] = (f, t)
+        try:
+            for f in dask_completed([v[0] for v in futs.values()]):
+                yield futs[f.key][1], _result(f, futs[f.key][1], on_error)
+        finally:
+            self.client.cancel([v[0] for v in futs.values()])
+
+    def close(self):
+        self.client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+
+
+def make_executor(kind: str = "process", address: str | None = None, workers: int | None = None,
+                  timeout_s: float | None = None):
+    if address or kind == "dask":
+        return DaskExecutor(address, workers or 2, timeout_s=SCHEDULER_TIMEOUT_S if timeout_s is None else timeout_s)
+    if kind == "serial":
+        return SerialExecutor()
+    if kind == "process":
+        return ProcessExecutor(workers)
+    raise ValueError(f"unknown executor {kind!r}; use serial, process or dask")
