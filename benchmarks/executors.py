@@ -124,7 +124,12 @@ class DaskExecutor:
             futs[f.key] = (f, t)
         try:
             for f in dask_completed([v[0] for v in futs.values()]):
-                yield futs[f.key][1], _result(f, futs[f.key][1], on_error)
+                t = futs.pop(f.key)[1]
+                r = _result(f, t, on_error)
+                # released once here: a result the cluster still held would be computed again
+                # when its worker is lost (the scheduler keeps what a client references)
+                f.release()
+                yield t, r
         finally:
             self.client.cancel([v[0] for v in futs.values()])
 

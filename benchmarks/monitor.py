@@ -95,6 +95,7 @@ def tasks_of(logs_folder, baselines: dict, candidates=tuple(EFFECTS), skip=(), t
     tasks: list = []
     bad: list = []
     hashes: dict[str, str] = {}
+    seen: dict[str, str] = {}  # a log's bytes -> its first path
     for csv in sorted(logs_folder.rglob("*.csv")):
         if _skipped(csv, skip):
             continue
@@ -103,12 +104,17 @@ def tasks_of(logs_folder, baselines: dict, candidates=tuple(EFFECTS), skip=(), t
             try:
                 base = baselines[rid]
                 hashes.setdefault(base, file_hash(base))
+                mine = file_hash(csv, csv.with_suffix(".json"))
                 ident = {"format": LOG_FORMAT, "release": __version__, "log": csv.relative_to(logs_folder).as_posix(),
-                         "log_sha256": file_hash(csv, csv.with_suffix(".json")), "robot_id": rid,
+                         "log_sha256": mine, "robot_id": rid,
                          "baseline_sha256": hashes[base], "candidates": list(candidates), "reading": reading}
             except OSError as exc:
                 why = f"{exc.filename or csv}: cannot read: {exc.strerror or exc}"
             else:
+                if mine in seen:  # a backup copy would count one day's change twice
+                    why = f"{csv}: the same bytes (CSV and sidecar) as {seen[mine]}: a copy, diagnosed once"
+                seen.setdefault(mine, str(csv))
+            if why is None:
                 tasks.append({"log": str(csv), "robot_id": rid, "baseline": base, "candidates": list(candidates),
                               "reading": reading, "key": task_key(ident)})
         if why is not None:

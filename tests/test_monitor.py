@@ -98,16 +98,18 @@ def test_unusable_logs_are_listed_and_the_rest_goes_on(fleet, tmp_path):
     lines[5] = ",".join(["nan"] * len(lines[5].split(",")))
     (logs / "broken.csv").write_text("\n".join(lines) + "\n")
     (logs / "broken.json").write_text(json.dumps(side))
+    shutil.copy(src.with_suffix(".csv"), logs / "zz-copy.csv")  # a backup: the same bytes, diagnosed once
+    shutil.copy(src.with_suffix(".json"), logs / "zz-copy.json")
     rec = monitor.monitor(logs, root / "baselines", tmp_path / "out", SerialExecutor())
     reasons = {Path(b["log"]).stem: b["reason"] for b in rec["bad_logs"]}
-    assert set(reasons) == {"no-id", "stranger", "no-date", "bad-date", "no-zone", "broken"}
-    assert "no time zone" in reasons["no-zone"]
+    assert set(reasons) == {"no-id", "stranger", "no-date", "bad-date", "no-zone", "broken", "zz-copy"}
+    assert "no time zone" in reasons["no-zone"] and "2026-03-03.csv: a copy" in reasons["zz-copy"]
     assert "no field 'robot_id'" in reasons["no-id"] and "no-id.json" in reasons["no-id"]
     assert "no baseline for robot 'robot-9'" in reasons["stranger"]
     assert "no date" in reasons["no-date"] and "field 'start_time'" in reasons["bad-date"]
     assert "broken.csv" in reasons["broken"] and "line" in reasons["broken"]
     assert rec["diagnosed"] == 4 and not rec["failed_logs"]
-    assert rec["logs"] == 10 and rec["run_now"] == 8 and rec["from_cache"] == 0  # no-id and the stranger never ran
+    assert rec["logs"] == 11 and rec["run_now"] == 8 and rec["from_cache"] == 0  # no-id, stranger, copy never ran
 
 
 def test_a_robot_with_two_baselines_is_named_and_the_others_go_on(fleet, tmp_path):
@@ -198,6 +200,7 @@ def test_a_real_dask_cluster_loses_nothing_when_a_worker_is_killed(fleet, serial
         got = json.loads((out / "fleet.json").read_text())
         assert got["executor"] == "dask" and got["diagnosed"] == 4 and got["run_now"] == 4 and not got["failed_logs"]
         assert (out / "cache" / f"{in_flight}.json").exists(), "the killed worker's log was not redone"
+        assert {p.name for p in out.glob("fleet_*.png")} == {"fleet_robot-1.png", "fleet_robot-2.png"}
         # the same numbers as the serial run
         for rid, r in want["robots"].items():
             _close(got["robots"][rid]["changes"], r["changes"], rid)

@@ -18,6 +18,7 @@ from . import (
     info,
     monitor,
     run,
+    scaling,
     schema,
     simulate,
     validate,
@@ -25,4 +26,4 @@ from . import (
 )
 
 VERBS = (run, simulate, compare, export, cad, excite, experiment, import_bag, estimate, validate, diagnose, campaign,
-         virtual_fleet, monitor, bench, info, schema)
+         virtual_fleet, monitor, bench, scaling, info, schema)
