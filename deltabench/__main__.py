@@ -1,3 +1,3 @@
-from deltabench.app.main import main
+from deltabench.app.main import entry
 
-raise SystemExit(main())
+entry()

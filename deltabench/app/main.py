@@ -9,6 +9,8 @@ from pathlib import Path
 
 from .parser import build_parser
 
+INTERRUPTED = 130  # the shell's code for a process ended by SIGINT
+
 
 def save_traceback(verb: str) -> Path:
     """The full traceback of an unexpected error, for a bug report (the user sees one line)."""
@@ -42,7 +44,7 @@ def main(argv=None) -> int:
         parser = build_parser()  # imports the kernels its defaults come from: a Ctrl-C can land here
     except KeyboardInterrupt:
         print("deltabench: interrupted", file=sys.stderr)
-        return 130
+        return INTERRUPTED
     args = parser.parse_args(argv)
     stopped = f"deltabench {args.verb}: interrupted; files already written are kept"
     with interrupt.handling():
@@ -50,17 +52,34 @@ def main(argv=None) -> int:
             code = int(args.func(args) or 0)
             if interrupt.requested():  # pressed, swallowed, and no progress tick came after it
                 print(stopped, file=sys.stderr)
-                return 130
+                return INTERRUPTED
             return code
         except KeyboardInterrupt:
             print(stopped, file=sys.stderr)
-            return 130
+            return INTERRUPTED
         except Exception as exc:  # noqa: BLE001 - no traceback reaches a user
             if interrupt.requested():  # e.g. the SystemError of a Ctrl-C inside a compiled kernel
                 print(stopped, file=sys.stderr)
-                return 130
+                return INTERRUPTED
             return _failed(args.verb, exc)
 
 
+def entry() -> None:
+    """The console script and ``python -m deltabench``: main(), and after an interrupt an end
+    without the interpreter's teardown. A Ctrl-C that lands inside a native library can leave
+    it in a state its teardown crashes on (seen once in CI, under load: glibc's "double free"
+    abort, exit -6 after the one line), and by then every output is written atomically."""
+    code = main()
+    if code != INTERRUPTED:
+        raise SystemExit(code)
+    import multiprocessing
+
+    for child in multiprocessing.active_children():  # a pool's workers would outlive us
+        child.terminate()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    entry()
