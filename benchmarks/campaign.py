@@ -8,7 +8,6 @@ written atomically; a task found there is not run again.
 from __future__ import annotations
 
 import itertools
-import json
 import os
 import time
 from pathlib import Path
@@ -19,9 +18,17 @@ import numpy as np
 from deltabench import interrupt
 from deltabench.engines.registry import estimation_engine
 from deltabench.files import atomic_write_json
-from deltabench.formats import check_format, format_id
+from deltabench.formats import format_id
 
-from .executors import SCHEDULER_TIMEOUT_S, DaskExecutor, ProcessExecutor, SerialExecutor, make_executor, task_key
+from .executors import (
+    SCHEDULER_TIMEOUT_S,
+    DaskExecutor,
+    ProcessExecutor,
+    SerialExecutor,
+    TaskCache,
+    make_executor,
+    task_key,
+)
 
 __all__ = ["SCHEDULER_TIMEOUT_S", "DaskExecutor", "ProcessExecutor", "SerialExecutor", "make_executor", "task_key",
            "run_task", "run_campaign", "tasks_of", "summarise", "plot", "Interrupted"]
@@ -110,50 +117,30 @@ class Interrupted(RuntimeError):
     pass
 
 
-def _cached(path: Path) -> dict | None:
-    """A task's cached result, or None when there is none this release can read (another
-    format version, a torn file from a disk that lied about fsync): the task is run again."""
-    try:
-        rec = json.loads(path.read_text())
-        check_format(rec, "campaign_task", str(path))
-    except (OSError, ValueError):
-        return None
-    return {k: v for k, v in rec.items() if k != "format"}
-
-
 def run_campaign(tasks, out, executor=None, progress=None, stop_after: int | None = None) -> dict:
     """Run the tasks not yet in the cache; returns every task's result in task order.
     ``stop_after`` simulates an interruption after that many newly finished tasks."""
     out = Path(out)
-    cache = out / "cache"
-    cache.mkdir(parents=True, exist_ok=True)
-    results, todo = {}, []
-    for t in tasks:
-        cached = _cached(cache / f"{task_key(t)}.json")
-        if cached is not None:
-            results[task_key(t)] = cached
-        else:
-            todo.append(t)
-    n_cached = len(results)
     ex = executor or ProcessExecutor()
-    done = 0
+    results, failed = {}, []
+    n_cached = done = 0
     t0 = time.perf_counter()
-    results_of = ex.map(run_task_safe, todo)
-    failed = []
+    stream = TaskCache(out / "cache", "campaign_task").run(tasks, run_task_safe, ex, keep=lambda r: "error" not in r)
     try:
-        for t, r in results_of:
+        for t, r, fresh in stream:
+            results[task_key(t)] = r
+            if not fresh:
+                n_cached += 1
+                continue
             if "error" in r:
                 failed.append(r)
-            else:
-                atomic_write_json(cache / f"{task_key(t)}.json", r, "campaign_task")
-            results[task_key(t)] = r
             done += 1
             if progress is not None:
                 progress((n_cached + done) / max(len(tasks), 1))
             if stop_after is not None and done >= stop_after:
                 raise Interrupted(f"stopped after {done} new tasks (simulated interruption)")
     finally:
-        results_of.close()
+        stream.close()
         if executor is None:
             ex.close()
     ordered = [results[task_key(t)] for t in tasks]

@@ -17,8 +17,11 @@ import json
 import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
 
 from deltabench.engines.compile import one_thread_per_worker
+from deltabench.files import atomic_write_json
+from deltabench.formats import check_format
 
 SCHEDULER_TIMEOUT_S = 10.0  # an unreachable dask scheduler is reported after this long
 
@@ -28,11 +31,12 @@ def task_key(task: dict) -> str:
     return hashlib.sha256(json.dumps(task, sort_keys=True).encode()).hexdigest()[:20]
 
 
-def _result(future, task, on_error):
-    """A finished task's result; with ``on_error``, a task that raised (or whose worker or
-    pool died) has on_error(task, exception) as its result, so the others go on."""
+def _result(outcome, task, on_error):
+    """A task's result, ``outcome()`` (its call, or its finished future's result); with
+    ``on_error``, a task that raised (or whose worker or pool died) has on_error(task,
+    exception) as its result, so the others go on."""
     try:
-        return future.result()
+        return outcome()
     except Exception as exc:
         if on_error is None:
             raise
@@ -51,13 +55,7 @@ class SerialExecutor:
 
     def map(self, fn, tasks, key=task_key, on_error=None):
         for t in tasks:
-            try:
-                r = fn(t)
-            except Exception as exc:
-                if on_error is None:
-                    raise
-                r = on_error(t, exc)
-            yield t, r
+            yield t, _result(lambda t=t: fn(t), t, on_error)
 
     def close(self):
         pass
@@ -78,7 +76,7 @@ class ProcessExecutor:
         futs = {self.pool.submit(fn, t): t for t in tasks}
         try:
             for f in as_completed(futs):
-                yield futs[f], _result(f, futs[f], on_error)
+                yield futs[f], _result(f.result, futs[f], on_error)
         finally:  # an interrupted campaign leaves no queued work behind to wait for
             for f in futs:
                 f.cancel()
@@ -125,7 +123,7 @@ class DaskExecutor:
         try:
             for f in dask_completed([v[0] for v in futs.values()]):
                 t = futs.pop(f.key)[1]
-                r = _result(f, t, on_error)
+                r = _result(f.result, t, on_error)
                 # released once here: a result the cluster still held would be computed again
                 # when its worker is lost (the scheduler keeps what a client references)
                 f.release()
@@ -148,3 +146,44 @@ def make_executor(kind: str = "process", address: str | None = None, workers: in
     if kind == "process":
         return ProcessExecutor(workers)
     raise ValueError(f"unknown executor {kind!r}; use serial, process or dask")
+
+
+class TaskCache:
+    """One JSON file of format ``fmt`` per finished task under ``folder``, named by
+    ``key(task)`` and written atomically as the task arrives: a run that stops keeps what it
+    finished, and a task found there is not run again."""
+
+    def __init__(self, folder, fmt: str, key=task_key):
+        self.folder, self.fmt, self.key = Path(folder), fmt, key
+        self.folder.mkdir(parents=True, exist_ok=True)
+
+    def get(self, task) -> dict | None:
+        """A task's cached result, or None when there is none this release can read (another
+        format version, a torn file from a disk that lied about fsync): the task is run again."""
+        path = self.folder / f"{self.key(task)}.json"
+        try:
+            rec = json.loads(path.read_text())
+            check_format(rec, self.fmt, str(path))
+        except (OSError, ValueError):
+            return None
+        return {k: v for k, v in rec.items() if k != "format"}
+
+    def run(self, tasks, fn, executor, keep=lambda r: True, on_error=None):
+        """(task, result, fresh) for every task: first those found in the cache, then the
+        others as they finish on ``executor``, each cached when ``keep(result)`` (a failure
+        is not, so the next run tries it again)."""
+        todo = []
+        for t in tasks:
+            hit = self.get(t)
+            if hit is None:
+                todo.append(t)
+            else:
+                yield t, hit, False
+        stream = executor.map(fn, todo, key=self.key, on_error=on_error)
+        try:
+            for t, r in stream:
+                if keep(r):
+                    atomic_write_json(self.folder / f"{self.key(t)}.json", r, self.fmt)
+                yield t, r, True
+        finally:
+            stream.close()

@@ -14,15 +14,16 @@ from __future__ import annotations
 
 import json
 import time
+from contextlib import closing
 from pathlib import Path
 
 from deltabench.engines.model.effects import EFFECTS
 from deltabench.estimation.fleet import ROBOT_ID, diagnose_log, failed_log, file_hash
 from deltabench.estimation.measurement import MeasurementError, read_sidecar
 from deltabench.files import atomic_write_json
-from deltabench.formats import FormatError, check_format, format_id, kind
+from deltabench.formats import format_id, kind
 
-from .executors import SerialExecutor, task_key
+from .executors import SerialExecutor, TaskCache, task_key
 
 LOG_FORMAT = format_id("fleet_log")  # in every task, so in its cache key
 
@@ -122,39 +123,20 @@ def tasks_of(logs_folder, baselines: dict, candidates=tuple(EFFECTS), skip=(), t
     return tasks, bad
 
 
-def _cached(path: Path) -> dict | None:
-    try:
-        rec = json.loads(path.read_text())
-        check_format(rec, "fleet_log", str(path))
-    except (OSError, ValueError, FormatError):
-        return None
-    return {k: v for k, v in rec.items() if k != "format"}
-
-
 def run_logs(tasks, out, executor=None, progress=None) -> tuple[list, set]:
     """Every task's result, from the cache or run now (each cached as it arrives: a run that
     stops keeps what it finished), and the keys of those run now."""
-    cache = Path(out) / "cache"
-    cache.mkdir(parents=True, exist_ok=True)
-    results, todo = {}, []
-    for t in tasks:
-        hit = _cached(cache / f"{t['key']}.json")
-        if hit is not None:
-            results[t["key"]] = hit
-        else:
-            todo.append(t)
-    ex = executor or SerialExecutor()
-    stream = ex.map(diagnose_log, todo, key=lambda t: t["key"], on_error=failed_log)
-    try:
-        for t, r in stream:
-            if "failed" not in r:
-                atomic_write_json(cache / f"{t['key']}.json", r, "fleet_log")
+    results, new = {}, set()
+    cache = TaskCache(Path(out) / "cache", "fleet_log", key=lambda t: t["key"])
+    with closing(cache.run(tasks, diagnose_log, executor or SerialExecutor(), keep=lambda r: "failed" not in r,
+                           on_error=failed_log)) as stream:
+        for t, r, fresh in stream:
             results[t["key"]] = r
-            if progress is not None:
-                progress(len(results) / max(len(tasks), 1))
-    finally:
-        stream.close()
-    return [results[t["key"]] for t in tasks], {t["key"] for t in todo}
+            if fresh:
+                new.add(t["key"])
+                if progress is not None:
+                    progress(len(results) / max(len(tasks), 1))
+    return [results[t["key"]] for t in tasks], new
 
 
 def _series(logs) -> dict:

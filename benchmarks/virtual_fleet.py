@@ -95,29 +95,23 @@ def make_log(task: dict) -> dict:
     return rec
 
 
-def make_fleet(out, executor=None, progress=None, **options) -> dict:
+def make_fleet(out, executor=None, progress=None, robots: int = 6, days: int = 5, duration: float = 600.0,
+               seed: int = 0, changes: dict | None = None, engine: str | None = None) -> dict:
     """Every log of the fleet (on ``executor``), and fleet_truth.json."""
     out = Path(out)
-    tasks = [{**t, "out": str(out)} for t in tasks_of(**options)]
-    ex = executor or SerialExecutor()
-    done = []
-    stream = ex.map(make_log, tasks, key=lambda t: t["key"])
+    changes = DEFAULT_CHANGES if changes is None else changes
+    tasks = [{**t, "out": str(out)} for t in tasks_of(robots, days, duration, seed, changes, engine)]
+    stream = (executor or SerialExecutor()).map(make_log, tasks, key=lambda t: t["key"])
     try:
-        for _, r in stream:
-            done.append(r)
+        for k, _ in enumerate(stream, start=1):
             if progress is not None:
-                progress(len(done) / len(tasks))
+                progress(k / len(tasks))
     finally:
         stream.close()
-    changes = DEFAULT_CHANGES if options.get("changes") is None else options["changes"]
-    masses = {t["robot_id"]: _masses(t) for t in tasks if t["day"] == 0}
-    truth = {"robots": {rid: {"masses": masses[rid], "change": None if rid not in changes else
-                              {"effect": changes[rid][0], "from_day": changes[rid][1],
-                               "from_date": (FIRST_DAY + timedelta(days=changes[rid][1])).date().isoformat(),
-                               "parameters": _effect_parameters(changes[rid][0])}}
-                        for rid in robot_names(options.get("robots", 6))},
-             "days": options.get("days", 5), "duration_s": options.get("duration", 600.0),
-             "seed": options.get("seed", 0), "part_spread": PART_SPREAD}
+    truth = {"robots": {t["robot_id"]: {"masses": _masses(t), "change": None if t["robot_id"] not in changes else
+                                        _change(*changes[t["robot_id"]])}
+                        for t in tasks if t["day"] == 0},
+             "days": days, "duration_s": duration, "seed": seed, "part_spread": PART_SPREAD}
     atomic_write_json(out / "fleet_truth.json", truth, "fleet_truth")
     return truth
 
@@ -131,7 +125,8 @@ def _masses(task: dict) -> dict:
     return dict(zip(names, ParameterView(names).get(truth).tolist()))
 
 
-def _effect_parameters(effect: str) -> dict:
+def _change(effect: str, day: int) -> dict:
     from deltabench.estimation.virtual import HIDDEN_EFFECTS
 
-    return dict(HIDDEN_EFFECTS[effect][0])
+    return {"effect": effect, "from_day": day, "from_date": (FIRST_DAY + timedelta(days=day)).date().isoformat(),
+            "parameters": dict(HIDDEN_EFFECTS[effect][0])}

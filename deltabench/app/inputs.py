@@ -63,6 +63,28 @@ def names(text: str, verb: str, option: str) -> list[str]:
         raise SystemExit(f"deltabench {verb}: {option}: {exc.args[0]}") from None
 
 
+def candidates(text, verb: str) -> tuple:
+    """--candidates: comma-separated effect ids, each known (default the whole library)."""
+    from deltabench.engines.model.effects import EFFECTS
+
+    cands = tuple(c.strip() for c in text.split(",")) if text else tuple(EFFECTS)
+    bad = [c for c in cands if c not in EFFECTS]
+    if bad:
+        raise SystemExit(f"deltabench {verb}: --candidates: unknown effect(s) {bad}; known: {', '.join(EFFECTS)}")
+    return cands
+
+
+def executor(args, verb: str):
+    """The executor of --executor, --scheduler, --workers and --scheduler-timeout, reached
+    before any work (an unreachable scheduler, dask not installed: one line)."""
+    from deltabench.benchmarks.executors import make_executor
+
+    try:
+        return make_executor(args.executor, args.scheduler, args.workers, args.scheduler_timeout)
+    except (ImportError, ConnectionError) as exc:
+        raise SystemExit(f"deltabench {verb}: {exc}") from exc
+
+
 def reading(args, verb: str) -> dict:
     """How to read the files (measurement.load's options): units and renamed columns."""
     columns = {}

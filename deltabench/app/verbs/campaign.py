@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
-from ..inputs import description, out_dir
+from ..inputs import description, executor, out_dir
 from ..options import add_description, add_executor_options, add_out, positive
 
 
@@ -84,10 +84,7 @@ def run(args) -> int:
     engines, methods, effects, seeds = _checked(args)
     robot = description(args) if (args.robot or args.mass_properties) else None
     out = out_dir(args.out)
-    try:
-        ex = campaign.make_executor(args.executor, args.scheduler, args.workers, args.scheduler_timeout)
-    except (ImportError, ConnectionError) as exc:
-        raise SystemExit(f"deltabench campaign: {exc}") from exc
+    ex = executor(args, "campaign")
     tasks = campaign.tasks_of(seeds, engines, methods, effects, args.duration, robot=robot)
     prog = Progress()
     try:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from ..inputs import engine_name, measurements, nominal, out_dir, prior
+from ..inputs import candidates, engine_name, measurements, nominal, out_dir, prior
 from ..options import add_data_options, add_description, add_engine, add_out, add_prior_options
 
 
@@ -25,16 +25,6 @@ def add_parser(sub) -> None:
     add_data_options(d)
     add_out(d, "diagnose")
     d.set_defaults(func=run)
-
-
-def _candidates(args) -> tuple:
-    from deltabench.engines.model.effects import EFFECTS
-
-    cands = tuple(c.strip() for c in args.candidates.split(",")) if args.candidates else tuple(EFFECTS)
-    bad = [c for c in cands if c not in EFFECTS]
-    if bad:
-        raise SystemExit(f"deltabench diagnose: unknown effect(s) {bad}; known: {', '.join(EFFECTS)}")
-    return cands
 
 
 def _print_diagnosis(res, rigid, nom, prog) -> None:
@@ -67,7 +57,7 @@ def run(args) -> int:
     from deltabench.reports.diagnosis_plots import write_diagnosis
 
     engine = engine_name(args.engine, "diagnose")
-    cands = _candidates(args)
+    cands = candidates(args.candidates, "diagnose")
     desc, rigid, nom = nominal(args, "diagnose")
     meas, warnings = measurements(args, "diagnose", "diagnose", desc)
     out = out_dir(args.out)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ..inputs import out_dir, reading
+from ..inputs import candidates, executor, out_dir, reading
 from ..options import add_data_options, add_executor_options, add_out
 
 
@@ -72,22 +72,15 @@ def _write_report(rec, out) -> None:
 
 
 def run(args) -> int:
-    from deltabench.benchmarks import executors, monitor
-    from deltabench.engines.model.effects import EFFECTS
+    from deltabench.benchmarks import monitor
     from deltabench.progress import Progress
 
     for what, path in (("LOGS", args.logs), ("--baselines", args.baselines)):
         if not Path(path).is_dir():
             raise SystemExit(f"deltabench monitor: {what} {path}: not a folder")
-    cands = tuple(c.strip() for c in args.candidates.split(",")) if args.candidates else tuple(EFFECTS)
-    bad = [c for c in cands if c not in EFFECTS]
-    if bad:
-        raise SystemExit(f"deltabench monitor: --candidates: unknown effect(s) {bad}; known: {', '.join(EFFECTS)}")
+    cands = candidates(args.candidates, "monitor")
     out = out_dir(args.out)
-    try:
-        ex = executors.make_executor(args.executor, args.scheduler, args.workers, args.scheduler_timeout)
-    except (ImportError, ConnectionError) as exc:
-        raise SystemExit(f"deltabench monitor: {exc}") from exc
+    ex = executor(args, "monitor")
     prog = Progress()
     try:
         with prog.task(f"fleet: logs on {ex.name}") as cb:

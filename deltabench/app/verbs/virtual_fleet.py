@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ..inputs import out_dir
+from ..inputs import executor, out_dir
 from ..options import add_executor_options, add_out, non_negative, positive
 
 
@@ -50,15 +50,12 @@ def changes_of(text: str, robots: int, days: int) -> dict:
 
 
 def run(args) -> int:
-    from deltabench.benchmarks import executors, virtual_fleet
+    from deltabench.benchmarks import virtual_fleet
     from deltabench.progress import Progress
 
     changes = changes_of(args.changes, args.robots, args.days)
     out = out_dir(args.out)
-    try:
-        ex = executors.make_executor(args.executor, args.scheduler, args.workers, args.scheduler_timeout)
-    except (ImportError, ConnectionError) as exc:
-        raise SystemExit(f"deltabench virtual-fleet: {exc}") from exc
+    ex = executor(args, "virtual-fleet")
     prog = Progress()
     n = args.robots * (args.days + 1)
     try:
