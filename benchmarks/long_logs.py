@@ -3,9 +3,12 @@
 run, each verb as the user runs it (its own process: its peak resident memory is its own).
 
 The experiment files come from `deltabench experiment` (the fast path, Table 3's robot, seed
-0); the fleet from `deltabench virtual-fleet`. A verb whose memory is known to grow past the
-machine with the log (output error replays the whole log at once) is run only up to
-``max_length_s`` of its row, and the record says why.
+0); the fleet from `deltabench virtual-fleet`. Output error replays a log longer than 120 s in
+segments on every core; on the lengths of WHOLE_REPLAY_S it is also run as one whole replay
+in memory (`--segment 0`), and the largest difference of their base parameters, in sigma,
+is recorded. Peak memory is the verb's own high-water mark (VmHWM, sampled every
+TREE_SAMPLE_S: ru_maxrss would carry over this process's) and, beside it, the largest sum
+over its process tree (its worker processes included).
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -21,9 +25,12 @@ QUICK_LENGTHS_S = (8.0, 30.0)
 # (verb label, argv after the file, longest log it is run on: None for every length)
 VERBS = (("estimate (IDIM)", ["estimate"], None),
          ("diagnose", ["diagnose"], None),
-         ("estimate --method output_error", ["estimate", "--method", "output_error"], 300.0))
-WHY_NOT = {"estimate --method output_error": "output error replays the whole log at once (about 6.7 KB a sample: "
-                                             "24 GB for an hour) until its replays are split into segments"}
+         ("estimate --method output_error", ["estimate", "--method", "output_error"], None),
+         ("output error, one whole replay", ["estimate", "--method", "output_error", "--segment", "0"], 300.0))
+WHY_NOT = {"output error, one whole replay": "the whole replay in memory is the comparison on the shorter logs "
+                                             "(about 6.7 KB a sample: 24 GB for an hour)"}
+WHOLE_REPLAY_S = (300.0,)  # lengths where the segmented and the whole replay's estimates are compared
+TREE_SAMPLE_S = 0.5
 FLEET = {"robots": 2, "days": 2, "duration": 60.0}  # the fleet timed against its workers
 QUICK_FLEET = {"robots": 2, "days": 1, "duration": 8.0}
 WORKERS = (1, 2)
@@ -55,10 +62,58 @@ def run_verb(argv: list[str], cwd: Path) -> dict:
         log.write(f"$ deltabench {' '.join(argv)}\n")
         log.flush()
         p = subprocess.Popen([sys.executable, "-m", "deltabench", *argv], cwd=cwd, stdout=log, stderr=log)
+        tree = TreeMemory(p.pid)
+        tree.start()
         _, status, usage = os.wait4(p.pid, 0)
-    peak = usage.ru_maxrss * (1 if sys.platform == "darwin" else 1024)
+        tree.stop()
+    # ru_maxrss carries over the parent's high-water mark (vfork, exec): an upper bound only
+    ru = usage.ru_maxrss * (1 if sys.platform == "darwin" else 1024)
     return {"argv": argv, "rc": os.waitstatus_to_exitcode(status), "wall_s": time.perf_counter() - t0,
-            "peak_bytes": int(peak)}
+            "peak_bytes": tree.own or int(ru), "peak_tree_bytes": tree.peak or None, "ru_maxrss_bytes": int(ru)}
+
+
+class TreeMemory(threading.Thread):
+    """Sampled every TREE_SAMPLE_S: the process's own high-water mark (VmHWM, which misses
+    only a peak in the last interval) and the largest sum of resident memory over the process
+    and its descendants."""
+
+    def __init__(self, pid: int):
+        super().__init__(daemon=True)
+        self.pid, self.peak, self.own, self._done = pid, 0, 0, threading.Event()
+
+    def run(self) -> None:
+        import psutil
+
+        try:
+            root = psutil.Process(self.pid)
+        except psutil.Error:
+            return
+        while not self._done.wait(TREE_SAMPLE_S):
+            total = 0
+            self.own = max(self.own, _vm_hwm(self.pid))
+            try:
+                for proc in [root, *root.children(recursive=True)]:
+                    try:
+                        total += proc.memory_info().rss
+                    except psutil.Error:
+                        pass
+            except psutil.Error:
+                return
+            self.peak = max(self.peak, total)
+
+    def stop(self) -> None:
+        self._done.set()
+        self.join()
+
+
+def _vm_hwm(pid: int) -> int:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0
 
 
 def lengths_table(out: Path, lengths, progress=None) -> dict:
@@ -74,12 +129,31 @@ def lengths_table(out: Path, lengths, progress=None) -> dict:
             if longest is not None and L > longest:
                 row[label] = {"skipped": WHY_NOT[label]}
             else:
-                row[label] = run_verb([*argv, f"data/{name}.csv", "--out", f"runs/{name}-{argv[-1]}"], out)
+                row[label] = run_verb([*argv, f"data/{name}.csv", "--out", f"runs/{name}-{run_name(argv)}"], out)
             done += 1
             if progress is not None:
                 progress(done / steps)
+        if L in WHOLE_REPLAY_S:
+            row["output error, segmented against whole"] = compare_estimates(
+                out / f"runs/{name}-output_error", out / f"runs/{name}-output_error-whole")
         rows[f"{L:g}"] = row
     return rows
+
+
+def run_name(argv: list[str]) -> str:
+    return ("output_error" if "output_error" in argv else argv[0]) + ("-whole" if "--segment" in argv else "")
+
+
+def compare_estimates(a: Path, b: Path) -> dict:
+    """The largest difference of two estimates' base parameters, in the second one's sigma."""
+    import json
+
+    try:
+        x, y = (json.loads((p / "estimate.json").read_text())["base_parameters"]["items"] for p in (a, b))
+    except (OSError, ValueError, KeyError) as exc:
+        return {"error": f"cannot compare {a} and {b}: {exc}"}
+    dev = [abs(u["value"] - v["value"]) / v["std"] for u, v in zip(x, y) if v["std"]]
+    return {"largest_difference_sigma": max(dev), "parameters": len(dev)}
 
 
 def workers_table(out: Path, fleet: dict = FLEET, progress=None) -> dict:

@@ -162,11 +162,16 @@ def _changes(logs) -> list:
         out.append({"effect": eid, "joints": first["joints"], "first_date": logs[k0]["date"],
                     "first_log": logs[k0]["log"], "named_on": len(hits), "logs_since": len(logs) - k0,
                     "sustained": len(hits) == len(logs) - k0,
-                    "first": {n: {"value": first["parameters"][n], "std": first["std"][n], "unit": first["units"][n]}
-                              for n in first["parameters"]},
-                    "latest": {n: {"value": last["parameters"][n], "std": last["std"][n], "unit": last["units"][n]}
-                               for n in last["parameters"]}})
+                    "first": _sizes(first), "latest": _sizes(last)})
     return out
+
+
+def _sizes(effect: dict) -> dict:
+    """Each parameter of a named effect: value, the log's std, the std with the baseline's
+    uncertainty (where the baseline gave its covariance) and unit."""
+    wb = effect.get("std_with_baseline") or {}
+    return {n: {"value": effect["parameters"][n], "std": effect["std"][n], "unit": effect["units"][n],
+                **({"std_with_baseline": wb[n]} if n in wb else {})} for n in effect["parameters"]}
 
 
 def summarise(results, baselines: dict, new: set) -> dict:

@@ -12,6 +12,8 @@ from rich.progress import Progress as _RichProgress
 
 from deltabench import interrupt
 
+DETAIL_EVERY_S = 10.0  # without a terminal, what is being done is printed at most this often
+
 
 class Progress:
     def __init__(self, console: Console | None = None):
@@ -22,8 +24,9 @@ class Progress:
 
     @contextmanager
     def task(self, label: str):
-        """Yields a callback taking the fraction done; prints the wall time at the end. Each
-        call is also where a pending Ctrl-C ends the operation (see ``interrupt``)."""
+        """Yields a callback taking the fraction done (and, optionally, what is being done: "3
+        of 60 segments"); prints the wall time at the end. Each call is also where a pending
+        Ctrl-C ends the operation (see ``interrupt``)."""
         t0 = time.perf_counter()
         if self.console.is_terminal:
             with _RichProgress(TextColumn("{task.description}"), BarColumn(),
@@ -31,20 +34,22 @@ class Progress:
                                console=self.console, transient=True) as bar:
                 tid = bar.add_task(label, total=1.0)
 
-                def tick(f):
+                def tick(f, detail=None):
                     interrupt.check()
-                    bar.update(tid, completed=f)
+                    bar.update(tid, completed=f, description=label if detail is None else f"{label}: {detail}")
 
                 yield tick
         else:
-            last = [-1]
+            last = [-1, 0.0]
 
-            def cb(f):
+            def cb(f, detail=None):
                 interrupt.check()
                 step = int(f * 10)
-                if step > last[0]:
-                    last[0] = step
-                    print(f"  {label}: {100 * f:3.0f}%", file=sys.stderr, flush=True)
+                now = time.perf_counter()
+                if step > last[0] or (detail is not None and now - last[1] > DETAIL_EVERY_S):
+                    last[0], last[1] = max(step, last[0]), now
+                    more = "" if detail is None else f" ({detail})"
+                    print(f"  {label}: {100 * f:3.0f}%{more}", file=sys.stderr, flush=True)
 
             yield cb
         self.console.print(f"  {label}: done in {time.perf_counter() - t0:.2f} s")

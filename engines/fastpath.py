@@ -32,6 +32,7 @@ DEFAULT_MAX_STEP = 1e-3
 
 class FastPath:
     name = "fastpath"
+    driven_from_any_state = True  # a replay started mid-log: the whole one to round-off (tests/test_segments.py)
     compiles = True  # numba kernels (model.kernels): engines.compile.precompile warms them ahead
     kernel_cache = kernels.CACHE
     exact = True  # closed-form kinematics; only the 3-DOF reduction is integrated

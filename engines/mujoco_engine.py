@@ -54,6 +54,7 @@ TRACKING_BANDWIDTH = 0.2  # x 1 / step: the computed-torque law's PD correction 
 
 class MujocoEngine:
     name = "mujoco"
+    driven_from_any_state = True  # a replay started mid-log: the whole one to round-off (tests/test_segments.py)
     accuracy_sweeps = {"mujoco": AccuracySweep("step s", (1e-3, 5e-4, 2.5e-4, 1e-4), lambda v: {"step": v})}
     table3_runs = {"full": (("idim", 3.0),), "quick": (("idim", 0.6),)}
 

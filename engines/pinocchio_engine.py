@@ -71,6 +71,7 @@ _PIN_ORDER = np.array([0, 1, 2, 3, 4, 5, 7, 6, 8, 9])
 
 class PinocchioEngine:
     name = "pinocchio"
+    driven_from_any_state = True  # a replay started mid-log: the whole one to round-off (tests/test_segments.py)
     accuracy_sweeps = {"pinocchio": AccuracySweep("step s", (1e-3, 5e-4, 2.5e-4), lambda v: {"step": v})}
     table3_runs = {"full": (("idim", 3.0),), "quick": (("idim", 0.6),)}
     DRIFT_LIMIT = 1e-4  # closure gap past which a run fails

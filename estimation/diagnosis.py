@@ -52,7 +52,16 @@ from deltabench.engines.model.effects import EFFECTS
 
 from .base_model import BaseParameterModel
 from .diagnosis_result import DiagnosisResult
-from .effect_model import EffectFit, EffectModel, Term, fit_effects, log_p, separable, term_parameters
+from .effect_model import (
+    EffectFit,
+    EffectModel,
+    Term,
+    fit_effects,
+    held_rigid_covariance,
+    log_p,
+    separable,
+    term_parameters,
+)
 from .estimator import settings_of
 from .measurement import Measurement, lowpassed_noise_floor
 from .prepared import DEFAULT_CUTOFF_HZ, Prepared, engine_torques, torque_timing
@@ -139,6 +148,9 @@ class Diagnosis:
     min_dbic: float = MIN_DBIC
     max_effects: int = 4
     prior: PriorUncertainty | None = None  # of the rigid-body scales (default estimation/prior.py)
+    # held rigid body: its base parameters' (names, covariance), a baseline estimate's: each
+    # effect's std is then also given with what that uncertainty adds (std_with_baseline)
+    baseline_cov: tuple | None = None
 
     def __post_init__(self) -> None:
         if self.rigid not in ("base", "held"):
@@ -315,12 +327,18 @@ class Diagnosis:
     def effects(self, search: Search) -> list[dict]:
         """Every effect found, re-estimated with the others, with the evidence of its step."""
         effects = []
+        held = None if self.baseline_cov is None or not search.terms else \
+            held_rigid_covariance(search.current, *self.baseline_cov)
         for k, term in enumerate(search.terms):
             step = [s for s in search.steps if s.get("added") == term.id][0]
             pars = term_parameters(search.current, term)
+            at = {n: search.current.model.names.index(n) for n in pars}
+            extra = {} if held is None else {"std_with_baseline": {
+                n: None if v["std"] is None else float(np.sqrt(v["std"] ** 2 + held[at[n], at[n]]))
+                for n, v in pars.items()}}
             effects.append({"id": term.id, "joints": list(term.joints) if term.per_joint else [],
                             "parameters": {n: v["value"] for n, v in pars.items()},
-                            "std": {n: v["std"] for n, v in pars.items()},
+                            "std": {n: v["std"] for n, v in pars.items()}, **extra,
                             "units": {n: EFFECTS[term.id].units[n] for n in pars},
                             "evidence": (f"step {k + 1}: rms gap {step['gap_before']:.4g} -> "
                                          f"{step['gap_after']:.4g} N m; "

@@ -7,6 +7,7 @@ squares with its evidence (BIC, HAC Wald test).
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,6 +30,8 @@ from .base_model import BaseParameterModel
 from .prepared import Prepared
 from .results import Analysis
 from .uncertainty import RCOND, analyse
+
+MOTION_CACHE = 2  # regressors kept per prepared file: the base point's and the column's being differenced
 
 
 @dataclass(frozen=True)
@@ -56,6 +59,7 @@ class EffectModel:
     def __init__(self, preps: list[Prepared], bm: BaseParameterModel, rigid_free: bool, terms):
         self.preps, self.bm, self.rigid_free, self.terms = preps, bm, rigid_free, list(terms)
         self.nominal = bm.prior
+        self._motion: OrderedDict = OrderedDict()  # the last regressors by what moves the motion
         self.rigid_names = list(bm.names) if rigid_free else []
         self.effect_names = [n for t in self.terms for n in t.names()]
         self.names = self.rigid_names + self.effect_names
@@ -92,16 +96,45 @@ class EffectModel:
         ja = joint_array(effs)
         mp = sum(e.parameters["m_payload"] for e in effs if e.id == "payload_mass")
         out = []
-        for pr in self.preps:
-            d = sensor.delay
-            q, qd, qdd = pr.motion.evaluate(pr.t_fit - d) if d else (pr.q, pr.qd, pr.qdd)
-            Y = self._columns(pr, sensor.true_angles(q), qd, qdd, g, moved=sensor.moves_angles)
-            tau = self.bm.basis.design(Y) @ beta if self.rigid_free else Y @ self.bm.pi0
+        for k, pr in enumerate(self.preps):
+            rigid, platform, qd, qdd = self.motion_terms(k, pr, sensor, g)
+            tau = rigid @ beta if self.rigid_free else rigid
             if mp:
-                tau = tau + mp * Y[:, :, self._platform]
+                tau = tau + mp * platform
             sign = pr.coulomb_sign() if np.any(coulomb_friction(ja)) else 0.0
             out.append(sensor.logged(tau + joint_array_torque(ja, qd, qdd, sign)))
         return np.concatenate(out)
+
+    def motion_columns(self, pr: Prepared, sensor: SensorTransform, g) -> tuple:
+        """(Y, qd, qdd) along the motion as an encoder offset, a delay and the gravity move it."""
+        d = sensor.delay
+        q, qd, qdd = pr.motion.evaluate(pr.t_fit - d) if d else (pr.q, pr.qd, pr.qdd)
+        return self._columns(pr, sensor.true_angles(q), qd, qdd, g, moved=sensor.moves_angles), qd, qdd
+
+    def forget(self) -> None:
+        """Drop the kept regressors (a finished fit's model predicts again from scratch)."""
+        self._motion.clear()
+
+    def motion_terms(self, k: int, pr: Prepared, sensor: SensorTransform, g) -> tuple:
+        """(rigid-body part, payload column, qd, qdd) along the moved motion: the base
+        parameters' design (rigid body free) or the held rigid body's torques, and the
+        platform's column. The last MOTION_CACHE are kept by what moves the motion (offset,
+        delay, gravity): the regressor is most of a prediction's cost, and every
+        finite-difference column of a parameter that enters linearly (a base parameter, a
+        friction, a payload, a gain) moves none of them, so it reads the base point's (the same
+        numbers). Kept reduced, not as the regressor (a fortieth of it for a held rigid body)."""
+        key = (k, sensor.offset.tobytes(), float(sensor.delay), np.asarray(g, float).tobytes())
+        hit = self._motion.get(key)
+        if hit is not None:
+            self._motion.move_to_end(key)
+            return hit
+        Y, qd, qdd = self.motion_columns(pr, sensor, g)
+        rigid = self.bm.basis.design(Y) if self.rigid_free else Y @ self.bm.pi0
+        hit = (rigid, Y[:, :, self._platform].copy(), qd, qdd)
+        self._motion[key] = hit
+        while len(self._motion) > MOTION_CACHE * len(self.preps):
+            self._motion.popitem(last=False)
+        return hit
 
     def gravity_load(self, pr: Prepared) -> np.ndarray:
         """The nominal's static torque along the motion: a feature of the residual analysis."""
@@ -184,6 +217,7 @@ def fit_effects(model: EffectModel, y: np.ndarray, x0: np.ndarray, weights=None)
     weights from the residual noise, two passes), with its analysis."""
     if len(x0) == 0:  # the nominal model with nothing free: only its residual
         r = y - model.predict(x0)
+        model.forget()
         w = 1.0 / np.maximum(np.sqrt(np.mean(r**2, axis=0)), 1e-9)
         rw = (r * w[None, :]).ravel()
         return EffectFit(model, x0, r, w, Analysis.empty(), float(rw @ rw), rw.size)
@@ -213,6 +247,7 @@ def fit_effects(model: EffectModel, y: np.ndarray, x0: np.ndarray, weights=None)
     # the Jacobian of the final weighted residual, in the parameters' own units
     Jw = weighted_jacobian(model, x, scale, w)
     ana = analyse(Jw, rw, model.names, x, len(y))
+    model.forget()  # a search keeps many finished fits: none keeps its regressors
     return EffectFit(model, x, r, w, ana, float(rw @ rw), rw.size)
 
 
@@ -226,6 +261,35 @@ def weighted_jacobian(model, x, scale, w):
         xp[k] += h
         cols.append(((model.predict(xp) - base) * w[None, :]).ravel() / h)
     return np.array(cols).T
+
+
+def held_rigid_sensitivity(fit: EffectFit) -> np.ndarray:
+    """d x / d beta: how the fit's parameters move when the held base parameters move, to
+    first order: -(J^T J)^+ J^T (-D) with J the fit's weighted Jacobian and D the base
+    parameters' weighted torque columns along the fitted motion."""
+    m = fit.model
+    x = fit.values
+    J = weighted_jacobian(m, x, m.scales(x), fit.weights)
+    effs = m.effects(x)
+    sensor = SensorTransform.of(effs)
+    g = gravity_with(m.nominal.gravity_vector(), effs)
+    D = np.concatenate([(m.bm.basis.design(m.motion_columns(pr, sensor, g)[0]) / sensor.gain[None, :, None]
+                         * fit.weights[None, :, None]).reshape(-1, m.bm.count) for pr in m.preps])
+    A, *_ = np.linalg.lstsq(J, D, rcond=None)
+    return -A
+
+
+def held_rigid_covariance(fit: EffectFit, names, cov) -> np.ndarray | None:
+    """The covariance the held rigid body's own uncertainty adds to the fit's parameters (a
+    consider covariance, A C A^T with A = held_rigid_sensitivity). ``names``, ``cov``: the
+    base parameters' covariance as the baseline's estimate gives it; None when the rigid
+    body is free or it does not cover every base parameter of the model."""
+    m = fit.model
+    if m.rigid_free or any(n not in names for n in m.bm.names):
+        return None
+    order = [list(names).index(n) for n in m.bm.names]
+    A = held_rigid_sensitivity(fit)
+    return A @ np.asarray(cov, float)[np.ix_(order, order)] @ A.T
 
 
 def log_p(W: float, df: int) -> float:

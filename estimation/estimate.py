@@ -185,6 +185,19 @@ class Estimate:
         return rec
 
 
+def base_covariance_from_json(record: dict) -> tuple | None:
+    """(names, covariance) of an estimate's base parameters, when it fitted them and every
+    entry is a number (a diagnosis against it as a baseline adds it to each effect's std)."""
+    ident = record.get("identifiability") or {}
+    names, cov = ident.get("names"), ident.get("cov")
+    if record.get("mode") != "base_parameters" or not names or not cov:
+        return None
+    arr = np.array(cov, dtype=float) if all(v is not None for row in cov for v in row) else None
+    if arr is None or arr.shape != (len(names), len(names)) or not np.all(np.isfinite(arr)):
+        return None
+    return list(names), arr
+
+
 def model_from_json(record: dict, where: str = "estimate") -> RobotDescription:
     """The estimated model of an estimate JSON (its stored, physically consistent model)."""
     model = record.get("model")

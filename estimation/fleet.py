@@ -12,13 +12,13 @@ quantity whether or not a log named the effect.
 from __future__ import annotations
 
 import hashlib
-import sys
 import time
 from datetime import datetime, timezone
 from decimal import Decimal, InvalidOperation
 from pathlib import Path
 
 from deltabench import interrupt
+from deltabench.resources import peak_memory_bytes
 
 ROBOT_ID = "robot_id"  # the sidecar's field naming the robot of a fleet
 START_TIME = "start_time"  # the sidecar's field dating a log
@@ -81,16 +81,9 @@ def start_of(meta: dict, t0: str, side: str, csv: str) -> datetime:
     raise FleetLogError(f"{csv}: column 't': no date: {why}, and {side} has no field 'start_time' (ISO 8601)")
 
 
-def peak_memory_bytes() -> int:
-    """This process's peak resident memory so far (ru_maxrss: KiB on Linux, bytes on macOS)."""
-    import resource  # POSIX only: imported here, so estimate (which imports this module) runs anywhere
-
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return int(peak if sys.platform == "darwin" else peak * 1024)
-
-
 def _effect_rows(effects) -> list[dict]:
-    return [{k: e[k] for k in ("id", "joints", "parameters", "std", "units")} for e in effects]
+    return [{k: e[k] for k in ("id", "joints", "parameters", "std", "std_with_baseline", "units") if k in e}
+            for e in effects]
 
 
 def diagnose_log(task: dict) -> dict:
@@ -100,7 +93,7 @@ def diagnose_log(task: dict) -> dict:
     from deltabench.reports.estimation_report import data_warnings
 
     from .diagnosis import Diagnosis
-    from .estimate import model_from_json
+    from .estimate import base_covariance_from_json, model_from_json
     from .measurement import MeasurementError, load
     from .plausibility import require
     from .workflow import read_estimate
@@ -121,7 +114,8 @@ def diagnose_log(task: dict) -> dict:
     except (FleetLogError, MeasurementError) as exc:
         return {**head, "bad": str(exc), "wall_s": time.perf_counter() - t_start}
     res = Diagnosis(description=desc, rigid="held", candidates=tuple(task["candidates"]),
-                    nominal={"kind": "baseline", "source": task["baseline"]}).fit([meas])
+                    nominal={"kind": "baseline", "source": task["baseline"]},
+                    baseline_cov=base_covariance_from_json(baseline)).fit([meas])
     return {**head, "date": date.isoformat(), "duration_s": float(meas.t[-1] - meas.t[0]), "samples": meas.n,
             "status": res.status, "effects": _effect_rows(res.effects), "library": res.library or {},
             "gap": {k: res.gap[k] for k in ("before", "after", "noise_floor", "absolute_floor")},

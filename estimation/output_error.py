@@ -26,7 +26,7 @@ from deltabench.engines.model import parameters as registry
 from deltabench.engines.model.description import ParameterView, RobotDescription
 from deltabench.engines.model.engine import ParameterSetSimulator, Refinable
 from deltabench.engines.model.kinematics import KinematicsError
-from deltabench.engines.registry import create, estimation_engine, exact_engine
+from deltabench.engines.registry import available, create, estimation_engine, exact_engine, installed, trait
 
 from .base_model import DEFAULT_DERIVED, BaseParameterModel
 from .design import held_prior_std
@@ -44,8 +44,10 @@ from .replay_problem import (
     ReplayProblem,
     ReplayStop,
 )
+from .replay_segments import LONG_LOG_S, SEGMENT_S, SETTLE_S, engine_spec
 from .results import Analysis, Note, NoteCode, ReplayFitSummary, notes_with
-from .uncertainty import analyse
+from .segmented_problem import SegmentedProblem
+from .uncertainty import analyse, from_statistics
 
 # where the Jacobian comes from: auto, the exact engine's at the same parameters, or the
 # fitted engine's own forward differences
@@ -126,6 +128,9 @@ class OutputError:
     reuse_replays: bool = True
     reweight_always: bool = False
     step_tol_sigma: float = GN_STEP_TOL_SIGMA
+    segment_s: float | None = None  # None: segments of SEGMENT_S for a file past LONG_LOG_S; 0: one whole replay
+    executor: object = None  # where segments run (map(fn, tasks) -> (task, result)); None: this process
+    cache_dir: str | None = None  # finished segment evaluations, read back by a rerun (resume)
 
     method = "output_error"
 
@@ -150,6 +155,9 @@ class OutputError:
         if not self.step_tol_sigma >= 0:
             raise ValueError(f"step_tol_sigma must be >= 0, got {self.step_tol_sigma!r}")
         self.step_tol_sigma = float(self.step_tol_sigma)
+        if self.segment_s is not None and not (self.segment_s == 0 or self.segment_s > SETTLE_S):
+            raise ValueError(f"segment_s must be 0 (one whole replay) or longer than the {SETTLE_S:g} s settling "
+                             f"window, got {self.segment_s!r}")
 
     @property
     def columns(self) -> list:
@@ -173,7 +181,7 @@ class OutputError:
         return est
 
     # -- the problem and its start ----------------------------------------------------------------
-    def problem(self, meas, progress=None) -> ReplayProblem:
+    def problem(self, meas, progress=None) -> ReplayProblem | SegmentedProblem:
         """The replay problem on the engine, with the Jacobian's engine and Richardson's twin."""
         eng = (create(self.engine, self.description, **self.engine_settings) if isinstance(self.engine, str)
                else self.engine)
@@ -185,9 +193,36 @@ class OutputError:
         own_fd = isinstance(eng, ParameterSetSimulator)
         mode = self.jacobian if self.jacobian != "auto" else ("engine" if own_fd else "exact")
         jac_eng = eng if mode == "engine" else create(exact_engine(), self.description)
+        seg = self.segment_length(meas)
+        if seg and not getattr(eng, "driven_from_any_state", False):
+            name = getattr(eng, "name", eng)
+            anywhere = ", ".join(n for n in installed(available()) if trait(n, "driven_from_any_state"))
+            raise EstimationError(
+                f"output error on {name}: a log of {max(float(m.t[-1] - m.t[0]) for m in meas):.0f} s is replayed in "
+                f"segments of {seg:g} s, each started from the measured state, and {name} starts a torque-driven run "
+                "only from home at rest; replay it whole (--segment 0: memory grows with the log, about 6.7 KB a "
+                f"sample) or fit on an engine that starts anywhere ({anywhere})")
+        if seg and self.executor is not None and not isinstance(self.engine, str):
+            raise ValueError("output error's segments on workers need the engine by its name (each worker builds "
+                             f"its own), not a built {type(self.engine).__name__}")
+        if seg:
+            specs = (engine_spec(eng, self.description, self.engine_settings),
+                     engine_spec(jac_eng, self.description, {} if jac_eng is not eng else self.engine_settings))
+            rate = meas[0].sample_rate_hz
+            return SegmentedProblem(eng, jac_eng, half, meas, par, self.columns, specs, segment_s=seg,
+                                    jacobian_reuse=self.jacobian_reuse, step_tol_sigma=self.step_tol_sigma,
+                                    max_nfev=self.max_nfev, progress=progress, executor=self.executor,
+                                    cache=self.cache_dir, nlags=max(int(np.ceil(HAC_WINDOW_S * rate)), 1))
         return ReplayProblem(eng, jac_eng, half, meas, par, self.columns, jacobian_reuse=self.jacobian_reuse,
                              reuse_replays=self.reuse_replays, step_tol_sigma=self.step_tol_sigma,
                              max_nfev=self.max_nfev, progress=progress)
+
+    def segment_length(self, meas) -> float:
+        """Seconds per segment (0: one whole replay per file)."""
+        if self.segment_s is not None:
+            return float(self.segment_s)
+        longest = max(float(m.t[-1] - m.t[0]) for m in meas)
+        return SEGMENT_S if longest > LONG_LOG_S else 0.0
 
     def starting_point(self, meas, prior_values) -> Start:
         """The fast IDIM estimate of the same parameters (fast path) when ``start`` is "idim"
@@ -203,7 +238,7 @@ class OutputError:
         return Start(values, std, "the IDIM estimate (fast path)", True)
 
     # -- the fit loop ---------------------------------------------------------------------------------
-    def run(self, problem: ReplayProblem, meas, start: Start) -> FitRun:
+    def run(self, problem: ReplayProblem | SegmentedProblem, meas, start: Start) -> FitRun:
         """Least-squares passes: the first with the weights the signals imply (or, warm-started,
         the residuals at the start), a second when the weights from its residuals moved."""
         lo, hi = problem.par.bounds
@@ -275,7 +310,25 @@ class OutputError:
                   "tau_model_initial": out0[0][::step, 3:].tolist()}
         return ana, fit, series, ReplayWorkspace(Jw, run.sigma, problem.cols)
 
-    def bound_notes(self, problem: ReplayProblem, p) -> tuple[list, list]:
+    def segmented_summary(self, problem: SegmentedProblem, run: FitRun):
+        """summary() from the segments' statistics (no Jacobian or residual held whole)."""
+        p = run.x * problem.scale
+        fin = problem.final(run.x, run.sigma)
+        rows = fin["rows"]
+        sens = np.sqrt(np.sum(fin["R"] ** 2, axis=0) * p ** 2 / rows)
+        rate = problem.meas[0].sample_rate_hz
+        ana = from_statistics(fin["R"], fin["S"], fin["rr"], rows, problem.par.names, p,
+                              max(int(np.ceil(HAC_WINDOW_S * rate)), 1), sens)
+        ana.noise_per_channel = [s.tolist() for s in run.sigma]
+        final, initial = fin["rms"]
+        c = problem.counters
+        fit = ReplayFitSummary(initial=initial["tau"], final=final["tau"], angle_rms_initial_rad=initial["q"],
+                               angle_rms_final_rad=final["q"], weighted_cost_final=float(0.5 * fin["rr"]),
+                               nfev=c.nfev, jacobians=c.jacobians, jacobians_reused=c.jac_reused,
+                               termination=c.termination, failed_trial_points=c.failed_trials)
+        return ana, fit, fin["series"]
+
+    def bound_notes(self, problem: ReplayProblem | SegmentedProblem, p) -> tuple[list, list]:
         """Notes of parameters on their bounds, and those of masses at their floor (a body
         parameter on its bound is a body that cannot exist: a failure; an effect at its
         bound, zero friction, is only a note)."""
@@ -288,7 +341,7 @@ class OutputError:
                  if self.view is not None and registry.parameter(n).family == "m" and v <= lo[k] * (1 + 1e-4)]
         return notes, floor
 
-    def assumptions(self, problem: ReplayProblem, start: Start, base) -> list[str]:
+    def assumptions(self, problem: ReplayProblem | SegmentedProblem, start: Start, base) -> list[str]:
         """What the numbers rest on, the method's own part."""
         jac_eng = problem.jac_engine
         engine_fd = jac_eng is problem.engine
@@ -300,10 +353,15 @@ class OutputError:
             "the residuals.", f"Started from {start.note}.",
             *(["Engine replays extrapolated from steps h and h/2 (Richardson; the engine is first "
                "order under a held torque)."] if problem.half is not None else []),
+            *([f"Replayed in {len(problem.segments)} segments of {self.segment_length(problem.meas):g} s, each "
+               f"from the measured state {SETTLE_S:g} s before it (replayed, not fitted: the residual is then the "
+               "whole replay's to round-off); the fit reduced to each segment's QR statistics."]
+              if isinstance(problem, SegmentedProblem) else []),
             "Jacobian: " + ("forward differences on " + jac_eng.name if engine_fd
                             else f"{jac_eng.name} (exact, same physics) at the same parameters") + "."]
 
-    def result(self, problem: ReplayProblem, run: FitRun, meas, start: Start, t_start: float) -> Estimate:
+    def result(self, problem: ReplayProblem | SegmentedProblem, run: FitRun, meas, start: Start,
+               t_start: float) -> Estimate:
         desc, par, p0 = self.description, problem.par, problem.p0
         p = run.x * problem.scale
         converged, message = run.converged, run.message
@@ -312,19 +370,21 @@ class OutputError:
             message = (f"every trial step failed to replay on {getattr(problem.engine, 'name', problem.engine)} "
                        f"({len(problem.counters.failed_trials)} failures, first: "
                        f"{problem.counters.failed_trials[0]['error']})")
-        out: list | None
-        out0: list | None
-        try:
-            out = problem.outputs(p)
-            out0 = problem.prior_outputs if problem.prior_outputs is not None else problem.outputs(p0)
-        except REPLAY_ERRORS as exc:
-            out = out0 = None
-            message += f"; final replay failed: {exc}"
         ana: Analysis | None = None
         fit: ReplayFitSummary | None = None
         workspace: ReplayWorkspace | None = None
         series: dict = {}
-        if out is not None and out0 is not None:
+        out: list | None = None
+        out0: list | None = None
+        try:
+            if isinstance(problem, SegmentedProblem):  # nothing whole to hold: the segments' statistics
+                ana, fit, series = self.segmented_summary(problem, run)
+            else:
+                out = problem.outputs(p)
+                out0 = problem.prior_outputs if problem.prior_outputs is not None else problem.outputs(p0)
+        except REPLAY_ERRORS as exc:
+            message += f"; final replay failed: {exc}"
+        if out is not None and out0 is not None and isinstance(problem, ReplayProblem):
             ana, fit, series, workspace = self.summary(problem, run, out, out0)
         problem.history.append({"iteration": len(problem.history), "values": p.tolist(),
                                 "cost": None if fit is None else fit.weighted_cost_final})
@@ -361,6 +421,12 @@ class OutputError:
                       "tol": self.tol, "max_nfev": self.max_nfev, "reweight": self.reweight,
                       "step_tol_sigma": self.step_tol_sigma, "hac_window_s": HAC_WINDOW_S,
                       "parameters": "base parameters" if is_base else list(par.names), "start": self.start,
+                      "segments": (None if not isinstance(problem, SegmentedProblem) else
+                                   {"count": len(problem.segments), "segment_s": self.segment_length(meas),
+                                    "settle_s": SETTLE_S,
+                                    "executor": getattr(self.executor, "name", "this process"),
+                                    "largest_worker_mib": (round(problem.worker_peak_bytes / 2**20, 1)
+                                                           if problem.worker_peak_bytes else None)}),
                       "estimator": settings_of(self)})
 
     def check(self, est: Estimate, meas) -> None:

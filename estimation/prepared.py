@@ -26,6 +26,10 @@ from .measurement import Measurement
 DEFAULT_CUTOFF_HZ = 20.0
 FILTER_ORDER = 4
 SIGN_VELOCITY_CUTOFF_HZ = 100.0  # velocity whose sign is taken: above the motion, below the jitter
+# regressors kept (by gravity vector): one; a diagnosis model keeps its own base point's
+# (effect_model.MOTION_CACHE), so a tilt's trials need no second one here (an hour of data:
+# 140 MB each)
+GRAVITY_CACHE = 1
 
 
 def torque_timing(meas: Measurement, setting: str) -> str:
@@ -82,11 +86,10 @@ class Prepared:
         return self._sign
 
     def standard_regressor(self, geometry, gravity) -> np.ndarray:
-        """Y (S, 3, 40) at the fit samples (the last two gravity vectors cached: a diagnosis
-        fitting a tilt asks for a new one at every trial)."""
+        """Y (S, 3, 40) at the fit samples (the last GRAVITY_CACHE gravity vectors' kept)."""
         key = tuple(np.round(np.asarray(gravity, float), 15))
         if key not in self._Y:
-            if len(self._Y) >= 2:
+            if len(self._Y) >= GRAVITY_CACHE:
                 self._Y.pop(next(iter(self._Y)))
             self._Y[key] = regressor.standard_regressor(self.q, self.qd, self.qdd, geometry, gravity)
         return self._Y[key]

@@ -17,9 +17,10 @@ from .estimate import EstimationError
 from .measurement import Measurement
 
 
-def replay_scenario(meas: Measurement) -> Scenario:
+def replay_scenario(meas: Measurement, start=None) -> Scenario:
     """The closed-loop replay of a measurement: the sidecar's PD drive tracking the logged
-    reference, from the first logged angles at rest."""
+    reference, from the first logged angles at rest (or ``start``: (angles, velocities), a
+    measured state mid-log, estimation/replay_segments.py)."""
     ctrl = meas.controller
     if not ctrl or ctrl.get("type") != "pd":
         raise EstimationError(f"{meas.path}: sidecar field 'controller' must describe a 'pd' drive "
@@ -41,16 +42,19 @@ def replay_scenario(meas: Measurement) -> Scenario:
     counts = meas.meta.get("encoder_counts_per_rev")
     tol = 2 * np.pi / counts if counts else 1e-9
     q0 = meas.qref[0] if np.all(np.abs(meas.q[0] - meas.qref[0]) <= tol) else meas.q[0]
+    qd0 = np.zeros(3)
+    if start is not None:
+        q0, qd0 = start
     return Scenario("replay", float(t[-1]), drive, initial_angles=tuple(map(float, q0)),
-                    initial_velocities=(0.0, 0.0, 0.0))
+                    initial_velocities=tuple(map(float, qd0)))
 
 
 class Replay:
     """Simulated outputs of one measurement on one engine."""
 
-    def __init__(self, engine, meas: Measurement, half=None):
+    def __init__(self, engine, meas: Measurement, half=None, start=None):
         self.engine, self.meas, self.half = engine, meas, half
-        self.scenario = replay_scenario(meas)
+        self.scenario = replay_scenario(meas, start)
         t_sim = self.scenario.times()
         # logged samples on the drive grid
         self.idx = np.rint((meas.t - meas.t[0]) * self.scenario.sample_rate_hz).astype(int)

@@ -76,6 +76,10 @@ class DirectParameters:
     def parameter_set(self, x):
         return self.view.dynamic(self.desc, x)
 
+    def payload(self, engine, x):
+        """What apply(engine, x) gives the engine: its parameter set, or a description."""
+        return self.parameter_set(x) if isinstance(engine, ParameterSetSimulator) else self.view.set(self.desc, x)
+
 
 class BaseParameters:
     """The base parameters of the description's geometry (estimation/base_model.py)."""
@@ -99,6 +103,10 @@ class BaseParameters:
 
     def parameter_set(self, x):
         return self.bm.dynamic_parameters(x)
+
+    def payload(self, engine, x):
+        """What apply(engine, x) gives the engine: its parameter set, or a description."""
+        return self.parameter_set(x) if isinstance(engine, ParameterSetSimulator) else self.bm.realise(x).description
 
 
 class ReplayStop(Exception):
@@ -264,12 +272,18 @@ class ReplayProblem:
         """least_squares' per-iteration callback (the Jacobian at the new point is already
         computed): StopIteration once the Gauss-Newton step left is statistically nothing
         (below step_tol_sigma standard deviations in every parameter)."""
-        held, at = self._held, self._asked_at
-        if self.step_tol_sigma == 0 or held is None or at is None or not np.array_equal(at, intermediate_result.x):
-            return
-        u, sv, vt = np.linalg.svd(held[1], full_matrices=False)
-        keep = sv > sv[0] * 1e-12
-        step = -(vt[keep].T @ ((u[:, keep].T @ intermediate_result.fun) / sv[keep]))
-        std = np.sqrt(np.sum((vt[keep] / sv[keep, None]) ** 2, axis=0))
-        if np.all(np.abs(step) < self.step_tol_sigma * std):
-            raise StopIteration
+        stop_when_step_is_small(self._held, self._asked_at, intermediate_result, self.step_tol_sigma)
+
+
+def stop_when_step_is_small(held, asked_at, intermediate_result, tol_sigma: float) -> None:
+    """StopIteration when the Gauss-Newton step left at least_squares' current point, by the
+    Jacobian ``held`` = (x, J, weights) taken there, is below ``tol_sigma`` standard deviations
+    in every parameter (0: never)."""
+    if tol_sigma == 0 or held is None or asked_at is None or not np.array_equal(asked_at, intermediate_result.x):
+        return
+    u, sv, vt = np.linalg.svd(held[1], full_matrices=False)
+    keep = sv > sv[0] * 1e-12
+    step = -(vt[keep].T @ ((u[:, keep].T @ intermediate_result.fun) / sv[keep]))
+    std = np.sqrt(np.sum((vt[keep] / sv[keep, None]) ** 2, axis=0))
+    if np.all(np.abs(step) < tol_sigma * std):
+        raise StopIteration

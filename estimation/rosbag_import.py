@@ -20,7 +20,6 @@ modules this one uses.
 
 from __future__ import annotations
 
-import sys
 from array import array
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -29,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from deltabench.files import atomic_stream, atomic_write_json
+from deltabench.resources import peak_memory_bytes
 
 from . import log_timing
 from .measurement import MAX_GAIN, MIN_SAMPLES
@@ -100,12 +100,8 @@ class ImportResult:
 
 def peak_memory_mib() -> float | None:
     """The process's peak resident memory so far (ru_maxrss), MiB; None where unknown."""
-    try:
-        import resource
-    except ImportError:
-        return None
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return peak / 2**20 if sys.platform == "darwin" else peak / 2**10  # bytes on macOS, KiB elsewhere
+    peak = peak_memory_bytes()
+    return None if peak is None else peak / 2**20
 
 
 @contextmanager

@@ -41,11 +41,30 @@ def analyse(J, r, names, values, n_samples: int, nlags: int | None = None) -> An
     J = np.asarray(J, float)
     r = np.asarray(r, float)
     P = J.shape[1]
+    rows = J.shape[0]
+    per = rows // max(n_samples, 1)
+    if per * n_samples != rows:
+        per, n_samples = 1, rows
+    scores = (J * r[:, None]).reshape(n_samples, per, P).sum(axis=1)
+    if nlags is None:
+        nlags = int(np.floor(4 * (n_samples / 100.0) ** (2.0 / 9.0)))
+    S = S_hac_simple(scores, nlags=nlags)
+    sens = np.sqrt(np.mean(normalised_sensitivity(J, values) ** 2, axis=0))
+    return from_statistics(J, S, float(r @ r), rows, names, values, nlags, sens)
+
+
+def from_statistics(A, S, rr: float, rows: int, names, values, nlags: int, sensitivity) -> Analysis:
+    """The analysis from the fit's sufficient statistics: ``A`` the weighted Jacobian or any
+    matrix with its singular values and right vectors (its R factor: a fit that never holds
+    the Jacobian whole, estimation/replay_segments.py), ``S`` the Newey-West sum of its
+    scores, ``rr`` = r^T r over ``rows`` residuals, ``sensitivity`` the rms normalised
+    sensitivity per parameter."""
+    A = np.asarray(A, float)
+    P = A.shape[1]
     values = np.asarray(values, float)
-    norms = np.linalg.norm(J, axis=0)
+    norms = np.linalg.norm(A, axis=0)
     norms[norms == 0] = 1.0
-    Js = J / norms
-    U, s, Vt = np.linalg.svd(Js, full_matrices=False)
+    U, s, Vt = np.linalg.svd(A / norms, full_matrices=False)
     smax = s[0] if s.size and s[0] > 0 else 1.0
     keep = s > RCOND * smax
     null = Vt[~keep]
@@ -55,17 +74,9 @@ def analyse(J, r, names, values, n_samples: int, nlags: int | None = None) -> An
     # pseudo-inverse of B = J^T J on the identified subspace, in the original units
     Binv = (Vt[keep].T / s[keep] ** 2) @ Vt[keep]
     Binv = Binv / norms[:, None] / norms[None, :]
-    rows = J.shape[0]
-    per = rows // max(n_samples, 1)
-    if per * n_samples != rows:
-        per, n_samples = 1, rows
-    scores = (J * r[:, None]).reshape(n_samples, per, P).sum(axis=1)
-    if nlags is None:
-        nlags = int(np.floor(4 * (n_samples / 100.0) ** (2.0 / 9.0)))
-    S = S_hac_simple(scores, nlags=nlags)
     dof = max(rows - int(keep.sum()), 1)
     cov = Binv @ S @ Binv * rows / dof
-    cov_iid = Binv * float(r @ r) / dof
+    cov_iid = Binv * rr / dof
     std = np.sqrt(np.clip(np.diag(cov), 0, None))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(std, std)
@@ -82,7 +93,7 @@ def analyse(J, r, names, values, n_samples: int, nlags: int | None = None) -> An
         singular_values_normalised=s.tolist(), condition_number=float(smax / s[keep][-1]) if keep.any() else None,
         null_directions=[dict(zip(names, map(float, v))) for v in null],
         hac_lags=nlags, covariance="Newey-West HAC sandwich (statsmodels), Bartlett weights",
-        sensitivity_rms=dict(zip(names, np.sqrt(np.mean(normalised_sensitivity(J, values) ** 2, axis=0)).tolist())),
+        sensitivity_rms=dict(zip(names, np.asarray(sensitivity, float).tolist())),
         sensitivity_meaning="rms change of the weighted residual (noise sigmas) per 100 % change of each parameter",
     )
 

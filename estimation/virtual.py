@@ -28,6 +28,7 @@ from deltabench.engines.model.scenario import (
 )
 from deltabench.engines.registry import create, estimation_engine, virtual_data_engine
 from deltabench.files import atomic_write_json
+from deltabench.resources import peak_memory
 
 from .base_model import DEFAULT_DERIVED
 from .excitation import random_motion
@@ -155,6 +156,7 @@ class VirtualExperiment:
     def write(self, out_dir, stem: str | None = None, progress=None) -> dict:
         """Write ``stem.csv`` + ``stem.json`` (the contract) and ``stem.truth.json``."""
         meas, truth = self.run(progress=progress)
+        truth["peak_memory"] = peak_memory()  # the simulation's, before the files are written
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
         stem = stem or self.name

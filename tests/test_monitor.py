@@ -53,6 +53,9 @@ def test_the_change_is_named_on_its_robot_and_day_and_nothing_elsewhere(fleet, s
     # the payload's own size, within 3 sigma and 10 %
     assert abs(m["value"] - want["parameters"]["m_payload"]) <= max(3 * m["std"], 0.0)
     assert abs(m["value"] / want["parameters"]["m_payload"] - 1) < 0.1
+    # the baseline's own uncertainty, carried through the fit (tests/test_baseline_uncertainty.py
+    # checks its sensitivity against refits), only adds to the log's std
+    assert m["std"] < m["std_with_baseline"] < 1.0
     # the day before, the same quantity sits in its noise band
     before = rec["robots"]["robot-2"]["series"]["payload_mass"]["m_payload"][0]
     assert not before["named"] and abs(before["value"]) < 3 * before["std"]

@@ -130,8 +130,9 @@ def prior(args, verb):
 
 def nominal(args, verb):
     """The nominal model of a diagnosis: the baseline's estimated model (rigid body held), a
-    mass-properties file or the CAD (rigid-body base parameters re-identified)."""
-    from deltabench.estimation.estimate import model_from_json
+    mass-properties file or the CAD (rigid-body base parameters re-identified). Returns
+    (description, rigid, the record of it, the baseline's base-parameter covariance or None)."""
+    from deltabench.estimation.estimate import base_covariance_from_json, model_from_json
     from deltabench.estimation.workflow import read_estimate
 
     if args.baseline:
@@ -147,7 +148,7 @@ def nominal(args, verb):
             raise SystemExit(f"deltabench {verb}: --baseline {args.baseline}: field 'status' is "
                              f"{rec.get('status')!r}: a failed estimate is no baseline "
                              f"({rec.get('failure') or rec.get('message')})")
-        return desc, "held", {"kind": "baseline", "source": str(args.baseline)}
+        return desc, "held", {"kind": "baseline", "source": str(args.baseline)}, base_covariance_from_json(rec)
     desc = description(args)
     kind = "file" if args.mass_properties or args.robot else "cad"
-    return desc, "base", {"kind": kind, "source": desc.source or desc.name}
+    return desc, "base", {"kind": kind, "source": desc.source or desc.name}, None

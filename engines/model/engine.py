@@ -21,6 +21,11 @@ class EngineError(RuntimeError):
         res = "" if residual is None else f" (residual {residual:.3g})"
         super().__init__(f"engine {engine} failed at t = {t:.6g} s: {what}{res}")
 
+    def __reduce__(self):
+        # raised in a worker process (a long log's segment): it crosses back by pickle, without
+        # the partial trajectory
+        return (EngineError, (self.engine, self.t, self.what, self.residual))
+
 
 def check_drift(engine: str, traj: Trajectory, geometry, limit: float) -> None:
     """Raise EngineError at the first sample whose joint closure gap (checks.closure_residual,
@@ -61,6 +66,9 @@ TRAITS = {
     "speed_ratio_target": None,  # the exact engine is to be at least this much faster (issue 14)
     "paper_path_target_s": None,  # wall-time target of the 3 s paper path (issue 4)
     "sampled_drive_order": None,  # order of the error in the step under a held torque (1: Richardson)
+    # a torque-driven run may start from any angles and velocities (a long log's replay in
+    # segments, estimation/replay_segments.py), not only from home at rest
+    "driven_from_any_state": False,
     # the machine's speed yardstick (issue 14): this engine's 3 s paper path (kinematic) took
     # this many seconds on the machine the budgets are stated for; elsewhere they scale with it
     "yardstick_paper_s": None,

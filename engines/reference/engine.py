@@ -54,6 +54,7 @@ MULTIPLIERS = "independent_rows"  # the multiplier set (joints.py)
 
 class ReferenceDAE:
     name = "reference"
+    driven_from_any_state = True  # a replay started mid-log: the whole one to round-off (tests/test_segments.py)
     # the paper's formulation, independent of the fast path's, integrated to 1e-10: the
     # virtual robot whose data the estimators have not been written against
     virtual_data_rank = 2

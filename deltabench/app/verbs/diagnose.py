@@ -37,8 +37,11 @@ def _print_diagnosis(res, rigid, nom, prog) -> None:
                   + (f" (could also be: {', '.join(c['could_also_be'])})" if c["could_also_be"] else ""))
     for e in res["effects"]:
         where = f" on joints {', '.join(map(str, e['joints']))}" if e["joints"] else ""
-        prog.note(f"found {e['id']}{where}: " +
-                  ", ".join(f"{n} = {v:.4g} {e['units'][n]}" for n, v in e["parameters"].items()))
+        wb = e.get("std_with_baseline") or {}
+        prog.note(f"found {e['id']}{where}: " + ", ".join(
+            f"{n} = {v:.4g}" + ("" if e["std"][n] is None else f" +- {e['std'][n]:.2g}")
+            + (f" (+- {wb[n]:.2g} with the baseline's uncertainty)" if wb.get(n) is not None else "")
+            + f" {e['units'][n]}" for n, v in e["parameters"].items()))
         if e["not_separable_from"]:
             prog.note(f"  cannot be separated from: {', '.join(a['id'] for a in e['not_separable_from'])}")
     if not res["effects"] and res["status"] == "explained":
@@ -55,10 +58,11 @@ def run(args) -> int:
     from deltabench.estimation.diagnosis import diagnose
     from deltabench.progress import Progress
     from deltabench.reports.diagnosis_plots import write_diagnosis
+    from deltabench.resources import peak_memory
 
     engine = engine_name(args.engine, "diagnose")
     cands = candidates(args.candidates, "diagnose")
-    desc, rigid, nom = nominal(args, "diagnose")
+    desc, rigid, nom, baseline_cov = nominal(args, "diagnose")
     meas, warnings = measurements(args, "diagnose", "diagnose", desc)
     out = out_dir(args.out)
     prog = Progress()
@@ -68,11 +72,12 @@ def run(args) -> int:
     try:
         with prog.task("diagnosis") as cb:
             res = diagnose(meas, desc, progress=cb, verify_engine=verify, candidates=cands, rigid=rigid,
-                           nominal=nom, prior=prior(args, "diagnose"))
+                           nominal=nom, prior=prior(args, "diagnose"), baseline_cov=baseline_cov)
     except (ConsistencyError, EngineError, KinematicsError, ValueError) as exc:
         raise SystemExit(f"deltabench diagnose: {exc}") from exc
     res.warnings = warnings
     rec = res.to_json()
+    rec["peak_memory"] = peak_memory()
     write_diagnosis(rec, out)
     _print_diagnosis(rec, rigid, nom, prog)
     print(out / "diagnosis.json")

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import shutil
 import sys
 
 from ..inputs import description, engine_name, measurements, names, out_dir, prior
 from ..options import add_data_options, add_description, add_engine, add_out, add_prior_options
+
+SEGMENT_CACHE = "segment-cache"  # under --out: an interrupted long output-error fit resumes from it
 
 
 def add_parser(sub) -> None:
@@ -26,9 +29,19 @@ def add_parser(sub) -> None:
     e.add_argument("--start", choices=["idim", "prior"], default="idim",
                    help="output error: start from the IDIM estimate (default) or from the prior")
     e.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="IDIM on an engine without a regressor: its design's runs on N local processes "
+                   help="IDIM on an engine without a regressor: its design's runs on N local processes; "
+                        "output error on a log longer than 120 s: its segments on N local processes "
                         "(default every core this process may use; 1: one after the other; the numbers "
                         "are the same)")
+    e.add_argument("--segment", type=float, default=None, metavar="SECONDS",
+                   help="output error: replay the log in segments of SECONDS, each from the measured state "
+                        "2 s before it (bounded memory, segments in parallel, an interrupted fit resumes); "
+                        "0: one whole replay (default: 60 s segments for a log longer than 120 s)")
+    e.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="output error on a long log: its segments on this dask.distributed scheduler, "
+                        "e.g. tcp://127.0.0.1:8786")
+    e.add_argument("--scheduler-timeout", type=float, default=None,
+                   help="seconds to reach the dask scheduler before giving up (default 10)")
     add_description(e, "prior description")
     add_data_options(e)
     add_out(e, "estimate")
@@ -64,11 +77,37 @@ def _print_estimate(rec, prog) -> None:
               f"{rec['wall_time_s']:.2f} s")
 
 
+def _segment_executor(args, meas):
+    """Where a long log's output-error segments run: the dask scheduler of --scheduler, else
+    --workers local processes (default every core); None for a log replayed whole, or one
+    worker (this process)."""
+    from deltabench.estimation.parallel_runs import local_workers
+    from deltabench.estimation.replay_segments import LONG_LOG_S, SETTLE_S
+
+    if args.segment is not None and args.segment != 0 and args.segment <= SETTLE_S:
+        raise SystemExit(f"deltabench estimate: --segment must be 0 or longer than the {SETTLE_S:g} s settling "
+                         f"window, got {args.segment:g}")
+    if args.segment == 0 or (args.segment is None and max(float(m.t[-1] - m.t[0]) for m in meas) <= LONG_LOG_S):
+        return None
+    if args.scheduler:
+        from ..inputs import executor
+
+        args.executor = "dask"
+        return executor(args, "estimate")
+    n = args.workers or local_workers()
+    if n == 1:
+        return None
+    from deltabench.benchmarks.executors import ProcessExecutor
+
+    return ProcessExecutor(n)
+
+
 def run(args) -> int:
     from deltabench.estimation.fleet import robot_id_of
     from deltabench.estimation.workflow import METHODS, estimate
     from deltabench.progress import Progress
     from deltabench.reports.estimation_report import write_estimate
+    from deltabench.resources import peak_memory
 
     engine = engine_name(args.engine, "estimate")
     if args.method not in METHODS:
@@ -85,10 +124,16 @@ def run(args) -> int:
     out = out_dir(args.out)
     prog = Progress()
     options = {"prior": prior(args, "estimate"), "derive": derive}
+    if args.workers is not None and args.workers < 1:
+        raise SystemExit(f"deltabench estimate: --workers must be at least 1, got {args.workers}")
+    if (args.scheduler or args.segment is not None) and args.method != "output_error":
+        raise SystemExit("deltabench estimate: --segment and --scheduler are output error's (--method "
+                         "output_error); IDIM's design runs on local processes (--workers)")
+    pool = None
     if args.method == "output_error":
         options["start"] = args.start
-    elif args.workers is not None and args.workers < 1:
-        raise SystemExit(f"deltabench estimate: --workers must be at least 1, got {args.workers}")
+        pool = _segment_executor(args, meas)
+        options.update(executor=pool, cache_dir=str(out / SEGMENT_CACHE), segment_s=args.segment)
     else:
         options["workers"] = args.workers
     from deltabench.engines.model.engine import EngineError
@@ -101,8 +146,15 @@ def run(args) -> int:
             est, failure = estimate(meas, engine, args.method, params, desc, progress=cb, **options)
     except (EstimationError, ConsistencyError, EngineError, KinematicsError, ValueError) as exc:
         raise SystemExit(f"deltabench estimate: {exc}") from exc
+    finally:
+        if pool is not None:
+            pool.close()
+    if failure is None:  # a fit that ended keeps nothing to resume from
+        shutil.rmtree(out / SEGMENT_CACHE, ignore_errors=True)
     est.warnings = warnings
     rec = est.to_json()
+    seg = (rec.get("settings") or {}).get("segments") or {}
+    rec["peak_memory"] = peak_memory(int(seg["largest_worker_mib"] * 2**20) if seg.get("largest_worker_mib") else None)
     if robot is not None:
         rec["robot_id"] = robot
     write_estimate(rec, est.model(), out)

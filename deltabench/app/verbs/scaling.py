@@ -24,9 +24,16 @@ def add_parser(sub) -> None:
 
 
 def _fmt(r) -> str:
-    if "skipped" in r:
+    if r is None or "skipped" in r:
         return "not run"
-    return f"{r['wall_s']:.1f} s, {r['peak_bytes'] / 2**30:.2f} GiB" + ("" if r["rc"] == 0 else f" (exit {r['rc']})")
+    if "largest_difference_sigma" in r:
+        return f"base parameters {r['largest_difference_sigma']:.2g} sigma apart"
+    if "error" in r:
+        return "not compared"
+    tree = r.get("peak_tree_bytes")
+    more = "" if not tree or tree <= r["peak_bytes"] * 1.05 else f" ({tree / 2**30:.2f} GiB with its workers)"
+    failed = "" if r["rc"] == 0 else f" (exit {r['rc']})"
+    return f"{r['wall_s']:.1f} s, {r['peak_bytes'] / 2**30:.2f} GiB{more}{failed}"
 
 
 def run(args) -> int:
@@ -47,7 +54,7 @@ def run(args) -> int:
     fig = scaling_figure(rec, out)
     yard = "not measured" if ys["paper_s"] is None else f"{ys['paper_s']:.2f} s"
     verbs = list(dict.fromkeys(v for row in table.values() for v in row))
-    rows = [[f"{L} s"] + [_fmt(row[v]) for v in verbs] for L, row in table.items()]
+    rows = [[f"{L} s"] + [_fmt(row.get(v)) for v in verbs] for L, row in table.items()]
     notes = sorted({r["skipped"] for row in table.values() for r in row.values() if "skipped" in r})
     wk = [[w, _fmt(r)] for w, r in workers.items() if w != "fleet"]
     f = workers["fleet"]
@@ -56,7 +63,8 @@ def run(args) -> int:
     write_report(out, "deltabench scaling", [
         Section("Time and memory against the log's length",
                 ["Each verb in a process of its own, on a `deltabench experiment` file of that length (1 kHz): "
-                 "wall time and peak resident memory; the machine's yardstick, "
+                 "wall time and peak resident memory (of the verb's process; with its worker processes where "
+                 "they add more: output error's segments run on every core); the machine's yardstick, "
                  f"{ys['engine']}'s 3 s paper path, {yard} the same run."] + [f"Not run: {n}." for n in notes],
                 [Table(["log", *verbs], rows)], [fig]),
         Section("A fleet against its workers", [fleet_text], [Table(["workers", "monitor"], wk)])], {"long_logs": rec})
