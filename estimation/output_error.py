@@ -155,7 +155,7 @@ class OutputError:
         if not self.step_tol_sigma >= 0:
             raise ValueError(f"step_tol_sigma must be >= 0, got {self.step_tol_sigma!r}")
         self.step_tol_sigma = float(self.step_tol_sigma)
-        if self.segment_s is not None and not (self.segment_s == 0 or self.segment_s > SETTLE_S):
+        if self.segment_s is not None and not (self.segment_s == 0 or SETTLE_S < self.segment_s < np.inf):
             raise ValueError(f"segment_s must be 0 (one whole replay) or longer than the {SETTLE_S:g} s settling "
                              f"window, got {self.segment_s!r}")
 
@@ -208,7 +208,7 @@ class OutputError:
         if seg:
             specs = (engine_spec(eng, self.description, self.engine_settings),
                      engine_spec(jac_eng, self.description, {} if jac_eng is not eng else self.engine_settings))
-            rate = meas[0].sample_rate_hz
+            rate = drive_rate(meas[0])
             return SegmentedProblem(eng, jac_eng, half, meas, par, self.columns, specs, segment_s=seg,
                                     jacobian_reuse=self.jacobian_reuse, step_tol_sigma=self.step_tol_sigma,
                                     max_nfev=self.max_nfev, progress=progress, executor=self.executor,
@@ -316,7 +316,7 @@ class OutputError:
         fin = problem.final(run.x, run.sigma)
         rows = fin["rows"]
         sens = np.sqrt(np.sum(fin["R"] ** 2, axis=0) * p ** 2 / rows)
-        rate = problem.meas[0].sample_rate_hz
+        rate = drive_rate(problem.meas[0])
         ana = from_statistics(fin["R"], fin["S"], fin["rr"], rows, problem.par.names, p,
                               max(int(np.ceil(HAC_WINDOW_S * rate)), 1), sens)
         ana.noise_per_channel = [s.tolist() for s in run.sigma]
@@ -444,6 +444,11 @@ class OutputError:
                            "default) or free what is held")
         if est.failure:
             raise EstimationError(f"output error on {est.engine}: {est.failure}", partial=est)
+
+
+def drive_rate(meas) -> float:
+    """The replay's sample rate (replay.replay_scenario's): the drive's, else the log's."""
+    return float((meas.controller or {}).get("rate_hz") or meas.sample_rate_hz)
 
 
 def propagated_deviation(est: Estimate, delta_outputs) -> np.ndarray:

@@ -180,7 +180,8 @@ def statistics(res: np.ndarray, J: np.ndarray | None, cols, nlags: int) -> dict:
     over all channel pairs, and the first and last nlags rows of G for the sums across a
     segment's boundary."""
     cols = list(cols)
-    out = {"rr": np.array([float(res[:, c] @ res[:, c]) for c in cols])}
+    # r^T r of the fitted channels, and of all six (the report's rms of angles and torques)
+    out = {"rr": np.array([float(res[:, c] @ res[:, c]) for c in cols]), "rr_all": np.sum(res ** 2, axis=0)}
     if J is None:
         return out
     Rs, zs, G = [], [], []

@@ -49,11 +49,15 @@ class SegmentedProblem:
         self.meas, self.specs, self.executor, self.nlags = list(measurements), specs, executor, int(nlags)
         self.segments = plan(self.meas, segment_s, settle_s)
         self.seg_meas = [segment_measurement(self.meas[s.file], s) for s in self.segments]
-        self.seg_keys = [fingerprint(m.t, m.q, m.tau, m.qref, s) for m, s in zip(self.seg_meas, self.segments)]
+        # a segment is its samples and its sidecar (the drive, the encoder): a cached evaluation
+        # of a file since changed is not read back
+        self.seg_keys = [fingerprint(m.t, m.q, m.tau, m.qref, m.meta, s) for m, s in zip(self.seg_meas, self.segments)]
         self.file_n = [m.n for m in self.meas]
         self.stride = max(1, self.meas[0].n // 2000)
         self.cache = None if cache is None else SegmentCache(cache)
-        self.prior_key = fingerprint(specs, cols, bool(half))
+        bm = getattr(par, "bm", None)
+        self.prior_key = fingerprint(specs, cols, bool(half), list(par.names), par.x0,
+                                     None if bm is None else bm.cov0)
         self.p0 = par.x0.copy()
         self.scale = par.scale()
         self.fd_steps = FD_STEP * self.scale
@@ -262,14 +266,14 @@ class SegmentedProblem:
         return S
 
     def _rms(self, stats) -> dict:
-        qc = [k for k, c in enumerate(self.cols) if c < 3]
-        tc = [k for k, c in enumerate(self.cols) if c >= 3]
+        """The rms residual of the angles and of the torques, fitted or not (as the whole
+        replay's summary reports them)."""
         n = self.n_samples
 
-        def rms(ks):
-            return float(np.sqrt(sum(float(np.sum(st["rr"][ks])) for st in stats) / (n * max(len(ks), 1))))
+        def rms(sl):
+            return float(np.sqrt(sum(float(np.sum(st["rr_all"][sl])) for st in stats) / (n * 3)))
 
-        return {"tau": rms(tc), "q": rms(qc)}
+        return {"tau": rms(slice(3, None)), "q": rms(slice(None, 3))}
 
     def _series(self, stats, prior) -> dict:
         first = [k for k, s in enumerate(self.segments) if s.file == 0]

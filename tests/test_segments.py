@@ -97,6 +97,16 @@ def test_the_segmented_fit_is_the_whole_replays_fit(measured, whole):
                        rtol=1e-5)
 
 
+def test_a_fit_of_the_angles_alone_reports_the_torques_as_the_whole_replay_does(measured):
+    """outputs=("q",): the torques are not fitted, but their rms residual is reported, as
+    the whole replay's fit reports it (and checked against the noise)."""
+    from test_estimation import MASSES
+
+    fits = [OutputError(MASSES, description=PAPER, outputs=("q",), segment_s=s).fit([measured]) for s in (0, SEGMENT_S)]
+    assert fits[1].fit.final == pytest.approx(fits[0].fit.final, rel=1e-9) and fits[0].fit.final > 0.1
+    assert fits[1].fit.angle_rms_final_rad == pytest.approx(fits[0].fit.angle_rms_final_rad, rel=1e-9)
+
+
 class Interrupting(SerialExecutor):
     """A serial executor that stops the fit after ``after`` segments (a Ctrl-C, a lost job)."""
 

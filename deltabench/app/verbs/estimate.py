@@ -84,7 +84,7 @@ def _segment_executor(args, meas):
     from deltabench.estimation.parallel_runs import local_workers
     from deltabench.estimation.replay_segments import LONG_LOG_S, SETTLE_S
 
-    if args.segment is not None and args.segment != 0 and args.segment <= SETTLE_S:
+    if args.segment is not None and args.segment != 0 and not SETTLE_S < args.segment < float("inf"):
         raise SystemExit(f"deltabench estimate: --segment must be 0 or longer than the {SETTLE_S:g} s settling "
                          f"window, got {args.segment:g}")
     if args.segment == 0 or (args.segment is None and max(float(m.t[-1] - m.t[0]) for m in meas) <= LONG_LOG_S):
