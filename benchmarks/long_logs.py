@@ -20,6 +20,8 @@ import threading
 import time
 from pathlib import Path
 
+from deltabench.resources import vm_hwm_bytes
+
 LENGTHS_S = (8.0, 60.0, 300.0, 3600.0)
 QUICK_LENGTHS_S = (8.0, 30.0)
 # (verb label, argv after the file, longest log it is run on: None for every length)
@@ -90,7 +92,7 @@ class TreeMemory(threading.Thread):
             return
         while not self._done.wait(TREE_SAMPLE_S):
             total = 0
-            self.own = max(self.own, _vm_hwm(self.pid))
+            self.own = max(self.own, vm_hwm_bytes(self.pid) or 0)
             try:
                 for proc in [root, *root.children(recursive=True)]:
                     try:
@@ -105,15 +107,6 @@ class TreeMemory(threading.Thread):
         self._done.set()
         self.join()
 
-
-def _vm_hwm(pid: int) -> int:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    return 0
 
 
 def lengths_table(out: Path, lengths, progress=None) -> dict:

@@ -11,9 +11,11 @@ import sys
 from pathlib import Path
 
 
-def _vm_hwm_bytes() -> int | None:
+def vm_hwm_bytes(pid: int | str = "self") -> int | None:
+    """A process's own high-water mark of resident memory (Linux: /proc/PID/status); None
+    where unknown."""
     try:
-        for line in Path("/proc/self/status").read_text().splitlines():
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
             if line.startswith("VmHWM:"):
                 return int(line.split()[1]) * 1024
     except (OSError, ValueError, IndexError):
@@ -23,7 +25,7 @@ def _vm_hwm_bytes() -> int | None:
 
 def peak_memory_bytes() -> int | None:
     """This process's peak resident memory so far; None where unknown."""
-    hwm = _vm_hwm_bytes()
+    hwm = vm_hwm_bytes()
     if hwm is not None:
         return hwm
     try:

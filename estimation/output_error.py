@@ -35,6 +35,7 @@ from .estimator import settings_of
 from .idim import IDIM
 from .measurement import channel_noise as a_priori_noise
 from .prior import PriorUncertainty
+from .replay import drive_rate
 from .replay_problem import (
     JAC_REUSE,
     MASS_FLOOR,
@@ -444,11 +445,6 @@ class OutputError:
                            "default) or free what is held")
         if est.failure:
             raise EstimationError(f"output error on {est.engine}: {est.failure}", partial=est)
-
-
-def drive_rate(meas) -> float:
-    """The replay's sample rate (replay.replay_scenario's): the drive's, else the log's."""
-    return float((meas.controller or {}).get("rate_hz") or meas.sample_rate_hz)
 
 
 def propagated_deviation(est: Estimate, delta_outputs) -> np.ndarray:

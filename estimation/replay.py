@@ -17,6 +17,11 @@ from .estimate import EstimationError
 from .measurement import Measurement
 
 
+def drive_rate(meas: Measurement) -> float:
+    """The replay's sample rate: the drive's (the sidecar's controller), else the log's."""
+    return float((meas.controller or {}).get("rate_hz") or meas.sample_rate_hz)
+
+
 def replay_scenario(meas: Measurement, start=None) -> Scenario:
     """The closed-loop replay of a measurement: the sidecar's PD drive tracking the logged
     reference, from the first logged angles at rest (or ``start``: (angles, velocities), a
@@ -32,7 +37,7 @@ def replay_scenario(meas: Measurement, start=None) -> Scenario:
             raise EstimationError(f"{meas.path}: field 'controller.{key}': per-joint gains that differ "
                                   f"({ctrl[key]}) are not supported by the replay yet")
     vf = ctrl.get("velocity_filter")
-    rate = float(ctrl.get("rate_hz") or meas.sample_rate_hz)
+    rate = drive_rate(meas)
     t = meas.t - meas.t[0]
     drive = PD(SampledMotion(t, meas.qref, label=f"qref of {meas.path}"), kp=float(ctrl["kp"][0]),
                kd=float(ctrl["kd"][0]), rate_hz=rate, cutoff_hz=None if not vf else float(vf["cutoff_hz"]),

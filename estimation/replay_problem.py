@@ -166,11 +166,7 @@ class ReplayProblem:
         std (its first radius then spans the distance to the optimum, instead of growing to
         it by doublings, one Jacobian each) and a difference step of FD_STEP_SIGMA of it; one
         the start did not identify keeps the prior's."""
-        known = np.isfinite(start_std) & (start_std > 0)
-        if hasattr(self.par, "warm_start"):
-            self.par.warm_start(start_std)
-        self.ls_scale[known] = start_std[known] / self.scale[known]
-        self.fd_steps = np.where(known, FD_STEP_SIGMA * np.where(known, start_std, 0.0), self.fd_steps)
+        warm_start(self, start_std)
 
     # -- replays ----------------------------------------------------------------------------
     def outputs(self, p, engine=None, replays=None) -> list:
@@ -273,6 +269,16 @@ class ReplayProblem:
         computed): StopIteration once the Gauss-Newton step left is statistically nothing
         (below step_tol_sigma standard deviations in every parameter)."""
         stop_when_step_is_small(self._held, self._asked_at, intermediate_result, self.step_tol_sigma)
+
+
+def warm_start(problem, start_std) -> None:
+    """A replay problem's warm start (ReplayProblem.warm_start's rule, shared by the segmented
+    problem): trust region and difference steps in units of the start's std where it has one."""
+    known = np.isfinite(start_std) & (start_std > 0)
+    if hasattr(problem.par, "warm_start"):
+        problem.par.warm_start(start_std)
+    problem.ls_scale[known] = start_std[known] / problem.scale[known]
+    problem.fd_steps = np.where(known, FD_STEP_SIGMA * np.where(known, start_std, 0.0), problem.fd_steps)
 
 
 def stop_when_step_is_small(held, asked_at, intermediate_result, tol_sigma: float) -> None:

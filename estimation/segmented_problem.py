@@ -20,7 +20,7 @@ import numpy as np
 
 from deltabench import interrupt
 
-from .replay_problem import FD_STEP, FD_STEP_SIGMA, REPLAY_ERRORS, Counters, ReplayStop, stop_when_step_is_small
+from .replay_problem import FD_STEP, REPLAY_ERRORS, Counters, ReplayStop, stop_when_step_is_small, warm_start
 from .replay_segments import (
     SEGMENT_S,
     SETTLE_S,
@@ -83,11 +83,7 @@ class SegmentedProblem:
         return int(sum(self.file_n))
 
     def warm_start(self, start_std) -> None:
-        known = np.isfinite(start_std) & (start_std > 0)
-        if hasattr(self.par, "warm_start"):
-            self.par.warm_start(start_std)
-        self.ls_scale[known] = start_std[known] / self.scale[known]
-        self.fd_steps = np.where(known, FD_STEP_SIGMA * np.where(known, start_std, 0.0), self.fd_steps)
+        warm_start(self, start_std)
 
     def prefetch(self, x) -> None:
         """Nothing to fetch ahead: each evaluation replays its segments once."""
