@@ -27,6 +27,7 @@ from deltabench.engines.model.effects import (
 )
 
 from .base_model import BaseParameterModel
+from .compressed_lsq import CompressedProblem
 from .prepared import Prepared
 from .results import Analysis
 from .uncertainty import RCOND, analyse
@@ -80,8 +81,9 @@ class EffectModel:
         lo, hi = registry.bounds(self.effect_names)
         return np.concatenate([np.full(nr, -np.inf), lo]), np.concatenate([np.full(nr, np.inf), hi])
 
-    def _columns(self, pr: Prepared, q, qd, qdd, g, moved: bool) -> np.ndarray:
-        return pr.columns(self.bm.columns, self.nominal.geometry, g, (q, qd, qdd) if moved else None)
+    def _columns(self, pr: Prepared, q, qd, qdd, g, moved: bool, names=None) -> np.ndarray:
+        return pr.columns(self.bm.columns if names is None else names, self.nominal.geometry, g,
+                          (q, qd, qdd) if moved else None)
 
     def effects(self, x) -> list[Effect]:
         """The effect terms at x, as Effects (every hook: sensor ones included)."""
@@ -105,11 +107,16 @@ class EffectModel:
             out.append(sensor.logged(tau + joint_array_torque(ja, qd, qdd, sign)))
         return np.concatenate(out)
 
-    def motion_columns(self, pr: Prepared, sensor: SensorTransform, g) -> tuple:
-        """(Y, qd, qdd) along the motion as an encoder offset, a delay and the gravity move it."""
+    def motion_columns(self, pr: Prepared, sensor: SensorTransform, g, names=None) -> tuple:
+        """(Y, qd, qdd) along the motion as an encoder offset, a delay and the gravity move it;
+        Y over ``names`` (default: every column of the rigid-body model)."""
         d = sensor.delay
         q, qd, qdd = pr.motion.evaluate(pr.t_fit - d) if d else (pr.q, pr.qd, pr.qdd)
-        return self._columns(pr, sensor.true_angles(q), qd, qdd, g, moved=sensor.moves_angles), qd, qdd
+        return self._columns(pr, sensor.true_angles(q), qd, qdd, g, moved=sensor.moves_angles, names=names), qd, qdd
+
+    def design_names(self) -> list[str]:
+        """The columns of the base parameters' design: their representatives'."""
+        return [self.bm.columns[j] for j in self.bm.basis.independent]
 
     def forget(self) -> None:
         """Drop the kept regressors (a finished fit's model predicts again from scratch)."""
@@ -128,9 +135,13 @@ class EffectModel:
         if hit is not None:
             self._motion.move_to_end(key)
             return hit
-        Y, qd, qdd = self.motion_columns(pr, sensor, g)
-        rigid = self.bm.basis.design(Y) if self.rigid_free else Y @ self.bm.pi0
-        hit = (rigid, Y[:, :, self._platform].copy(), qd, qdd)
+        if self.rigid_free:  # only the representatives' columns (the design) and the platform's
+            Y, qd, qdd = self.motion_columns(pr, sensor, g, self.design_names() + [self.bm.columns[self._platform]])
+            rigid, platform = np.ascontiguousarray(Y[:, :, :-1]), Y[:, :, -1].copy()
+        else:
+            Y, qd, qdd = self.motion_columns(pr, sensor, g)
+            rigid, platform = Y @ self.bm.pi0, Y[:, :, self._platform].copy()
+        hit = (rigid, platform, qd, qdd)
         self._motion[key] = hit
         while len(self._motion) > MOTION_CACHE * len(self.preps):
             self._motion.popitem(last=False)
@@ -158,13 +169,13 @@ def separable(preps, bm, rigid_free: bool, term: Term, y=None) -> tuple[bool, li
     x0 = m.initial()
     nr = len(m.rigid_names)
     base = m.predict(x0)
-    cols = []
+    At = np.empty((len(m.names), base.size))
     for j in range(len(m.names)):
         h = 1e-6 * max(m.scales(x0)[j], 1e-9)
         xp = x0.copy()
         xp[j] += h
-        cols.append(((m.predict(xp) - base).ravel()) / h)
-    A = np.array(cols).T
+        At[j] = ((m.predict(xp) - base).ravel()) / h
+    A = At.T
     norms = np.linalg.norm(A, axis=0)
     if np.any(norms[nr:] == 0):
         return False, []
@@ -235,10 +246,13 @@ def fit_effects(model: EffectModel, y: np.ndarray, x0: np.ndarray, weights=None)
     x0 = x0.copy()
     x0[near] = np.minimum(lo[near] + inside[near], 0.5 * (lo[near] + hi[near]))
     xs = x0 / scale
+    bounds = (lo / scale, hi / scale)
     for _ in range(2):  # per-motor weights from the residual noise
-        sol = optimize.least_squares(res, xs, args=(w,), method="trf", x_scale=1.0, diff_step=1e-6,
-                                     bounds=(lo / scale, hi / scale), ftol=1e-10, xtol=1e-10, gtol=1e-10,
-                                     max_nfev=200)
+        # on the QR factor of [J | r] (estimation/compressed_lsq.py): the same steps as on the
+        # rows themselves, without trf's copies of the Jacobian (an hour: 0.6 GB)
+        prob = CompressedProblem(res, bounds, diff_step=1e-6)
+        sol = optimize.least_squares(prob.fun, xs, jac=prob.jac, args=(w,), method="trf", x_scale=1.0,
+                                     bounds=bounds, ftol=1e-10, xtol=1e-10, gtol=1e-10, max_nfev=200)
         xs = sol.x
         r = y - model.predict(xs * scale)
         w = 1.0 / np.maximum(np.sqrt(np.mean(r**2, axis=0)), 1e-9)
@@ -254,13 +268,13 @@ def fit_effects(model: EffectModel, y: np.ndarray, x0: np.ndarray, weights=None)
 def weighted_jacobian(model, x, scale, w):
     """d (weighted residual) / dx by forward differences of 1e-6 of each scale."""
     base = model.predict(x)
-    cols = []
+    Jt = np.empty((len(x), base.size))  # row by row: a list of columns held it twice
     for k in range(len(x)):
         h = 1e-6 * scale[k]
         xp = x.copy()
         xp[k] += h
-        cols.append(((model.predict(xp) - base) * w[None, :]).ravel() / h)
-    return np.array(cols).T
+        Jt[k] = ((model.predict(xp) - base) * w[None, :]).ravel() / h
+    return Jt.T
 
 
 def held_rigid_sensitivity(fit: EffectFit) -> np.ndarray:
@@ -273,7 +287,7 @@ def held_rigid_sensitivity(fit: EffectFit) -> np.ndarray:
     effs = m.effects(x)
     sensor = SensorTransform.of(effs)
     g = gravity_with(m.nominal.gravity_vector(), effs)
-    D = np.concatenate([(m.bm.basis.design(m.motion_columns(pr, sensor, g)[0]) / sensor.gain[None, :, None]
+    D = np.concatenate([(m.motion_columns(pr, sensor, g, m.design_names())[0] / sensor.gain[None, :, None]
                          * fit.weights[None, :, None]).reshape(-1, m.bm.count) for pr in m.preps])
     A, *_ = np.linalg.lstsq(J, D, rcond=None)
     return -A

@@ -105,18 +105,18 @@ class Prepared:
         else:
             q, qd, qdd = motion
             Y = regressor.standard_regressor(q, qd, qdd, geometry, gravity)
-        out = []
-        for n in names:
+        # filled column by column: a list of (S, 3) columns stacked held the regressor twice, and
+        # an hour's 144 000 fit samples made those a heap of 3.5 MB pieces the process kept
+        out = np.zeros(Y.shape[:2] + (len(names),))
+        for k, n in enumerate(names):
             if n in std:
-                out.append(Y[:, :, std.index(n)])
+                out[:, :, k] = Y[:, :, std.index(n)]
             elif n.startswith("fc"):
-                col = np.zeros_like(self.qd)
                 j = registry.parameter(n).slot
-                col[:, j] = self.coulomb_sign()[:, j]
-                out.append(col)
+                out[:, j, k] = self.coulomb_sign()[:, j]
             else:
-                out.append(regressor.joint_effect_column(n, qd, qdd))
-        return np.stack(out, axis=-1)
+                out[:, :, k] = regressor.joint_effect_column(n, qd, qdd)
+        return out
 
     def torques(self, dp: DynamicParameters, geometry) -> np.ndarray:
         """Drive torques (S, 3) of dynamic parameters at the fit samples: the model side of

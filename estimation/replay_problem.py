@@ -23,12 +23,14 @@ import numpy as np
 
 from deltabench import interrupt
 from deltabench.engines.model import parameters as registry
+from deltabench.engines.model import regressor
 from deltabench.engines.model.description import ParameterView, RobotDescription
 from deltabench.engines.model.engine import EngineError, ParameterSetSimulator
 from deltabench.engines.model.kinematics import KinematicsError
 
 from .base_model import BaseParameterModel
 from .consistent import ConsistencyError
+from .prepared import DEFAULT_CUTOFF_HZ, Prepared, torque_timing
 from .replay import Replay
 
 FD_STEP = 1e-6  # relative forward-difference step on the deterministic RK4 fast path
@@ -44,6 +46,17 @@ MASS_FLOOR = 1e-3  # a fitted mass stops at this fraction of its initial value (
 # linear in the parameters over such a move (the Jacobian changes by ~1e-3 of itself), so
 # the optimum moves by ~1e-3 of its own sigma, while each reuse saves K + 1 replays.
 JAC_REUSE = 0.02
+# ... or, in base parameters, while the model's torque along the logged motion moved by at most
+# this fraction of its rms. The outputs depend on the base parameters through that torque, and
+# the Jacobian changes by as much: measured on a 300 s log between the IDIM start and the
+# optimum, torque 2.6e-5, Jacobian 2.6e-5 of itself, the linearity defect along the step
+# 2.5e-5; the prior-scale rule refused that step (10 scales of a base parameter the prior
+# pins, whose torque is nothing). Holding the start's Jacobian there moved the Gauss-Newton
+# step by at most 1.5e-3 sigma and the stds by 1e-5 (the normalised Jacobian's condition 457
+# bounds the move by 460 x the change: 0.05 sigma at this bound).
+JAC_REUSE_TORQUE = 1e-4
+TORQUE_SAMPLE_S = 60.0  # of the first file's motion, for the torque rule ...
+TORQUE_SAMPLES = 2000  # ... at about this many samples
 
 # a replay that fails: what the engine, the kinematics or the consistent model raise
 REPLAY_ERRORS = (EngineError, KinematicsError, ConsistencyError, ValueError)
@@ -109,6 +122,50 @@ class BaseParameters:
         return self.parameter_set(x) if isinstance(engine, ParameterSetSimulator) else self.bm.realise(x).description
 
 
+class TorqueChange:
+    """The rms change of the rigid-body model's torque between two base-parameter vectors along
+    a sample of the logged motion (the first TORQUE_SAMPLE_S of the first file, filtered as
+    for IDIM), over the logged torque's rms there: what the Jacobian-reuse rule reads."""
+
+    def __init__(self, bm: BaseParameterModel, meas):
+        m = meas[0]
+        n = min(m.n, int(round(TORQUE_SAMPLE_S * m.sample_rate_hz)))
+        pr = Prepared(m.sliced(slice(0, n), m.path), DEFAULT_CUTOFF_HZ, torque_timing(m, "auto"), None)
+        k = slice(None, None, max(1, len(pr.t_fit) // TORQUE_SAMPLES))
+        desc = bm.prior
+        Y = regressor.regressor(bm.columns, pr.q[k], pr.qd[k], pr.qdd[k], desc.geometry, desc.gravity_vector())
+        self.design = bm.design_from_regressor(Y).reshape(-1, bm.count)
+        self.rms = float(np.sqrt(np.mean(pr.tau[k] ** 2)))
+
+    @classmethod
+    def of(cls, par, meas) -> TorqueChange | None:
+        """The rule's torque for base parameters (None: named parameters, or a log too short or
+        out of reach for the sample)."""
+        bm = getattr(par, "bm", None)
+        if bm is None:
+            return None
+        try:
+            return cls(bm, meas)
+        except (ValueError, KinematicsError):
+            return None
+
+    def __call__(self, beta_a, beta_b) -> float:
+        d = self.design @ (np.asarray(beta_a, float) - np.asarray(beta_b, float))
+        return float(np.sqrt(np.mean(d ** 2)) / max(self.rms, 1e-12))
+
+
+def reusable(problem, x, held, sig) -> bool:
+    """Whether the held Jacobian (x_J, J, weights) serves at x: taken with these weights, reuse
+    on (jacobian_reuse > 0), and x within jacobian_reuse scales of x_J or, in base parameters,
+    the model's torque within JAC_REUSE_TORQUE of x_J's."""
+    if held is None or held[2] is not sig or problem.jacobian_reuse <= 0:
+        return False
+    if np.max(np.abs(x - held[0])) < problem.jacobian_reuse:
+        return True
+    tc = problem.torque_change
+    return tc is not None and tc(x * problem.scale, held[0] * problem.scale) <= JAC_REUSE_TORQUE
+
+
 class ReplayStop(Exception):
     """The starting point itself cannot be replayed: the fit ends at ``p``."""
 
@@ -135,7 +192,7 @@ class ReplayProblem:
     ``engine`` replays the fit (with ``half``, its refined twin, for Richardson
     extrapolation); ``jac_engine`` gives the Jacobian (the same engine, or the exact one);
     ``par`` is the parameterisation (DirectParameters or BaseParameters); ``cols`` the output
-    columns fitted (0-2 angles, 3-5 torques)."""
+    columns fitted (0-2 angles, 3-5 torques). The Jacobian is reused by ``reusable``."""
 
     def __init__(self, engine, jac_engine, half, measurements, par, cols, *, jacobian_reuse=JAC_REUSE,
                  reuse_replays=True, step_tol_sigma=0.0, max_nfev=40, progress=None):
@@ -147,6 +204,7 @@ class ReplayProblem:
         self.fd_steps = FD_STEP * self.scale
         self.ls_scale = np.ones(len(self.scale))  # trust-region scale of x (see warm_start)
         self.jacobian_reuse, self.reuse_replays = jacobian_reuse, reuse_replays
+        self.torque_change = TorqueChange.of(par, measurements) if jacobian_reuse > 0 else None
         self.step_tol_sigma, self.max_nfev, self.progress = step_tol_sigma, max_nfev, progress
         self.counters = Counters()
         # the path starts at the prior (and, warm-started, the IDIM estimate is its next point)
@@ -244,8 +302,7 @@ class ReplayProblem:
         one, taken with the same weights within jacobian_reuse of x)."""
         self._asked_at = x.copy()
         held = self._held
-        if held is not None and held[2] is sig and self.jacobian_reuse > 0 \
-                and np.max(np.abs(x - held[0])) < self.jacobian_reuse:
+        if held is not None and reusable(self, x, held, sig):
             self.counters.jac_reused += 1
             return held[1], False
         p = x * self.scale

@@ -15,7 +15,10 @@ SETTLE_S = 2 s the segments' residuals are the whole replay's to round-off.
 
 Each segment returns, per fitted channel c of its unweighted Jacobian block J_c = Q_c R_c,
 the factor R_c, z_c = Q_c^T r_c and r_c^T r_c, and the pieces of the Newey-West sum
-(estimation/segmented_problem.py reduces the fit to them). This module is what a worker runs.
+(estimation/segmented_problem.py reduces the fit to them). A segment's Jacobian is also written
+to a file the fit names (``SegmentTask.jac_file``): where the fit holds that Jacobian at its
+next point, the worker reads it back and replays the point alone (one parameter set, not the
+fourteen of a fresh Jacobian). This module is what a worker runs.
 """
 
 from __future__ import annotations
@@ -114,6 +117,8 @@ class SegmentTask:
     nlags: int
     stride: int  # every stride-th sample of the file goes into the report's series
     key: str = ""
+    jac_file: str | None = None  # this segment's Jacobian at x_J: read if there, else written (a folder that exists)
+    at_jacobian_point: bool = False  # x is x_J
 
 
 _WORKER_ENGINES: dict = {}  # a worker's engines, built once per spec
@@ -154,24 +159,51 @@ def evaluate(task: SegmentTask, local=None) -> dict:
     seg = task.seg
     start = None if seg.q0 is None else (seg.q0, seg.qd0)
     rp = Replay(eng, task.meas, half, start=start)
-    _give(eng, task.payload)
-    out = rp.outputs()
-    J = None
-    if task.jac_payloads is not None:
-        rj = rp if jeng is eng else Replay(jeng, task.meas, start=start)
-        if isinstance(jeng, ParameterSetSimulator):
-            outs = rj.batch_outputs(jeng, task.jac_payloads)
-        else:
-            outs = np.asarray([_given(jeng, pl, rj) for pl in task.jac_payloads])
-        J = (outs[1:] - outs[0][None]) * np.asarray(task.jac_scale)[:, None, None]  # (P, n, 6)
     keep = slice(seg.fit_start - seg.start, seg.stop - seg.start)
+    out = J = None
+    if task.jac_payloads is not None:
+        J = read_jacobian(task.jac_file)
+        if J is None:
+            rj = rp if jeng is eng else Replay(jeng, task.meas, start=start)
+            if isinstance(jeng, ParameterSetSimulator):
+                outs = rj.batch_outputs(jeng, task.jac_payloads)
+            else:
+                outs = np.asarray([_given(jeng, pl, rj) for pl in task.jac_payloads])
+            J = ((outs[1:] - outs[0][None]) * np.asarray(task.jac_scale)[:, None, None])[:, keep]  # (P, n, 6)
+            if jeng is eng and half is None and task.at_jacobian_point:
+                out = outs[0]  # the point is x_J: its replay is the Jacobian's first (the same run)
+            write_jacobian(task.jac_file, J)
+    if out is None:
+        _give(eng, task.payload)
+        out = rp.outputs()
     res = (out - rp.y)[keep]
-    stats = statistics(res, None if J is None else J[:, keep], task.cols, task.nlags)
+    stats = statistics(res, J, task.cols, task.nlags)
     first = seg.fit_start
     pick = np.flatnonzero((np.arange(first, seg.stop) % task.stride) == 0)
     stats.update(series_t=task.meas.t[keep][pick], series_y=rp.y[keep][pick], series_out=out[keep][pick],
                  n=np.array(seg.stop - seg.fit_start), peak_bytes=np.array(peak_memory_bytes() or 0))
     return stats
+
+
+def read_jacobian(path) -> np.ndarray | None:
+    """A segment's Jacobian written by write_jacobian (None: no path, or not there)."""
+    if path is None:
+        return None
+    try:
+        return np.load(path)
+    except (OSError, ValueError, EOFError):
+        return None
+
+
+def write_jacobian(path, J: np.ndarray) -> None:
+    """Atomically, where the folder exists (a worker on another machine does not see it: it
+    recomputes when the Jacobian is reused)."""
+    if path is None or not Path(path).parent.is_dir():
+        return
+    tmp = Path(path).with_name(f".{Path(path).name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as f:
+        np.save(f, J)
+    os.replace(tmp, path)
 
 
 def statistics(res: np.ndarray, J: np.ndarray | None, cols, nlags: int) -> dict:

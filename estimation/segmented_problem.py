@@ -8,19 +8,33 @@ gradient (J^T r = R^T z), Gauss-Newton matrix (R^T R) and cost (|f|^2 = |r|^2) a
 problem's, so scipy's trust region takes on 14 rows the steps it would take on millions. A
 Jacobian is reused exactly when ReplayProblem would reuse it (decided at the residual,
 where the segments are replayed, with the rule ReplayProblem applies at the Jacobian), so
-the fit is the whole replay's to round-off. The Newey-West sum of the scores is put
+the fit is the whole replay's to round-off; a reused Jacobian is read back from each
+segment's file, so it costs a replay of the point alone, as in the whole replay. The Newey-West sum of the scores is put
 together from each segment's own and the lags across each boundary.
 """
 
 from __future__ import annotations
 
 import inspect
+import shutil
+import tempfile
+import weakref
+from pathlib import Path
 
 import numpy as np
 
 from deltabench import interrupt
 
-from .replay_problem import FD_STEP, REPLAY_ERRORS, Counters, ReplayStop, stop_when_step_is_small, warm_start
+from .replay_problem import (
+    FD_STEP,
+    REPLAY_ERRORS,
+    Counters,
+    ReplayStop,
+    TorqueChange,
+    reusable,
+    stop_when_step_is_small,
+    warm_start,
+)
 from .replay_segments import (
     SEGMENT_S,
     SETTLE_S,
@@ -55,6 +69,14 @@ class SegmentedProblem:
         self.file_n = [m.n for m in self.meas]
         self.stride = max(1, self.meas[0].n // 2000)
         self.cache = None if cache is None else SegmentCache(cache)
+        # each segment's Jacobian at the held point, read back when it is reused (a few tens of MB
+        # a segment: on disk, beside the cache or in a folder of this fit's own)
+        if self.cache is not None:
+            self.jac_dir = self.cache.folder / "jacobians"
+            self.jac_dir.mkdir(exist_ok=True)
+        else:
+            self.jac_dir = Path(tempfile.mkdtemp(prefix="deltabench-jacobians-"))
+            weakref.finalize(self, shutil.rmtree, str(self.jac_dir), True)
         bm = getattr(par, "bm", None)
         self.prior_key = fingerprint(specs, cols, bool(half), list(par.names), par.x0,
                                      None if bm is None else bm.cov0)
@@ -63,6 +85,7 @@ class SegmentedProblem:
         self.fd_steps = FD_STEP * self.scale
         self.ls_scale = np.ones(len(self.scale))
         self.jacobian_reuse, self.step_tol_sigma, self.max_nfev = jacobian_reuse, step_tol_sigma, max_nfev
+        self.torque_change = TorqueChange.of(par, self.meas) if jacobian_reuse > 0 else None
         self.progress = progress
         try:  # a progress callback that also takes what is being done (deltabench.progress)
             self._detailed = progress is not None and len(inspect.signature(progress).parameters) >= 2
@@ -105,8 +128,11 @@ class SegmentedProblem:
             jac_payloads = [self.par.payload(self.jac_engine, pk) for pk in points]
             jac_scale = self.scale / steps
         point = fingerprint(self.prior_key, x, None if x_jac is None else (x_jac, self.fd_steps))
+        at_j = x_jac is not None and np.array_equal(x_jac, x)
+        jac_point = None if x_jac is None else fingerprint(self.prior_key, x_jac, self.fd_steps)
         tasks = [SegmentTask(i, m, s, tuple(self.cols), self.specs, self.half is not None, payload, jac_payloads,
-                             jac_scale, self.nlags, self.stride, key=f"{k}-{point}")
+                             jac_scale, self.nlags, self.stride, key=f"{k}-{point}", at_jacobian_point=at_j,
+                             jac_file=None if jac_point is None else str(self.jac_dir / f"{k}-{jac_point}.npy"))
                  for i, (m, s, k) in enumerate(zip(self.seg_meas, self.segments, self.seg_keys))]
         results: list = [None] * len(tasks)
         todo = []
@@ -166,10 +192,7 @@ class SegmentedProblem:
 
     def _jac_point(self, x, sig) -> np.ndarray:
         held = self._held
-        if held is not None and held[2] is sig and self.jacobian_reuse > 0 \
-                and np.max(np.abs(x - held[0])) < self.jacobian_reuse:
-            return held[0]
-        return x
+        return held[0] if held is not None and reusable(self, x, held, sig) else x
 
     # -- what least_squares calls -------------------------------------------------------------
     def residuals(self, x, sig) -> np.ndarray:

@@ -45,11 +45,16 @@ def analyse(J, r, names, values, n_samples: int, nlags: int | None = None) -> An
     per = rows // max(n_samples, 1)
     if per * n_samples != rows:
         per, n_samples = 1, rows
-    scores = (J * r[:, None]).reshape(n_samples, per, P).sum(axis=1)
+    # per sample the scores summed over its rows, one row offset at a time: (J * r) whole was
+    # another copy of J, 110 MB for an hour's diagnosis
+    scores = np.zeros((n_samples, P))
+    for c in range(per):
+        scores += J[c::per] * r[c::per, None]
     if nlags is None:
         nlags = int(np.floor(4 * (n_samples / 100.0) ** (2.0 / 9.0)))
     S = S_hac_simple(scores, nlags=nlags)
-    sens = np.sqrt(np.mean(normalised_sensitivity(J, values) ** 2, axis=0))
+    # rms of normalised_sensitivity per column, without forming it
+    sens = np.abs(np.asarray(values, float)) * np.sqrt(np.einsum("ij,ij->j", J, J) / rows)
     return from_statistics(J, S, float(r @ r), rows, names, values, nlags, sens)
 
 
@@ -64,7 +69,10 @@ def from_statistics(A, S, rr: float, rows: int, names, values, nlags: int, sensi
     values = np.asarray(values, float)
     norms = np.linalg.norm(A, axis=0)
     norms[norms == 0] = 1.0
-    U, s, Vt = np.linalg.svd(A / norms, full_matrices=False)
+    An = A / norms
+    if An.shape[0] > 2 * P:  # a tall matrix: the singular values and right vectors of its R factor
+        An = np.linalg.qr(An, mode="r")  # (no Q: U of the whole Jacobian is never needed)
+    s, Vt = np.linalg.svd(An, full_matrices=False)[1:]
     smax = s[0] if s.size and s[0] > 0 else 1.0
     keep = s > RCOND * smax
     null = Vt[~keep]

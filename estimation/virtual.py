@@ -14,7 +14,6 @@ from pathlib import Path
 
 import numpy as np
 
-from deltabench.engines.model import kernels
 from deltabench.engines.model.description import PAPER_TABLE3, ParameterView, RobotDescription
 from deltabench.engines.model.effects import SensorTransform
 from deltabench.engines.model.engine import DriveSimulator
@@ -109,6 +108,7 @@ class VirtualExperiment:
         if isinstance(engine, DriveSimulator):  # the logged channels only: no body poses held
             t, q, _, tau = engine.simulate_drive(sc)
             traj = _Drive(t, q, tau)
+            del t, q, tau, _  # the velocities: 86 MB an hour, not logged
             if progress is not None:
                 progress(1.0)
         else:
@@ -118,13 +118,13 @@ class VirtualExperiment:
         sel = slice(None, None, k)
         counts = self.sensor.counts_per_rev
         st = self.sensor_transform()
-        q_read = np.array([kernels.quantise(np.ascontiguousarray(row), counts) for row in st.read(traj.q)])
+        q_read = quantised(st.read(traj.q), counts)
         tau_cmd = st.logged(traj.tau)  # what the drive commanded (and logs)
         lag = int(round(st.delay * self.rate_hz))
         if lag:  # the logger stamps the torque late by whole samples
             tau_cmd = np.vstack([np.repeat(tau_cmd[:1], lag, axis=0), tau_cmd[:-lag]])
         tau_log = tau_cmd + rng.normal(0.0, self.sensor.torque_noise, traj.tau.shape)
-        qref, _, _ = self.motion.evaluate(traj.t)
+        qref = self.motion.evaluate(traj.t)[0]
         notes = (f"virtual experiment '{self.name}' on engine {engine.name}, seed {self.seed}; "
                  "tau is the commanded (held) torque plus white noise; truth kept separately"
                  + (f"; logged every {k}th drive sample" if k > 1 else ""))
@@ -164,6 +164,16 @@ class VirtualExperiment:
         files["truth"] = atomic_write_json(out_dir / f"{stem}.truth.json", truth, "virtual_truth")
         meas.path = str(out_dir / f"{stem}.csv")
         return {"measurement": meas, "truth": truth, "files": {k: str(v) for k, v in files.items()}}
+
+
+def quantised(q, counts: int) -> np.ndarray:
+    """kernels.quantise (the drive's encoder reading) on every row at once, the same rounding:
+    row by row an hour's 3.6 million small arrays were 0.5 GB of Python objects."""
+    q = np.asarray(q, float)
+    if counts <= 0:
+        return q.copy()
+    step = 2.0 * np.pi / counts
+    return np.floor(q / step + 0.5) * step
 
 
 @dataclass(frozen=True)

@@ -97,6 +97,39 @@ def test_the_segmented_fit_is_the_whole_replays_fit(measured, whole):
                        rtol=1e-5)
 
 
+def test_the_start_s_jacobian_held_gives_the_fresh_jacobians_fit(measured, whole):
+    """From the IDIM start the optimum is one Gauss-Newton step away and the model's torque
+    moves by ~1e-5 of itself, under JAC_REUSE_TORQUE: the start's Jacobian is held there (one
+    Jacobian, not two). The estimate is the one fresh Jacobians give (measured on this file:
+    the same point, the fresh second Jacobian's step being below the 0.1 sigma stop, stds
+    1.6e-5 apart; on 300 s the held Jacobian moved the step left by 1.5e-3 sigma). Bounds:
+    0.02 sigma (the 300 s figure x 10), stds 1e-4 (6x)."""
+    fresh = OutputError(description=PAPER, segment_s=0, jacobian_reuse=0).fit([measured])
+    assert whole.fit.jacobians_reused >= 1 and whole.fit.jacobians == fresh.fit.jacobians - 1
+    std = np.array(fresh.std, float)
+    dev = np.abs(whole.values - fresh.values) / std
+    print("held vs fresh Jacobian, sigma", dev.max(), "std", np.abs(np.array(whole.std, float) / std - 1).max())
+    assert dev.max() < 0.02
+    assert np.allclose(np.array(whole.std, float), std, rtol=1e-4, atol=0)
+
+
+def test_a_held_jacobian_is_read_back_not_replayed(measured, monkeypatch):
+    """A segmented fit that holds its Jacobian replays each segment's difference columns once
+    (written beside the fit, read back at the next point), so a reused Jacobian costs one
+    replay a segment, as it does in the whole replay."""
+    calls = []
+    batch = Replay.batch_outputs
+
+    def counted(self, engine, sets):
+        calls.append(len(sets))
+        return batch(self, engine, sets)
+
+    monkeypatch.setattr(Replay, "batch_outputs", counted)
+    seg = OutputError(description=PAPER, segment_s=SEGMENT_S).fit([measured])
+    assert seg.fit.jacobians_reused >= 1
+    assert len(calls) == seg.fit.jacobians * seg.settings["segments"]["count"], (calls, seg.fit)
+
+
 def test_a_fit_of_the_angles_alone_reports_the_torques_as_the_whole_replay_does(measured):
     """outputs=("q",): the torques are not fitted, but their rms residual is reported, as
     the whole replay's fit reports it (and checked against the noise)."""
