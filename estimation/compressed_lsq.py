@@ -3,13 +3,23 @@
 ``least_squares(method="trf")`` with a finite-difference Jacobian of m rows and n columns
 holds the Jacobian, its scaled copy, an augmented copy and the SVD's factors at once: five
 or six m x n arrays (an hour's diagnosis, m = 432 000 and n = 32: 110 MB each). Here each
-evaluation at x takes the forward-difference Jacobian J (as scipy's "2-point" takes it:
-step h = diff_step max(1, |x|), turned back at a bound) and the QR factorisation of [J | r]
+evaluation at x takes the forward-difference Jacobian J and the QR factorisation of [J | r]
 without Q, whose last column is [z; rho] with z = Q^T r and rho the norm of r outside J's
 range. The problem trf sees is f = [z; rho], J_f = [R; 0]: for every step d,
 |r + J d| = |f + J_f d|, so its steps, gradient, Gauss-Newton matrix and cost are the full
 problem's (rank-deficient J included), on n + 1 rows. Each evaluation costs n + 1 residuals
 (a rejected trial's Jacobian is not used).
+
+The difference step is diff_step max(1, |x|) in the caller's scaled variables (at least
+diff_step of a parameter's scale), where scipy's "2-point" takes diff_step |x| (and
+sqrt(eps) max(1, |x|) at x = 0): for a parameter whose nominal is zero (a product of
+inertia, a first moment across a body) scipy's step was 1.5e-8 of its scale, and the
+column's round-off stalled trf (on a 60 s log the diagnosis' nominal fit, linear in its
+base parameters, ended on xtol 0.7 std from its least-squares solution; with this step 1e-5
+std). Bounds as scipy treats them: the step turned back where only the other side fits,
+shrunk to the larger distance where neither does. trf's rank threshold (EPS m s_max) sees
+m = n + 1 rows here: a Jacobian whose singular values span 1e-14 to 1e-10 of the largest
+is full rank to it here, not on the rows.
 """
 
 from __future__ import annotations
@@ -27,12 +37,15 @@ class CompressedProblem:
         self._at: tuple[np.ndarray, np.ndarray] | None = None  # (x, J_f) of the last evaluation
 
     def steps(self, x) -> np.ndarray:
-        """scipy's 2-point steps: diff_step sign(x) max(1, |x|), negated where x + h leaves the
-        bounds and x - h does not, rounded to what x + h represents."""
+        """diff_step sign(x) max(1, |x|), turned back where x + h leaves the bounds and the
+        other side fits, else shrunk to the larger distance to a bound (scipy's adjustment),
+        rounded to what x + h represents."""
         h = self.diff_step * np.where(x >= 0, 1.0, -1.0) * np.maximum(1.0, np.abs(x))
+        lower, upper = x - self.lo, self.hi - x
+        fits = np.abs(h) <= np.maximum(lower, upper)
         out = (x + h < self.lo) | (x + h > self.hi)
-        back = out & (x - h >= self.lo) & (x - h <= self.hi)
-        h = np.where(back, -h, h)
+        h = np.where(out & fits, -h, h)
+        h = np.where(fits, h, np.where(upper >= lower, upper, -lower))
         return (x + h) - x
 
     def fun(self, x, *args) -> np.ndarray:
@@ -47,6 +60,8 @@ class CompressedProblem:
         At[n] = r
         R = np.asarray(np.linalg.qr(At.T, mode="r"))
         del At
+        if R.shape[0] < n + 1:  # fewer rows than columns: R is short, its missing rows zero
+            R = np.vstack([R, np.zeros((n + 1 - R.shape[0], n + 1))])
         self._at = (x.copy(), np.vstack([R[:n, :n], np.zeros((1, n))]))
         return np.concatenate([R[:n, n], [abs(R[n, n])]])
 

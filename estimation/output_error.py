@@ -277,8 +277,8 @@ class OutputError:
     # -- the result ---------------------------------------------------------------------------------
     def final_jacobian(self, problem: ReplayProblem, run: FitRun) -> np.ndarray:
         """The weighted Jacobian at the solution in the parameters' own units, with the final
-        weights: least_squares' own (at its solution, or within JAC_REUSE of it) rescaled from
-        the last pass's weights, else one taken there."""
+        weights: least_squares' own (at its solution, or held there by replay_problem.reusable)
+        rescaled from the last pass's weights, else one taken there."""
         scale = problem.scale
         if run.jac is not None and run.sol is not None and np.array_equal(run.sol.x, run.x):
             scale_sig = np.concatenate([np.tile(s_old / s_new, rp.n) for s_old, s_new, rp in

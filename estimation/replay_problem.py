@@ -55,8 +55,9 @@ JAC_REUSE = 0.02
 # step by at most 1.5e-3 sigma and the stds by 1e-5 (the normalised Jacobian's condition 457
 # bounds the move by 460 x the change: 0.05 sigma at this bound).
 JAC_REUSE_TORQUE = 1e-4
-TORQUE_SAMPLE_S = 60.0  # of the first file's motion, for the torque rule ...
-TORQUE_SAMPLES = 2000  # ... at about this many samples
+TORQUE_WINDOWS = 6  # windows of each file's motion, spread over it, for the torque rule ...
+TORQUE_WINDOW_S = 10.0  # ... of this length (a shorter file: the whole of it) ...
+TORQUE_SAMPLES = 2000  # ... at about this many samples in all
 
 # a replay that fails: what the engine, the kinematics or the consistent model raise
 REPLAY_ERRORS = (EngineError, KinematicsError, ConsistencyError, ValueError)
@@ -124,18 +125,32 @@ class BaseParameters:
 
 class TorqueChange:
     """The rms change of the rigid-body model's torque between two base-parameter vectors along
-    a sample of the logged motion (the first TORQUE_SAMPLE_S of the first file, filtered as
+    a sample of the logged motion (TORQUE_WINDOWS windows spread over each file, filtered as
     for IDIM), over the logged torque's rms there: what the Jacobian-reuse rule reads."""
 
     def __init__(self, bm: BaseParameterModel, meas):
-        m = meas[0]
-        n = min(m.n, int(round(TORQUE_SAMPLE_S * m.sample_rate_hz)))
-        pr = Prepared(m.sliced(slice(0, n), m.path), DEFAULT_CUTOFF_HZ, torque_timing(m, "auto"), None)
-        k = slice(None, None, max(1, len(pr.t_fit) // TORQUE_SAMPLES))
         desc = bm.prior
-        Y = regressor.regressor(bm.columns, pr.q[k], pr.qd[k], pr.qdd[k], desc.geometry, desc.gravity_vector())
-        self.design = bm.design_from_regressor(Y).reshape(-1, bm.count)
-        self.rms = float(np.sqrt(np.mean(pr.tau[k] ** 2)))
+        windows = [w for m in meas for w in self.windows(m)]
+        per = max(1, TORQUE_SAMPLES // len(windows))
+        designs, taus = [], []
+        for m in windows:
+            pr = Prepared(m, DEFAULT_CUTOFF_HZ, torque_timing(m, "auto"), None)
+            k = slice(None, None, max(1, len(pr.t_fit) // per))
+            Y = regressor.regressor(bm.columns, pr.q[k], pr.qd[k], pr.qdd[k], desc.geometry, desc.gravity_vector())
+            designs.append(bm.design_from_regressor(Y).reshape(-1, bm.count))
+            taus.append(pr.tau[k].ravel())
+        self.design = np.vstack(designs)
+        self.rms = float(np.sqrt(np.mean(np.concatenate(taus) ** 2)))
+
+    @staticmethod
+    def windows(m) -> list:
+        """TORQUE_WINDOWS windows of TORQUE_WINDOW_S spread evenly over the file (the whole
+        file when it is no longer than them together)."""
+        n = int(round(TORQUE_WINDOW_S * m.sample_rate_hz))
+        if m.n <= TORQUE_WINDOWS * n:
+            return [m]
+        starts = np.linspace(0, m.n - n, TORQUE_WINDOWS).astype(int)
+        return [m.sliced(slice(int(a), int(a) + n), m.path) for a in starts]
 
     @classmethod
     def of(cls, par, meas) -> TorqueChange | None:

@@ -201,9 +201,12 @@ def write_jacobian(path, J: np.ndarray) -> None:
     if path is None or not Path(path).parent.is_dir():
         return
     tmp = Path(path).with_name(f".{Path(path).name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        np.save(f, J)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            np.save(f, J)
+        os.replace(tmp, path)
+    except OSError:  # a full or read-only disk: the Jacobian is recomputed where it is reused
+        tmp.unlink(missing_ok=True)
 
 
 def statistics(res: np.ndarray, J: np.ndarray | None, cols, nlags: int) -> dict:

@@ -72,7 +72,7 @@ class SegmentedProblem:
         # each segment's Jacobian at the held point, read back when it is reused (a few tens of MB
         # a segment: on disk, beside the cache or in a folder of this fit's own)
         if self.cache is not None:
-            self.jac_dir = self.cache.folder / "jacobians"
+            self.jac_dir = (self.cache.folder / "jacobians").resolve()  # a worker's cwd is not ours
             self.jac_dir.mkdir(exist_ok=True)
         else:
             self.jac_dir = Path(tempfile.mkdtemp(prefix="deltabench-jacobians-"))
@@ -130,6 +130,8 @@ class SegmentedProblem:
         point = fingerprint(self.prior_key, x, None if x_jac is None else (x_jac, self.fd_steps))
         at_j = x_jac is not None and np.array_equal(x_jac, x)
         jac_point = None if x_jac is None else fingerprint(self.prior_key, x_jac, self.fd_steps)
+        if jac_point is not None:
+            self._drop_jacobians(keep=jac_point)
         tasks = [SegmentTask(i, m, s, tuple(self.cols), self.specs, self.half is not None, payload, jac_payloads,
                              jac_scale, self.nlags, self.stride, key=f"{k}-{point}", at_jacobian_point=at_j,
                              jac_file=None if jac_point is None else str(self.jac_dir / f"{k}-{jac_point}.npy"))
@@ -156,6 +158,15 @@ class SegmentedProblem:
         while len(self._stats) > KEEP:
             self._stats.pop(next(iter(self._stats)))
         return results
+
+    def _drop_jacobians(self, keep: str) -> None:
+        """Remove the segments' Jacobian files of every point but ``keep`` and the held one
+        (a rejected trial's, a Jacobian no longer held): 37 MB a segment each."""
+        held = self._held
+        kept = {keep} if held is None else {keep, fingerprint(self.prior_key, held[0], self.fd_steps)}
+        for f in self.jac_dir.glob("*.npy"):
+            if f.stem.rsplit("-", 1)[-1] not in kept:
+                f.unlink(missing_ok=True)
 
     def _map(self, tasks):
         if self.executor is None:

@@ -43,7 +43,8 @@ def test_cost_and_gradient_are_the_rows_own():
 
 def test_the_fit_is_the_rows_fit():
     """Bounds active (x2 >= 0.05): the same optimum as least_squares on the 4000 rows (measured
-    9e-7 apart, the xtol stop of two round-off-different paths, costs 1e-11 apart)."""
+    9e-7 apart, both ending on xtol, costs 1e-11 apart: their difference steps differ, 1e-6
+    max(1, |x|) here and 1e-6 |x| in scipy; with scipy's steps the two were 3e-10 apart)."""
     res, n = _problem()
     lo, hi = np.full(n, -2.0), np.full(n, 2.0)
     lo[2] = 0.05
@@ -56,8 +57,15 @@ def test_the_fit_is_the_rows_fit():
     assert abs(comp.cost - rows.cost) < 1e-9 * rows.cost
 
 
-def test_a_step_that_would_leave_a_bound_is_taken_back():
-    p = CompressedProblem(lambda x: x, (np.array([0.0, -1.0]), np.array([1.0, 1.0])))
-    h = p.steps(np.array([1.0, 0.5]))
-    assert h[0] < 0 and h[1] > 0
+def test_steps_are_a_millionth_of_a_scale_turned_back_or_shrunk_at_a_bound():
+    """1e-6 max(1, |x|) (scipy's 1e-6 |x| was 1.5e-8 of a scale at x = 0, whose round-off stalled
+    the diagnosis' fits); turned back where only the other side fits; shrunk to the larger
+    distance where neither does (as scipy); and a problem of fewer rows than columns."""
+    p = CompressedProblem(lambda x: x, (np.array([0.0, -1.0, 0.0, -np.inf]), np.array([1.0, 1.0, 1e-7, np.inf])))
+    h = p.steps(np.array([1.0, 0.5, 0.0, -3.0]))
+    assert h[0] == pytest.approx(-1e-6) and h[1] == pytest.approx(1e-6) and h[2] == pytest.approx(1e-7)
+    assert h[3] == pytest.approx(-3e-6)
+    short = CompressedProblem(lambda x: np.array([x[0] + x[1] ** 2]), (np.full(2, -np.inf), np.full(2, np.inf)))
+    f = short.fun(np.array([1.0, 2.0]))
+    assert f.shape == (3,) and abs(f @ f - 25.0) < 1e-9 and short.jac(np.array([1.0, 2.0])).shape == (3, 2)
 

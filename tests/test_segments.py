@@ -117,17 +117,26 @@ def test_a_held_jacobian_is_read_back_not_replayed(measured, monkeypatch):
     """A segmented fit that holds its Jacobian replays each segment's difference columns once
     (written beside the fit, read back at the next point), so a reused Jacobian costs one
     replay a segment, as it does in the whole replay."""
-    calls = []
-    batch = Replay.batch_outputs
+    calls, singles = [], []
+    batch, single = Replay.batch_outputs, Replay.outputs
 
     def counted(self, engine, sets):
         calls.append(len(sets))
         return batch(self, engine, sets)
 
+    def one(self, engine=None):
+        singles.append(1)
+        return single(self, engine)
+
     monkeypatch.setattr(Replay, "batch_outputs", counted)
+    monkeypatch.setattr(Replay, "outputs", one)
     seg = OutputError(description=PAPER, segment_s=SEGMENT_S).fit([measured])
+    n = seg.settings["segments"]["count"]
     assert seg.fit.jacobians_reused >= 1
-    assert len(calls) == seg.fit.jacobians * seg.settings["segments"]["count"], (calls, seg.fit)
+    # a fresh Jacobian: one batch of 14 a segment, its point among them (no replay of its own)
+    assert len(calls) == seg.fit.jacobians * n and set(calls) == {len(seg.values) + 1}, (calls, seg.fit)
+    # every other evaluation (the held Jacobian's points, the prior's) one replay a segment
+    assert len(singles) == (seg.fit.nfev - seg.fit.jacobians + 1) * n, (len(singles), seg.fit)
 
 
 def test_a_fit_of_the_angles_alone_reports_the_torques_as_the_whole_replay_does(measured):
