@@ -29,12 +29,15 @@ import numpy as np
 
 class CompressedProblem:
     """``fun`` and ``jac`` for least_squares from the residual function ``res(x, *args)``,
-    with ``bounds`` (lo, hi) as least_squares takes them."""
+    with ``bounds`` (lo, hi) as least_squares takes them. ``compress=False`` gives trf the rows
+    themselves with the same difference steps (the Jacobian then only at accepted points: a
+    small problem, whose copies cost nothing, is faster so)."""
 
-    def __init__(self, res, bounds, diff_step: float = 1e-6):
-        self.res, self.diff_step = res, float(diff_step)
+    def __init__(self, res, bounds, diff_step: float = 1e-6, compress: bool = True):
+        self.res, self.diff_step, self.compress = res, float(diff_step), bool(compress)
         self.lo, self.hi = (np.asarray(b, float) for b in bounds)
         self._at: tuple[np.ndarray, np.ndarray] | None = None  # (x, J_f) of the last evaluation
+        self._r: tuple[np.ndarray, np.ndarray] | None = None  # (x, r) of the last rows' evaluation
 
     def steps(self, x) -> np.ndarray:
         """diff_step sign(x) max(1, |x|), turned back where x + h leaves the bounds and the
@@ -48,16 +51,25 @@ class CompressedProblem:
         h = np.where(fits, h, np.where(upper >= lower, upper, -lower))
         return (x + h) - x
 
-    def fun(self, x, *args) -> np.ndarray:
-        x = np.asarray(x, float)
-        r = self.res(x, *args)
+    def _differenced(self, x, r, args) -> np.ndarray:
+        """[J | r] transposed, (n + 1, m), filled row by row."""
         n = x.size
-        At = np.empty((n + 1, r.size))  # [J | r] transposed, filled row by row
+        At = np.empty((n + 1, r.size))
         for k, h in enumerate(self.steps(x)):
             xp = x.copy()
             xp[k] += h
             At[k] = (self.res(xp, *args) - r) / h
         At[n] = r
+        return At
+
+    def fun(self, x, *args) -> np.ndarray:
+        x = np.asarray(x, float)
+        r = self.res(x, *args)
+        if not self.compress:
+            self._r = (x.copy(), r)
+            return r
+        n = x.size
+        At = self._differenced(x, r, args)
         R = np.asarray(np.linalg.qr(At.T, mode="r"))
         del At
         if R.shape[0] < n + 1:  # fewer rows than columns: R is short, its missing rows zero
@@ -67,6 +79,9 @@ class CompressedProblem:
 
     def jac(self, x, *args) -> np.ndarray:
         x = np.asarray(x, float)
+        if not self.compress:
+            r = self._r[1] if self._r is not None and np.array_equal(self._r[0], x) else self.res(x, *args)
+            return self._differenced(x, r, args)[:-1].T
         if self._at is None or not np.array_equal(self._at[0], x):
             self.fun(x, *args)
         return self._at[1]  # type: ignore[index]

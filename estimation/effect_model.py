@@ -32,6 +32,10 @@ from .prepared import Prepared
 from .results import Analysis
 from .uncertainty import RCOND, analyse
 
+# a fit whose Jacobian has more elements than this (32 MB a copy) runs on its QR factor: below
+# it the rows themselves, the Jacobian only at accepted points (two 8 s diagnoses 2.1 s, as before
+# the factor; 2.7-2.9 s on it)
+COMPRESS_ABOVE = 4_000_000
 MOTION_CACHE = 2  # regressors kept per prepared file: the base point's and the column's being differenced
 
 
@@ -250,7 +254,7 @@ def fit_effects(model: EffectModel, y: np.ndarray, x0: np.ndarray, weights=None)
     for _ in range(2):  # per-motor weights from the residual noise
         # on the QR factor of [J | r] (estimation/compressed_lsq.py): the same steps as on the
         # rows themselves, without trf's copies of the Jacobian (an hour: 0.6 GB)
-        prob = CompressedProblem(res, bounds, diff_step=1e-6)
+        prob = CompressedProblem(res, bounds, diff_step=1e-6, compress=y.size * len(xs) > COMPRESS_ABOVE)
         sol = optimize.least_squares(prob.fun, xs, jac=prob.jac, args=(w,), method="trf", x_scale=1.0,
                                      bounds=bounds, ftol=1e-10, xtol=1e-10, gtol=1e-10, max_nfev=200)
         xs = sol.x

@@ -69,3 +69,18 @@ def test_steps_are_a_millionth_of_a_scale_turned_back_or_shrunk_at_a_bound():
     f = short.fun(np.array([1.0, 2.0]))
     assert f.shape == (3,) and abs(f @ f - 25.0) < 1e-9 and short.jac(np.array([1.0, 2.0])).shape == (3, 2)
 
+
+
+def test_the_rows_with_the_same_steps_reach_the_same_fit():
+    """compress=False (a small problem): trf on the rows with the factor's difference steps, the
+    Jacobian only at accepted points; the same optimum as on the factor (xtol, bounds active)."""
+    res, n = _problem()
+    lo, hi = np.full(n, -2.0), np.full(n, 2.0)
+    lo[2] = 0.05
+    fits = []
+    for compress in (True, False):
+        p = CompressedProblem(res, (lo, hi), compress=compress)
+        fits.append(optimize.least_squares(p.fun, np.full(n, 0.1), jac=p.jac, args=(1.3,), bounds=(lo, hi), **TRF))
+    print("rows vs factor", np.max(np.abs(fits[0].x - fits[1].x)), fits[0].nfev, fits[1].nfev)
+    assert np.max(np.abs(fits[0].x - fits[1].x)) < 1e-5
+    assert abs(fits[0].cost - fits[1].cost) < 1e-9 * fits[1].cost
