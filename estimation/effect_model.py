@@ -252,8 +252,8 @@ def fit_effects(model: EffectModel, y: np.ndarray, x0: np.ndarray, weights=None)
     xs = x0 / scale
     bounds = (lo / scale, hi / scale)
     for _ in range(2):  # per-motor weights from the residual noise
-        # on the QR factor of [J | r] (estimation/compressed_lsq.py): the same steps as on the
-        # rows themselves, without trf's copies of the Jacobian (an hour: 0.6 GB)
+        # a large Jacobian on the QR factor of [J | r] (estimation/compressed_lsq.py): the rows'
+        # own steps without trf's copies of the Jacobian (an hour: 0.6 GB)
         prob = CompressedProblem(res, bounds, diff_step=1e-6, compress=y.size * len(xs) > COMPRESS_ABOVE)
         sol = optimize.least_squares(prob.fun, xs, jac=prob.jac, args=(w,), method="trf", x_scale=1.0,
                                      bounds=bounds, ftol=1e-10, xtol=1e-10, gtol=1e-10, max_nfev=200)

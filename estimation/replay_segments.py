@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import hashlib
 import io
-import os
 import pickle
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +34,7 @@ from scipy import signal
 
 from deltabench.engines.model.description import RobotDescription
 from deltabench.engines.model.engine import ParameterSetSimulator
+from deltabench.files import atomic_write_bytes
 from deltabench.resources import peak_memory_bytes
 
 from .measurement import Measurement
@@ -200,13 +200,12 @@ def write_jacobian(path, J: np.ndarray) -> None:
     recomputes when the Jacobian is reused)."""
     if path is None or not Path(path).parent.is_dir():
         return
-    tmp = Path(path).with_name(f".{Path(path).name}.{os.getpid()}.tmp")
+    buf = io.BytesIO()
+    np.save(buf, J)
     try:
-        with open(tmp, "wb") as f:
-            np.save(f, J)
-        os.replace(tmp, path)
+        atomic_write_bytes(path, buf.getvalue())
     except OSError:  # a full or read-only disk: the Jacobian is recomputed where it is reused
-        tmp.unlink(missing_ok=True)
+        pass
 
 
 def statistics(res: np.ndarray, J: np.ndarray | None, cols, nlags: int) -> dict:
@@ -267,9 +266,7 @@ class SegmentCache:
     def put(self, key: str, stats: dict) -> None:
         buf = io.BytesIO()
         np.savez(buf, **stats)
-        tmp = self.folder / f".{key}.{os.getpid()}.tmp"
-        tmp.write_bytes(buf.getvalue())
-        os.replace(tmp, self.folder / f"{key}.npz")
+        atomic_write_bytes(self.folder / f"{key}.npz", buf.getvalue())
 
 
 def engine_spec(engine, description, settings) -> tuple:

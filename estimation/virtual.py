@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from deltabench.engines.model import kernels
 from deltabench.engines.model.description import PAPER_TABLE3, ParameterView, RobotDescription
 from deltabench.engines.model.effects import SensorTransform
 from deltabench.engines.model.engine import DriveSimulator
@@ -167,13 +168,10 @@ class VirtualExperiment:
 
 
 def quantised(q, counts: int) -> np.ndarray:
-    """kernels.quantise (the drive's encoder reading) on every row at once, the same rounding:
+    """The drive's encoder reading (kernels.quantise) of every sample in one compiled call:
     row by row an hour's 3.6 million small arrays were 0.5 GB of Python objects."""
-    q = np.asarray(q, float)
-    if counts <= 0:
-        return q.copy()
-    step = 2.0 * np.pi / counts
-    return np.floor(q / step + 0.5) * step
+    q = np.ascontiguousarray(q, dtype=float)
+    return kernels.quantise(q.ravel(), counts).reshape(q.shape)
 
 
 @dataclass(frozen=True)
